@@ -1,0 +1,235 @@
+"""Scenario files: pydantic models for the TOML scenarios in ``scenarios/``.
+
+A scenario holds everything a run needs: the target's route, the UAVs and their airframe,
+the radar, the navigation unit's error model, obstacles, formation and controller settings.
+Unknown keys are rejected so that a typo is an error that names the field, not a silent
+default. :func:`load_scenario` raises :class:`ScenarioError` with ``field: reason`` lines.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RouteSegment(_Model):
+    """A piece of the target's route: constant acceleration and turn rate for a duration."""
+
+    duration_s: Positive
+    accel_mps2: Finite = 0.0
+    turn_rate_radps: Finite = 0.0
+
+
+class TargetConfig(_Model):
+    initial_xy_m: tuple[Finite, Finite] = (0.0, 0.0)
+    initial_heading_rad: Finite = 0.0
+    initial_speed_mps: NonNegative = 20.0
+    route: list[RouteSegment] = Field(default_factory=list)
+    # truth noise on the target's inputs (white, per step): the paper's m_k in eq. 8
+    speed_noise_mps: NonNegative = 0.1
+    turn_noise_radps: NonNegative = 0.001
+    speed_min_mps: NonNegative = 0.0
+    speed_max_mps: Positive = 40.0
+
+
+class TrackerConfig(_Model):
+    """The target UKF: random-walk strengths of V and ω and sigma-point parameters."""
+
+    accel_std_mps2: Positive = 0.3
+    turn_accel_std_radps2: Positive = 0.01
+    ukf_alpha: Positive = 1.0
+    ukf_beta: NonNegative = 2.0
+    ukf_kappa: Finite = 0.0
+    init_window_s: Positive = 1.0
+    lost_after_s: Positive = 5.0
+
+
+class RadarConfig(_Model):
+    hfov_rad: Annotated[float, Field(gt=0.0, le=2 * math.pi)] = math.pi / 3
+    mount_yaw_rad: Finite = math.pi / 2
+    max_range_m: Positive = 1000.0
+    rate_hz: Positive = 10.0
+    range_var_m2: Positive = 0.01
+    angle_var_rad2: Positive = 0.0003
+
+
+class NavigationConfig(_Model):
+    """First-order Gauss–Markov navigation error (the paper gives no values)."""
+
+    correlation_time_s: Positive = 10.0
+    sigma_horizontal_m: NonNegative = 1.0
+    sigma_vertical_m: NonNegative = 1.5
+    sigma_pitch_rad: NonNegative = math.radians(0.5)
+    sigma_yaw_rad: NonNegative = math.radians(0.5)
+
+
+class AirframeConfig(_Model):
+    speed_min_mps: Positive = 10.0
+    speed_max_mps: Positive = 35.0
+    pitch_limit_rad: Positive = math.pi / 20
+    pitch_rate_limit_radps: Positive = 0.2
+    yaw_rate_limit_radps: Positive = 0.4
+    # process noise on the inputs (the paper's m_k in eq. 3)
+    speed_noise_mps: NonNegative = 0.5
+    pitch_rate_noise_radps: NonNegative = 0.01
+    yaw_rate_noise_radps: NonNegative = 0.01
+    offboard_loss_timeout_s: Positive = 1.0
+
+    @model_validator(mode="after")
+    def _speed_range(self) -> AirframeConfig:
+        if self.speed_min_mps >= self.speed_max_mps:
+            raise ValueError("speed_min_mps must be below speed_max_mps")
+        return self
+
+
+class UavConfig(_Model):
+    initial_position_m: tuple[Finite, Finite, Finite]
+    initial_speed_mps: Positive = 20.0
+    initial_yaw_rad: Finite = 0.0
+    initial_pitch_rad: Finite = 0.0
+
+
+class ObstacleConfig(_Model):
+    center_xy_m: tuple[Finite, Finite]
+    height_m: Positive
+    radius_m: Positive
+
+
+class FormationConfig(_Model):
+    """Configuration (α, R, δ) of SPEC §5: optimised each step, or fixed (Table 2)."""
+
+    mode: Literal["optimise", "fixed"] = "optimise"
+    alpha_rad: Finite = math.pi / 6
+    range_m: Positive = 100.0
+    rotation_rad: Finite = 0.0
+    range_min_m: Positive = 30.0
+    range_max_m: Positive = 100.0
+    comm_radius_m: Positive = 100.0
+    comm_margin_m: NonNegative = 0.0
+    hfov_margin_rad: NonNegative = 0.0
+    separation_min_m: NonNegative = 20.0
+    obstacle_margin_m: NonNegative = 20.0
+    preview_s: Positive = 30.0
+    range_rate_max_mps: Positive = 3.0
+    angle_rate_max_radps: Positive = 0.05
+
+    @model_validator(mode="after")
+    def _range_bounds(self) -> FormationConfig:
+        if self.range_min_m > self.range_max_m:
+            raise ValueError("range_min_m must not exceed range_max_m")
+        return self
+
+
+class ControlConfig(_Model):
+    controller: Literal["cilqg", "ipopt"] = "cilqg"
+    horizon: Annotated[int, Field(ge=1, le=50)] = 4
+    dt_s: Positive = 0.1
+    max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
+    weight_position: Positive = 1.0
+    weight_altitude: Positive = 1.0
+    weight_pitch: Positive = 10.0
+    weight_yaw: Positive = 200.0
+    weight_covariance: NonNegative = 0.1
+    weight_terminal: Positive = 10.0
+    weight_speed: Positive = 0.1
+    weight_pitch_rate: Positive = 1.0
+    weight_yaw_rate: Positive = 10.0
+    barrier_q1: Positive = 1.0
+    barrier_q2: Positive = 5.0
+    obstacle_sigma_margin: NonNegative = 3.0
+    obstacle_clearance_m: NonNegative = 5.0
+
+
+class GeodeticOrigin(_Model):
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] = 47.397742
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 8.545594
+    alt_m: Finite = 488.0
+
+
+class RunConfig(_Model):
+    name: str = "unnamed"
+    description: str = ""
+    duration_s: Positive = 500.0
+    dt_s: Positive = 0.1
+    seed: int = 0
+
+
+class Scenario(_Model):
+    scenario: RunConfig = Field(default_factory=RunConfig)
+    target: TargetConfig = Field(default_factory=TargetConfig)
+    tracker: TrackerConfig = Field(default_factory=TrackerConfig)
+    radar: RadarConfig = Field(default_factory=RadarConfig)
+    navigation: NavigationConfig = Field(default_factory=NavigationConfig)
+    airframe: AirframeConfig = Field(default_factory=AirframeConfig)
+    formation: FormationConfig = Field(default_factory=FormationConfig)
+    control: ControlConfig = Field(default_factory=ControlConfig)
+    origin: GeodeticOrigin = Field(default_factory=GeodeticOrigin)
+    uavs: list[UavConfig] = Field(min_length=1)
+    obstacles: list[ObstacleConfig] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        ratio = self.control.dt_s / self.scenario.dt_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError("control.dt_s must be a whole multiple of scenario.dt_s")
+        return self
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be read or does not validate; the message names fields."""
+
+
+def _format_validation(err: ValidationError) -> str:
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"{loc}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<inline>") -> Scenario:
+    """Validate a scenario given as a mapping (a parsed TOML file or a REST body)."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(f"invalid scenario {source}:\n{_format_validation(err)}") from err
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a TOML scenario file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ScenarioError(f"cannot read scenario {p}: {err.strerror or err}") from err
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"invalid scenario {p}: not valid TOML: {err}") from err
+    return parse_scenario(data, str(p))
+
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or the name of a shipped scenario (``paper`` -> ``scenarios/paper.toml``)."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    candidate = SCENARIO_DIR / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+    if candidate.exists():
+        return candidate
+    raise ScenarioError(f"no scenario file {name_or_path!s} (and no shipped scenario by that name)")

@@ -1,0 +1,145 @@
+"""Ground truth of a scenario: the target's route, noisy UAV motion, navigation error, radar.
+
+These are the simulator's numerics (used by ``vehicle_sim`` and by the offline closed loop);
+the estimator never reads them. Every random draw comes from a ``numpy.random.Generator``
+passed in, so a seeded run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.angles import FloatArray
+from planner.config import AirframeConfig, NavigationConfig, RadarConfig, Scenario, TargetConfig
+from planner.models import in_field_of_view, radar_measurement, target_truth_step, uav_step
+
+
+@dataclass(frozen=True)
+class RouteCommand:
+    accel_mps2: float
+    turn_rate_radps: float
+
+
+def route_command(target: TargetConfig, t_s: float) -> RouteCommand:
+    """The route's commanded acceleration and turn rate at time ``t_s`` (zero after its end)."""
+    start = 0.0
+    for seg in target.route:
+        if start <= t_s < start + seg.duration_s:
+            return RouteCommand(seg.accel_mps2, seg.turn_rate_radps)
+        start += seg.duration_s
+    return RouteCommand(0.0, 0.0)
+
+
+class TargetTruth:
+    """The ground vehicle: ``sᵗ = [x, y, θ]`` and its speed, driven along the route.
+
+    Each step applies the paper's model with white input noise ``mᵗ`` (eq. 8):
+    ``sᵗ_{k+1} = sᵗ_k + f(sᵗ_k)(uᵗ_k + mᵗ_k)ΔT``.
+    """
+
+    def __init__(self, cfg: TargetConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.state = np.array([cfg.initial_xy_m[0], cfg.initial_xy_m[1], cfg.initial_heading_rad])
+        self.speed_mps = float(cfg.initial_speed_mps)
+        self.turn_rate_radps = 0.0
+        self.t_s = 0.0
+
+    def step(self, dt_s: float) -> None:
+        cmd = route_command(self.cfg, self.t_s)
+        self.turn_rate_radps = cmd.turn_rate_radps
+        noise = self.rng.normal(0.0, [self.cfg.speed_noise_mps, self.cfg.turn_noise_radps])
+        u = np.array([self.speed_mps, self.turn_rate_radps]) + noise
+        self.state = target_truth_step(self.state, u, dt_s)
+        self.speed_mps = float(np.clip(self.speed_mps + cmd.accel_mps2 * dt_s,
+                                       self.cfg.speed_min_mps, self.cfg.speed_max_mps))
+        self.t_s += dt_s
+
+    @property
+    def xy_m(self) -> FloatArray:
+        return self.state[:2].copy()
+
+    def as_tracker_state(self) -> FloatArray:
+        """``[x, y, θ, V, ω]``, the tracker's state layout, for evaluation only."""
+        return np.array([*self.state, self.speed_mps, self.turn_rate_radps])
+
+
+class NavigationError:
+    """First-order Gauss–Markov error on ``[x, y, z, φ, β]``.
+
+    .. math:: e_{k+1} = e^{-ΔT/τ} e_k + σ \\sqrt{1 - e^{-2ΔT/τ}}\\, w_k,\\quad w_k \\sim N(0, I)
+
+    Stationary standard deviation σ per component, started from the stationary law.
+    """
+
+    def __init__(self, cfg: NavigationConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.sigma = navigation_sigma(cfg)
+        self.error = rng.normal(0.0, 1.0, 5) * self.sigma
+
+    def step(self, dt_s: float) -> None:
+        phi = math.exp(-dt_s / self.cfg.correlation_time_s)
+        self.error = phi * self.error + self.sigma * math.sqrt(1 - phi**2) * self.rng.normal(
+            0.0, 1.0, 5
+        )
+
+
+def navigation_sigma(cfg: NavigationConfig) -> FloatArray:
+    """Per-component standard deviation of the navigation error ``[5]``."""
+    h, v = cfg.sigma_horizontal_m, cfg.sigma_vertical_m
+    return np.array([h, h, v, cfg.sigma_pitch_rad, cfg.sigma_yaw_rad])
+
+
+def navigation_covariance(cfg: NavigationConfig) -> FloatArray:
+    """The navigation unit's reported covariance ``diag(σ²)`` ``[5, 5]``."""
+    return np.diag(navigation_sigma(cfg) ** 2)
+
+
+class UavTruth:
+    """One UAV's true state, moved by the paper's model with input noise ``m`` (eq. 3)."""
+
+    def __init__(self, initial_state: FloatArray, airframe: AirframeConfig,
+                 rng: np.random.Generator) -> None:
+        self.state = np.asarray(initial_state, dtype=float).copy()
+        self.airframe = airframe
+        self.rng = rng
+
+    def step(self, u: FloatArray, dt_s: float) -> None:
+        a = self.airframe
+        u_applied = clip_input(u, a)
+        noise = self.rng.normal(
+            0.0, [a.speed_noise_mps, a.pitch_rate_noise_radps, a.yaw_rate_noise_radps]
+        )
+        self.state = uav_step(self.state, u_applied + noise, dt_s)
+        self.state[3] = float(np.clip(self.state[3], -a.pitch_limit_rad, a.pitch_limit_rad))
+
+
+def clip_input(u: FloatArray, a: AirframeConfig) -> FloatArray:
+    """Clip ``[V, φ̇, β̇]`` to the airframe's envelope; non-finite entries become safe values."""
+    u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+    lo = np.array([a.speed_min_mps, -a.pitch_rate_limit_radps, -a.yaw_rate_limit_radps])
+    hi = np.array([a.speed_max_mps, a.pitch_rate_limit_radps, a.yaw_rate_limit_radps])
+    clipped: FloatArray = np.clip(u, lo, hi)
+    return clipped
+
+
+def sample_radar(uav_true: FloatArray, target_xy: FloatArray, radar: RadarConfig,
+                 rng: np.random.Generator) -> FloatArray | None:
+    """A noisy body-frame radar measurement ``[3]``, or ``None`` outside the HFOV or range."""
+    z = radar_measurement(uav_true, target_xy)
+    if not bool(in_field_of_view(z, radar.mount_yaw_rad, radar.hfov_rad, radar.max_range_m)):
+        return None
+    std = np.sqrt([radar.range_var_m2, radar.angle_var_rad2, radar.angle_var_rad2])
+    return z + rng.normal(0.0, 1.0, 3) * std
+
+
+def initial_uav_states(scenario: Scenario) -> list[FloatArray]:
+    """True initial states ``[x, y, z, φ, β]`` of the scenario's UAVs."""
+    return [
+        np.array([*u.initial_position_m, u.initial_pitch_rad, u.initial_yaw_rad])
+        for u in scenario.uavs
+    ]
