@@ -1,0 +1,178 @@
+"""The protocol layer: MAVLink 2 bytes ⇄ pymavlink messages, with rejections counted.
+
+Incoming bytes are parsed by pymavlink (``MAVLink.parse_buffer`` with ``robust_parsing``), one
+parser per peer address so that interleaved peers never corrupt each other's frames. Over
+datagram transports (UDP, in-memory) a datagram holds whole frames, so bytes left over at the
+end of a datagram are a truncated frame: counted and discarded, never glued to the next one.
+Over a stream (TCP) they wait for the next read.
+
+Outgoing messages are packed with the GCS's own ids (system 255, component 190 by default) and
+this link's sequence number, and signed when a :class:`SigningConfig` is given.
+
+Signing (MAVLink 2): the signing timestamp counts 10 µs since 2015-01-01 as the spec says; it
+is taken once from the wall clock when the codec is built and advanced from a monotonic clock
+afterwards (and by pymavlink by one per signed packet), so it never goes backwards. With
+``require_signed`` every unsigned or badly signed incoming frame is rejected and counted.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from types import ModuleType
+from typing import Any
+
+from gcs.links.dialect import default_dialect
+from gcs.links.transport import Address
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, the usual GCS component
+_EPOCH_2015_UNIX_S = 1420070400.0
+_MAVLINK_IFLAG_SIGNED = 0x01
+
+
+def signing_clock_10us() -> Callable[[], int]:
+    """A signing timestamp source: 10 µs ticks since 2015-01-01, monotonic after its start."""
+    base_ticks = int((time.time() - _EPOCH_2015_UNIX_S) * 1e5)
+    start_s = time.monotonic()
+    return lambda: base_ticks + int((time.monotonic() - start_s) * 1e5)
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing: 32-byte ``secret_key``, this link's ``link_id``, acceptance policy."""
+
+    secret_key: bytes
+    link_id: int = 0
+    require_signed: bool = True
+    timestamp_10us: Callable[[], int] = field(default_factory=signing_clock_10us)
+
+    def __post_init__(self) -> None:
+        if len(self.secret_key) != 32:
+            raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(self.secret_key)}")
+        if not 0 <= self.link_id <= 255:
+            raise ValueError(f"link_id must be 0..255, got {self.link_id}")
+
+
+@dataclass
+class Rejections:
+    """Counts of incoming frames (or runs of bytes) that were not accepted as messages."""
+
+    garbage: int = 0          # runs of bytes that do not start a frame
+    bad_crc: int = 0          # frame with a wrong checksum
+    truncated: int = 0        # frame cut short at the end of a datagram
+    malformed: int = 0        # bad length, incompat flags or payload
+    unsigned: int = 0         # unsigned frame while signing is required
+    bad_signature: int = 0    # signed frame whose signature/timestamp does not check
+    unknown_message: int = 0  # well-formed frame of a message id outside the dialect
+
+    @property
+    def total(self) -> int:
+        """Every rejection of any kind."""
+        return sum(getattr(self, f.name) for f in fields(self))
+
+    def add(self, other: Rejections) -> None:
+        """Accumulate ``other`` into this one."""
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+
+class MavCodec:
+    """Packs outgoing and parses incoming MAVLink 2 for one link (one sequence counter)."""
+
+    def __init__(
+        self,
+        dialect: ModuleType | None = None,
+        *,
+        system_id: int = GCS_SYSTEM_ID,
+        component_id: int = GCS_COMPONENT_ID,
+        signing: SigningConfig | None = None,
+        stream: bool = False,
+    ) -> None:
+        self.dialect = dialect if dialect is not None else default_dialect()
+        self.system_id = system_id
+        self.component_id = component_id
+        self.signing = signing
+        self.stream = stream
+        self.packets_sent = 0
+        self.packets_accepted = 0
+        self._encoder = self._new_mav()
+        if signing is not None:
+            self._encoder.signing.sign_outgoing = True
+        self._parsers: dict[Address, Any] = {}
+        self._rejections: dict[Address, Rejections] = {}
+
+    @property
+    def factory(self) -> Any:
+        """The pymavlink ``MAVLink`` object whose ``*_encode`` methods build messages."""
+        return self._encoder
+
+    def _new_mav(self) -> Any:
+        mav = self.dialect.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
+        mav.robust_parsing = True
+        if self.signing is not None:
+            mav.signing.secret_key = self.signing.secret_key
+            mav.signing.link_id = self.signing.link_id
+            mav.signing.timestamp = self.signing.timestamp_10us()
+            if not self.signing.require_signed:
+                mav.signing.allow_unsigned_callback = lambda _mav, _msgid: True
+        return mav
+
+    def pack(self, msg: Any) -> bytes:
+        """Encode ``msg`` with our ids and the next sequence number (signed if configured)."""
+        mav = self._encoder
+        if self.signing is not None:
+            mav.signing.timestamp = max(mav.signing.timestamp, self.signing.timestamp_10us())
+        data: bytes = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        self.packets_sent += 1
+        return data
+
+    def unpack(self, data: bytes, peer: Address) -> list[Any]:
+        """Parse bytes from ``peer`` into accepted messages; count everything rejected."""
+        parser = self._parsers.get(peer)
+        if parser is None:
+            parser = self._parsers[peer] = self._new_mav()
+        counts = self._rejections.setdefault(peer, Rejections())
+        out: list[Any] = []
+        for msg in parser.parse_buffer(data) or ():
+            if isinstance(msg, self.dialect.MAVLink_bad_data):
+                self._count_bad(counts, msg)
+            elif isinstance(msg, self.dialect.MAVLink_unknown):
+                counts.unknown_message += 1
+            else:
+                out.append(msg)
+        if not self.stream and parser.buf_len() > 0:
+            counts.truncated += 1
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = self.dialect.HEADER_LEN_V1 + 2
+        self.packets_accepted += len(out)
+        return out
+
+    @staticmethod
+    def _count_bad(counts: Rejections, msg: Any) -> None:
+        reason = str(msg.reason)
+        if reason.startswith("Bad prefix"):
+            counts.garbage += 1
+        elif "CRC" in reason:
+            counts.bad_crc += 1
+        elif "signature" in reason.lower():
+            frame = bytes(msg.data)
+            signed = len(frame) > 2 and frame[0] == 0xFD and frame[2] & _MAVLINK_IFLAG_SIGNED
+            if signed:
+                counts.bad_signature += 1
+            else:
+                counts.unsigned += 1
+        else:
+            counts.malformed += 1
+
+    def rejections(self, peer: Address | None = None) -> Rejections:
+        """Rejections from one ``peer`` address, or summed over all peers."""
+        if peer is not None:
+            return self._rejections.get(peer, Rejections())
+        total = Rejections()
+        for counts in self._rejections.values():
+            total.add(counts)
+        return total
