@@ -54,6 +54,9 @@ class TrackerConfig(_Model):
     ukf_kappa: Finite = 0.0
     init_window_s: Positive = 1.0
     lost_after_s: Positive = 5.0
+    # correlation time the fusion assumes for each UAV's navigation error (its Gauss–Markov
+    # model); matches [navigation] in the shipped scenarios
+    nav_correlation_time_s: Positive = 10.0
 
 
 class RadarConfig(_Model):

@@ -18,12 +18,14 @@ _SWAP = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 def enu_to_ned(vec_enu: ArrayLike) -> FloatArray:
     """Position or velocity ``[..., 3]`` from ENU to NED: ``(e, n, u) -> (n, e, -u)``."""
-    return np.asarray(vec_enu, dtype=float) @ _SWAP.T
+    out: FloatArray = np.asarray(vec_enu, dtype=float) @ _SWAP.T
+    return out
 
 
 def ned_to_enu(vec_ned: ArrayLike) -> FloatArray:
     """Position or velocity ``[..., 3]`` from NED to ENU (the same swap is its own inverse)."""
-    return np.asarray(vec_ned, dtype=float) @ _SWAP.T
+    out: FloatArray = np.asarray(vec_ned, dtype=float) @ _SWAP.T
+    return out
 
 
 def yaw_enu_to_ned(yaw_enu_rad: ArrayLike) -> FloatArray:
@@ -39,7 +41,8 @@ def yaw_ned_to_enu(yaw_ned_rad: ArrayLike) -> FloatArray:
 def covariance_enu_to_ned(cov_enu: ArrayLike) -> FloatArray:
     """3×3 position covariance from ENU to NED: ``T P Tᵀ``."""
     p = np.asarray(cov_enu, dtype=float)
-    return _SWAP @ p @ _SWAP.T
+    out: FloatArray = _SWAP @ p @ _SWAP.T
+    return out
 
 
 covariance_ned_to_enu = covariance_enu_to_ned

@@ -27,7 +27,7 @@ Azimuth is counter-clockwise from the nose; elevation is positive above the body
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from planner.angles import FloatArray, wrap_angle
 
@@ -152,7 +152,7 @@ def radar_measurement(uav: ArrayLike, target_xy: ArrayLike) -> FloatArray:
 
 
 def in_field_of_view(measurement: ArrayLike, mount_yaw_rad: float, hfov_rad: float,
-                     max_range_m: float) -> FloatArray:
+                     max_range_m: float) -> NDArray[np.bool_]:
     """Whether ``[ρ, a, e]`` lies in the radar's horizontal field of view and range: ``[...]``.
 
     The radar boresight is ``mount_yaw_rad`` counter-clockwise from the nose (π/2: looking
@@ -160,7 +160,7 @@ def in_field_of_view(measurement: ArrayLike, mount_yaw_rad: float, hfov_rad: flo
     """
     z = np.asarray(measurement, dtype=float)
     off = np.abs(wrap_angle(z[..., 1] - mount_yaw_rad))
-    out: FloatArray = (off <= 0.5 * hfov_rad) & (z[..., 0] <= max_range_m)
+    out: NDArray[np.bool_] = (off <= 0.5 * hfov_rad) & (z[..., 0] <= max_range_m)
     return out
 
 

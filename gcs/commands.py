@@ -1,0 +1,82 @@
+"""Command-line handlers of the planning side: ``configure``, ``simulate`` and ``bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+
+
+def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    if optional:
+        p.add_argument("scenario", nargs="?", default="paper",
+                       help="scenario file or shipped name (default: paper)")
+    else:
+        p.add_argument("scenario", help="scenario file or shipped name (e.g. paper)")
+
+
+def _load(name: str) -> Any:
+    try:
+        return load_scenario(resolve_scenario_path(name))
+    except ScenarioError as err:
+        print(f"swarmtrack: {err}", file=sys.stderr)
+        return None
+
+
+def add_configure_args(p: argparse.ArgumentParser) -> None:
+    _scenario_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def configure(args: argparse.Namespace) -> int:
+    from planner.formation import FormationOptimizer
+
+    s = _load(args.scenario)
+    if s is None:
+        return 2
+    t = s.target
+    mean = np.array([t.initial_xy_m[0], t.initial_xy_m[1], t.initial_heading_rad,
+                     t.initial_speed_mps, 0.0])
+    alt = np.array([u.initial_position_m[2] for u in s.uavs])
+    opt = FormationOptimizer(s.formation, s.radar, s.control.horizon, s.control.dt_s,
+                             obstacles=list(s.obstacles))
+    out = opt.solve(mean, alt).as_dict()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f"{key:>14}: {value}")
+    return 0 if out["feasible"] else 1
+
+
+def add_bench_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("what", choices=["estimation", "control", "sim", "e2e"])
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--repeats", type=int, default=2000, help="timed repetitions")
+
+
+def bench(args: argparse.Namespace) -> int:
+    from gcs import bench as benches
+
+    fn = getattr(benches, f"bench_{args.what}", None)
+    if fn is None:
+        import importlib
+
+        mod = {"sim": "vehicle_sim.bench", "e2e": "gcs.bench_e2e"}[args.what]
+        try:
+            fn = getattr(importlib.import_module(mod), f"bench_{args.what}")
+        except (ImportError, AttributeError) as err:
+            print(f"swarmtrack: bench {args.what} is not available: {err}", file=sys.stderr)
+            return 2
+    result = fn(repeats=args.repeats) if args.what in ("estimation", "control") else fn()
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key:>28}: {value}")
+    return 0

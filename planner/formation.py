@@ -1,0 +1,363 @@
+"""Formation geometry (SPEC §4) and the configuration optimiser (SPEC §5, paper eq. 13–18).
+
+A configuration is ``(α, R, δ)``: UAV ``i`` sits at distance ``R`` from the target at angle
+``a_i = δ + c_i α``, the offsets ``c_i`` evenly spread over [−1, 1] and ordered outer ones first,
+negative before positive (``I = 3``: ``c = (−1, +1, 0)``, the paper's order). Its reference is
+
+.. math::
+    s̄_i = [x̃, ỹ, H_i, 0, θ̃]ᵀ + [D_iᵀ, 0, 0, 0]ᵀ,\\quad
+    D_i = C(θ̃) [R \\sin a_i, −R \\cos a_i]ᵀ
+
+The optimiser maximises ``log det`` of the position Fisher information over the horizon,
+
+.. math:: J = \\log\\det \\sum_{j=0}^{N} \\sum_i H_{ij}ᵀ Σ_n^{-1} H_{ij},\\quad
+          H_{ij} = ∂h(s̄_{ij}, x_j)/∂(x, y)  \\quad [3 × 2]
+
+subject to: every ``|a_i| ≤ α⁺/2 − margin`` (target in every HFOV), ``R_min ≤ R ≤ R_max``, the
+outer pair within the communication radius (``2R \\sin α ≤ R⁺ − margin``), neighbours at least
+``d_sep`` apart, and every reference clear of every obstacle. Obstacles are checked over a
+preview of the predicted track longer than the horizon, with an allowance ``v τ`` that shrinks
+to zero at the present (``τ`` = time ahead, ``v`` = how fast the formation may move), so the
+formation starts to turn or shrink early instead of jumping. The FIM and its gradient come from
+CasADi (one symbolic definition, compiled once per formation size); the constraints'
+gradients are analytic. SciPy's SLSQP solves it, warm-started from the previous step with the
+change per step bounded by the configured rates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import minimize
+
+from planner.angles import FloatArray
+from planner.config import FormationConfig, ObstacleConfig, RadarConfig
+from planner.models import target_step
+
+FEASIBILITY_TOL = 1e-6
+
+
+def slot_offsets(count: int) -> FloatArray:
+    """Offsets ``c_i`` in units of α: ``[count]``, outer first, negative before positive."""
+    if count < 1:
+        raise ValueError("a formation needs at least one UAV")
+    if count == 1:
+        return np.zeros(1)
+    c = np.linspace(-1.0, 1.0, count)
+    order = sorted(range(count), key=lambda k: (-round(float(abs(c[k])), 12), float(c[k])))
+    return c[order]
+
+
+def formation_angles(alpha_rad: float, rotation_rad: float, count: int) -> FloatArray:
+    """``a_i = δ + c_i α``: ``[count]``."""
+    return rotation_rad + slot_offsets(count) * alpha_rad
+
+
+def reference_states(target_mean: FloatArray, alpha_rad: float, range_m: float,
+                     rotation_rad: float, altitudes_m: FloatArray) -> FloatArray:
+    """Reference states ``s̄_i`` ``[I, 5]`` for a target belief mean ``[x, y, θ, V, ω]``."""
+    alt = np.asarray(altitudes_m, float)
+    a = formation_angles(alpha_rad, rotation_rad, len(alt))
+    th = float(target_mean[2])
+    c, s = np.cos(th), np.sin(th)
+    dx_body, dy_body = range_m * np.sin(a), -range_m * np.cos(a)
+    out = np.zeros((len(alt), 5))
+    out[:, 0] = target_mean[0] + c * dx_body - s * dy_body
+    out[:, 1] = target_mean[1] + s * dx_body + c * dy_body
+    out[:, 2] = alt
+    out[:, 4] = th
+    return out
+
+
+def reference_inputs(target_mean: FloatArray, alpha_rad: float, range_m: float,
+                     rotation_rad: float, count: int) -> FloatArray:
+    """Feed-forward inputs ``ū_i = [V_i, 0, ω]`` ``[I, 3]`` that keep the formation.
+
+    A point fixed at ``d = [R sin a, −R cos a]`` in the target's frame moves with body velocity
+    ``[V + ωR cos a, ωR sin a]``; its speed is the reference speed, its turn rate ``ω``.
+    """
+    v, w = float(target_mean[3]), float(target_mean[4])
+    a = formation_angles(alpha_rad, rotation_rad, count)
+    speed = np.hypot(v + w * range_m * np.cos(a), w * range_m * np.sin(a))
+    return np.stack([speed, np.zeros(count), np.full(count, w)], axis=1)
+
+
+def predict_track(target_mean: FloatArray, dt_s: float, steps: int) -> FloatArray:
+    """Predicted target means ``[steps + 1, 5]`` under the tracker's constant-rate model."""
+    out = np.zeros((steps + 1, 5))
+    out[0] = target_mean
+    for k in range(steps):
+        out[k + 1] = target_step(out[k], dt_s)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _fim_function(count: int, points: int, range_var: float, angle_var: float) -> ca.Function:
+    """CasADi ``(p [3], track [points, 3], alt [count]) -> (logdet, ∇_p logdet [3])``."""
+    p = ca.SX.sym("p", 3)
+    track = ca.SX.sym("track", points, 3)
+    alt = ca.SX.sym("alt", count)
+    alpha, rng, delta = p[0], p[1], p[2]
+    offsets = slot_offsets(count)
+    fim = ca.SX.zeros(2, 2)
+    for j in range(points):
+        tx, ty, th = track[j, 0], track[j, 1], track[j, 2]
+        for i in range(count):
+            a = delta + float(offsets[i]) * alpha
+            bx, by = rng * ca.sin(a), -rng * ca.cos(a)
+            ux = tx + ca.cos(th) * bx - ca.sin(th) * by
+            uy = ty + ca.sin(th) * bx + ca.cos(th) * by
+            dx, dy, h = tx - ux, ty - uy, alt[i]
+            rh2 = dx**2 + dy**2
+            r2 = rh2 + h**2
+            rh, r = ca.sqrt(rh2), ca.sqrt(r2)
+            jac = ca.vertcat(
+                ca.horzcat(dx / r, dy / r),
+                ca.horzcat(-dy / rh2, dx / rh2),
+                ca.horzcat(h * dx / (r2 * rh), h * dy / (r2 * rh)),
+            )
+            w = ca.diag(ca.vertcat(1.0 / range_var, 1.0 / angle_var, 1.0 / angle_var))
+            fim = fim + jac.T @ w @ jac
+    logdet = ca.log(fim[0, 0] * fim[1, 1] - fim[0, 1] * fim[1, 0])
+    return ca.Function("fim_logdet", [p, track, alt], [logdet, ca.gradient(logdet, p), fim])
+
+
+def fim_logdet(params: FloatArray, track: FloatArray, altitudes_m: FloatArray,
+               radar: RadarConfig) -> tuple[float, FloatArray, FloatArray]:
+    """``(log det FIM, gradient [3] w.r.t. (α, R, δ), FIM [2, 2])`` over the track ``[P, ≥3]``."""
+    fn = _fim_function(len(altitudes_m), track.shape[0], radar.range_var_m2, radar.angle_var_rad2)
+    val, grad, fim = fn(np.asarray(params, float), np.asarray(track[:, :3], float),
+                        np.asarray(altitudes_m, float))
+    return float(val), np.asarray(grad, float).ravel(), np.asarray(fim, float)
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """Inequality constraints ``g(p) ≥ 0`` with Jacobian ``[m, 3]`` and a name per row."""
+
+    values: FloatArray
+    jacobian: FloatArray
+    names: tuple[str, ...]
+
+
+def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
+                          radar: RadarConfig, preview: FloatArray, preview_tau_s: FloatArray,
+                          obstacles: list[ObstacleConfig], slew_mps: float) -> Constraint:
+    """All constraints of SPEC §5 at ``params = (α, R, δ)`` (``g ≥ 0`` is feasible)."""
+    alpha, rng, delta = (float(v) for v in params)
+    vals: list[float] = []
+    jacs: list[list[float]] = []
+    names: list[str] = []
+    half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
+    if count == 1:
+        vals += [half - delta, half + delta]
+        jacs += [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]
+    else:
+        vals += [half - alpha - delta, half - alpha + delta]
+        jacs += [[-1.0, 0.0, -1.0], [-1.0, 0.0, 1.0]]
+    names += ["hfov", "hfov"]
+    if count >= 2:
+        lim = cfg.comm_radius_m - cfg.comm_margin_m
+        vals.append(lim - 2 * rng * np.sin(alpha))
+        jacs.append([-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0])
+        names.append("comm_radius")
+        half_gap = alpha / (count - 1)
+        vals.append(2 * rng * np.sin(half_gap) - cfg.separation_min_m)
+        jacs.append([2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0])
+        names.append("separation")
+    if obstacles:
+        offs = slot_offsets(count)
+        a = delta + offs * alpha  # [I]
+        th = preview[:, 2][:, None]  # [P, 1]
+        c, s = np.cos(th), np.sin(th)
+        bx, by = rng * np.sin(a), -rng * np.cos(a)
+        ux = preview[:, 0][:, None] + c * bx - s * by  # [P, I]
+        uy = preview[:, 1][:, None] + s * bx + c * by
+        # derivatives of the reference position w.r.t. R and the slot angle a
+        dux_dr, duy_dr = c * np.sin(a) + s * np.cos(a), s * np.sin(a) - c * np.cos(a)
+        dux_da, duy_da = c * rng * np.cos(a) - s * rng * np.sin(a), s * rng * np.cos(a) + c * rng * np.sin(a)
+        for k, ob in enumerate(obstacles):
+            ex, ey = ux - ob.center_xy_m[0], uy - ob.center_xy_m[1]
+            dist = np.maximum(np.hypot(ex, ey), 1e-9)
+            g = dist - (ob.radius_m + cfg.obstacle_margin_m) + slew_mps * preview_tau_s[:, None]
+            nx, ny = ex / dist, ey / dist
+            d_da = nx * dux_da + ny * duy_da
+            d_r = nx * dux_dr + ny * duy_dr
+            # one row per UAV slot: its worst preview point (keeps the problem small)
+            for i in range(count):
+                j = int(np.argmin(g[:, i]))
+                vals.append(float(g[j, i]))
+                jacs.append([float(d_da[j, i] * offs[i]), float(d_r[j, i]), float(d_da[j, i])])
+                names.append(f"obstacle_{k}")
+    return Constraint(np.asarray(vals), np.asarray(jacs).reshape(-1, 3), tuple(names))
+
+
+@dataclass(frozen=True)
+class FormationResult:
+    """The chosen configuration; ``feasible`` is False (with the violated constraints named)
+    when no configuration satisfies every constraint."""
+
+    alpha_rad: float
+    range_m: float
+    rotation_rad: float
+    angles_rad: FloatArray
+    fim_logdet: float
+    feasible: bool
+    violations: tuple[str, ...] = ()
+    iterations: int = 0
+    mode: str = "optimise"
+
+    def as_dict(self) -> dict[str, Any]:
+        count = len(self.angles_rad)
+        return {
+            "alpha_rad": [round(float(a), 4) for a in self.angles_rad],
+            "range_m": [round(float(self.range_m), 3)] * count,
+            "rotation_rad": round(float(self.rotation_rad), 4),
+            "spread_rad": round(float(self.alpha_rad), 4),
+            "fim_logdet": round(float(self.fim_logdet), 4),
+            "feasible": self.feasible,
+            "violations": list(self.violations),
+            "mode": self.mode,
+        }
+
+
+@dataclass
+class FormationOptimizer:
+    """Chooses ``(α, R, δ)`` each step; remembers the last solution for warm start and rates."""
+
+    cfg: FormationConfig
+    radar: RadarConfig
+    horizon: int
+    dt_s: float
+    obstacles: list[ObstacleConfig] = field(default_factory=list)
+    previous: FloatArray | None = None
+    goal: FloatArray | None = None
+    preview_step_s: float = 1.0
+
+    def reset(self) -> None:
+        self.previous = None
+        self.goal = None
+
+    def _relevant_obstacles(self, target_mean: FloatArray, altitudes_m: FloatArray) -> list[ObstacleConfig]:
+        reach = (abs(float(target_mean[3])) * self.cfg.preview_s + self.cfg.range_max_m
+                 + self.cfg.obstacle_margin_m)
+        low = float(np.min(altitudes_m))
+        out = []
+        for ob in self.obstacles:
+            if ob.height_m < low:
+                continue  # the UAVs fly over it
+            d = np.hypot(ob.center_xy_m[0] - target_mean[0], ob.center_xy_m[1] - target_mean[1])
+            if d - ob.radius_m <= reach:
+                out.append(ob)
+        return out
+
+    def _preview(self, target_mean: FloatArray) -> tuple[FloatArray, FloatArray]:
+        horizon = predict_track(target_mean, self.dt_s, self.horizon)
+        taus = [k * self.dt_s for k in range(self.horizon + 1)]
+        steps = int(round(self.cfg.preview_s / self.preview_step_s))
+        far = predict_track(target_mean, self.preview_step_s, steps)[1:]
+        far_tau = [self.preview_step_s * (k + 1) for k in range(steps)]
+        keep = np.asarray(far_tau) > taus[-1]
+        pts = np.concatenate([horizon, far[keep]])
+        return pts, np.concatenate([taus, np.asarray(far_tau)[keep]])
+
+    def evaluate(self, params: FloatArray, target_mean: FloatArray,
+                 altitudes_m: FloatArray) -> tuple[float, Constraint]:
+        """``(log det FIM, constraints)`` of a given configuration."""
+        track = predict_track(target_mean, self.dt_s, self.horizon)
+        val, _, _ = fim_logdet(params, track, altitudes_m, self.radar)
+        preview, taus = self._preview(target_mean)
+        cons = formation_constraints(params, len(altitudes_m), self.cfg, self.radar, preview, taus,
+                                     self._relevant_obstacles(target_mean, altitudes_m),
+                                     self._slew_mps())
+        return val, cons
+
+    def _slew_mps(self) -> float:
+        return min(self.cfg.range_rate_max_mps, self.cfg.range_max_m * self.cfg.angle_rate_max_radps)
+
+    def fixed(self, target_mean: FloatArray, altitudes_m: FloatArray) -> FormationResult:
+        """The scenario's fixed configuration (Table 2), with its constraints reported."""
+        p = np.array([self.cfg.alpha_rad, self.cfg.range_m, self.cfg.rotation_rad])
+        val, cons = self.evaluate(p, target_mean, altitudes_m)
+        bad = tuple(sorted({n for n, v in zip(cons.names, cons.values, strict=True) if v < -FEASIBILITY_TOL}))
+        return FormationResult(p[0], p[1], p[2], formation_angles(p[0], p[2], len(altitudes_m)),
+                               val, not bad, bad, 0, "fixed")
+
+    def solve(self, target_mean: FloatArray, altitudes_m: FloatArray) -> FormationResult:
+        """Best configuration for the current target belief, or a clear infeasibility report.
+
+        Two stages: the goal is the constrained optimum (SLSQP, warm-started from the previous
+        goal, plus the default configuration as a second start because ``log det`` is not
+        concave in ``R``); the applied configuration then moves towards the goal at the
+        configured rates, unless that rate-limited step would itself be infeasible, in which
+        case the goal is applied at once.
+        """
+        if self.cfg.mode == "fixed":
+            return self.fixed(target_mean, altitudes_m)
+        count = len(altitudes_m)
+        alt = np.asarray(altitudes_m, float)
+        track = predict_track(target_mean, self.dt_s, self.horizon)
+        preview, taus = self._preview(target_mean)
+        obstacles = self._relevant_obstacles(target_mean, altitudes_m)
+        slew = self._slew_mps()
+        cfg = self.cfg
+        half = 0.5 * self.radar.hfov_rad - cfg.hfov_margin_rad
+        alpha_hi = max(half, 0.0) if count > 1 else 0.0
+        bounds = [(0.0, alpha_hi), (cfg.range_min_m, cfg.range_max_m), (-half, half)]
+        lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+
+        def constraints(p: FloatArray) -> Constraint:
+            return formation_constraints(p, count, cfg, self.radar, preview, taus, obstacles, slew)
+
+        def objective(p: FloatArray) -> tuple[float, FloatArray]:
+            val, grad, _ = fim_logdet(p, track, alt, self.radar)
+            return -val, -grad
+
+        def run(x0: FloatArray) -> tuple[FloatArray, float, float, int]:
+            res = minimize(objective, np.clip(x0, lo, hi), jac=True, method="SLSQP",
+                           bounds=bounds,
+                           constraints=[{"type": "ineq", "fun": lambda p: constraints(p).values,
+                                         "jac": lambda p: constraints(p).jacobian}],
+                           options={"maxiter": 40, "ftol": 1e-10})
+            x = np.clip(np.asarray(res.x, float), lo, hi)
+            return x, float(np.min(constraints(x).values, initial=0.0)), -float(res.fun), int(res.nit)
+
+        default = np.array([alpha_hi, cfg.range_max_m, 0.0])
+        starts = [self.goal] if self.goal is not None else []
+        if self.goal is None or np.max(np.abs(self.goal - default)) > 1e-6:
+            starts.append(default)
+        candidates = [run(x0) for x0 in starts]
+        iters = sum(c[3] for c in candidates)
+        feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
+        if not feasible:
+            for r in (cfg.range_min_m, 0.5 * (cfg.range_min_m + cfg.range_max_m)):
+                for d in (0.5 * half, -0.5 * half):
+                    candidates.append(run(np.array([0.5 * alpha_hi, r, d])))
+                    iters += candidates[-1][3]
+            feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
+        if not feasible:
+            x = max(candidates, key=lambda c: c[1])[0]
+            cons = constraints(x)
+            bad = tuple(sorted({n for n, v in zip(cons.names, cons.values, strict=True)
+                                if v < -FEASIBILITY_TOL}))
+            val = fim_logdet(x, track, alt, self.radar)[0]
+            return FormationResult(x[0], x[1], x[2], formation_angles(x[0], x[2], count), val,
+                                   False, bad, iters)
+        goal = max(feasible, key=lambda c: c[2])[0]
+        self.goal = goal.copy()
+        applied = goal
+        if self.previous is not None:
+            rate = np.array([cfg.angle_rate_max_radps, cfg.range_rate_max_mps,
+                             cfg.angle_rate_max_radps]) * self.dt_s
+            stepped = self.previous + np.clip(goal - self.previous, -rate, rate)
+            if np.min(constraints(stepped).values, initial=0.0) >= -FEASIBILITY_TOL:
+                applied = stepped
+        self.previous = applied.copy()
+        val = fim_logdet(applied, track, alt, self.radar)[0]
+        return FormationResult(applied[0], applied[1], applied[2],
+                               formation_angles(applied[0], applied[2], count), val, True, (),
+                               iters)

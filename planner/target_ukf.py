@@ -1,0 +1,266 @@
+"""Unscented Kalman filter for the ground target, fusing radar from several UAVs (SPEC §2–3).
+
+State ``x = [x, y, θ, V, ω]`` (``θ`` an angle); measurement of UAV ``i``:
+``z_i = [ρ, a, e]`` in UAV ``i``'s body frame (``a``, ``e`` angles).
+
+Predict (additive-noise UKF):
+
+.. math:: χ⁻ = f(χ),\\quad x⁻ = Σ W^m χ⁻,\\quad P⁻ = Σ W^c (χ⁻ − x⁻)(χ⁻ − x⁻)ᵀ + Q
+
+Update with every measurement of the step stacked, ``z = [z_1; …; z_m]``, sigma points
+redrawn from ``(x⁻, P⁻)``:
+
+.. math::
+    S = Σ W^c (Z − ẑ)(Z − ẑ)ᵀ + R,\\quad C = Σ W^c (χ − x⁻)(Z − ẑ)ᵀ,\\quad
+    K = C S^{-1},\\quad x = x⁻ + K(z − ẑ),\\quad P = P⁻ − K S Kᵀ
+
+Bilateral uncertainty (the paper's point): each UAV's own state is only known through its
+navigation belief, ``s_i = s̄_i − e_i`` with the navigation error ``e_i ∼ N(0, P_i)``, and that
+error is correlated in time (first-order Gauss–Markov, correlation time ``τ``). Treating it as
+white measurement noise makes the filter several times overconfident, so each UAV with a
+non-zero navigation covariance gets its error ``e_i [5]`` appended to the state, and sigma points
+are drawn jointly over target and navigation errors (SPEC §2):
+
+.. math:: X = [x; e_1; …; e_m],\\quad e_{i,k+1} = φ e_{i,k} + w,\\ φ = e^{−ΔT/τ},\\
+          w ∼ N(0, (1 − φ²) P_i),\\quad z_i = h(s̄_i − e_i, x) + n_i
+
+A UAV whose navigation covariance is zero adds no states (its error is known to be zero), so
+with perfect navigation this is exactly the plain 5-state UKF.
+
+Traps handled: wrapped angle residuals and circular means; covariance repair after each step;
+azimuth dropped when the UAV is nearly above the target (``a`` undefined there).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.angles import FloatArray, wrap_angle
+from planner.config import RadarConfig, TrackerConfig
+from planner.models import (
+    radar_measurement,
+    target_process_noise,
+    target_step,
+    world_from_measurement,
+)
+from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
+
+TARGET_ANGLE_IDX = (2,)
+MEAS_ANGLE_IDX = (1, 2)
+# below this horizontal distance (m) in the body frame the azimuth is not used
+OVERHEAD_HORIZONTAL_M = 5.0
+
+
+@dataclass(frozen=True)
+class RadarObservation:
+    """One radar measurement with the belief of the UAV that made it.
+
+    ``z: [3]`` = range (m), azimuth, elevation (rad, body frame); ``uav_mean: [5]``,
+    ``uav_cov: [5, 5]`` the navigation belief at the measurement time.
+    """
+
+    z: FloatArray
+    uav_mean: FloatArray
+    uav_cov: FloatArray
+    sensor_id: int = 0
+
+
+@dataclass
+class UpdateReport:
+    used: int = 0
+    azimuth_dropped: int = 0
+    nis: float = float("nan")
+    dof: int = 0
+
+
+class TargetUKF:
+    """Target belief with appended navigation errors; see the module docstring.
+
+    ``mean [5]`` / ``cov [5, 5]`` are the target marginal; ``state`` / ``state_cov`` the full
+    augmented belief ``[5 + 5m]``; ``sensors`` lists the UAV ids of the appended blocks.
+    """
+
+    def __init__(self, tracker: TrackerConfig, radar: RadarConfig, mean: FloatArray,
+                 cov: FloatArray) -> None:
+        self.tracker, self.radar = tracker, radar
+        self.state = np.asarray(mean, dtype=float).copy()
+        self.state_cov = repair_covariance(np.asarray(cov, dtype=float))
+        self.sensors: list[int] = []
+        self._nav_prior: list[FloatArray] = []
+        self._weights: dict[int, SigmaWeights] = {}
+        r = radar
+        self._meas_var = np.array([r.range_var_m2, r.angle_var_rad2, r.angle_var_rad2])
+
+    @property
+    def mean(self) -> FloatArray:
+        return self.state[:5].copy()
+
+    @property
+    def cov(self) -> FloatArray:
+        return self.state_cov[:5, :5].copy()
+
+    def _w(self, n: int) -> SigmaWeights:
+        if n not in self._weights:
+            t = self.tracker
+            self._weights[n] = SigmaWeights.merwe(n, t.ukf_alpha, t.ukf_beta, t.ukf_kappa)
+        return self._weights[n]
+
+    def _angle_idx(self) -> tuple[int, ...]:
+        return (2,) + tuple(5 + 5 * k + j for k in range(len(self.sensors)) for j in (3, 4))
+
+    def predict(self, dt_s: float) -> None:
+        """Propagate by ``dt_s``: the target through its random-walk model, each navigation
+        error through its Gauss–Markov decay."""
+        n = len(self.state)
+        w = self._w(n)
+        chi = sigma_points(self.state, self.state_cov, w)
+        out = chi.copy()
+        out[:, :5] = target_step(chi[:, :5], dt_s)
+        q = np.zeros((n, n))
+        q[:5, :5] = target_process_noise(self.state, dt_s, self.tracker.accel_std_mps2,
+                                         self.tracker.turn_accel_std_radps2)
+        if self.sensors:
+            phi = float(np.exp(-dt_s / self.tracker.nav_correlation_time_s))
+            out[:, 5:] *= phi
+            for k in range(len(self.sensors)):
+                sl = slice(5 + 5 * k, 10 + 5 * k)
+                q[sl, sl] = (1.0 - phi**2) * self._nav_prior[k]
+        self.state, self.state_cov, _ = unscented_transform(out, w, q, self._angle_idx())
+
+    def _ensure_sensor(self, obs: RadarObservation) -> int | None:
+        """Index of the sensor's navigation block (appended on first sight), or None."""
+        cov = np.asarray(obs.uav_cov, float)
+        if not np.any(cov):
+            return None
+        if obs.sensor_id in self.sensors:
+            return self.sensors.index(obs.sensor_id)
+        n = len(self.state)
+        self.state = np.concatenate([self.state, np.zeros(5)])
+        big = np.zeros((n + 5, n + 5))
+        big[:n, :n] = self.state_cov
+        big[n:, n:] = cov
+        self.state_cov = big
+        self.sensors.append(obs.sensor_id)
+        self._nav_prior.append(cov.copy())
+        return len(self.sensors) - 1
+
+    def drop_sensor(self, sensor_id: int) -> None:
+        """Marginalise a UAV's navigation error out (it left the formation)."""
+        if sensor_id not in self.sensors:
+            return
+        k = self.sensors.index(sensor_id)
+        keep = np.r_[0:5 + 5 * k, 10 + 5 * k:len(self.state)]
+        self.state = self.state[keep]
+        self.state_cov = self.state_cov[np.ix_(keep, keep)]
+        del self.sensors[k]
+        del self._nav_prior[k]
+
+    def update(self, observations: Sequence[RadarObservation]) -> UpdateReport:
+        """Fuse all measurements of one step; with none, the belief is left as predicted."""
+        report = UpdateReport()
+        if not observations:
+            return report
+        blocks = [self._ensure_sensor(o) for o in observations]
+        n = len(self.state)
+        w = self._w(n)
+        chi = sigma_points(self.state, self.state_cov, w)
+        z_pred_blocks, z_blocks, r_blocks, angle_idx = [], [], [], []
+        offset = 0
+        for obs, blk in zip(observations, blocks, strict=True):
+            uav = np.broadcast_to(np.asarray(obs.uav_mean, float), (chi.shape[0], 5))
+            if blk is not None:
+                uav = uav - chi[:, 5 + 5 * blk:10 + 5 * blk]
+            zs = radar_measurement(uav, chi[:, :2])
+            rows = [0, 1, 2]
+            horiz = float(np.hypot(*_body_horizontal(obs.uav_mean, self.state[:2])))
+            if horiz < OVERHEAD_HORIZONTAL_M:
+                rows = [0, 2]
+                report.azimuth_dropped += 1
+            z_pred_blocks.append(zs[:, rows])
+            z_blocks.append(np.asarray(obs.z, float)[rows])
+            r_blocks.append(np.diag(self._meas_var[rows]))
+            angle_idx += [offset + k for k, row in enumerate(rows) if row in MEAS_ANGLE_IDX]
+            offset += len(rows)
+        z_sig = np.concatenate(z_pred_blocks, axis=1)
+        z_obs = np.concatenate(z_blocks)
+        z_hat, s_cov, dz = unscented_transform(z_sig, w, _block_diag(r_blocks), angle_idx)
+        ang = self._angle_idx()
+        dx = chi - self.state
+        for j in ang:
+            dx[:, j] = wrap_angle(dx[:, j])
+        c = (dx * w.wc[:, None]).T @ dz
+        innov = z_obs - z_hat
+        innov[angle_idx] = wrap_angle(innov[angle_idx])
+        gain = np.linalg.solve(s_cov.T, c.T).T
+        self.state = self.state + gain @ innov
+        for j in ang:
+            self.state[j] = float(wrap_angle(self.state[j]))
+        self.state_cov = repair_covariance(self.state_cov - gain @ s_cov @ gain.T)
+        report.used = len(observations)
+        report.nis = float(innov @ np.linalg.solve(s_cov, innov))
+        report.dof = len(innov)
+        return report
+
+
+def _body_horizontal(uav_mean: FloatArray, target_xy: FloatArray) -> tuple[float, float]:
+    from planner.models import line_of_sight_body
+
+    d = line_of_sight_body(np.asarray(uav_mean, float), np.asarray(target_xy, float))
+    return float(d[0]), float(d[1])
+
+
+def _block_diag(blocks: Sequence[FloatArray]) -> FloatArray:
+    size = sum(b.shape[0] for b in blocks)
+    out = np.zeros((size, size))
+    k = 0
+    for b in blocks:
+        m = b.shape[0]
+        out[k:k + m, k:k + m] = b
+        k += m
+    return out
+
+
+@dataclass
+class TrackInitializer:
+    """Starts a track from the first measurements only (never from the true state).
+
+    Each measurement is inverted to a ground position fix; once fixes span ``init_window_s``
+    a straight-line least-squares fit ``p(t) = p_0 + v t`` gives position, speed and heading,
+    with the fit's covariance as the initial uncertainty (``ω`` starts at 0).
+    """
+
+    tracker: TrackerConfig
+    times_s: list[float] = field(default_factory=list)
+    fixes: list[FloatArray] = field(default_factory=list)
+
+    def add(self, t_s: float, observations: Sequence[RadarObservation]) -> None:
+        for obs in observations:
+            self.times_s.append(t_s)
+            self.fixes.append(world_from_measurement(obs.uav_mean, obs.z)[:2])
+
+    @property
+    def ready(self) -> bool:
+        return len(self.fixes) >= 3 and (max(self.times_s) - min(self.times_s)
+                                         >= self.tracker.init_window_s - 1e-9)
+
+    def start(self) -> tuple[float, FloatArray, FloatArray]:
+        """``(t_s, mean [5], cov [5, 5])`` at the time of the last fix."""
+        t = np.asarray(self.times_s) - self.times_s[-1]
+        p = np.asarray(self.fixes)
+        a = np.stack([np.ones_like(t), t], axis=1)
+        coef, *_ = np.linalg.lstsq(a, p, rcond=None)
+        res = p - a @ coef
+        dof = max(len(t) - 2, 1)
+        var = max(float(np.sum(res**2)) / (2 * dof), 1.0)
+        cov_coef = var * np.linalg.inv(a.T @ a)
+        pos, vel = coef[0], coef[1]
+        speed = float(np.hypot(*vel))
+        heading = float(np.arctan2(vel[1], vel[0]))
+        var_v = float(cov_coef[1, 1])
+        var_heading = min(var_v / max(speed, 1.0) ** 2, np.pi**2)
+        mean = np.array([pos[0], pos[1], heading, speed, 0.0])
+        cov = np.diag([cov_coef[0, 0], cov_coef[0, 0], var_heading, var_v, 0.05**2])
+        return self.times_s[-1], mean, cov

@@ -1,0 +1,159 @@
+"""Formation geometry and the configuration optimiser (SPEC §4–5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.config import load_scenario
+from planner.formation import (
+    FormationOptimizer,
+    fim_logdet,
+    formation_constraints,
+    predict_track,
+    reference_inputs,
+    reference_states,
+    slot_offsets,
+)
+
+ALT = np.array([300.0, 301.0, 302.0])
+
+
+def _paper(**formation):  # type: ignore[no-untyped-def]
+    s = load_scenario("scenarios/paper_obstacles.toml")
+    return s, s.formation.model_copy(update=formation)
+
+
+def test_table1_initial_positions() -> None:
+    refs = reference_states(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), math.pi / 6, 100.0, 0.0, ALT)
+    np.testing.assert_allclose(refs[:, :3], [[-50, -86.6025, 300], [50, -86.6025, 301],
+                                             [0, -100, 302]], atol=1e-3)
+    np.testing.assert_allclose(refs[:, 4], 0.0)
+
+
+def test_slot_offsets_general_i() -> None:
+    np.testing.assert_allclose(slot_offsets(3), [-1, 1, 0])
+    np.testing.assert_allclose(slot_offsets(1), [0])
+    np.testing.assert_allclose(slot_offsets(2), [-1, 1])
+    assert sorted(slot_offsets(5)) == pytest.approx([-1, -0.5, 0, 0.5, 1])
+
+
+def test_reference_inputs_keep_the_formation() -> None:
+    """Flying ū from s̄ for one step lands on the next step's reference (turning target)."""
+    from planner.models import uav_step
+
+    x = np.array([10.0, 5.0, 0.4, 20.0, 0.05])
+    refs = reference_states(x, 0.5, 80.0, 0.1, ALT)
+    u = reference_inputs(x, 0.5, 80.0, 0.1, 3)
+    dt = 0.01
+    nxt = reference_states(predict_track(x, dt, 1)[1], 0.5, 80.0, 0.1, ALT)
+    # heading of the reference point's velocity differs from θ during turns; compare positions
+    moved = refs.copy()
+    vel = (nxt[:, :2] - refs[:, :2]) / dt
+    np.testing.assert_allclose(np.hypot(vel[:, 0], vel[:, 1]), u[:, 0], rtol=1e-3)
+    moved = uav_step(refs, u, dt)
+    assert np.all(np.abs(moved[:, 4] - nxt[:, 4]) < 1e-9)
+
+
+def test_fim_gradient_matches_finite_differences() -> None:
+    s, _ = _paper()
+    track = predict_track(np.array([5.0, 3.0, 0.3, 22.0, 0.02]), 0.1, 4)
+    p = np.array([0.4, 80.0, 0.05])
+    val, grad, _ = fim_logdet(p, track, ALT, s.radar)
+    h = np.array([1e-6, 1e-4, 1e-6])
+    fd = [(fim_logdet(p + e, track, ALT, s.radar)[0] - fim_logdet(p - e, track, ALT, s.radar)[0])
+          / (2 * e[k]) for k, e in enumerate(np.diag(h))]
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-8)
+    assert np.isfinite(val)
+
+
+def test_constraint_jacobian_matches_finite_differences() -> None:
+    s, cfg = _paper()
+    x = np.array([3300.0, 400.0, 0.8, 20.0, 0.0])
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1, obstacles=list(s.obstacles))
+    preview, taus = opt._preview(x)
+    p = np.array([0.35, 75.0, 0.04])
+
+    def g(q):  # type: ignore[no-untyped-def]
+        return formation_constraints(q, 3, cfg, s.radar, preview, taus, list(s.obstacles), 3.0)
+
+    c = g(p)
+    assert any(n.startswith("obstacle") for n in c.names)
+    for k, step in enumerate([1e-7, 1e-5, 1e-7]):
+        e = np.zeros(3)
+        e[k] = step
+        fd = (g(p + e).values - g(p - e).values) / (2 * step)
+        np.testing.assert_allclose(c.jacobian[:, k], fd, rtol=1e-4, atol=1e-6)
+
+
+def test_optimiser_returns_case1_for_the_paper() -> None:
+    s, cfg = _paper(comm_margin_m=0.0, hfov_margin_rad=0.0)
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1)
+    r = opt.solve(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), ALT)
+    assert r.feasible
+    np.testing.assert_allclose(r.angles_rad, [-math.pi / 6, math.pi / 6, 0.0], atol=1e-4)
+    assert r.range_m == pytest.approx(100.0, abs=1e-3)
+    assert r.rotation_rad == pytest.approx(0.0, abs=1e-4)
+
+
+def test_project_margins_keep_the_formation_inside_the_limits() -> None:
+    s = load_scenario("scenarios/paper.toml")
+    r = FormationOptimizer(s.formation, s.radar, 4, 0.1).solve(
+        np.array([0.0, 0.0, 0.0, 20.0, 0.0]), ALT)
+    assert r.feasible and r.range_m == pytest.approx(100.0)
+    assert 2 * r.range_m * math.sin(r.alpha_rad) <= 100.0 - s.formation.comm_margin_m + 1e-6
+    assert r.alpha_rad <= math.pi / 6 - s.formation.hfov_margin_rad + 1e-6
+
+
+@pytest.mark.parametrize("index", [0, 1, 2], ids=["O1", "O2", "O3"])
+def test_formation_changes_near_each_obstacle(index: int) -> None:
+    s, cfg = _paper()
+    ob = s.obstacles[index]
+    heading = 0.78
+    # the target passes 470 m north-west of the obstacle, heading north-east
+    normal = np.array([-math.sin(heading), math.cos(heading)])
+    xy = np.array(ob.center_xy_m) + 470.0 * normal
+    x = np.array([xy[0], xy[1], heading, 20.0, 0.0])
+    free = FormationOptimizer(cfg, s.radar, 4, 0.1).solve(x, ALT)
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1, obstacles=list(s.obstacles))
+    r = opt.solve(x, ALT)
+    assert r.feasible
+    refs = reference_states(x, r.alpha_rad, r.range_m, r.rotation_rad, ALT)
+    clear = np.hypot(refs[:, 0] - ob.center_xy_m[0], refs[:, 1] - ob.center_xy_m[1]) - ob.radius_m
+    free_refs = reference_states(x, free.alpha_rad, free.range_m, free.rotation_rad, ALT)
+    free_clear = np.hypot(free_refs[:, 0] - ob.center_xy_m[0],
+                          free_refs[:, 1] - ob.center_xy_m[1]) - ob.radius_m
+    assert np.min(free_clear) < 0  # the unconstrained formation would cut into it
+    assert np.min(clear) >= cfg.obstacle_margin_m - 1e-6
+    assert (r.range_m, r.alpha_rad, r.rotation_rad) != pytest.approx(
+        (free.range_m, free.alpha_rad, free.rotation_rad))
+
+
+def test_infeasibility_is_reported() -> None:
+    s, cfg = _paper(separation_min_m=150.0)  # neighbours 150 m apart but the link is 100 m
+    r = FormationOptimizer(cfg, s.radar, 4, 0.1).solve(np.array([0, 0, 0, 20.0, 0]), ALT)
+    assert not r.feasible
+    assert r.violations and set(r.violations) <= {"separation", "comm_radius", "hfov"}
+    assert r.as_dict()["feasible"] is False
+
+
+def test_fixed_configuration_bypasses_the_optimiser() -> None:
+    s = load_scenario("scenarios/case3.toml")
+    opt = FormationOptimizer(s.formation, s.radar, 4, 0.1)
+    r = opt.solve(np.array([0, 0, 0, 20.0, 0]), ALT)
+    np.testing.assert_allclose(r.angles_rad, [-math.pi / 2, math.pi / 2, 0.0])
+    assert r.mode == "fixed" and not r.feasible and "hfov" in r.violations
+
+
+def test_single_uav_formation() -> None:
+    s, cfg = _paper()
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1)
+    x = np.array([0, 0, 0, 20.0, 0])
+    r = opt.solve(x, ALT[:1])
+    assert r.feasible and len(r.angles_rad) == 1
+    assert cfg.range_min_m <= r.range_m <= cfg.range_max_m
+    # alone, angle information dominates: the optimum is at least as good as the paper's 100 m
+    other, _ = opt.evaluate(np.array([0.0, 100.0, 0.0]), x, ALT[:1])
+    assert r.fim_logdet >= other - 1e-9
