@@ -81,7 +81,8 @@ class GcsLink:
         self.heartbeats_sent = 0
         self._sinks: list[PacketSink] = []
         self._subscribers = Subscribers()
-        self._discovered = asyncio.Condition()
+        self._unrouted = Subscribers()
+        self._discovery_waiters: list[asyncio.Future[None]] = []
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
 
@@ -120,6 +121,7 @@ class GcsLink:
         for vehicle in self.vehicles.values():
             vehicle.close()
         self._subscribers.close_all()
+        self._unrouted.close_all()
 
     async def __aenter__(self) -> GcsLink:
         self.start()
@@ -196,10 +198,13 @@ class GcsLink:
             self._record(bytes(msg.get_msgbuf()), False)
             vehicle = await self._route(msg, peer, t_s)
             if vehicle is None:
+                self._unrouted.publish(msg)
                 continue
-            for reply in vehicle.handle(msg, t_s):
-                await self.send_message(reply, vehicle.address)
+            replies = vehicle.handle(msg, t_s)
             self._subscribers.publish(msg)
+            self._wake_discovery_waiters()
+            for reply in replies:
+                await self.send_message(reply, vehicle.address)
 
     async def _route(self, msg: Any, peer: Address, t_s: float) -> VehicleLink | None:
         sysid = int(msg.get_srcSystem())
@@ -225,9 +230,29 @@ class GcsLink:
             command_timeout_s=self.command_timeout_s, command_retries=self.command_retries)
         self.vehicles[sysid] = vehicle
         log.info("discovered system %d component %d at %s", sysid, vehicle.component_id, peer)
-        async with self._discovered:
-            self._discovered.notify_all()
         return vehicle
+
+    def _wake_discovery_waiters(self) -> None:
+        waiters, self._discovery_waiters = self._discovery_waiters, []
+        for fut in waiters:
+            if not fut.done():
+                fut.set_result(None)
+
+    async def _wait_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Wait until ``predicate()`` holds after some message was handled (or timeout)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not predicate():
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                return False
+            fut: asyncio.Future[None] = loop.create_future()
+            self._discovery_waiters.append(fut)
+            try:
+                await asyncio.wait_for(fut, remaining)
+            except TimeoutError:
+                return predicate()
+        return True
 
     def _conflict(self, kind: str, sysid: int, peer: Address, known: Address | None,
                   t_s: float) -> None:
@@ -250,12 +275,8 @@ class GcsLink:
                 return next(iter(self.vehicles.values()), None)
             return self.vehicles.get(system_id)
 
-        try:
-            async with self._discovered:
-                await asyncio.wait_for(self._discovered.wait_for(lambda: found() is not None),
-                                       timeout_s)
-        except TimeoutError:
-            raise VehicleNotFound(system_id, timeout_s) from None
+        if not await self._wait_until(lambda: found() is not None, timeout_s):
+            raise VehicleNotFound(system_id, timeout_s)
         vehicle = found()
         assert vehicle is not None
         return vehicle
@@ -264,19 +285,20 @@ class GcsLink:
                             timeout_s: float = 5.0) -> list[VehicleLink]:
         """Every vehicle of ``system_ids``, waiting at most ``timeout_s`` in all."""
         wanted = list(system_ids)
-        try:
-            async with self._discovered:
-                await asyncio.wait_for(
-                    self._discovered.wait_for(lambda: all(s in self.vehicles for s in wanted)),
-                    timeout_s)
-        except TimeoutError:
+        if not await self._wait_until(lambda: all(s in self.vehicles for s in wanted), timeout_s):
             missing = next(s for s in wanted if s not in self.vehicles)
-            raise VehicleNotFound(missing, timeout_s) from None
+            raise VehicleNotFound(missing, timeout_s)
         return [self.vehicles[s] for s in wanted]
 
     def subscribe(self, *msg_types: str, maxsize: int = 256) -> Subscription:
         """Messages of ``msg_types`` from every vehicle on this link (all types if none)."""
         return self._subscribers.subscribe(*msg_types, maxsize=maxsize)
+
+    def subscribe_unrouted(self, *msg_types: str, maxsize: int = 256) -> Subscription:
+        """Accepted messages that no vehicle took (undiscovered systems such as a simulator
+        channel without HEARTBEAT, and conflicting ones): for tools and the simulator channel,
+        never for the estimator."""
+        return self._unrouted.subscribe(*msg_types, maxsize=maxsize)
 
     def rejections(self) -> Rejections:
         """Rejected frames from every address on this link."""

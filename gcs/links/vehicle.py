@@ -195,6 +195,10 @@ class VehicleLink:
             float(vd_mps), 0.0, 0.0, 0.0, 0.0, float(yaw_rate_rad_s))
         await self._send(msg, self.address)
 
+    async def send(self, msg: Any) -> None:
+        """Send any message built with ``link.codec.factory`` to this vehicle's address."""
+        await self._send(msg, self.address)
+
     async def send_timesync(self) -> None:
         """TIMESYNC request (tc1 = 0, ts1 = now in ns by the link's clock)."""
         ts1 = self.timesync.request(int(self._clock() * 1e9))
@@ -206,7 +210,10 @@ class VehicleLink:
         return self._subscribers.subscribe(*msg_types, maxsize=maxsize)
 
     async def messages(self, *msg_types: str, maxsize: int = 256) -> AsyncIterator[Any]:
-        """Async generator over this vehicle's messages; unsubscribes when closed."""
+        """Async generator over this vehicle's messages; unsubscribes when closed.
+
+        Like any async generator it subscribes on its first ``__anext__``; to be sure of every
+        message from a given moment on, take :meth:`subscribe` then and iterate that."""
         sub = self.subscribe(*msg_types, maxsize=maxsize)
         try:
             async for msg in sub:
