@@ -1,0 +1,66 @@
+"""UDP port layout of the emulated swarm, PX4 SITL's by default.
+
+Vehicle ``k`` (0-based, MAVLink system ``k + 1``):
+
+================  ==========================  =========================
+link              sends to ``host:``          listens on ``host:``
+================  ==========================  =========================
+API (offboard)    ``api_port + k`` (14540+k)  ``api_listen_port + k`` (14580+k)
+GCS               ``gcs_port`` (14550)        ``gcs_listen_port + k`` (18570+k)
+================  ==========================  =========================
+
+The simulator channel (truth and lockstep clock, system ``SIM_SYSTEM_ID``) sends to
+``sim_port`` (14520) and listens on ``sim_listen_port`` (14521).
+
+``base_port = B`` shifts the whole layout: API ``B + k`` / ``B + 40 + k``, GCS ``B + 10`` /
+``B + 4030 + k``, simulator ``B − 20`` / ``B − 19`` (B = 14540 gives the defaults). As in
+PX4, more than 10 vehicles make API send ports run into the GCS port; give explicit ports
+then. Like PX4, each link also sends to the last address that sent it a valid message, so
+clients that do not bind the well-known port still get answers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_BASE_PORT = 14540
+
+
+@dataclass(frozen=True)
+class PortLayout:
+    host: str = "127.0.0.1"
+    api_port: int = 14540
+    api_listen_port: int = 14580
+    gcs_port: int = 14550
+    gcs_listen_port: int = 18570
+    sim_port: int = 14520
+    sim_listen_port: int = 14521
+
+    @classmethod
+    def from_base(cls, base_port: int = DEFAULT_BASE_PORT, host: str = "127.0.0.1") -> PortLayout:
+        b = base_port
+        return cls(host, b, b + 40, b + 10, b + 4030, b - 20, b - 19)
+
+    def api(self, k: int) -> tuple[tuple[str, int], tuple[str, int]]:
+        """(remote, local) addresses of vehicle ``k``'s API link."""
+        return (self.host, self.api_port + k), (self.host, self.api_listen_port + k)
+
+    def gcs(self, k: int) -> tuple[tuple[str, int], tuple[str, int]]:
+        """(remote, local) addresses of vehicle ``k``'s GCS link."""
+        return (self.host, self.gcs_port), (self.host, self.gcs_listen_port + k)
+
+    def sim(self) -> tuple[tuple[str, int], tuple[str, int]]:
+        """(remote, local) addresses of the simulator channel."""
+        return (self.host, self.sim_port), (self.host, self.sim_listen_port)
+
+    def describe(self, indices: list[int]) -> dict[str, object]:
+        """The ports used by vehicles ``indices``, for the start line."""
+        return {
+            "host": self.host,
+            "api_ports": [self.api_port + k for k in indices],
+            "api_listen_ports": [self.api_listen_port + k for k in indices],
+            "gcs_port": self.gcs_port,
+            "gcs_listen_ports": [self.gcs_listen_port + k for k in indices],
+            "sim_port": self.sim_port,
+            "sim_listen_port": self.sim_listen_port,
+        }

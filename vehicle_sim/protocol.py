@@ -1,0 +1,263 @@
+"""A vehicle on the wire: answers MAVLink requests and streams telemetry on its two links.
+
+:class:`VehicleNode` joins a :class:`~vehicle_sim.vehicle.Vehicle` (domain), its
+:class:`~vehicle_sim.telemetry.TelemetryBuilder` (messages) and its API and GCS
+:class:`~vehicle_sim.link.Endpoint` s (transport). Both links accept the same commands, as
+in PX4. Messages addressed to another system (``target_system`` not 0 and not ours) or to a
+component other than the autopilot (1, or 0 = broadcast) are ignored and counted.
+
+Commands (COMMAND_LONG and COMMAND_INT), answered with COMMAND_ACK from (sysid, 1) to the
+sender, idempotent under retries: COMPONENT_ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF (param7
+altitude AMSL, as MAVSDK sends it), NAV_LAND, NAV_RETURN_TO_LAUNCH, REQUEST_MESSAGE,
+SET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES (the deprecated form of
+REQUEST_MESSAGE(AUTOPILOT_VERSION)); anything else is MAV_RESULT_UNSUPPORTED. Also handled:
+SET_MODE, SET_POSITION_TARGET_LOCAL_NED, the parameter protocol (PX4 bytewise encoding),
+PING, TIMESYNC (``tc1`` = simulation time in ns) and MISSION_REQUEST_LIST (no mission: count 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from planner.dialect import SIM_COMPONENT_ID
+from planner.dialect import swarmtrack as mavlink
+from vehicle_sim import px4_modes as modes
+from vehicle_sim.link import Endpoint
+from vehicle_sim.params import Param, encode_value
+from vehicle_sim.telemetry import TelemetryBuilder
+from vehicle_sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, WARNING, Vehicle
+
+AUTOPILOT_COMPONENT_ID = 1
+SETPOINT_WARNING_INTERVAL_S = 1.0
+
+M = mavlink
+#: Telemetry streams and their default rates (Hz) on each link; SET_MESSAGE_INTERVAL changes
+#: them per link. ``telemetry_hz`` scales the fast ones.
+SLOW_STREAMS_HZ = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+}
+FAST_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ODOMETRY)
+
+
+def default_streams_hz(telemetry_hz: float) -> dict[int, float]:
+    rates = dict(SLOW_STREAMS_HZ)
+    rates.update({m: telemetry_hz for m in FAST_STREAMS})
+    return rates
+
+
+@dataclass
+class NodeStats:
+    ignored_foreign: int = 0
+    commands: int = 0
+    setpoints: int = 0
+    setpoints_rejected: int = 0
+
+
+class VehicleNode:
+    """One vehicle with its API and GCS links."""
+
+    def __init__(self, vehicle: Vehicle, builder: TelemetryBuilder, api: Endpoint,
+                 gcs: Endpoint, telemetry_hz: float = 10.0,
+                 on_event: Callable[[Vehicle, int, str], None] | None = None) -> None:
+        self.vehicle = vehicle
+        self.builder = builder
+        self.api = api
+        self.gcs = gcs
+        self.links = (api, gcs)
+        for ep in self.links:
+            ep.streams.configure(default_streams_hz(telemetry_hz))
+        self.stats = NodeStats()
+        self.on_event = on_event
+        self._last_setpoint_warning_s = -math.inf
+        self._t_s = 0.0
+
+    @property
+    def system_id(self) -> int:
+        return self.vehicle.system_id
+
+    # ------------------------------------------------------------------ output
+    def publish(self, t_s: float) -> None:
+        """Send the telemetry due at ``t_s`` on each link and any pending STATUSTEXT."""
+        self._t_s = t_s
+        self.flush_events()
+        for ep in self.links:
+            for msg_id in ep.streams.due(t_s):
+                msg = self.build(msg_id, t_s)
+                if msg is not None:
+                    ep.send(msg)
+
+    def build(self, msg_id: int, t_s: float) -> mavlink.MAVLink_message | None:
+        b = self.builder
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return b.heartbeat()
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            return b.attitude(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return b.local_position_ned(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return b.global_position_int(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
+            return b.odometry(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            return b.sys_status(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return b.extended_sys_state()
+        if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return b.home_position(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return b.battery_status(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_VFR_HUD:
+            return b.vfr_hud()
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return b.autopilot_version()
+        return None
+
+    def flush_events(self) -> None:
+        events, self.vehicle.events = self.vehicle.events, []
+        for ev in events:
+            self.statustext(ev.severity, ev.text)
+            if self.on_event is not None:
+                self.on_event(self.vehicle, ev.severity, ev.text)
+
+    def statustext(self, severity: int, text: str) -> None:
+        msg = M.MAVLink_statustext_message(severity, text.encode()[:50])
+        for ep in self.links:
+            ep.send(msg)
+
+    def send_radar(self, t_s: float, measurement: object) -> None:
+        msg = self.builder.radar(t_s, measurement)  # type: ignore[arg-type]
+        for ep in self.links:
+            ep.send(msg)
+
+    def send_sim_step(self, msg: mavlink.MAVLink_message) -> None:
+        """SWARMTRACK_SIM_STEP on the API link, from the vehicle's simulator component."""
+        self.api.send(msg, src_component=SIM_COMPONENT_ID)
+
+    # ------------------------------------------------------------------ input
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.system_id) or tc not in (0, AUTOPILOT_COMPONENT_ID):
+            self.stats.ignored_foreign += 1
+            return False
+        return True
+
+    def handle(self, ep: Endpoint, msg: Any, t_s: float) -> None:
+        """Act on one message received on ``ep`` at simulation time ``t_s``."""
+        self._t_s = t_s
+        self.vehicle.set_time(t_s)
+        mid = msg.get_msgId()
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return
+        if mid == M.MAVLINK_MSG_ID_PING:
+            if msg.target_system == 0:
+                ep.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                               msg.get_srcComponent()))
+            return
+        if mid == M.MAVLINK_MSG_ID_TIMESYNC:
+            if msg.tc1 == 0:
+                ep.send(M.MAVLink_timesync_message(int(round(t_s * 1e9)), msg.ts1))
+            return
+        if not self._for_us(msg):
+            return
+        if mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
+            self._command(ep, msg)
+        elif mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            self._setpoint(msg)
+        elif mid == M.MAVLINK_MSG_ID_SET_MODE:
+            mode = modes.mode_from_set_mode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF,
+                                            (msg.custom_mode >> 24) & 0xFF)
+            if mode is not None:
+                self.vehicle.set_mode(mode)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            for i, p in enumerate(self.vehicle.params.params):
+                ep.send(self._param_value(p, i))
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            self._param_read(ep, msg)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
+            self._param_set(ep, msg)
+        elif mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            ep.send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    0, msg.mission_type))
+        self.flush_events()
+
+    def _setpoint(self, msg: Any) -> None:
+        self.stats.setpoints += 1
+        err = self.vehicle.offer_setpoint(msg.coordinate_frame, msg.type_mask,
+                                          (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate)
+        if err is not None:
+            self.stats.setpoints_rejected += 1
+            if self._t_s - self._last_setpoint_warning_s >= SETPOINT_WARNING_INTERVAL_S:
+                self._last_setpoint_warning_s = self._t_s
+                self.statustext(WARNING, err)
+
+    def _command(self, ep: Endpoint, msg: Any) -> None:
+        self.stats.commands += 1
+        cmd = msg.command
+        p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
+        p7 = float(msg.param7) if hasattr(msg, "param7") else float(msg.z)
+        v = self.vehicle
+        after: mavlink.MAVLink_message | None = None
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            result = v.arm(p1 > 0.5, force=int(round(p2)) == 21196)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            mode = modes.mode_from_set_mode(int(p1), int(p2), int(p3))
+            result = DENIED if mode is None else v.set_mode(mode)
+        elif cmd == M.MAV_CMD_NAV_TAKEOFF:
+            alt = p7 - self.builder.scenario.origin.alt_m if math.isfinite(p7) else None
+            result = v.takeoff(alt)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            result = v.land()
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = v.return_to_launch()
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = ep.streams.set_interval(int(p1), p2, self._t_s)
+            result = ACCEPTED if ok else DENIED
+        elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = int(p1) if cmd == M.MAV_CMD_REQUEST_MESSAGE else (
+                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            after = self.build(msg_id, self._t_s)
+            result = ACCEPTED if after is not None else UNSUPPORTED
+        else:
+            result = UNSUPPORTED
+        ep.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent()))
+        if after is not None:
+            ep.send(after)
+
+    def _param_value(self, p: Param, index: int) -> mavlink.MAVLink_message:
+        return M.MAVLink_param_value_message(p.name.encode(), encode_value(p), p.param_type,
+                                             len(self.vehicle.params), index)
+
+    def _param_read(self, ep: Endpoint, msg: Any) -> None:
+        store = self.vehicle.params
+        if 0 <= msg.param_index < len(store):
+            p = store.params[msg.param_index]
+        else:
+            name = _param_name(msg.param_id)
+            found = store.get(name)
+            if found is None:
+                return
+            p = found
+        ep.send(self._param_value(p, store.index(p.name)))
+
+    def _param_set(self, ep: Endpoint, msg: Any) -> None:
+        store = self.vehicle.params
+        name = _param_name(msg.param_id)
+        p, error = store.set(name, msg.param_type, msg.param_value)
+        if error:
+            self.statustext(WARNING, f"Param {error}")
+        if p is not None:
+            ep.send(self._param_value(p, store.index(p.name)))
+
+
+def _param_name(raw: object) -> str:
+    if isinstance(raw, bytes):
+        return raw.split(b"\x00", 1)[0].decode(errors="replace")
+    return str(raw).split("\x00", 1)[0]
