@@ -1,0 +1,122 @@
+"""The mission store: WAL, append-only, resume from the latest state, survives SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.links.health import LinkHealth
+from gcs.records import MissionStore, latest_state, list_missions, rows, truth_rows
+from gcs.records.schema import TABLES
+
+
+def _fill(store: MissionStore) -> int:
+    mid = store.create_mission("paper", {"uavs": 3, "dt_s": 0.1})
+    store.set_state(mid, 0.0, "running")
+    for k in range(10):
+        t = 0.1 * k
+        store.insert_estimate(mid, t, "target", [k, 2 * k, 0, 5, 0], np.eye(5) * (k + 1))
+        store.insert_estimate(mid, t, "uav1", [0, 0, 300, 0, k], np.eye(5))
+        store.insert_formation(mid, t, np.pi / 6, 100.0, 0.0, 12.5, True)
+        for v in (1, 2):
+            store.insert_reference(mid, t, v, [k, v, 300, 0, 0])
+            store.insert_command(mid, t, v, [20.0, 0.0, 0.01 * k])
+        store.insert_solve_time(mid, t, "cilqg", 0.004, vehicle_id=1, iterations=3,
+                                converged=True)
+        store.insert_truth_target(mid, t, [k + 0.5, 2 * k, 0])
+        store.insert_truth_uav(mid, t, 1, [0, 0, 300, 0, 0])
+    store.insert_link_health(mid, 1, LinkHealth(1.0, 0.2, 100, 2, 2 / 102, 0, 0.01, 0.01, 1, 0))
+    store.insert_event(mid, 0.9, "vehicle_lost", {"vehicle": 2})
+    return mid
+
+
+def test_wal_and_latest_state(tmp_path: Path) -> None:
+    path = tmp_path / "missions.sqlite"
+    with MissionStore(path) as store:
+        assert store.journal_mode == "wal"
+        mid = _fill(store)
+    snap = latest_state(path)
+    assert snap.mission_id == mid and snap.state == "running"
+    assert snap.scenario == {"uavs": 3, "dt_s": 0.1}
+    assert snap.estimates["target"].mean == pytest.approx([9, 18, 0, 5, 0])
+    assert snap.estimates["target"].covariance == pytest.approx(np.eye(5) * 10)
+    assert snap.last_t_s == pytest.approx(0.9)
+    assert snap.formation is not None and snap.formation["feasible"] is True
+    assert snap.references[2][1] == pytest.approx([9, 2, 300, 0, 0])
+    assert snap.commands[1][1] == pytest.approx([20.0, 0.0, 0.09])
+    assert list_missions(path)[0]["state"] == "running"
+    assert len(rows(path, "link_figures", mid)) == 1
+    assert len(truth_rows(path, "truth_target", mid)) == 10
+    with pytest.raises(ValueError):
+        rows(path, "truth_uav", mid)
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    conn.close()
+
+
+def test_tables_are_append_only(tmp_path: Path) -> None:
+    path = tmp_path / "m.sqlite"
+    with MissionStore(path) as store:
+        _fill(store)
+    conn = sqlite3.connect(path)
+    try:
+        for table in TABLES:
+            with pytest.raises(sqlite3.IntegrityError, match="append-only"):
+                conn.execute(f"DELETE FROM {table}")
+        with pytest.raises(sqlite3.IntegrityError, match="append-only"):
+            conn.execute("UPDATE mission_states SET state = 'done'")
+    finally:
+        conn.close()
+
+
+def test_rows_survive_sigkill_of_the_writer(tmp_path: Path) -> None:
+    path = tmp_path / "killed.sqlite"
+    script = textwrap.dedent(f"""
+        import time
+        from gcs.records import MissionStore
+        store = MissionStore({str(path)!r}, commit_every_rows=100, commit_interval_s=10.0)
+        mid = store.create_mission("paper", {{"uavs": 3}})
+        for k in range(1000):
+            store.insert_command(mid, 0.1 * k, 1, [20.0, 0.0, 0.0])
+        print("committed", flush=True)  # 1000 rows = 10 full batches, all committed
+        for k in range(1000, 1050):
+            store.insert_command(mid, 0.1 * k, 1, [20.0, 0.0, 0.0])  # an open batch
+        print("pending", flush=True)
+        time.sleep(60)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == b"committed"
+        assert proc.stdout.readline().strip() == b"pending"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        if proc.stdout is not None:
+            proc.stdout.close()
+    assert proc.returncode == -signal.SIGKILL
+    got = rows(path, "commands", 1)
+    assert len(got) == 1000  # every committed batch; the open one is lost, nothing torn
+    snap = latest_state(path, 1)
+    assert snap.commands[1][0] == pytest.approx(99.9)
+    with MissionStore(path) as store:  # a restarted GCS appends on
+        store.insert_command(1, 200.0, 1, [1.0, 0.0, 0.0])
+    assert latest_state(path, 1).commands[1][0] == 200.0
+
+
+def test_latest_state_errors(tmp_path: Path) -> None:
+    path = tmp_path / "empty.sqlite"
+    MissionStore(path).close()
+    with pytest.raises(LookupError):
+        latest_state(path)
+    with pytest.raises(LookupError):
+        latest_state(path, 42)
