@@ -205,9 +205,9 @@ class VehicleNode:
         v = self.vehicle
         after: mavlink.MAVLink_message | None = None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = v.arm(p1 > 0.5, force=int(round(p2)) == 21196)
+            result = v.arm(p1 > 0.5, force=_int(p2) == 21196)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
-            mode = modes.mode_from_set_mode(int(p1), int(p2), int(p3))
+            mode = modes.mode_from_set_mode(_int(p1), _int(p2), _int(p3))
             result = DENIED if mode is None else v.set_mode(mode)
         elif cmd == M.MAV_CMD_NAV_TAKEOFF:
             alt = p7 - self.builder.scenario.origin.alt_m if math.isfinite(p7) else None
@@ -217,10 +217,10 @@ class VehicleNode:
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result = v.return_to_launch()
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = ep.streams.set_interval(int(p1), p2, self._t_s)
+            ok = math.isfinite(p2) and ep.streams.set_interval(_int(p1), p2, self._t_s)
             result = ACCEPTED if ok else DENIED
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            msg_id = int(p1) if cmd == M.MAV_CMD_REQUEST_MESSAGE else (
+            msg_id = _int(p1) if cmd == M.MAV_CMD_REQUEST_MESSAGE else (
                 M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             after = self.build(msg_id, self._t_s)
             result = ACCEPTED if after is not None else UNSUPPORTED
@@ -255,6 +255,11 @@ class VehicleNode:
             self.statustext(WARNING, f"Param {error}")
         if p is not None:
             ep.send(self._param_value(p, store.index(p.name)))
+
+
+def _int(x: float, default: int = -1) -> int:
+    """A command parameter as an integer (NaN, the "unused" marker, gives ``default``)."""
+    return int(round(x)) if math.isfinite(x) and abs(x) < 2**31 else default
 
 
 def _param_name(raw: object) -> str:

@@ -10,6 +10,7 @@ duration is reached or :meth:`SimServer.stop` is called). For tests,
 from __future__ import annotations
 
 import json
+import logging
 import math
 import selectors
 import threading
@@ -30,6 +31,8 @@ from vehicle_sim.signing import Signing, advance_to_wall_clock
 from vehicle_sim.telemetry import TelemetryBuilder, sim_step
 from vehicle_sim.vehicle import Vehicle
 from vehicle_sim.world import PHYSICS_DT_S, LockstepGate, World
+
+log = logging.getLogger(__name__)
 
 LOCKSTEP_REPEAT_S = 0.5
 SIGNING_PERSIST_S = 10.0
@@ -62,6 +65,7 @@ class SimStats:
     lockstep_acks: int = 0
     late_substeps: int = 0
     radar_measurements: int = 0
+    handler_errors: int = 0
 
 
 class SimServer:
@@ -148,7 +152,11 @@ class SimServer:
                 self.gate.ack(ack.step, ack.target_system)
                 continue
             if node is not None:
-                node.handle(ep, msg, t)
+                try:
+                    node.handle(ep, msg, t)
+                except Exception:  # a hostile message must never stop the world
+                    self.stats.handler_errors += 1
+                    log.exception("error handling %s on %s", msg.get_type(), ep.name)
 
     def _poll(self, timeout_s: float) -> None:
         for key, _ in self.selector.select(max(0.0, timeout_s)):

@@ -140,6 +140,8 @@ class TelemetryBuilder:
 
     def sys_status(self, t_s: float) -> mavlink.MAVLink_message:
         health = SENSORS & ~CRASH_UNHEALTHY if self.vehicle.crashed else SENSORS
+        # no geofence, hence never breached (MAVProxy reads a missing health bit as a breach)
+        health |= mavlink.MAV_SYS_STATUS_GEOFENCE
         remaining = self._battery_remaining(t_s)
         return mavlink.MAVLink_sys_status_message(
             SENSORS, SENSORS, health, 100, self._battery_mv(remaining), 1500, int(remaining),
