@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 # the handler "module:function" taking the parsed Namespace and returning an exit code.
 _COMMANDS: dict[str, tuple[str, str, str]] = {
     "configure": ("gcs.commands", "add_configure_args", "configure"),
+    "simulate": ("gcs.commands", "add_simulate_args", "simulate"),
     "bench": ("gcs.commands", "add_bench_args", "bench"),
     "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
 }

@@ -80,3 +80,50 @@ def bench(args: argparse.Namespace) -> int:
         for key, value in result.items():
             print(f"{key:>28}: {value}")
     return 0
+
+
+def add_simulate_args(p: argparse.ArgumentParser) -> None:
+    _scenario_arg(p)
+    p.add_argument("--controller", choices=["cilqg"], default=None,
+                   help="tracking controller (the IPOPT baseline is not built yet)")
+    p.add_argument("--duration", type=float, default=None, help="seconds of sim time")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--output", default=None, help="where to write the time series (.npz)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
+
+
+def simulate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from gcs.offline import save_recording
+    from gcs.offline import simulate as run
+
+    s = _load(args.scenario)
+    if s is None:
+        return 2
+    duration = args.duration or s.scenario.duration_s
+    bar = None
+    progress = None
+    if not args.json and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(duration, 1), unit="sim s", file=sys.stderr)
+        last = {"t": 0.0}
+
+        def progress(t: float) -> None:
+            assert bar is not None
+            bar.update(round(t - last["t"], 3))
+            last["t"] = t
+
+    metrics, rec = run(s, args.controller, duration, args.seed, progress)
+    if bar is not None:
+        bar.close()
+    out = Path(args.output or f"runs/{s.scenario.name}_seed{metrics['seed']}.npz")
+    save_recording(rec, out)
+    metrics["recording"] = str(out)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        for key, value in metrics.items():
+            print(f"{key:>28}: {value}")
+    return 0

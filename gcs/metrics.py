@@ -1,0 +1,64 @@
+"""Run metrics from a recorded time series (the same for the offline loop and the GCS)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from planner.config import Scenario
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+
+
+def _max(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else float("nan")
+
+
+def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, Any]:
+    """Metrics of issue 3. Tracking error is the UAV's navigation belief against its reference
+    (what the controller is asked to track); ``tracking_error_true_*`` uses the true position,
+    which adds the navigation error the ground station cannot see."""
+    dt = scenario.scenario.dt_s
+    est_err = np.hypot(*(a["target_est"][:, :2] - a["target_true"][:, :2]).T)
+    trk = np.linalg.norm(a["uav_est"][:, :, :3] - a["reference"][:, :, :3], axis=2)
+    trk_true = np.linalg.norm(a["uav_true"][:, :, :3] - a["reference"][:, :, :3], axis=2)
+    vis = a["visible"].astype(bool)
+    pos = a["uav_true"][:, :, :3]
+    count = pos.shape[1]
+    comm_violation_steps = 0
+    min_pair = float("inf")
+    if count >= 2:
+        diff = pos[:, :, None, :] - pos[:, None, :, :]
+        dist = np.linalg.norm(diff, axis=3)
+        iu = np.triu_indices(count, 1)
+        pair = dist[:, iu[0], iu[1]]
+        comm_violation_steps = int(np.sum(np.any(pair > scenario.formation.comm_radius_m, axis=1)))
+        min_pair = float(np.min(pair))
+    clearance = float("inf")
+    collisions = 0
+    for ob in scenario.obstacles:
+        d = np.hypot(pos[:, :, 0] - ob.center_xy_m[0], pos[:, :, 1] - ob.center_xy_m[1]) - ob.radius_m
+        inside = (d < 0) & (pos[:, :, 2] < ob.height_m)
+        collisions += int(np.sum(np.any(inside, axis=0)))
+        clearance = min(clearance, float(np.min(d)))
+    solve = a["solve_ms"][np.isfinite(a["solve_ms"])]
+    return {
+        "estimation_error_rms_m": round(_rms(est_err), 4),
+        "estimation_error_max_m": round(_max(est_err), 4),
+        "tracking_error_rms_m": round(_rms(trk), 4),
+        "tracking_error_max_m": round(_max(trk), 4),
+        "tracking_error_true_rms_m": round(_rms(trk_true), 4),
+        "hfov_visible_fraction": round(float(np.mean(np.sum(vis, axis=1) >= min(2, count))), 4),
+        "comm_radius_violation_s": round(comm_violation_steps * dt, 2),
+        "min_pair_distance_m": round(min_pair, 3),
+        "min_obstacle_clearance_m": round(clearance, 3) if np.isfinite(clearance) else None,
+        "collisions": collisions,
+        "solve_time_median_ms": round(float(np.median(solve)), 4) if solve.size else None,
+        "solve_time_p99_ms": round(float(np.percentile(solve, 99)), 4) if solve.size else None,
+        "steps": int(len(a["t_s"])),
+    }

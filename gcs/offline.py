@@ -1,0 +1,103 @@
+"""The offline closed loop: truth, estimation, formation and control in one process.
+
+Seeded and deterministic: truth (target route, UAV dynamics with input noise, navigation
+error, radar with HFOV and range gating) comes from :mod:`planner.truth`, decisions from
+:class:`gcs.pipeline.TrackingPipeline`. The time series is written as compressed NumPy arrays.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.metrics import compute_metrics
+from gcs.pipeline import TrackingPipeline
+from planner.config import Scenario
+from planner.target_ukf import RadarObservation
+from planner.truth import NavigationError, TargetTruth, UavTruth, initial_uav_states, sample_radar
+
+
+@dataclass
+class Recording:
+    """Per-step arrays of a run (``T`` steps, ``I`` UAVs)."""
+
+    t_s: list[float] = field(default_factory=list)
+    target_true: list[Any] = field(default_factory=list)  # [T, 5]
+    target_est: list[Any] = field(default_factory=list)  # [T, 5] (NaN before the track)
+    target_cov: list[Any] = field(default_factory=list)  # [T, 5, 5]
+    uav_true: list[Any] = field(default_factory=list)  # [T, I, 5]
+    uav_est: list[Any] = field(default_factory=list)  # [T, I, 5]
+    reference: list[Any] = field(default_factory=list)  # [T, I, 5] (NaN before the track)
+    inputs: list[Any] = field(default_factory=list)  # [T, I, 3]
+    visible: list[Any] = field(default_factory=list)  # [T, I] bool
+    solve_ms: list[Any] = field(default_factory=list)  # [T, I]
+    formation: list[Any] = field(default_factory=list)  # [T, 4]: α, R, δ, feasible
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
+
+
+def simulate(scenario: Scenario, controller: str | None = None, duration_s: float | None = None,
+             seed: int | None = None, progress: Callable[[float], None] | None = None,
+             ) -> tuple[dict[str, Any], Recording]:
+    """Run the scenario; returns ``(metrics, recording)``."""
+    seed = scenario.scenario.seed if seed is None else seed
+    rng = np.random.default_rng(seed)
+    dt = scenario.scenario.dt_s
+    steps = int(round((duration_s or scenario.scenario.duration_s) / dt))
+    target = TargetTruth(scenario.target, rng)
+    uavs = [UavTruth(s0, scenario.airframe, rng) for s0 in initial_uav_states(scenario)]
+    navs = [NavigationError(scenario.navigation, rng) for _ in uavs]
+    pipeline = TrackingPipeline(scenario, controller)
+    nav_cov = pipeline.nav_cov
+    commands = {i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
+    rec = Recording()
+    count = len(uavs)
+    wall0 = time.perf_counter()
+    for k in range(steps):
+        t = (k + 1) * dt
+        target.step(dt)
+        for i, u in enumerate(uavs):
+            u.step(commands[i], dt)
+            navs[i].step(dt)
+        est = [u.state + n.error for u, n in zip(uavs, navs, strict=True)]
+        obs, vis = [], []
+        for i, u in enumerate(uavs):
+            z = sample_radar(u.state, target.xy_m, scenario.radar, rng)
+            vis.append(z is not None)
+            if z is not None:
+                obs.append(RadarObservation(z, est[i], nav_cov, i))
+        out = pipeline.step(t, obs, {i: (est[i], nav_cov) for i in range(count)}, dt)
+        commands.update(out.commands)
+        nan5 = np.full(5, np.nan)
+        rec.t_s.append(t)
+        rec.target_true.append(target.as_tracker_state())
+        rec.target_est.append(out.target_mean if out.target_mean is not None else nan5)
+        rec.target_cov.append(out.target_cov if out.target_cov is not None
+                              else np.full((5, 5), np.nan))
+        rec.uav_true.append(np.stack([u.state for u in uavs]))
+        rec.uav_est.append(np.stack(est))
+        rec.reference.append(np.stack([out.references.get(i, nan5) for i in range(count)]))
+        rec.inputs.append(np.stack([commands[i] for i in range(count)]))
+        rec.visible.append(vis)
+        rec.solve_ms.append([out.solve_time_s.get(i, np.nan) * 1e3 for i in range(count)])
+        f = out.formation
+        rec.formation.append([f.alpha_rad, f.range_m, f.rotation_rad, float(f.feasible)]
+                             if f else [np.nan] * 4)
+        if progress is not None:
+            progress(t)
+    metrics = compute_metrics(rec.arrays(), scenario)
+    metrics["wall_time_s"] = round(time.perf_counter() - wall0, 3)
+    metrics["controller"] = pipeline.controller_name
+    metrics["seed"] = seed
+    return metrics, rec
+
+
+def save_recording(rec: Recording, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **rec.arrays())  # type: ignore[arg-type]

@@ -1,0 +1,148 @@
+"""The ground station's decision core: fusion → formation → control, one call per control step.
+
+No sockets, no clock: the caller passes sim time, the radar observations of the step and each
+UAV's navigation belief (ENU), and gets back an input ``[V, φ̇, β̇]`` per UAV. The offline loop
+(:mod:`gcs.offline`) and the MAVLink ground station both drive this class.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.angles import FloatArray
+from planner.cilqg import CILQG, ControlResult
+from planner.config import Scenario
+from planner.formation import (
+    FormationOptimizer,
+    FormationResult,
+    predict_track,
+    reference_inputs,
+    reference_states,
+)
+from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
+from planner.tracking_problem import TrackingProblem, obstacle_array
+from planner.truth import clip_input, navigation_covariance
+from planner.uav_belief import pack_belief, steady_state_covariance
+from planner.unscented import SigmaWeights
+
+
+@dataclass
+class StepOutput:
+    """What one control step decided, with its timings (seconds) for the records."""
+
+    commands: dict[int, FloatArray]
+    references: dict[int, FloatArray]
+    formation: FormationResult | None
+    target_mean: FloatArray | None
+    target_cov: FloatArray | None
+    solve_time_s: dict[int, float] = field(default_factory=dict)
+    results: dict[int, ControlResult] = field(default_factory=dict)
+    ukf_time_s: float = 0.0
+    formation_time_s: float = 0.0
+    target_lost: bool = False
+
+
+class TrackingPipeline:
+    """Fusion, formation and per-UAV control for a scenario; see the module docstring."""
+
+    def __init__(self, scenario: Scenario, controller: str | None = None) -> None:
+        self.scenario = scenario
+        a = scenario.airframe
+        self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
+                                  a.yaw_rate_noise_radps**2])
+        self.nav_cov = navigation_covariance(scenario.navigation)
+        self.problem = TrackingProblem(scenario.control, a, self.input_cov, self.nav_cov,
+                                       scenario.tracker.ukf_alpha, scenario.tracker.ukf_beta,
+                                       scenario.tracker.ukf_kappa)
+        name = controller or scenario.control.controller
+        self.controller_name = name
+        self.solver = self._make_solver(name)
+        self.obstacles = list(scenario.obstacles)
+        c = scenario.control
+        self.formation = FormationOptimizer(scenario.formation, scenario.radar, c.horizon, c.dt_s,
+                                            obstacles=self.obstacles)
+        self.altitudes = {i: u.initial_position_m[2] for i, u in enumerate(scenario.uavs)}
+        self.ref_cov = steady_state_covariance(
+            np.array([scenario.uavs[0].initial_speed_mps, 0.0, 0.0]), c.dt_s, self.input_cov,
+            self.nav_cov, SigmaWeights.merwe(5))
+        self.ukf: TargetUKF | None = None
+        self.initializer = TrackInitializer(scenario.tracker)
+        self.last_seen_s: float | None = None
+        self.last_formation: FormationResult | None = None
+        self.warm: dict[int, FloatArray] = {}
+
+    def _make_solver(self, name: str) -> CILQG:
+        if name == "cilqg":
+            return CILQG(self.problem)
+        raise ValueError(f"unknown controller {name!r}: only cilqg is built (IPOPT baseline missing)")
+
+    def set_obstacles(self, obstacles: list) -> None:  # type: ignore[type-arg]
+        self.obstacles = list(obstacles)
+        self.formation.obstacles = self.obstacles
+
+    def step(self, t_s: float, observations: list[RadarObservation],
+             uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float) -> StepOutput:
+        """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation)."""
+        t0 = time.perf_counter()
+        if observations:
+            self.last_seen_s = t_s
+        if self.ukf is None:
+            self.initializer.add(t_s, observations)
+            if self.initializer.ready:
+                _, mean, cov = self.initializer.start()
+                self.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, mean, cov)
+        else:
+            self.ukf.predict(dt_s)
+            self.ukf.update(observations)
+        t1 = time.perf_counter()
+        ids = sorted(uav_beliefs)
+        out = StepOutput({}, {}, None, None, None, ukf_time_s=t1 - t0)
+        if self.ukf is None:
+            # no track yet: keep flying as initialised (straight and level at the start speed)
+            for i in ids:
+                u0 = self.scenario.uavs[i].initial_speed_mps if i < len(self.scenario.uavs) else 20.0
+                out.commands[i] = clip_input(np.array([u0, 0.0, 0.0]), self.scenario.airframe)
+            return out
+        for gone in [s for s in self.ukf.sensors if s not in uav_beliefs]:
+            self.ukf.drop_sensor(gone)
+        lost_after = self.scenario.tracker.lost_after_s
+        out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
+        target = self.ukf.mean
+        out.target_mean, out.target_cov = target, self.ukf.cov
+        alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
+        form = self.formation.solve(target, alt)
+        if not form.feasible and self.last_formation is not None and len(
+                self.last_formation.angles_rad) == len(ids):
+            form = self.last_formation  # keep the last valid formation; the report says why
+        else:
+            self.last_formation = form
+        out.formation = form
+        t2 = time.perf_counter()
+        out.formation_time_s = t2 - t1
+        n = self.problem.horizon
+        track = predict_track(target, self.problem.dt_s, n)
+        refs = np.stack([reference_states(x, form.alpha_rad, form.range_m, form.rotation_rad, alt)
+                         for x in track])  # [N+1, I, 5]
+        urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m, form.rotation_rad,
+                                           len(ids)) for x in track[:n]])  # [N, I, 3]
+        ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
+        obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
+                                    for o in self.obstacles if o.height_m >= float(np.min(alt))],
+                                   target[:2])
+        for slot, i in enumerate(ids):
+            mean, cov = uav_beliefs[i]
+            b0 = pack_belief(mean, cov)
+            b_ref = np.concatenate([refs[:, slot, :], np.tile(ref_cov_packed, (n + 1, 1))], axis=1)
+            u_ref = urefs[:, slot, :]
+            warm = self.warm.get(i)
+            ts = time.perf_counter()
+            res = self.solver.solve(b0, b_ref, u_ref, obstacles, warm)
+            out.solve_time_s[i] = time.perf_counter() - ts
+            out.results[i] = res
+            self.warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
+            out.commands[i] = clip_input(res.inputs[0], self.scenario.airframe)
+            out.references[i] = refs[0, slot, :]
+        return out

@@ -1,0 +1,185 @@
+"""Constrained iterative LQG in belief space (paper §5, Algorithm 1; SPEC §6).
+
+Notation: ``b_j [20]`` beliefs for ``j = 0..N``, ``u_j [3]`` inputs for ``j = 0..N−1``,
+``A_j = ∂F/∂b [20, 20]``, ``B_j = ∂F/∂u [20, 3]``, gains ``k_j [3]`` (``K_C``) and
+``K_j [3, 20]`` (``K_A``). Costs and constraints come from :class:`TrackingProblem`; the
+constraints enter as exponential barriers with the Gauss–Newton Hessian.
+
+Backward pass (from ``V_x = ℓ^N_b``, ``V_{xx} = ℓ^N_{bb}``):
+
+.. math::
+    Q_x = ℓ_b + A^T V_x,\\ Q_u = ℓ_u + B^T V_x,\\ Q_{xx} = ℓ_{bb} + A^T V_{xx} A,\\
+    Q_{uu} = ℓ_{uu} + B^T V_{xx} B + μI,\\ Q_{ux} = ℓ_{ub} + B^T V_{xx} A
+
+    k = −Q_{uu}^{-1} Q_u,\\ K = −Q_{uu}^{-1} Q_{ux},\\
+    V_x = Q_x + K^T Q_{uu} k + K^T Q_u + Q_{ux}^T k,\\
+    V_{xx} = Q_{xx} + K^T Q_{uu} K + K^T Q_{ux} + Q_{ux}^T K
+
+Forward pass: ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)`` with backtracking ``λ ∈ {1, ½, …}``
+accepted when the cost falls by at least 10 % of the expected reduction
+``ΔV(λ) = −(λ Σ k^T Q_u + ½ λ² Σ k^T Q_{uu} k)``. It stops when the expected reduction is
+below ``tolerance × max(1, J)`` (relative). ``μ`` (the ``Q_uu`` regularisation) grows when ``Q_uu`` is not positive
+definite or no step is accepted, and shrinks after a success.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.angles import FloatArray, wrap_angle
+from planner.tracking_problem import NB, NU, TrackingProblem
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """A solve's outcome. ``inputs [N, 3]`` are always finite; ``fallback`` says whether the
+    solver failed and the (clipped) reference inputs were returned instead."""
+
+    inputs: FloatArray
+    beliefs: FloatArray
+    cost: float
+    tracking_cost: float
+    iterations: int
+    converged: bool
+    fallback: bool = False
+    message: str = ""
+
+
+def align_reference_yaw(b0: FloatArray, b_ref: FloatArray) -> FloatArray:
+    """Copy of ``b_ref [N+1, 20]`` whose yaw is unwrapped next to the current yaw ``b0[4]``."""
+    out = b_ref.copy()
+    prev = float(b0[4])
+    for j in range(len(out)):
+        out[j, 4] = prev + float(wrap_angle(out[j, 4] - prev))
+        prev = out[j, 4]
+    return out
+
+
+class CILQG:
+    """Belief-space iLQG for one UAV's tracking problem."""
+
+    def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
+                 tolerance: float = 1e-3) -> None:
+        self.problem = problem
+        self.max_iterations = max_iterations or problem.control.max_iterations
+        self.tolerance = tolerance
+        self._dyn = problem.functions["dynamics"]
+        self._lin = problem.horizon_functions["linearise"]
+        self._stage = problem.horizon_functions["stage"]
+        self._term = problem.functions["terminal"]
+
+    def _rollout_cost(self, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
+                      k: FloatArray, gain: FloatArray, step: float, b_ref: FloatArray,
+                      u_ref: FloatArray, obs: ca.DM, obs_n: ca.DM) -> tuple[FloatArray, FloatArray, float]:
+        n = len(u_nom)
+        beliefs = np.zeros((n + 1, NB))
+        inputs = np.zeros((n, NU))
+        beliefs[0] = b0
+        for j in range(n):
+            inputs[j] = u_nom[j] + step * k[j] + gain[j] @ (beliefs[j] - b_nom[j])
+            beliefs[j + 1] = np.asarray(self._dyn(beliefs[j], inputs[j])).ravel()
+        total, _, _, _ = self._stage(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T, obs_n)
+        tn = self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0]
+        return beliefs, inputs, float(np.sum(np.asarray(total))) + float(tn)
+
+    def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
+              obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
+        """Minimise the horizon cost from belief ``b0 [20]``.
+
+        ``b_ref [N+1, 20]`` reference beliefs, ``u_ref [N, 3]`` reference inputs,
+        ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]`` (e.g. the shifted previous solution).
+        """
+        p = self.problem
+        n = p.horizon
+        lo, hi = p.input_bounds
+        b_ref = align_reference_yaw(b0, np.asarray(b_ref, float))
+        u_ref = np.asarray(u_ref, float)
+        obs = ca.DM(obstacles)
+        obs_n = ca.repmat(obs, 1, n)
+        u = np.clip(warm_start if warm_start is not None else u_ref, lo, hi).astype(float)
+        zero_k, zero_gain = np.zeros((n, NU)), np.zeros((n, NU, NB))
+        beliefs, u, cost = self._rollout_cost(b0, u, np.zeros((n + 1, NB)), zero_k, zero_gain,
+                                              0.0, b_ref, u_ref, obs, obs_n)
+        mu, converged, it = 1e-6, False, 0
+        if not np.isfinite(cost):
+            return self._fallback(b0, u_ref, "initial rollout is not finite")
+        for iteration in range(1, self.max_iterations + 1):
+            it = iteration
+            _, a_all, b_all = self._lin(beliefs[:n].T, u.T)
+            a_all, b_all = np.asarray(a_all), np.asarray(b_all)
+            _, grads, hess, _ = self._stage(beliefs[:n].T, u.T, b_ref[:n].T, u_ref.T, obs_n)
+            grads, hess = np.asarray(grads), np.asarray(hess)
+            _, vx, vxx, _ = self._term(beliefs[n], b_ref[n], u_ref[-1], obs)
+            vx, vxx = np.asarray(vx).ravel(), np.asarray(vxx)
+            k = np.zeros((n, NU))
+            gain = np.zeros((n, NU, NB))
+            d1 = d2 = 0.0
+            ok = True
+            for j in range(n - 1, -1, -1):
+                a = a_all[:, j * NB:(j + 1) * NB]
+                bm = b_all[:, j * NU:(j + 1) * NU]
+                g = grads[:, j]
+                h = hess[:, j * (NB + NU):(j + 1) * (NB + NU)]
+                qx = g[:NB] + a.T @ vx
+                qu = g[NB:] + bm.T @ vx
+                vxx_a = vxx @ a
+                qxx = h[:NB, :NB] + a.T @ vxx_a
+                quu = h[NB:, NB:] + bm.T @ vxx @ bm + mu * np.eye(NU)
+                qux = h[NB:, :NB] + bm.T @ vxx_a
+                try:
+                    chol = np.linalg.cholesky(quu)
+                except np.linalg.LinAlgError:
+                    ok = False
+                    break
+                kk = -np.linalg.solve(chol.T, np.linalg.solve(chol, qu))
+                kg = -np.linalg.solve(chol.T, np.linalg.solve(chol, qux))
+                k[j], gain[j] = kk, kg
+                d1 += float(kk @ qu)
+                d2 += 0.5 * float(kk @ quu @ kk)
+                vx = qx + kg.T @ quu @ kk + kg.T @ qu + qux.T @ kk
+                vxx = qxx + kg.T @ quu @ kg + kg.T @ qux + qux.T @ kg
+                vxx = 0.5 * (vxx + vxx.T)
+            if not ok:
+                mu = max(mu * 10.0, 1e-4)
+                if mu > 1e8:
+                    break
+                continue
+            expected = -(d1 + d2)
+            if expected < self.tolerance * max(1.0, cost):
+                converged = True
+                break
+            accepted = False
+            step = 1.0
+            for _ in range(8):
+                nb, nu, nc = self._rollout_cost(b0, u, beliefs, k, gain, step, b_ref, u_ref,
+                                                obs, obs_n)
+                exp_red = -(step * d1 + step * step * d2)
+                if np.isfinite(nc) and cost - nc >= 0.1 * exp_red:
+                    beliefs, u, accepted = nb, nu, True
+                    improvement = cost - nc
+                    cost = nc
+                    break
+                step *= 0.5
+            if not accepted:
+                mu = max(mu * 10.0, 1e-4)
+                if mu > 1e8:
+                    break
+                continue
+            mu = max(mu / 10.0, 1e-9)
+            if improvement < self.tolerance * max(1.0, abs(cost)):
+                converged = True
+                break
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(beliefs))):
+            return self._fallback(b0, u_ref, "solver produced non-finite values")
+        _, tracking = p.cost(beliefs, u, b_ref, u_ref, np.asarray(obstacles, float))
+        return ControlResult(u, beliefs, cost, tracking, it, converged)
+
+    def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
+        lo, hi = self.problem.input_bounds
+        u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
+        n = len(u)
+        beliefs = np.tile(np.nan_to_num(b0), (n + 1, 1))
+        return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)

@@ -1,0 +1,266 @@
+"""The trajectory-tracking problem of one UAV, defined once for CILQG and IPOPT (SPEC §6–7).
+
+Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, horizon ``N``,
+``P_max`` obstacle slots (unused slots are far away and have zero radius).
+
+- Dynamics ``b_{j+1} = F(b_j, u_j)``: unscented prediction through the UAV model, then the
+  expected navigation update — the same computation as :func:`planner.uav_belief.belief_step`,
+  written here in CasADi symbols so that both solvers get exact derivatives.
+- Stage cost ``ℓ = (b − b̄)ᵀ W (b − b̄) + (u − ū)ᵀ W_u (u − ū)``, terminal ``(b − b̄)ᵀ W_N (b − b̄)``.
+- Constraints ``c(b, u) ≤ 0``, each scaled to a natural unit: input bounds, pitch bounds, and
+  obstacle clearance of the belief,
+  ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``.
+
+CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (SPEC §6); IPOPT keeps ``c ≤ 0``
+as hard constraints and minimises the same cost including the barriers, so the two optimise the
+same objective and their costs can be compared directly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from planner.angles import FloatArray
+from planner.config import AirframeConfig, ControlConfig
+from planner.uav_belief import BELIEF_DIM, TRIU
+
+NB, NU = BELIEF_DIM, 3
+P_MAX = 4
+FAR_AWAY_M = 1.0e7
+# constraint scales: 1 m/s of speed, 0.02 rad/s of rate, 0.01 rad of pitch, 1 m of clearance
+_INPUT_SCALE = np.array([1.0, 0.02, 0.02])
+_PITCH_SCALE = 0.01
+BARRIER_CLIP = 5.0
+
+
+def _chol5(p: ca.SX) -> ca.SX:
+    """Lower Cholesky factor of a symbolic 5×5 matrix (the sizes are fixed, so unrolled)."""
+    n = 5
+    el = [[ca.SX(0) for _ in range(n)] for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = p[i, j]
+            for k in range(j):
+                acc = acc - el[i][k] * el[j][k]
+            el[i][j] = ca.sqrt(ca.fmax(acc, 1e-12)) if i == j else acc / el[j][j]
+    return ca.vertcat(*[ca.horzcat(*row) for row in el])
+
+
+def _unpack(b: ca.SX) -> tuple[ca.SX, ca.SX]:
+    mean = b[:5]
+    rows = [[ca.SX(0) for _ in range(5)] for _ in range(5)]
+    for k, (i, j) in enumerate(zip(TRIU[0], TRIU[1], strict=True)):
+        rows[i][j] = b[5 + k]
+        rows[j][i] = b[5 + k]
+    return mean, ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+def _pack(mean: ca.SX, cov: ca.SX) -> ca.SX:
+    return ca.vertcat(mean, *[cov[int(i), int(j)] for i, j in zip(TRIU[0], TRIU[1], strict=True)])
+
+
+def _uav_step(s: ca.SX, u: ca.SX, dt: ca.SX | float) -> ca.SX:
+    phi, beta = s[3], s[4]
+    return ca.vertcat(
+        s[0] + u[0] * ca.cos(phi) * ca.cos(beta) * dt,
+        s[1] + u[0] * ca.cos(phi) * ca.sin(beta) * dt,
+        s[2] + u[0] * ca.sin(phi) * dt,
+        s[3] + u[1] * dt,
+        s[4] + u[2] * dt,
+    )
+
+
+@dataclass(frozen=True)
+class TrackingProblem:
+    """Everything both solvers need, as compiled CasADi functions; see the module docstring."""
+
+    control: ControlConfig
+    airframe: AirframeConfig
+    input_cov: FloatArray  # Σ_m [3, 3]
+    nav_cov: FloatArray  # R [5, 5]
+    ukf_alpha: float = 1.0
+    ukf_beta: float = 2.0
+    ukf_kappa: float = 0.0
+
+    @property
+    def horizon(self) -> int:
+        return self.control.horizon
+
+    @property
+    def dt_s(self) -> float:
+        return self.control.dt_s
+
+    @cached_property
+    def weights(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(W [20], W_u [3], W_N [20])`` as diagonals."""
+        c = self.control
+        w = np.concatenate([[c.weight_position, c.weight_position, c.weight_altitude,
+                             c.weight_pitch, c.weight_yaw], np.full(NB - 5, c.weight_covariance)])
+        wu = np.array([c.weight_speed, c.weight_pitch_rate, c.weight_yaw_rate])
+        return w, wu, w * c.weight_terminal
+
+    @cached_property
+    def input_bounds(self) -> tuple[FloatArray, FloatArray]:
+        a = self.airframe
+        return (np.array([a.speed_min_mps, -a.pitch_rate_limit_radps, -a.yaw_rate_limit_radps]),
+                np.array([a.speed_max_mps, a.pitch_rate_limit_radps, a.yaw_rate_limit_radps]))
+
+    def _symbolic_dynamics(self, b: ca.SX, u: ca.SX, dt: ca.SX | float | None = None,
+                           input_cov: ca.SX | None = None, nav_cov: ca.SX | None = None) -> ca.SX:
+        dt = self.dt_s if dt is None else dt
+        input_cov = ca.DM(self.input_cov) if input_cov is None else input_cov
+        nav_cov = ca.DM(self.nav_cov) if nav_cov is None else nav_cov
+        n = 5
+        lam = self.ukf_alpha**2 * (n + self.ukf_kappa) - n
+        wm = [lam / (n + lam)] + [0.5 / (n + lam)] * (2 * n)
+        wc = [wm[0] + 1 - self.ukf_alpha**2 + self.ukf_beta] + wm[1:]
+        mean, cov = _unpack(b)
+        root = _chol5((n + lam) * cov)
+        pts = [mean] + [mean + root[:, i] for i in range(n)] + [mean - root[:, i] for i in range(n)]
+        out = [_uav_step(p, u, dt) for p in pts]
+        m = sum((wm[k] * out[k] for k in range(2 * n + 1)), ca.SX.zeros(n))
+        p = ca.SX.zeros(n, n)
+        for k in range(2 * n + 1):
+            d = out[k] - m
+            p = p + wc[k] * (d @ d.T)
+        phi, beta = mean[3], mean[4]
+        g = ca.SX.zeros(5, 3)
+        g[0, 0] = ca.cos(phi) * ca.cos(beta)
+        g[1, 0] = ca.cos(phi) * ca.sin(beta)
+        g[2, 0] = ca.sin(phi)
+        g[3, 1] = 1.0
+        g[4, 2] = 1.0
+        p = p + dt**2 * (g @ input_cov @ g.T)
+        s = p + nav_cov
+        p_post = p - p @ ca.solve(s, p)
+        p_post = 0.5 * (p_post + p_post.T)
+        return _pack(m, p_post)
+
+    def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX) -> ca.SX:
+        lo, hi = self.input_bounds
+        c = self.control
+        rows = [(u - ca.DM(hi)) / ca.DM(_INPUT_SCALE), (ca.DM(lo) - u) / ca.DM(_INPUT_SCALE)]
+        lim = self.airframe.pitch_limit_rad
+        rows.append(ca.vertcat(b[3] - lim, -lim - b[3]) / _PITCH_SCALE)
+        mean, cov = _unpack(b)
+        sigma = ca.sqrt(ca.fmax(0.5 * (cov[0, 0] + cov[1, 1]), 1e-12))
+        for k in range(P_MAX):
+            ox, oy, r = obstacles[k, 0], obstacles[k, 1], obstacles[k, 2]
+            dist = ca.sqrt((mean[0] - ox) ** 2 + (mean[1] - oy) ** 2 + 1e-9)
+            rows.append(r + c.obstacle_clearance_m + c.obstacle_sigma_margin * sigma - dist)
+        return ca.vertcat(*rows)
+
+    @cached_property
+    def n_constraints(self) -> int:
+        return 8 + P_MAX
+
+    @cached_property
+    def functions(self) -> dict[str, ca.Function]:
+        """Compiled functions: ``dynamics``, ``linearise``, ``stage``, ``terminal``, ``constraints``."""
+        b = ca.SX.sym("b", NB)
+        u = ca.SX.sym("u", NU)
+        bref = ca.SX.sym("bref", NB)
+        uref = ca.SX.sym("uref", NU)
+        obs = ca.SX.sym("obs", P_MAX, 3)
+        w, wu, wn = (ca.DM(x) for x in self.weights)
+        c = self.control
+        nxt = self._symbolic_dynamics(b, u)
+        db, du = b - bref, u - uref
+        track = ca.sum1(w * db**2) + ca.sum1(wu * du**2)
+        cons = self._symbolic_constraints(b, u, obs)
+        expo = c.barrier_q1 * ca.exp(c.barrier_q2 * ca.fmin(cons, BARRIER_CLIP))
+        barrier = ca.sum1(expo)
+        stage = track + barrier
+        z = ca.vertcat(b, u)
+        jc = ca.jacobian(cons, z)
+        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (SPEC §6), exact tracking Hessian
+        hess = ca.diag(ca.vertcat(2 * w, 2 * wu)) + jc.T @ ca.diag(c.barrier_q2**2 * expo) @ jc
+        grad = ca.gradient(stage, z)
+        term = ca.sum1(wn * db**2)
+        # the terminal belief has no input; its barrier uses the reference input
+        cons_n = self._symbolic_constraints(b, uref, obs)
+        expo_n = c.barrier_q1 * ca.exp(c.barrier_q2 * ca.fmin(cons_n, BARRIER_CLIP))
+        term_full = term + ca.sum1(expo_n)
+        jn = ca.jacobian(cons_n, b)
+        hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(c.barrier_q2**2 * expo_n) @ jn
+        return {
+            "dynamics": ca.Function("dynamics", [b, u], [nxt]),
+            "linearise": ca.Function("linearise", [b, u], [ca.cse(x) for x in (
+                nxt, ca.jacobian(nxt, b), ca.jacobian(nxt, u))]),
+            "stage": ca.Function("stage", [b, u, bref, uref, obs], [stage, grad, hess, track]),
+            "terminal": ca.Function("terminal", [b, bref, uref, obs],
+                                    [term_full, ca.gradient(term_full, b), hess_n, term]),
+            "constraints": ca.Function("constraints", [b, u, obs], [cons]),
+        }
+
+    @cached_property
+    def horizon_functions(self) -> dict[str, ca.Function]:
+        """The per-stage functions mapped over the horizon (one call for all ``N`` stages).
+
+        The Jacobian is compiled once for every scenario: ``ΔT``, ``Σ_m`` and ``R`` are its
+        inputs rather than constants (see :mod:`planner.compiled`).
+        """
+        b = ca.SX.sym("b", NB)
+        u = ca.SX.sym("u", NU)
+        dt = ca.SX.sym("dt")
+        qm = ca.SX.sym("input_cov", 3, 3)
+        rn = ca.SX.sym("nav_cov", 5, 5)
+        nxt = self._symbolic_dynamics(b, u, dt, qm, rn)
+        generic = ca.Function("swarmtrack_belief_linearise_v1", [b, u, dt, qm, rn],
+                              [ca.cse(x) for x in (nxt, ca.jacobian(nxt, b), ca.jacobian(nxt, u))])
+        lin = _compiled_generic(generic)
+        bb = ca.SX.sym("b", NB)
+        uu = ca.SX.sym("u", NU)
+        bound = ca.Function("linearise_bound", [bb, uu],
+                            lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov)))
+        n = self.horizon
+        return {"linearise": bound.map(n), "stage": self.functions["stage"].map(n)}
+
+    def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
+             u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:
+        """``(total cost with barriers, tracking cost alone)`` of a trajectory.
+
+        ``beliefs [N+1, 20]``, ``inputs [N, 3]``, ``b_ref [N+1, 20]``, ``u_ref [N, 3]``,
+        ``obstacles [P_MAX, 3]``.
+        """
+        f = self.horizon_functions["stage"]
+        n = self.horizon
+        total, _, _, track = f(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T,
+                               ca.repmat(ca.DM(obstacles), 1, n))
+        tn, _, _, trk_n = self.functions["terminal"](beliefs[n], b_ref[n], u_ref[-1], obstacles)
+        return (float(np.sum(np.asarray(total))) + float(tn),
+                float(np.sum(np.asarray(track))) + float(trk_n))
+
+    def rollout(self, b0: FloatArray, inputs: FloatArray) -> FloatArray:
+        """Beliefs ``[N+1, 20]`` under an open-loop input sequence ``[N, 3]``."""
+        f = self.functions["dynamics"]
+        out = np.zeros((len(inputs) + 1, NB))
+        out[0] = b0
+        for j, u in enumerate(inputs):
+            out[j + 1] = np.asarray(f(out[j], u)).ravel()
+        return out
+
+
+_GENERIC: dict[str, ca.Function] = {}
+
+
+def _compiled_generic(fn: ca.Function) -> ca.Function:
+    """One compiled copy per process of the scenario-independent Jacobian."""
+    from planner.compiled import compiled
+
+    if fn.name() not in _GENERIC:
+        _GENERIC[fn.name()] = compiled(fn)
+    return _GENERIC[fn.name()]
+
+
+def obstacle_array(obstacles: list[tuple[float, float, float]], near_xy: FloatArray) -> FloatArray:
+    """The ``P_MAX`` obstacles ``[P_MAX, 3]`` (x, y, radius) nearest ``near_xy``, padded."""
+    out = np.tile([FAR_AWAY_M, FAR_AWAY_M, 0.0], (P_MAX, 1))
+    ranked = sorted(obstacles, key=lambda o: np.hypot(o[0] - near_xy[0], o[1] - near_xy[1]) - o[2])
+    for k, o in enumerate(ranked[:P_MAX]):
+        out[k] = o
+    return out

@@ -1,0 +1,120 @@
+"""The shared tracking problem and CILQG: symbolic vs numpy dynamics, derivatives vs finite
+differences, convergence, safe fallback, and a short deterministic closed loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.cilqg import CILQG
+from planner.config import load_scenario
+from planner.formation import predict_track, reference_inputs, reference_states
+from planner.tracking_problem import TrackingProblem, obstacle_array
+from planner.truth import navigation_covariance
+from planner.uav_belief import belief_step, pack_belief, steady_state_covariance
+from planner.unscented import SigmaWeights
+
+ALT = np.array([300.0, 301.0, 302.0])
+
+
+@pytest.fixture(scope="module")
+def problem() -> TrackingProblem:
+    s = load_scenario("scenarios/paper.toml")
+    a = s.airframe
+    icov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2, a.yaw_rate_noise_radps**2])
+    return TrackingProblem(s.control, a, icov, navigation_covariance(s.navigation))
+
+
+def _belief(problem: TrackingProblem) -> np.ndarray:
+    return pack_belief(np.array([3.0, -2.0, 301.0, 0.05, 0.4]), problem.nav_cov * 0.6)
+
+
+def test_symbolic_dynamics_equal_the_numpy_unscented_prediction(problem: TrackingProblem) -> None:
+    b, u = _belief(problem), np.array([21.0, 0.02, -0.05])
+    expect = belief_step(b, u, problem.dt_s, problem.input_cov, problem.nav_cov, SigmaWeights.merwe(5))
+    got = np.asarray(problem.functions["dynamics"](b, u)).ravel()
+    np.testing.assert_allclose(got, expect, atol=1e-12)
+
+
+def test_jacobians_match_finite_differences(problem: TrackingProblem) -> None:
+    b, u = _belief(problem), np.array([21.0, 0.02, -0.05])
+    lin = problem.horizon_functions["linearise"]
+    n = problem.horizon
+    _, a_all, b_all = lin(np.tile(b, (n, 1)).T, np.tile(u, (n, 1)).T)
+    a, bm = np.asarray(a_all)[:, :20], np.asarray(b_all)[:, :3]
+    w = SigmaWeights.merwe(5)
+
+    def f(bb: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        return belief_step(bb, uu, problem.dt_s, problem.input_cov, problem.nav_cov, w)
+
+    for k in range(20):
+        e = np.zeros(20)
+        e[k] = 1e-6 * max(1.0, abs(b[k]))
+        fd = (f(b + e, u) - f(b - e, u)) / (2 * e[k])
+        np.testing.assert_allclose(a[:, k], fd, rtol=1e-4, atol=1e-6)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = 1e-6
+        fd = (f(b, u + e) - f(b, u - e)) / (2e-6)
+        np.testing.assert_allclose(bm[:, k], fd, rtol=1e-4, atol=1e-6)
+
+
+def _instance(problem: TrackingProblem, offset: np.ndarray):  # type: ignore[no-untyped-def]
+    pref = steady_state_covariance(np.array([20.0, 0.0, 0.0]), 0.1, problem.input_cov,
+                                   problem.nav_cov, SigmaWeights.merwe(5))
+    track = predict_track(np.array([0.0, 0.0, 0.0, 20.0, 0.02]), 0.1, problem.horizon)
+    b_ref = np.array([pack_belief(reference_states(t, 0.49, 100.0, 0.0, ALT)[0], pref)
+                      for t in track])
+    u_ref = np.array([reference_inputs(t, 0.49, 100.0, 0.0, 3)[0] for t in track[:-1]])
+    b0 = b_ref[0].copy()
+    b0[:5] += offset
+    b0[5:] = pack_belief(np.zeros(5), problem.nav_cov)[5:]
+    return b0, b_ref, u_ref
+
+
+def test_cilqg_reduces_the_cost_and_converges(problem: TrackingProblem) -> None:
+    b0, b_ref, u_ref = _instance(problem, np.array([2.0, -1.0, 0.5, 0.0, 0.05]))
+    obs = obstacle_array([], b0[:2])
+    solver = CILQG(problem)
+    res = solver.solve(b0, b_ref, u_ref, obs)
+    baseline, _ = problem.cost(problem.rollout(b0, u_ref), u_ref, b_ref, u_ref, obs)
+    assert res.converged and not res.fallback
+    assert res.cost < baseline
+    assert np.all(np.isfinite(res.inputs))
+    lo, hi = problem.input_bounds
+    assert np.all(res.inputs >= lo - 1e-6) and np.all(res.inputs <= hi + 1e-6)
+    warm = solver.solve(b0, b_ref, u_ref, obs, warm_start=res.inputs)
+    assert warm.iterations <= res.iterations and warm.cost <= res.cost + 1e-6
+
+
+def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> None:
+    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    # an obstacle whose edge is 2 m beyond the UAV's path
+    x, y = b0[0] + 6.0, b0[1] + 17.0
+    obs = obstacle_array([(x, y, 10.0)], b0[:2])
+    res = CILQG(problem).solve(b0, b_ref, u_ref, obs)
+    d = np.hypot(res.beliefs[:, 0] - x, res.beliefs[:, 1] - y)
+    free = CILQG(problem).solve(b0, b_ref, u_ref, obstacle_array([], b0[:2]))
+    d_free = np.hypot(free.beliefs[:, 0] - x, free.beliefs[:, 1] - y)
+    assert np.min(d) > np.min(d_free)
+
+
+def test_failed_solve_falls_back_to_finite_inputs(problem: TrackingProblem) -> None:
+    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    b0[0] = np.nan
+    res = CILQG(problem).solve(b0, b_ref, u_ref, obstacle_array([], np.zeros(2)))
+    assert res.fallback and not res.converged and res.message
+    assert np.all(np.isfinite(res.inputs))
+
+
+def test_offline_closed_loop_is_deterministic() -> None:
+    from gcs.offline import simulate
+
+    s = load_scenario("scenarios/paper.toml")
+    m1, r1 = simulate(s, duration_s=8.0, seed=3)
+    m2, r2 = simulate(s, duration_s=8.0, seed=3)
+    a1, a2 = r1.arrays(), r2.arrays()
+    for key in ("target_true", "uav_true", "inputs"):
+        np.testing.assert_array_equal(a1[key], a2[key])
+    assert m1["estimation_error_rms_m"] == m2["estimation_error_rms_m"]
+    assert m1["collisions"] == 0 and m1["steps"] == 80
