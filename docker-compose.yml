@@ -1,0 +1,93 @@
+# swarmtrack in containers: the ground station with its REST API, and one PX4-like emulator per
+# UAV of scenarios/paper.toml (3 vehicles, MAVLink systems 1-3), flying in real time.
+#
+#   docker compose up --build          # then http://localhost:8000/health, missions in ./missions
+#   swarmtrack report missions/<id>    # figures and report.html of a finished mission
+#
+# Network layout. `swarmtrack sim --host H` both sends to H and binds its own sockets on H
+# (vehicle_sim/ports.py), so an emulator cannot bind the ground station's address from a
+# container of its own. The emulators therefore join the ground station's network namespace
+# (network_mode: service:gcs): each one is still its own container and process, and the PX4
+# SITL port layout of vehicle_sim/ports.py is unchanged (vehicle K: API 127.0.0.1:14540+K,
+# listening on 14580+K; GCS link to 14550, listening on 18570+K). Only the simulator channel's
+# listen port is per vehicle (14521+K), as the three processes share one port space.
+# The ground station sits on the `swarm` network; ports are published from it.
+#
+# Clock: real time (--speed 1), no lockstep. Each emulator's simulated clock starts when its
+# process starts; MAVLink time fields carry simulated time.
+name: swarmtrack
+
+x-swarmtrack: &swarmtrack
+  build: .
+  image: swarmtrack:0.1.0
+  init: true
+
+x-emulator-health: &emulator-health
+  interval: 10s
+  timeout: 5s
+  retries: 3
+  start_period: 10s
+
+services:
+  gcs:
+    <<: *swarmtrack
+    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions"]
+    networks: [swarm]
+    ports:
+      - "8000:8000/tcp"       # REST API
+      - "18570:18570/udp"     # vehicle 0's GCS link (QGroundControl: UDP to localhost:18570)
+      - "18571:18571/udp"     # vehicle 1
+      - "18572:18572/udp"     # vehicle 2
+    volumes:
+      - ./missions:/missions
+    stop_signal: SIGINT
+    stop_grace_period: 20s
+    restart: unless-stopped
+    healthcheck:
+      test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://localhost:8000/health', timeout=4).status == 200 else 1)"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 60s
+
+  # Emulator healthcheck: the vehicle's API and GCS listen sockets are open (read from
+  # /proc/net/udp of the shared namespace, without sending the vehicle anything).
+  vehicle0:
+    <<: *swarmtrack
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "0", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14521"]
+    network_mode: "service:gcs"
+    depends_on:
+      gcs:
+        condition: service_started
+    restart: on-failure
+    healthcheck:
+      <<: *emulator-health
+      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14580, 18570} <= open_ports else 1)"]
+
+  vehicle1:
+    <<: *swarmtrack
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "1", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14522"]
+    network_mode: "service:gcs"
+    depends_on:
+      gcs:
+        condition: service_started
+    restart: on-failure
+    healthcheck:
+      <<: *emulator-health
+      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14581, 18571} <= open_ports else 1)"]
+
+  vehicle2:
+    <<: *swarmtrack
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "2", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14523"]
+    network_mode: "service:gcs"
+    depends_on:
+      gcs:
+        condition: service_started
+    restart: on-failure
+    healthcheck:
+      <<: *emulator-health
+      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14582, 18572} <= open_ports else 1)"]
+
+networks:
+  swarm:
+    driver: bridge
