@@ -1,0 +1,626 @@
+"""The ground-control process: MAVLink links to every vehicle around the tracking pipeline.
+
+:class:`GroundStation` opens one link per UAV (vehicle ``k`` streams to ``127.0.0.1:B + k``,
+PX4 SITL's convention, ``B = 14540``) and, if given, the simulator channel (``B − 20``, truth
+for evaluation only). One task per link consumes its messages in order into the
+:class:`~gcs.fusion.Fusion` (beliefs from ODOMETRY, radar, SWARMTRACK_SIM_STEP) — no decision
+reads the wall clock: control steps run on the mission clock taken from the messages.
+
+Clock modes (chosen from the vehicles' SWARMTRACK_SIM_STEP ``lockstep`` flag):
+
+- **lockstep**: step ``k`` runs once every vehicle still streaming delivered its
+  SIM_STEP{k} (all its data up to ``t_k`` precede it on its link); then the pipeline runs,
+  setpoints and lifecycle commands go out (commands are awaited, so runs are reproducible),
+  and only then each vehicle gets SWARMTRACK_SIM_STEP_ACK{its step, its system id} on its own
+  link (so one world process or one per vehicle both work, see :mod:`vehicle_sim.world`).
+  A vehicle that does not deliver within ``lag_timeout_s`` of wall time is no longer waited
+  for until it speaks again (a killed process must not stall the swarm).
+- **realtime**: a step runs each time the mission clock passes the next ``dt`` tick, after a
+  short wall-time grace (``realtime_grace_s``) for the other vehicles' data of that tick.
+
+Per step: formation members = vehicles heard within the silence timeout (a silent one leaves,
+a returning one rejoins), their beliefs and the step's radar (aligned by timestamp, late ones
+within the window used, stale ones dropped, outliers gated) go to
+:meth:`gcs.pipeline.TrackingPipeline.step`; each command ``[V, φ̇, β̇]`` becomes a velocity +
+yaw-rate setpoint via :func:`gcs.links.boundary.uav_input_to_ned`, at the belief with its pitch
+led by ``pitch_lead_s · φ̇`` (a velocity setpoint carries no pitch rate; the vehicle's pitch
+loop follows the flight-path angle of the velocity). Then the lifecycle
+(:mod:`gcs.lifecycle`) arms / enters OFFBOARD as needed, and the step is recorded
+(:mod:`gcs.mission`). At the end (duration reached) or on :meth:`GroundStation.stop` every
+vehicle is switched to hold (AUTO.LOITER) or RTL.
+
+A restarted station finds the unfinished mission in its store and carries it on (same mission
+id, the target track restored from the last estimate if it is recent enough).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.fusion import Fusion, FusionConfig
+from gcs.lifecycle import Action, Goal, VehicleLifecycle, VehicleStatus, perform
+from gcs.links import GcsLink, SigningConfig, uav_input_to_ned
+from gcs.links.telemetry import Subscription
+from gcs.links.vehicle import VehicleLink
+from gcs.metrics import compute_metrics
+from gcs.mission import (
+    MissionRecorder,
+    Resumable,
+    find_resumable,
+    truth_target_enu,
+    truth_uav_enu,
+)
+from gcs.pipeline import StepOutput, TrackingPipeline
+from gcs.records import MissionStore, TlogWriter
+from planner.angles import FloatArray
+from planner.config import Scenario
+from planner.target_ukf import TargetUKF
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BASE_PORT = 14540
+SIM_CHANNEL_OFFSET = -20
+VEHICLE_MESSAGES = ("ODOMETRY", "SWARMTRACK_RADAR", "SWARMTRACK_SIM_STEP", "HEARTBEAT",
+                    "STATUSTEXT")
+TRUTH_MESSAGES = ("SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH")
+
+
+@dataclass
+class StationConfig:
+    """Where the vehicles are and how the station runs (times: sim seconds unless *wall*)."""
+
+    urls: list[str]
+    sim_url: str | None = None
+    duration_s: float | None = None
+    mission_dir: Path | None = None
+    signing_key: bytes | None = None
+    controller: str | None = None
+    resume: bool = True
+    end_goal: Goal = Goal.HOLD
+    discover_timeout_s: float = 10.0  # wall
+    lag_timeout_s: float = 0.5  # wall
+    realtime_grace_s: float = 0.03  # wall
+    pitch_lead_s: float = 0.5
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    @classmethod
+    def local(cls, n_vehicles: int, base_port: int = DEFAULT_BASE_PORT,
+              host: str = "127.0.0.1", sim_channel: bool = True, **kw: Any) -> StationConfig:
+        """PX4 SITL layout: vehicle ``k`` on ``udpin://host:base+k``, simulator on base−20."""
+        urls = [f"udpin://{host}:{base_port + k}" for k in range(n_vehicles)]
+        sim = f"udpin://{host}:{base_port + SIM_CHANNEL_OFFSET}" if sim_channel else None
+        return cls(urls=urls, sim_url=sim, **kw)
+
+
+@dataclass
+class StepTiming:
+    """Wall-clock figures of one step (for benches; never used for decisions)."""
+
+    t_s: float
+    decode_s: float
+    ukf_s: float
+    formation_s: float
+    cilqg_s: float
+    encode_s: float
+
+
+class GroundStation:
+    """The station for one scenario; ``await station.run()`` returns the run's summary."""
+
+    def __init__(self, scenario: Scenario, config: StationConfig) -> None:
+        self.scenario = scenario
+        self.config = config
+        self.dt_s = scenario.control.dt_s
+        self.pipeline = TrackingPipeline(scenario, config.controller)
+        self.fusion = Fusion(replace(config.fusion, dt_s=self.dt_s), self.pipeline.nav_cov)
+        self.links: dict[int, GcsLink] = {}
+        self.sim_link: GcsLink | None = None
+        self.status: dict[int, VehicleStatus] = {}
+        self.lifecycles = {i: VehicleLifecycle(i + 1) for i in range(len(config.urls))}
+        self.recorder: MissionRecorder | None = None
+        self.store: MissionStore | None = None
+        self.tlog: TlogWriter | None = None
+        self.mode: str | None = None
+        self.members: list[int] = []
+        self.target_lost = False
+        self.steps = 0
+        self.skipped_ticks = 0
+        self.start_t_s: float | None = None
+        self.end_reason: str | None = None
+        self.timings: list[StepTiming] = []
+        self.latencies_s: list[float] = []
+        self.resumed: Resumable | None = None
+        self._pending_events: list[tuple[float | None, str, dict[str, Any]]] = []
+        self._radar_wall: list[tuple[float, float]] = []
+        self._pending_truth: list[Any] = []
+        self._decode_s = 0.0
+        self._tick = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._tasks: list[asyncio.Task[None]] = []
+        self._actions: set[asyncio.Task[None]] = set()
+        self._last_t: float | None = None
+        self._lagging: set[int] = set()
+        self._acked: dict[int, int] = {}
+        self._wall0 = time.perf_counter()
+
+    # -- lifecycle of the process -----------------------------------------------------------
+    def _clock(self) -> float:
+        return self.fusion.now_s or 0.0
+
+    async def open(self) -> None:
+        """Open the records and every link (tlog as packet sink on each)."""
+        c = self.config
+        if c.mission_dir is not None:
+            c.mission_dir.mkdir(parents=True, exist_ok=True)
+            db = c.mission_dir / "mission.sqlite"
+            if c.resume:
+                self.resumed = find_resumable(db, self.scenario.scenario.name)
+            self.store = MissionStore(db)
+            self.tlog = TlogWriter(c.mission_dir / "mission.tlog")
+        for k, url in enumerate(c.urls):
+            if k in self.links:  # given in advance (an in-memory link in tests)
+                self._attach(self.links[k])
+                sub = self.links[k].subscribe(*VEHICLE_MESSAGES, maxsize=8192)
+                self._tasks.append(asyncio.create_task(self._consume(k, sub)))
+                continue
+            signing = None if c.signing_key is None else SigningConfig(c.signing_key, link_id=k)
+            link = await GcsLink.open(url, clock=self._clock, expected_systems=[k + 1],
+                                      signing=signing)
+            self._attach(link)
+            self.links[k] = link
+            sub = link.subscribe(*VEHICLE_MESSAGES, maxsize=8192)
+            self._tasks.append(asyncio.create_task(self._consume(k, sub), name=f"gcs-rx{k}"))
+        if c.sim_url is not None:
+            signing = None if c.signing_key is None else SigningConfig(c.signing_key,
+                                                                       link_id=200)
+            self.sim_link = await GcsLink.open(c.sim_url, clock=self._clock,
+                                               expected_systems=(), signing=signing,
+                                               heartbeat_period_s=None)
+            self._attach(self.sim_link)
+            sub = self.sim_link.subscribe_unrouted(*TRUTH_MESSAGES, maxsize=8192)
+            self._tasks.append(asyncio.create_task(self._consume_truth(sub), name="gcs-truth"))
+
+    def _attach(self, link: GcsLink) -> None:
+        if self.tlog is not None:
+            link.add_packet_sink(self.tlog)
+
+    async def close(self) -> None:
+        for task in [*self._tasks, *self._actions]:
+            task.cancel()
+        for task in [*self._tasks, *self._actions]:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        for link in [*self.links.values(), *([self.sim_link] if self.sim_link else [])]:
+            await link.close()
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.store is not None:
+            self.store.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def stop(self) -> None:
+        """Abort the mission: the run loop switches every vehicle to the end goal and returns."""
+        self._stop.set()
+        self._tick.set()
+
+    async def run(self) -> dict[str, Any]:
+        """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
+        await self.open()
+        try:
+            await self._discover()
+            self._start_mission()
+            if self.mode == "lockstep":
+                await self._lockstep_loop()
+            else:
+                await self._realtime_loop()
+            await self._finish()
+        finally:
+            await self.close()
+        return self.summary()
+
+    # -- incoming ---------------------------------------------------------------------------
+    async def _consume(self, index: int, sub: Subscription) -> None:
+        async for msg in sub:
+            t0 = time.perf_counter()
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                if msg.get_srcComponent() == 1:
+                    self.status[index] = VehicleStatus.from_heartbeat(msg)
+            elif kind == "STATUSTEXT":
+                text = msg.text
+                if isinstance(text, bytes | bytearray):
+                    text = bytes(text).decode(errors="replace")
+                text = str(text).split("\x00", 1)[0]
+                self._event(None, "vehicle_statustext", {
+                    "system_id": index + 1, "severity": int(msg.severity), "text": text})
+            else:
+                self.fusion.on_message(index, msg)
+                if kind == "SWARMTRACK_RADAR":
+                    self._radar_wall.append((self._clock(), t0))
+                elif kind == "SWARMTRACK_SIM_STEP" and self.mode is None and msg.lockstep:
+                    self.mode = "lockstep"
+            for t, ev, detail in self.fusion.take_events():
+                self._event(t, ev, detail)
+            self._decode_s += time.perf_counter() - t0
+            self._tick.set()
+
+    async def _consume_truth(self, sub: Subscription) -> None:
+        """Simulator truth into the truth tables only (never into the fusion)."""
+        jump = self.config.fusion.clock_jump_s
+        async for msg in sub:
+            now = self.fusion.now_s
+            if self.recorder is None or now is None:
+                self._pending_truth = [*self._pending_truth[-999:], msg]
+                continue
+            for early in self._pending_truth:
+                self._truth(early, now, jump)
+            self._pending_truth = []
+            self._truth(msg, now, jump)
+
+    def _truth(self, msg: Any, now: float, jump: float) -> None:
+        """One truth message, on the mission clock (a world whose clock restarted: ignored)."""
+        assert self.recorder is not None
+        raw = float(msg.time_usec) * 1e-6
+        if msg.get_type() == "SWARMTRACK_TARGET_TRUTH":
+            if abs(raw - now) <= jump:
+                self.recorder.truth_target(round(raw, 6), truth_target_enu(msg))
+            return
+        index = int(msg.vehicle_system_id) - 1
+        stream = self.fusion.vehicles.get(index)
+        t = raw + (stream.offset_s if stream is not None else 0.0)
+        if 0 <= index < self.recorder.count and abs(t - now) <= jump:
+            self.recorder.truth_uav(round(t, 6), index, truth_uav_enu(msg))
+
+    def _event(self, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
+        if self.recorder is None:
+            self._pending_events.append((t_s, kind, detail))
+            return
+        self.recorder.event(self._clock() if t_s is None else t_s, kind, detail)
+        if kind in ("command_refused", "command_timeout"):
+            log.warning("%s: %s", kind, detail)
+
+    # -- start ------------------------------------------------------------------------------
+    async def _discover(self) -> None:
+        """Wait (bounded, wall) until every link's vehicle answered with a pose, or timeout."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.discover_timeout_s
+        while loop.time() < deadline and not self._stop.is_set():
+            posed = [i for i in self.links if self.fusion.belief(i, self._clock()) is not None]
+            if len(posed) == len(self.links):
+                break
+            await self._ack_unposed()
+            self._tick.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._tick.wait(), max(0.0, deadline - loop.time()))
+        # one more wall grace so that a lockstep flag (SIM_STEP after the telemetry) is seen
+        grace = loop.time() + 0.5
+
+        def unsettled() -> bool:
+            if self.mode is None:
+                return True
+            return any(v.step_t_s is None for v in self.fusion.vehicles.values() if v.poses)
+
+        while unsettled() and self.fusion.now_s is not None and loop.time() < grace:
+            self._tick.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._tick.wait(), grace - loop.time())
+        if self.mode is None:
+            self.mode = "realtime"
+
+    def _start_mission(self) -> None:
+        t0 = self._clock()
+        resume = self.resumed
+        self.recorder = MissionRecorder.create(self.scenario, self.store, t0, resume)
+        self.start_t_s = resume.start_t_s if resume is not None else t0
+        found = sorted(i + 1 for i in self.fusion.vehicles)
+        self.recorder.event(t0, "vehicles_discovered", {"system_ids": found, "mode": self.mode})
+        for t, kind, detail in self._pending_events:
+            self.recorder.event(t0 if t is None else t, kind, detail)
+        self._pending_events = []
+        if resume is not None:
+            self._restore(resume, t0)
+
+    def _restore(self, resume: Resumable, t_s: float) -> None:
+        est = resume.snapshot.estimates.get("target")
+        if est is None:
+            return
+        age = t_s - est.t_s
+        if age > self.scenario.tracker.lost_after_s or age < 0:
+            assert self.recorder is not None
+            self.recorder.event(t_s, "track_not_restored", {"estimate_t_s": est.t_s,
+                                                             "age_s": age})
+            return
+        p = self.pipeline
+        p.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, est.mean, est.covariance)
+        p.last_seen_s = est.t_s
+        self._last_t = est.t_s
+
+    # -- loops ------------------------------------------------------------------------------
+    def _ended(self, t_s: float) -> bool:
+        duration = self.config.duration_s
+        if duration is None:
+            duration = self.scenario.scenario.duration_s
+        assert self.start_t_s is not None
+        return t_s >= self.start_t_s + duration - 1e-6
+
+    async def _wait_tick(self, timeout_s: float | None) -> None:
+        self._tick.clear()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._tick.wait(), timeout_s)
+
+    async def _lockstep_loop(self) -> None:
+        half = self.dt_s / 2
+        while not self._stop.is_set():
+            t_k = await self._next_lockstep_step(half)
+            if t_k is None:
+                continue
+            await self._control_step(t_k, wait_commands=True)
+            await self._ack_steps()
+            if self._ended(t_k):
+                self.end_reason = "duration"
+                return
+
+    async def _next_lockstep_step(self, half: float) -> float | None:
+        """Mission time of the next step once every awaited vehicle delivered it."""
+        loop = asyncio.get_running_loop()
+        first_ready: float | None = None
+        while not self._stop.is_set():
+            await self._ack_steps(only_covered=True)
+            last = self._last_t
+            ready, waiting = [], []
+            for i, v in self.fusion.vehicles.items():
+                if v.step_t_s is not None and (last is None or v.step_t_s > last + half):
+                    ready.append(i)
+                    self._lagging.discard(i)
+                elif i not in self._lagging and v.step_t_s is not None:
+                    waiting.append(i)
+            if ready and not waiting:
+                return max(self.fusion.vehicles[i].step_t_s or 0.0 for i in ready)
+            if ready:
+                first_ready = first_ready or loop.time()
+                if loop.time() - first_ready >= self.config.lag_timeout_s:
+                    for i in waiting:
+                        self._lagging.add(i)
+                        self._event(None, "vehicle_lagging", {"system_id": i + 1})
+                    continue
+                await self._wait_tick(self.config.lag_timeout_s)
+            else:
+                await self._wait_tick(1.0)
+        return None
+
+    async def _ack_unposed(self) -> None:
+        """A lockstep world waiting on a step whose telemetry we missed (it was sent before
+        our links were open): acknowledge it, without commands, so that it sends the next."""
+        for i, v in self.fusion.vehicles.items():
+            if v.lockstep and v.step is not None and not v.poses and self._acked.get(i) != v.step:
+                uav = self._uav(i)
+                if uav is not None:
+                    await uav.send(self.links[i].codec.factory.swarmtrack_sim_step_ack_encode(
+                        v.step, i + 1))
+                    self._acked[i] = v.step
+
+    async def _ack_steps(self, only_covered: bool = False) -> None:
+        """SWARMTRACK_SIM_STEP_ACK{step, system id} on each vehicle's link for its last step
+        (``only_covered``: just the steps at or before the last processed time)."""
+        last = self._last_t
+        for i, v in self.fusion.vehicles.items():
+            if v.step is None or self._acked.get(i) == v.step or i not in self.links:
+                continue
+            if only_covered and (last is None or v.step_t_s is None
+                                 or v.step_t_s > last + self.dt_s / 2):
+                continue
+            link = self.links[i]
+            uav = link.vehicles.get(i + 1)
+            if uav is None:
+                continue
+            await uav.send(link.codec.factory.swarmtrack_sim_step_ack_encode(v.step, i + 1))
+            self._acked[i] = v.step
+
+    async def _realtime_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_tick: float | None = None
+        while not self._stop.is_set():
+            now = self.fusion.now_s
+            if now is None:
+                await self._wait_tick(1.0)
+                continue
+            if next_tick is None:
+                next_tick = math.ceil(now / self.dt_s - 1e-6) * self.dt_s
+            if now + 1e-6 < next_tick:
+                await self._wait_tick(1.0)
+                continue
+            grace_end = loop.time() + self.config.realtime_grace_s
+            while loop.time() < grace_end and not self._all_posed(next_tick):
+                await self._wait_tick(max(0.0, grace_end - loop.time()))
+            now = self.fusion.now_s or next_tick
+            t_k = round(math.floor(now / self.dt_s + 1e-6) * self.dt_s, 6)
+            self.skipped_ticks += max(0, int(round((t_k - next_tick) / self.dt_s)))
+            await self._control_step(t_k, wait_commands=False)
+            next_tick = t_k + self.dt_s
+            if self._ended(t_k):
+                self.end_reason = "duration"
+                return
+
+    def _all_posed(self, t_s: float) -> bool:
+        for i in self.fusion.members(t_s):
+            poses = self.fusion.vehicles[i].poses
+            if not poses or poses[-1].t_s < t_s - 1e-6:
+                return False
+        return True
+
+    # -- one step ---------------------------------------------------------------------------
+    def _target_prediction(self, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
+        ukf = self.pipeline.ukf
+        if ukf is None:
+            return None
+        m = ukf.mean
+        xy = m[:2] + m[3] * dt_s * np.array([math.cos(m[2]), math.sin(m[2])])
+        return xy, ukf.cov[:2, :2]
+
+    def _update_members(self, t_s: float) -> list[int]:
+        members = [i for i in self.fusion.members(t_s) if i in self.links]
+        for i in sorted(set(self.members) - set(members)):
+            self.pipeline.warm.pop(i, None)
+            self.lifecycles[i].reset_stream()
+            v = self.fusion.vehicles[i]
+            self._event(t_s, "vehicle_left_formation", {
+                "system_id": i + 1, "silent_s": None if v.last_t_s is None
+                else round(t_s - v.last_t_s, 3), "members": [m + 1 for m in members]})
+        for i in sorted(set(members) - set(self.members)):
+            self._event(t_s, "vehicle_joined_formation",
+                        {"system_id": i + 1, "members": [m + 1 for m in members]})
+        self.members = members
+        return members
+
+    async def _control_step(self, t_k: float, wait_commands: bool) -> StepOutput:
+        dt = self.dt_s if self._last_t is None else max(t_k - self._last_t, 1e-6)
+        members = self._update_members(t_k)
+        beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
+        for i in members:
+            b = self.fusion.belief(i, t_k)
+            if b is not None:
+                beliefs[i] = b
+        obs, visible = self.fusion.observations(t_k, members, self._target_prediction(dt))
+        out = self.pipeline.step(t_k, obs, beliefs, dt)
+        self._last_t = t_k
+        t_enc = time.perf_counter()
+        sent: dict[int, FloatArray] = {}
+        lim = self.scenario.airframe.pitch_limit_rad
+        for i, u in sorted(out.commands.items()):
+            uav = self._uav(i)
+            if uav is None:
+                continue
+            state = beliefs[i][0].copy()
+            state[3] = float(np.clip(state[3] + u[1] * self.config.pitch_lead_s, -lim, lim))
+            sp = uav_input_to_ned(state, u)
+            await uav.send_velocity_ned(sp.vn_mps, sp.ve_mps, sp.vd_mps, sp.yaw_rate_rad_s)
+            self.lifecycles[i].note_setpoint()
+            sent[i] = np.asarray(u, dtype=float)
+        t_sent = time.perf_counter()
+        self._note_latency(t_k, t_sent)
+        self.timings.append(StepTiming(t_k, self._decode_s, out.ukf_time_s,
+                                       out.formation_time_s, sum(out.solve_time_s.values()),
+                                       t_sent - t_enc))
+        self._decode_s = 0.0
+        self._note_target(t_k, out)
+        assert self.recorder is not None
+        self.recorder.step(t_k, out, beliefs, visible, sent)
+        if self.recorder.link_figures_due(t_k):
+            for i in members:
+                uav = self._uav(i)
+                if uav is not None:
+                    self.recorder.link_health(t_k, i + 1, uav.health())
+        await self._service_lifecycles(t_k, members, wait_commands)
+        self.steps += 1
+        return out
+
+    def _uav(self, index: int) -> VehicleLink | None:
+        link = self.links.get(index)
+        return None if link is None else link.vehicles.get(index + 1)
+
+    def _note_latency(self, t_k: float, wall_s: float) -> None:
+        keep = []
+        for t_msg, wall in self._radar_wall:
+            if t_msg <= t_k + 1e-6:
+                self.latencies_s.append(wall_s - wall)
+            else:
+                keep.append((t_msg, wall))
+        self._radar_wall = keep
+
+    def _note_target(self, t_k: float, out: StepOutput) -> None:
+        if out.target_mean is None:
+            return
+        if out.target_lost and not self.target_lost:
+            self._event(t_k, "target_lost", {"last_seen_s": self.pipeline.last_seen_s,
+                                             "predicted_xy_m": out.target_mean[:2].tolist()})
+        elif not out.target_lost and self.target_lost:
+            self._event(t_k, "target_reacquired", {})
+        self.target_lost = out.target_lost
+
+    async def _service_lifecycles(self, t_k: float, members: list[int],
+                                  wait_commands: bool) -> None:
+        jobs = []
+        for i in members:
+            lc = self.lifecycles[i]
+            action = lc.next_action(self.status.get(i), t_k)
+            if action is None:
+                continue
+            lc.started(action)
+            jobs.append(self._do_action(i, action))
+        if not jobs:
+            return
+        if wait_commands:
+            await asyncio.gather(*jobs)
+        else:
+            for job in jobs:
+                task = asyncio.create_task(job)
+                self._actions.add(task)
+                task.add_done_callback(self._actions.discard)
+
+    async def _do_action(self, index: int, action: Action) -> None:
+        uav = self._uav(index)
+        lc = self.lifecycles[index]
+        if uav is None:
+            lc.finished(action, False, self._clock())
+            return
+        accepted, kind, detail = await perform(uav, action)
+        lc.finished(action, accepted, self._clock())
+        self._event(None, kind, detail)
+
+    # -- end --------------------------------------------------------------------------------
+    async def _finish(self) -> None:
+        """Switch every vehicle to the end goal (commands awaited, bounded) and close."""
+        reason = self.end_reason or "aborted"
+        t = self._clock()
+        jobs = []
+        for i, lc in self.lifecycles.items():
+            lc.set_goal(self.config.end_goal)
+            lc.in_flight = None
+            action = lc.next_action(self.status.get(i), t)
+            if action is not None and self._uav(i) is not None and i in self.members:
+                lc.started(action)
+                jobs.append(self._do_action(i, action))
+        await asyncio.gather(*jobs)
+        if self.mode == "lockstep":
+            await self._ack_steps()
+        assert self.recorder is not None
+        self.recorder.event(t, "mission_end", {"reason": reason,
+                                               "goal": self.config.end_goal.value})
+        self.recorder.set_state(t, "done" if reason == "duration" else "aborted")
+
+    # -- results ----------------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        assert self.recorder is not None
+        return self.recorder.arrays()
+
+    def summary(self) -> dict[str, Any]:
+        """Metrics as ``swarmtrack simulate`` prints them, plus the station's own counters."""
+        out: dict[str, Any] = {}
+        if self.recorder is not None and self.recorder.steps["t_s"]:
+            out.update(compute_metrics(self.recorder.arrays(), self.scenario))
+        c = self.fusion.counters
+        out.update({
+            "wall_time_s": round(time.perf_counter() - self._wall0, 3),
+            "controller": self.pipeline.controller_name,
+            "mode": self.mode,
+            "mission_id": None if self.recorder is None else self.recorder.mission_id,
+            "control_steps": self.steps,
+            "skipped_ticks": self.skipped_ticks,
+            "end_reason": self.end_reason or "aborted",
+            "radar_used": c.radar_used, "radar_late_used": c.radar_late_used,
+            "radar_stale_dropped": c.radar_stale_dropped, "radar_gated": c.radar_gated,
+            "radar_no_pose": c.radar_no_pose, "clock_resets": c.clock_resets,
+            "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
+            "events": 0 if self.recorder is None else len(self.recorder.events),
+        })
+        return out
