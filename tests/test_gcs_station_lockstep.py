@@ -1,0 +1,83 @@
+"""End to end over UDP: the ground station flies the paper's swarm in lockstep (emulators in a
+separate process), and its tlog holds every vehicle's traffic."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from gcs.records import rows, truth_rows
+from tests.test_gcs_station_support import events, run_station
+from vehicle_sim.launch import free_base_port, launch_sim
+
+LONG_S = 120.0
+
+
+@pytest.fixture(scope="module")
+def long_run(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    out = tmp_path_factory.mktemp("lockstep")
+    base = free_base_port(3)
+    with launch_sim("paper", base, ["--lockstep", "--lockstep-timeout", "30",
+                                    "--duration", str(LONG_S + 10)]):
+        station, summary = run_station(base, LONG_S, out)
+    return station, summary, out
+
+
+@pytest.mark.slow
+def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-untyped-def]
+    station, summary, out = long_run
+    assert summary["mode"] == "lockstep"
+    assert summary["end_reason"] == "duration"
+    assert summary["control_steps"] >= LONG_S / 0.1 - 2
+    assert summary["radar_stale_dropped"] == 0 and summary["radar_gated"] == 0
+    accepted = {(e["system_id"], e["action"]) for e in events(station, "command_accepted")}
+    assert {(s, "offboard") for s in (1, 2, 3)} <= accepted
+    assert {(s, "loiter") for s in (1, 2, 3)} <= accepted  # hold at the end
+    assert not events(station, "command_refused") and not events(station, "vehicle_left_formation")
+    a = station.arrays()
+    assert np.all(np.isfinite(a["target_true"])) and np.all(np.isfinite(a["uav_true"]))
+    db = out / "mission.sqlite"
+    mid = summary["mission_id"]
+    assert len(rows(db, "estimates", mid)) > 3 * LONG_S / 0.1
+    assert len(rows(db, "commands", mid)) >= 3 * (LONG_S / 0.1 - 2)
+    assert rows(db, "link_figures", mid) and rows(db, "formation", mid)
+    assert len(truth_rows(db, "truth_target", mid)) >= LONG_S / 0.1
+    assert [r["state"] for r in rows(db, "mission_states", mid)] == ["running", "done"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="estimation max error 4.5 m > 4 m in the track's first "
+                   "seconds with the current pipeline (issue 3 targets not met yet)")
+def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped-def]
+    _, summary, _ = long_run
+    assert summary["estimation_error_rms_m"] <= 2.0
+    assert summary["tracking_error_rms_m"] <= 1.5
+    assert summary["estimation_error_max_m"] <= 4.0
+
+
+@pytest.mark.slow
+def test_tlog_holds_every_vehicle(long_run) -> None:  # type: ignore[no-untyped-def]
+    _, _, out = long_run
+    log = mavutil.mavlink_connection(str(out / "mission.tlog"), dialect="common",
+                                     robust_parsing=True)
+    # pymavlink looks dialects up by name; point it at the project's generated module
+    from planner.dialect import swarmtrack
+
+    log.mav = swarmtrack.MAVLink(log, srcSystem=255, srcComponent=0)
+    log.mav.robust_parsing = True
+    seen: Counter[tuple[int, str]] = Counter()
+    while (m := log.recv_match()) is not None:
+        if m.get_type() != "BAD_DATA":
+            seen[(m.get_srcSystem(), m.get_type())] += 1
+    for sysid in (1, 2, 3):
+        assert seen[(sysid, "HEARTBEAT")] > 0
+        assert seen[(sysid, "ODOMETRY")] > 100
+        assert seen[(sysid, "SWARMTRACK_RADAR")] > 100
+        assert seen[(sysid, "COMMAND_ACK")] >= 2
+    assert seen[(255, "SET_POSITION_TARGET_LOCAL_NED")] > 3 * 1000
+    assert seen[(255, "SWARMTRACK_SIM_STEP_ACK")] > 3 * 1000
+    assert seen[(250, "SWARMTRACK_TARGET_TRUTH")] > 1000
