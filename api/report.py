@@ -243,7 +243,7 @@ def _uav_color(i: int) -> str:
 
 
 def top_view_figure(m: Mission) -> Figure:
-    """Figure 9/13: obstacles, target truth and estimate, UAV tracks, the final 95 % ellipse."""
+    """Top view: obstacles, target truth and estimate, UAV tracks, the final 95 % ellipse."""
     a = m.arrays
     fig, (ax,) = _figure(height=7.0)
     for j, ob in enumerate(m.scenario.obstacles):
@@ -285,7 +285,7 @@ def top_view_figure(m: Mission) -> Figure:
 
 
 def side_view_figure(m: Mission) -> Figure:
-    """Figure 10: altitude of each UAV (truth) and its reference over time."""
+    """Side view: altitude of each UAV (truth) and its reference over time."""
     a = m.arrays
     fig, (ax,) = _figure()
     t = a["t_s"]
@@ -307,7 +307,7 @@ def side_view_figure(m: Mission) -> Figure:
 
 
 def estimation_error_figure(m: Mission) -> Figure:
-    """Figure 11/14: target 2-D position error and the filter's own √tr(P_xy)."""
+    """Target 2-D position error and the filter's own √tr(P_xy)."""
     a = m.arrays
     fig, (ax,) = _figure()
     t = a["t_s"]
@@ -326,7 +326,7 @@ def estimation_error_figure(m: Mission) -> Figure:
 
 
 def tracking_error_figure(m: Mission) -> Figure:
-    """Figure 12/15: each UAV's tracking error (navigation belief against its reference)."""
+    """Each UAV's tracking error (navigation belief against its reference)."""
     a = m.arrays
     fig, (ax,) = _figure()
     err = tracking_error_m(a)
@@ -344,7 +344,7 @@ def tracking_error_figure(m: Mission) -> Figure:
 
 
 def visibility_figure(m: Mission) -> Figure:
-    """Figure 16: target inside each UAV's radar field of view, and in at least two."""
+    """Target inside each UAV's radar field of view, and in at least two."""
     a = m.arrays
     count = m.uav_count
     fig, axes = _figure(rows=count + 1, height=1.1 * (count + 1) + 1.0)
@@ -367,7 +367,7 @@ def visibility_figure(m: Mission) -> Figure:
 
 
 def solve_time_figure(m: Mission) -> Figure:
-    """Figure 17: per-UAV controller solve time per step and the median over all solves."""
+    """Per-UAV controller solve time per step and the median over all solves."""
     a = m.arrays
     fig, (ax,) = _figure()
     for i in range(m.uav_count):

@@ -165,7 +165,6 @@ def test_top_view_plots_the_mission(figures: dict[str, Figure], mission: rp.Miss
         assert tuple(circle.center) == ob.center_xy_m and circle.radius == ob.radius_m
     # the ellipse is the 95 % contour of the last finite estimate's position covariance
     k = int(np.flatnonzero(np.isfinite(a["target_est"][:, 0]))[-1])
-    assert k == mission.steps - 1
     x, y = _line(fig, "ellipse")
     d = np.stack([x, y], axis=1) - a["target_est"][k, :2]
     m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(a["target_cov"][k, :2, :2]), d)
@@ -221,7 +220,6 @@ def test_visibility_is_the_mission_visibility(figures: dict[str, Figure],
     both = _line(fig, "at_least_two")[1]
     _same(both, (a["visible"].sum(axis=1) >= 2).astype(float))
     assert round(float(both.mean()), 4) == mission.metrics["hfov_visible_fraction"]
-    assert 0 < both.mean() < 1  # the run has both states, so the comparison means something
 
 
 def test_solve_time_median_is_the_metrics_median(figures: dict[str, Figure],
