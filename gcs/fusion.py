@@ -31,7 +31,7 @@ Gating
 
 Formation membership
     UAV ``i`` is a member at ``t_k`` while it has a pose and was heard (a timestamped message)
-    within ``silence_timeout_s`` of sim time; a silent UAV leaves, and rejoins when heard again.
+    less than ``silence_timeout_s`` of sim time ago; one silent that long leaves, and rejoins when heard again.
 """
 
 from __future__ import annotations
@@ -200,7 +200,7 @@ class Fusion:
         out = []
         for i, v in sorted(self.vehicles.items()):
             if v.poses and v.last_t_s is not None and (
-                    t_s - v.last_t_s <= self.config.silence_timeout_s + _EPS_S):
+                    t_s - v.last_t_s < self.config.silence_timeout_s - _EPS_S):
                 out.append(i)
         return out
 

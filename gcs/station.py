@@ -215,8 +215,8 @@ class GroundStation:
 
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
-        await self.open()
         try:
+            await self.open()
             await self._discover()
             self._start_mission()
             if self.mode == "lockstep":

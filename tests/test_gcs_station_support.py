@@ -26,7 +26,7 @@ def sim_command(base: int, extra: list[str]) -> list[str]:
 
 def start_vehicle(base: int, k: int, extra: list[str]) -> subprocess.Popen[str]:
     """One emulator process for vehicle ``k`` only (its own simulator-channel listen port)."""
-    cmd = sim_command(base, ["--vehicle", str(k), "--sim-listen-port", str(base - 19 - k),
+    cmd = sim_command(base, ["--vehicle", str(k), "--sim-listen-port", str(base - 25 - k),
                              *extra])
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
