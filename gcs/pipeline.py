@@ -21,6 +21,7 @@ from planner.formation import (
     predict_track,
     reference_inputs,
     reference_states,
+    smooth_frame,
 )
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
 from planner.tracking_problem import TrackingProblem, obstacle_array
@@ -73,6 +74,7 @@ class TrackingPipeline:
         self.last_seen_s: float | None = None
         self.last_formation: FormationResult | None = None
         self.warm: dict[int, FloatArray] = {}
+        self.frame: FloatArray | None = None
 
     def _make_solver(self, name: str) -> CILQG:
         if name == "cilqg":
@@ -110,8 +112,10 @@ class TrackingPipeline:
             self.ukf.drop_sensor(gone)
         lost_after = self.scenario.tracker.lost_after_s
         out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
-        target = self.ukf.mean
-        out.target_mean, out.target_cov = target, self.ukf.cov
+        out.target_mean, out.target_cov = self.ukf.mean, self.ukf.cov
+        self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s,
+                                  self.scenario.formation.reference_smoothing_s)
+        target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         form = self.formation.solve(target, alt)
         if not form.feasible and self.last_formation is not None and len(

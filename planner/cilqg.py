@@ -26,10 +26,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from planner.angles import FloatArray, wrap_angle
+from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU, TrackingProblem
 
 
@@ -66,24 +66,25 @@ class CILQG:
         self.problem = problem
         self.max_iterations = max_iterations or problem.control.max_iterations
         self.tolerance = tolerance
-        self._dyn = problem.functions["dynamics"]
-        self._lin = problem.horizon_functions["linearise"]
-        self._stage = problem.horizon_functions["stage"]
-        self._term = problem.functions["terminal"]
+        hf = problem.horizon_functions
+        self._dyn = BufferedFunction(hf["dynamics"])
+        self._lin = BufferedFunction(hf["linearise"])
+        self._stage = BufferedFunction(hf["stage"])
+        self._term = BufferedFunction(problem.functions["terminal"])
 
     def _rollout_cost(self, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
                       k: FloatArray, gain: FloatArray, step: float, b_ref: FloatArray,
-                      u_ref: FloatArray, obs: ca.DM, obs_n: ca.DM) -> tuple[FloatArray, FloatArray, float]:
+                      u_ref: FloatArray, obs: FloatArray, obs_n: FloatArray,
+                      ) -> tuple[FloatArray, FloatArray, float]:
         n = len(u_nom)
         beliefs = np.zeros((n + 1, NB))
         inputs = np.zeros((n, NU))
         beliefs[0] = b0
         for j in range(n):
             inputs[j] = u_nom[j] + step * k[j] + gain[j] @ (beliefs[j] - b_nom[j])
-            beliefs[j + 1] = np.asarray(self._dyn(beliefs[j], inputs[j])).ravel()
-        total, _, _, _ = self._stage(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T, obs_n)
-        tn = self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0]
-        return beliefs, inputs, float(np.sum(np.asarray(total))) + float(tn)
+            beliefs[j + 1] = self._dyn(beliefs[j], inputs[j])[0].ravel()
+        total = float(np.sum(self._stage(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T, obs_n)[0]))
+        return beliefs, inputs, total + float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0][0, 0])
 
     def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
               obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
@@ -97,8 +98,8 @@ class CILQG:
         lo, hi = p.input_bounds
         b_ref = align_reference_yaw(b0, np.asarray(b_ref, float))
         u_ref = np.asarray(u_ref, float)
-        obs = ca.DM(obstacles)
-        obs_n = ca.repmat(obs, 1, n)
+        obs = np.asarray(obstacles, float)
+        obs_n = np.tile(obs, (1, n))
         u = np.clip(warm_start if warm_start is not None else u_ref, lo, hi).astype(float)
         zero_k, zero_gain = np.zeros((n, NU)), np.zeros((n, NU, NB))
         beliefs, u, cost = self._rollout_cost(b0, u, np.zeros((n + 1, NB)), zero_k, zero_gain,
@@ -108,12 +109,11 @@ class CILQG:
             return self._fallback(b0, u_ref, "initial rollout is not finite")
         for iteration in range(1, self.max_iterations + 1):
             it = iteration
-            _, a_all, b_all = self._lin(beliefs[:n].T, u.T)
-            a_all, b_all = np.asarray(a_all), np.asarray(b_all)
-            _, grads, hess, _ = self._stage(beliefs[:n].T, u.T, b_ref[:n].T, u_ref.T, obs_n)
-            grads, hess = np.asarray(grads), np.asarray(hess)
-            _, vx, vxx, _ = self._term(beliefs[n], b_ref[n], u_ref[-1], obs)
-            vx, vxx = np.asarray(vx).ravel(), np.asarray(vxx)
+            _, a_all, b_all = (x.copy() for x in self._lin(beliefs[:n].T, u.T))
+            _, grads, hess, _ = (x.copy() for x in self._stage(beliefs[:n].T, u.T, b_ref[:n].T,
+                                                               u_ref.T, obs_n))
+            _, vx, vxx, _ = (x.copy() for x in self._term(beliefs[n], b_ref[n], u_ref[-1], obs))
+            vx = vx.ravel()
             k = np.zeros((n, NU))
             gain = np.zeros((n, NU, NB))
             d1 = d2 = 0.0

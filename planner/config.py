@@ -42,6 +42,8 @@ class TargetConfig(_Model):
     turn_noise_radps: NonNegative = 0.001
     speed_min_mps: NonNegative = 0.0
     speed_max_mps: Positive = 40.0
+    # first-order lag of the actual turn rate behind the route's (steering is not instant)
+    steering_time_constant_s: NonNegative = 0.0
 
 
 class TrackerConfig(_Model):
@@ -127,6 +129,8 @@ class FormationConfig(_Model):
     preview_s: Positive = 30.0
     range_rate_max_mps: Positive = 3.0
     angle_rate_max_radps: Positive = 0.05
+    # time constant of the formation frame's complementary filter (0: use the estimate as is)
+    reference_smoothing_s: NonNegative = 2.0
 
     @model_validator(mode="after")
     def _range_bounds(self) -> FormationConfig:
@@ -136,19 +140,23 @@ class FormationConfig(_Model):
 
 
 class ControlConfig(_Model):
+    """CILQG settings. Weights are per unit² (m, rad, m/s, rad/s). The radar is body-fixed and
+    looks down 72° at 300 m, so 1° of pitch moves its footprint 5 m along the track and the
+    target out of the outer UAVs' HFOV: pitch and pitch rate are weighted far above position."""
+
     controller: Literal["cilqg", "ipopt"] = "cilqg"
     horizon: Annotated[int, Field(ge=1, le=50)] = 4
     dt_s: Positive = 0.1
     max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
-    weight_position: Positive = 1.0
+    weight_position: Positive = 3.0
     weight_altitude: Positive = 1.0
-    weight_pitch: Positive = 10.0
+    weight_pitch: Positive = 500.0
     weight_yaw: Positive = 200.0
     weight_covariance: NonNegative = 0.1
     weight_terminal: Positive = 10.0
-    weight_speed: Positive = 0.1
-    weight_pitch_rate: Positive = 1.0
-    weight_yaw_rate: Positive = 10.0
+    weight_speed: Positive = 0.5
+    weight_pitch_rate: Positive = 1000.0
+    weight_yaw_rate: Positive = 50.0
     barrier_q1: Positive = 1.0
     barrier_q2: Positive = 5.0
     obstacle_sigma_margin: NonNegative = 3.0

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
-from planner.angles import FloatArray
+from planner.angles import FloatArray, wrap_angle
 from planner.config import FormationConfig, ObstacleConfig, RadarConfig
 from planner.models import target_step
 
@@ -92,6 +92,30 @@ def predict_track(target_mean: FloatArray, dt_s: float, steps: int) -> FloatArra
     out[0] = target_mean
     for k in range(steps):
         out[k + 1] = target_step(out[k], dt_s)
+    return out
+
+
+def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
+                 time_constant_s: float) -> FloatArray:
+    """Complementary filter of the formation frame ``[x, y, θ, V, ω]`` (``[5]``).
+
+    .. math:: f^- = g(f, ΔT),\\quad f = f^- + \\frac{ΔT}{τ}(x̃ − f^-)\\ \\text{(θ wrapped)}
+
+    ``g`` is the target model driven by the estimate's own ``V`` and ``ω``, so a steady
+    straight or turning motion passes without lag while the estimate's step-to-step noise
+    (the radar's angle noise at 300 m slant range moves it by about a metre per step) is
+    averaged over ``τ``. With ``τ = 0`` or no previous frame the estimate is returned.
+    """
+    x = np.asarray(target_mean, float)
+    if frame is None or time_constant_s <= 0.0:
+        return x.copy()
+    pred = frame.copy()
+    pred[3:] = x[3:]
+    pred = target_step(pred, dt_s)
+    gain = min(1.0, dt_s / time_constant_s)
+    out = pred + gain * (x - pred)
+    out[2] = float(wrap_angle(pred[2] + gain * float(wrap_angle(x[2] - pred[2]))))
+    out[3:] = x[3:]
     return out
 
 

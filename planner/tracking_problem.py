@@ -217,8 +217,13 @@ class TrackingProblem:
         uu = ca.SX.sym("u", NU)
         bound = ca.Function("linearise_bound", [bb, uu],
                             lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov)))
+        dyn_generic = ca.Function("swarmtrack_belief_dynamics_v1", [b, u, dt, qm, rn], [ca.cse(nxt)])
+        dyn = _compiled_generic(dyn_generic)
+        dyn_bound = ca.Function("dynamics_bound", [bb, uu],
+                                [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))])
         n = self.horizon
-        return {"linearise": bound.map(n), "stage": self.functions["stage"].map(n)}
+        return {"linearise": bound.map(n), "stage": self.functions["stage"].map(n),
+                "dynamics": dyn_bound}
 
     def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
              u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:

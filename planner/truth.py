@@ -50,7 +50,12 @@ class TargetTruth:
 
     def step(self, dt_s: float) -> None:
         cmd = route_command(self.cfg, self.t_s)
-        self.turn_rate_radps = cmd.turn_rate_radps
+        tau = self.cfg.steering_time_constant_s
+        if tau > 0.0:
+            self.turn_rate_radps += (cmd.turn_rate_radps - self.turn_rate_radps) * (
+                1.0 - math.exp(-dt_s / tau))
+        else:
+            self.turn_rate_radps = cmd.turn_rate_radps
         noise = self.rng.normal(0.0, [self.cfg.speed_noise_mps, self.cfg.turn_noise_radps])
         u = np.array([self.speed_mps, self.turn_rate_radps]) + noise
         self.state = target_truth_step(self.state, u, dt_s)
