@@ -2,7 +2,7 @@
 # UAV of scenarios/paper.toml (3 vehicles, MAVLink systems 1-3), flying in real time.
 #
 #   docker compose up --build          # then http://localhost:8000/health, missions in ./missions
-#   swarmtrack report missions/<id>    # figures and report.html of a finished mission
+#   swarmtrack report missions         # figures and report.html of the finished mission
 #
 # Network layout. `swarmtrack sim --host H` both sends to H and binds its own sockets on H
 # (vehicle_sim/ports.py), so an emulator cannot bind the ground station's address from a
@@ -14,7 +14,8 @@
 # The ground station sits on the `swarm` network; ports are published from it.
 #
 # Clock: real time (--speed 1), no lockstep. Each emulator's simulated clock starts when its
-# process starts; MAVLink time fields carry simulated time.
+# process starts; MAVLink time fields carry simulated time. A mission is one `up`: the ground
+# station ends after the scenario's duration, the emulators likewise.
 name: swarmtrack
 
 x-swarmtrack: &swarmtrack
@@ -31,7 +32,8 @@ x-emulator-health: &emulator-health
 services:
   gcs:
     <<: *swarmtrack
-    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions"]
+    # listens on udpin://127.0.0.1:14540+K (vehicle K) and :14520 (simulator truth channel)
+    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions", "--host", "127.0.0.1", "--base-port", "14540", "--discover-timeout", "60"]
     networks: [swarm]
     ports:
       - "8000:8000/tcp"       # REST API
@@ -42,7 +44,9 @@ services:
       - ./missions:/missions
     stop_signal: SIGINT
     stop_grace_period: 20s
-    restart: unless-stopped
+    # one mission per `up`: a restarted gcs container gets a new network namespace, which the
+    # emulators (network_mode: service:gcs) would not follow
+    restart: "no"
     healthcheck:
       test: ["CMD", "python", "-c", "import sys, urllib.request; sys.exit(0 if urllib.request.urlopen('http://localhost:8000/health', timeout=4).status == 200 else 1)"]
       interval: 10s
@@ -59,7 +63,7 @@ services:
     depends_on:
       gcs:
         condition: service_started
-    restart: on-failure
+    restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
       test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14580, 18570} <= open_ports else 1)"]
@@ -71,7 +75,7 @@ services:
     depends_on:
       gcs:
         condition: service_started
-    restart: on-failure
+    restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
       test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14581, 18571} <= open_ports else 1)"]
@@ -83,7 +87,7 @@ services:
     depends_on:
       gcs:
         condition: service_started
-    restart: on-failure
+    restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
       test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14582, 18572} <= open_ports else 1)"]

@@ -230,10 +230,24 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
     assert any(str(v).endswith(":/missions") for v in svc["volumes"])
     assert "--lockstep" not in command
     if "gcs" not in _subcommands(parser):
-        pytest.skip("the `gcs` subcommand is not registered in api/cli.py yet "
-                    "(gcs/cli.py: add_gcs_args, gcs)")
+        if importlib.util.find_spec("gcs.cli") is None:
+            pytest.skip("the `gcs` subcommand is not registered in api/cli.py and gcs/cli.py "
+                        "does not exist yet")
+        from api import cli  # not registered yet: parse with gcs/cli.py's own arguments
+
+        parser = cli.build_parser({**cli._available(), "gcs": ("gcs.cli", "add_gcs_args", "gcs")})
     args = _parse(parser, command)
     assert args.command == "gcs"
+    assert args.mission_dir == Path("/missions")
+    assert args.signing_key is None and not args.no_sim_channel
+    # it listens where every emulator sends: API links and the simulator channel
+    from gcs.station import StationConfig
+
+    config = StationConfig.local(len(_scenario_of(compose).uavs), args.base_port, args.host)
+    for k, emu in _emulators(compose).items():
+        layout = _ports(_parse(parser, emu["command"]))
+        assert config.urls[k] == "udpin://{}:{}".format(*layout.api(k)[0]), f"vehicle {k}"
+        assert config.sim_url == "udpin://{}:{}".format(*layout.sim()[0])
     for name in ("api_port", "http_port", "port"):
         if isinstance(getattr(args, name, None), int):
             assert getattr(args, name) == 8000, f"--{name.replace('_', '-')} must be 8000"
