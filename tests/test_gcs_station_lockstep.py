@@ -4,7 +4,6 @@ separate process), and its tlog holds every vehicle's traffic."""
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest

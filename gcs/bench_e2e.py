@@ -1,0 +1,108 @@
+"""``swarmtrack bench e2e``: the ground station against emulators over UDP on 127.0.0.1.
+
+- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
+  paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
+  (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each.
+- The per-step wall-time split of the 3-UAV run: ``decode`` (the station's handling of the
+  step's messages after the link decoded them: frame swap, fusion), ``ukf``, ``formation``,
+  ``cilqg`` (sum over UAVs), ``encode`` (setpoint conversion, packing, sending).
+- In real time (3 UAVs, speed 1): latency from a radar message's arrival to the step's last
+  setpoint leaving (p50, p99).
+Wall-clock times here are figures only; the station decides on sim time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import tempfile
+import time
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.station import GroundStation, StationConfig
+from planner.config import Scenario, load_scenario, resolve_scenario_path
+
+SWARM_SIZES = (3, 6, 12, 24)
+
+
+def swarm_scenario_text(count: int, base: str = "paper") -> str:
+    """The scenario file ``base`` with ``count`` UAVs on the formation arc (TOML text)."""
+    raw = tomllib.loads(resolve_scenario_path(base).read_text(encoding="utf-8"))
+    spread = float(raw["formation"]["alpha_rad"])
+    r = float(raw["formation"]["range_m"])
+    lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
+    cut = next(i for i, ln in enumerate(lines) if ln.strip() == "[[uavs]]")
+    head = [ln for ln in lines[:cut] if not ln.startswith("name = ")]
+    head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,
+                f'name = "swarm{count}"')
+    out = head
+    for i in range(count):
+        a = 0.0 if count == 1 else -spread + 2 * spread * i / (count - 1)
+        x, y = r * math.sin(a), -r * math.cos(a)
+        out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {300.0 + i:.1f}]",
+                "initial_speed_mps = 20.0"]
+    return "\n".join(out) + "\n"
+
+
+@contextlib.contextmanager
+def _swarm_file(count: int) -> Iterator[Path]:
+    with tempfile.TemporaryDirectory(prefix="swarmtrack-bench-") as d:
+        path = Path(d) / f"swarm{count}.toml"
+        path.write_text(swarm_scenario_text(count), encoding="utf-8")
+        yield path
+
+
+def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
+         lockstep: bool) -> tuple[GroundStation, dict[str, Any], float]:
+    from vehicle_sim.launch import free_base_port, launch_sim
+
+    base = free_base_port(count)
+    extra = ["--duration", str(sim_s + 5), "--gcs-port", str(base + 200)]
+    extra += ["--lockstep", "--lockstep-timeout", "30"] if lockstep else ["--speed", "1"]
+    config = StationConfig.local(count, base, duration_s=sim_s, discover_timeout_s=20.0)
+    station = GroundStation(scenario, config)
+    with launch_sim(str(scenario_path), base, extra):
+        wall0 = time.perf_counter()
+        summary = asyncio.run(station.run())
+        wall = time.perf_counter() - wall0
+    return station, summary, wall
+
+
+def _split(station: GroundStation) -> dict[str, float]:
+    t = station.timings[5:] or station.timings
+    def med(name: str) -> float:
+        return round(float(np.median([getattr(s, name) for s in t])) * 1e3, 3)
+    return {f"step_{k}_median_ms": med(f"{k}_s")
+            for k in ("decode", "ukf", "formation", "cilqg", "encode")}
+
+
+def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
+              realtime_s: float = 10.0) -> dict[str, Any]:
+    """Throughput per swarm size, the 3-UAV step split and the real-time latency."""
+    out: dict[str, Any] = {"sim_s_per_run": sim_s}
+    for count in sizes:
+        with _swarm_file(count) as path:
+            sc = load_scenario(path)
+            station, summary, wall = _run(sc, path, count, sim_s, lockstep=True)
+        steps = max(summary.get("control_steps", 0), 1)
+        out[f"lockstep_{count}_uavs_sim_s_per_wall_s"] = round(steps * sc.control.dt_s / wall, 3)
+        out[f"lockstep_{count}_uavs_estimation_error_rms_m"] = summary.get(
+            "estimation_error_rms_m")
+        if count == sizes[0]:
+            out.update(_split(station))
+    with _swarm_file(3) as path:
+        sc = load_scenario(path)
+        station, summary, _ = _run(sc, path, 3, realtime_s, lockstep=False)
+    lat = np.asarray(station.latencies_s) * 1e3
+    out["realtime_radar_to_setpoint_p50_ms"] = round(float(np.percentile(lat, 50)), 3) \
+        if lat.size else None
+    out["realtime_radar_to_setpoint_p99_ms"] = round(float(np.percentile(lat, 99)), 3) \
+        if lat.size else None
+    out["realtime_skipped_ticks"] = summary.get("skipped_ticks")
+    return out
