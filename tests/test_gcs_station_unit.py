@@ -1,0 +1,129 @@
+"""Fusion alignment and command logic without sockets (in-memory transport for commands)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+
+from gcs.fusion import Fusion, FusionConfig
+from gcs.lifecycle import Action, Goal, VehicleLifecycle, VehicleStatus, perform
+from gcs.links import GcsLink, fake_pair
+from planner.dialect import swarmtrack as M
+
+NAV = np.diag([1.0, 1.0, 2.25, 7.6e-5, 7.6e-5])
+
+
+def odometry(t: float, east: float, north: float, up: float = 300.0) -> M.MAVLink_message:
+    nan = [math.nan] * 21
+    return M.MAVLink_odometry_message(int(t * 1e6), 1, 1, north, east, -up, [1, 0, 0, 0],
+                                      0, 0, 0, 0, 0, 0, nan, nan, 0, 0, 100)
+
+
+def radar(t: float, rng: float = 100.0) -> M.MAVLink_message:
+    # target 100 m to the left of a UAV heading north (yaw 0 NED): az +90°, below
+    el = -math.asin(300.0 / rng) if rng > 300 else -1.2
+    return M.MAVLink_swarmtrack_radar_message(int(t * 1e6), 0, rng, math.pi / 2, el,
+                                              0.01, 3e-4, 3e-4)
+
+
+def _fusion() -> Fusion:
+    return Fusion(FusionConfig(dt_s=0.1), NAV)
+
+
+def test_radar_is_aligned_to_its_step_late_used_stale_dropped() -> None:
+    f = _fusion()
+    for t in (0.0, 0.1, 0.2):
+        f.on_message(0, odometry(t, 0.0, 2 * t))
+    f.on_message(0, radar(0.1, 320.0))
+    f.on_message(0, radar(0.2, 320.0))  # belongs to the next step
+    obs, seen = f.observations(0.1, [0])
+    assert len(obs) == 1 and seen == {0}
+    assert np.allclose(obs[0].uav_mean[:3], [0.0, 0.2, 300.0])  # belief at its own time
+    f.on_message(0, radar(0.05, 320.0))  # of step 0.1, arrives after it was processed
+    obs, _ = f.observations(0.2, [0])
+    assert len(obs) == 2 and f.counters.radar_late_used == 1
+    f.on_message(0, odometry(0.8, 0.0, 1.6))
+    f.on_message(0, radar(0.3, 320.0))  # far too late for step 0.8
+    obs, _ = f.observations(0.8, [0])
+    assert obs == [] and f.counters.radar_stale_dropped == 1
+
+
+def test_gate_drops_a_fix_far_from_the_track() -> None:
+    f = _fusion()
+    f.on_message(0, odometry(0.1, 0.0, 0.0))
+    f.on_message(0, radar(0.1, 320.0))
+    far = (np.array([5000.0, 0.0]), np.eye(2))
+    obs, _ = f.observations(0.1, [0], far)
+    assert obs == [] and f.counters.radar_gated == 1
+
+
+def test_silent_vehicle_leaves_and_rejoins_and_clock_resets() -> None:
+    f = _fusion()
+    for k in range(40):
+        t = 0.1 * k
+        f.on_message(0, odometry(t, 0, 0))
+        if t <= 0.5:
+            f.on_message(1, odometry(t, 10, 0))
+    assert f.members(3.4) == [0, 1]
+    assert f.members(3.5) == [0]  # 3 s after its last message
+    f.on_message(1, odometry(0.0, 10, 0))  # rebooted: its time starts again at 0
+    assert f.counters.clock_resets == 1
+    assert f.vehicles[1].offset_s == f.now_s
+    assert f.members(f.now_s or 0.0) == [0, 1]
+    assert f.take_events()[0][1] == "vehicle_clock_reset"
+
+
+def _status(armed: bool, main: int, sub: int = 0) -> VehicleStatus:
+    return VehicleStatus(armed, (main, sub), False)
+
+
+def test_lifecycle_streams_first_then_arms_then_offboard_and_retries() -> None:
+    lc = VehicleLifecycle(1, min_setpoints=2, confirm_s=2.0, retry_s=1.0)
+    loiter = _status(False, 4, 3)
+    assert lc.next_action(loiter, 0.0) is None  # no setpoints yet: PX4 would deny
+    lc.note_setpoint()
+    lc.note_setpoint()
+    assert lc.next_action(loiter, 0.2) == Action.ARM
+    lc.started(Action.ARM)
+    assert lc.next_action(loiter, 0.2) is None  # in flight
+    lc.finished(Action.ARM, False, 0.3)  # refused
+    assert lc.next_action(loiter, 0.5) is None and lc.next_action(loiter, 1.3) == Action.ARM
+    armed = _status(True, 4, 3)
+    assert lc.next_action(armed, 1.4) == Action.OFFBOARD
+    lc.started(Action.OFFBOARD)
+    lc.finished(Action.OFFBOARD, True, 1.5)
+    assert lc.next_action(armed, 2.0) is None  # waiting for the heartbeat to confirm
+    assert lc.next_action(armed, 3.6) == Action.OFFBOARD  # fell back (failsafe): again
+    assert lc.next_action(_status(True, 6), 3.6) is None
+    lc.set_goal(Goal.HOLD)
+    assert lc.next_action(_status(True, 6), 4.0) == Action.LOITER
+    assert lc.next_action(_status(True, 4, 3), 4.0) is None
+
+
+def test_perform_reports_refusals_over_the_in_memory_transport() -> None:
+    async def main() -> list[tuple[bool, str, dict[str, object]]]:
+        gcs_t, uav_t = fake_pair()
+        link = GcsLink(gcs_t, clock=lambda: 0.0, heartbeat_period_s=None)
+        link.start()
+        uav = M.MAVLink(None, 1, 1)
+        results = iter([M.MAV_RESULT_DENIED, M.MAV_RESULT_ACCEPTED])
+        await link.handle_datagram(M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3).pack(uav),
+                                   ("10.0.0.2", 14580))
+        vehicle = await link.wait_vehicle(1, timeout_s=1)
+
+        def answer(d):  # type: ignore[no-untyped-def]
+            msgs = M.MAVLink(None).parse_buffer(d.data) or []
+            for m in msgs:
+                if m.get_type() == "COMMAND_LONG":
+                    ack = M.MAVLink_command_ack_message(m.command, next(results), 0, 0, 255, 190)
+                    gcs_t.inject(ack.pack(uav), ("10.0.0.2", 14580))
+        gcs_t._handler = answer
+        out = [await perform(vehicle, Action.OFFBOARD), await perform(vehicle, Action.ARM)]
+        await link.close()
+        return out
+    refused, accepted = asyncio.run(main())
+    assert refused[0] is False and refused[1] == "command_refused"
+    assert refused[2]["result_name"] == "MAV_RESULT_DENIED"
+    assert accepted[:2] == (True, "command_accepted")
