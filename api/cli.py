@@ -21,6 +21,8 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "simulate": ("gcs.commands", "add_simulate_args", "simulate"),
     "bench": ("gcs.commands", "add_bench_args", "bench"),
     "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
+    "gcs": ("gcs.cli", "add_gcs_args", "gcs"),
+    "report": ("api.report", "add_report_args", "report"),
 }
 
 _HELP = {
@@ -28,6 +30,8 @@ _HELP = {
     "simulate": "run the offline closed loop (truth, estimation, formation, control)",
     "bench": "print speed figures (estimation, control, sim, e2e)",
     "sim": "run the scenario's MAVLink vehicle emulators",
+    "gcs": "run the ground station against whatever vehicles answer",
+    "report": "write figures and an HTML summary of a mission directory",
 }
 
 

@@ -66,3 +66,53 @@ def bench_estimation(repeats: int = 2000) -> dict[str, Any]:
         "ukf_state_dim": int(len(ukf.state)),
         **machine(),
     }
+
+
+def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool = True,
+                  ) -> dict[str, Any]:
+    """CILQG and IPOPT on the same 3-UAV control problems, logged from the offline loop on the
+    paper's scenario (20 s), each solver warm-started from its own previous solution per UAV;
+    then the offline 500 s scenario's wall time with CILQG."""
+    from gcs.offline import simulate
+    from gcs.pipeline import TrackingPipeline
+    from planner.cilqg import CILQG
+    from planner.ipopt_baseline import IpoptTracker
+
+    s = load_scenario(resolve_scenario_path("paper"))
+    pipeline = TrackingPipeline(s)
+    pipeline.solve_log = []
+    simulate(s, duration_s=20.0, pipeline=pipeline)
+    problems = pipeline.solve_log
+    count = len(s.uavs)
+
+    def run(solver: Any, items: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+        warm: dict[int, Any] = {}
+        times, costs = [], []
+        for k, (b0, b_ref, u_ref, obs) in enumerate(items):
+            i = k % count
+            t0 = time.perf_counter()
+            res = solver.solve(b0, b_ref, u_ref, obs, warm.get(i))
+            times.append(time.perf_counter() - t0)
+            costs.append(res.cost)
+            warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
+        return np.asarray(times) * 1e3, np.asarray(costs)
+
+    cilqg_items = problems[: max(repeats, ipopt_problems)]
+    c_times, c_costs = run(CILQG(pipeline.problem), cilqg_items)
+    i_times, i_costs = run(IpoptTracker(pipeline.problem), problems[:ipopt_problems])
+    n = min(len(i_costs), len(c_costs))
+    gap = (c_costs[:n] - i_costs[:n]) / np.maximum(1.0, np.abs(i_costs[:n]))
+    out: dict[str, Any] = {
+        "problems": len(cilqg_items), "ipopt_problems": len(i_times),
+        "cilqg_median_ms": round(float(np.median(c_times)), 3),
+        "cilqg_p99_ms": round(float(np.percentile(c_times, 99)), 3),
+        "ipopt_median_ms": round(float(np.median(i_times)), 3),
+        "ipopt_p99_ms": round(float(np.percentile(i_times, 99)), 3),
+        "speedup_median": round(float(np.median(i_times) / np.median(c_times)), 1),
+        "cilqg_cost_gap_median": float(np.median(gap)),
+        "ipopt_backend": "CasADi SX virtual machine, exact Hessian, warm-started",
+    }
+    if full_run:
+        metrics, _ = simulate(s)
+        out["offline_500s_wall_time_s"] = metrics["wall_time_s"]
+    return {**out, **machine()}

@@ -84,11 +84,13 @@ def bench(args: argparse.Namespace) -> int:
 
 def add_simulate_args(p: argparse.ArgumentParser) -> None:
     _scenario_arg(p)
-    p.add_argument("--controller", choices=["cilqg"], default=None,
-                   help="tracking controller (the IPOPT baseline is not built yet)")
+    p.add_argument("--controller", choices=["cilqg", "ipopt"], default=None,
+                   help="tracking controller (default: the scenario's, cilqg)")
     p.add_argument("--duration", type=float, default=None, help="seconds of sim time")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--output", default=None, help="where to write the time series (.npz)")
+    p.add_argument("--mission-dir", default=None,
+                   help="also write a mission directory (timeseries, metrics, scenario) for report")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
 
 
@@ -121,6 +123,10 @@ def simulate(args: argparse.Namespace) -> int:
     out = Path(args.output or f"runs/{s.scenario.name}_seed{metrics['seed']}.npz")
     save_recording(rec, out)
     metrics["recording"] = str(out)
+    if args.mission_dir:
+        from api.report import write_mission_dir
+
+        write_mission_dir(Path(args.mission_dir), resolve_scenario_path(args.scenario), metrics, rec)
     if args.json:
         print(json.dumps(metrics))
     else:

@@ -44,8 +44,9 @@ class Recording:
 
 def simulate(scenario: Scenario, controller: str | None = None, duration_s: float | None = None,
              seed: int | None = None, progress: Callable[[float], None] | None = None,
-             ) -> tuple[dict[str, Any], Recording]:
-    """Run the scenario; returns ``(metrics, recording)``."""
+             pipeline: TrackingPipeline | None = None) -> tuple[dict[str, Any], Recording]:
+    """Run the scenario; returns ``(metrics, recording)``. A ``pipeline`` may be passed in
+    (e.g. one that logs its control problems)."""
     seed = scenario.scenario.seed if seed is None else seed
     rng = np.random.default_rng(seed)
     dt = scenario.scenario.dt_s
@@ -53,7 +54,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     target = TargetTruth(scenario.target, rng)
     uavs = [UavTruth(s0, scenario.airframe, rng) for s0 in initial_uav_states(scenario)]
     navs = [NavigationError(scenario.navigation, rng) for _ in uavs]
-    pipeline = TrackingPipeline(scenario, controller)
+    pipeline = pipeline or TrackingPipeline(scenario, controller)
     nav_cov = pipeline.nav_cov
     commands = {i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
     rec = Recording()

@@ -75,11 +75,28 @@ class TrackingPipeline:
         self.last_formation: FormationResult | None = None
         self.warm: dict[int, FloatArray] = {}
         self.frame: FloatArray | None = None
+        # when a list, every control problem solved is appended (benchmarks replay them)
+        self.solve_log: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] | None = None
 
     def _make_solver(self, name: str) -> CILQG:
         if name == "cilqg":
             return CILQG(self.problem)
-        raise ValueError(f"unknown controller {name!r}: only cilqg is built (IPOPT baseline missing)")
+        if name == "ipopt":
+            from planner.ipopt_baseline import IpoptTracker
+
+            return IpoptTracker(self.problem)  # type: ignore[return-value]
+        raise ValueError(f"unknown controller {name!r} (cilqg or ipopt)")
+
+    def forget_uav(self, index: int) -> None:
+        """A UAV left the formation: drop its warm start (its navigation states go with the
+        next step's fusion)."""
+        self.warm.pop(index, None)
+
+    def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float) -> None:
+        """Resume a track from a stored estimate (a restarted ground station)."""
+        self.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, mean, cov)
+        self.last_seen_s = t_s
+        self.frame = None
 
     def set_obstacles(self, obstacles: list) -> None:  # type: ignore[type-arg]
         self.obstacles = list(obstacles)
@@ -142,6 +159,8 @@ class TrackingPipeline:
             b_ref = np.concatenate([refs[:, slot, :], np.tile(ref_cov_packed, (n + 1, 1))], axis=1)
             u_ref = urefs[:, slot, :]
             warm = self.warm.get(i)
+            if self.solve_log is not None:
+                self.solve_log.append((b0, b_ref, u_ref, obstacles))
             ts = time.perf_counter()
             res = self.solver.solve(b0, b_ref, u_ref, obstacles, warm)
             out.solve_time_s[i] = time.perf_counter() - ts

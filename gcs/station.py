@@ -63,7 +63,6 @@ from gcs.pipeline import StepOutput, TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
 from planner.angles import FloatArray
 from planner.config import Scenario
-from planner.target_ukf import TargetUKF
 
 log = logging.getLogger(__name__)
 
@@ -340,9 +339,7 @@ class GroundStation:
             self.recorder.event(t_s, "track_not_restored", {"estimate_t_s": est.t_s,
                                                              "age_s": age})
             return
-        p = self.pipeline
-        p.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, est.mean, est.covariance)
-        p.last_seen_s = est.t_s
+        self.pipeline.restore_track(est.mean, est.covariance, est.t_s)
         self._last_t = est.t_s
 
     # -- loops ------------------------------------------------------------------------------
@@ -470,7 +467,7 @@ class GroundStation:
     def _update_members(self, t_s: float) -> list[int]:
         members = [i for i in self.fusion.members(t_s) if i in self.links]
         for i in sorted(set(self.members) - set(members)):
-            self.pipeline.warm.pop(i, None)
+            self.pipeline.forget_uav(i)
             self.lifecycles[i].reset_stream()
             v = self.fusion.vehicles[i]
             self._event(t_s, "vehicle_left_formation", {

@@ -39,6 +39,7 @@ from planner.config import FormationConfig, ObstacleConfig, RadarConfig
 from planner.models import target_step
 
 FEASIBILITY_TOL = 1e-6
+PREVIEW_TURN_S = 5.0
 
 
 def slot_offsets(count: int) -> FloatArray:
@@ -279,15 +280,26 @@ class FormationOptimizer:
                 out.append(ob)
         return out
 
-    def _preview(self, target_mean: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def _preview(self, target_mean: FloatArray, horizon_only: bool = False,
+                 ) -> tuple[FloatArray, FloatArray]:
+        """Track points ``[P, 5]`` and their times ahead ``[P]``: the horizon, then one point a
+        second to ``preview_s``, with the turn rate fading (time constant ``PREVIEW_TURN_S``)
+        because a constant turn extrapolated for 30 s would curl into obstacles."""
         horizon = predict_track(target_mean, self.dt_s, self.horizon)
-        taus = [k * self.dt_s for k in range(self.horizon + 1)]
+        taus = np.array([k * self.dt_s for k in range(self.horizon + 1)])
+        if horizon_only:
+            return horizon, taus
         steps = int(round(self.cfg.preview_s / self.preview_step_s))
-        far = predict_track(target_mean, self.preview_step_s, steps)[1:]
-        far_tau = [self.preview_step_s * (k + 1) for k in range(steps)]
-        keep = np.asarray(far_tau) > taus[-1]
-        pts = np.concatenate([horizon, far[keep]])
-        return pts, np.concatenate([taus, np.asarray(far_tau)[keep]])
+        far = np.zeros((steps, 5))
+        x = np.asarray(target_mean, float).copy()
+        fade = float(np.exp(-self.preview_step_s / PREVIEW_TURN_S))
+        for k in range(steps):
+            x = target_step(x, self.preview_step_s)
+            x[4] *= fade
+            far[k] = x
+        far_tau = self.preview_step_s * (np.arange(steps) + 1)
+        keep = far_tau > taus[-1]
+        return np.concatenate([horizon, far[keep]]), np.concatenate([taus, far_tau[keep]])
 
     def evaluate(self, params: FloatArray, target_mean: FloatArray,
                  altitudes_m: FloatArray) -> tuple[float, Constraint]:
@@ -362,6 +374,11 @@ class FormationOptimizer:
                 for d in (0.5 * half, -0.5 * half):
                     candidates.append(run(np.array([0.5 * alpha_hi, r, d])))
                     iters += candidates[-1][3]
+            feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
+        if not feasible and len(taus) > self.horizon + 1:
+            # the far preview is a forecast; if it cannot be met, keep the present clear
+            preview, taus = self._preview(target_mean, horizon_only=True)
+            candidates += [run(c[0]) for c in list(candidates)] + [run(default)]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
         if not feasible:
             x = max(candidates, key=lambda c: c[1])[0]

@@ -37,6 +37,14 @@ _PITCH_SCALE = 0.01
 BARRIER_CLIP = 5.0
 
 
+def _barrier(c: ca.SX, q1: float, q2: float) -> ca.SX:
+    """``q1 e^{q2 c}``, continued linearly beyond ``c = BARRIER_CLIP`` so that a deep violation
+    still has a gradient pointing out (a clipped exponential would go flat there)."""
+    top = q1 * np.exp(q2 * BARRIER_CLIP)
+    return ca.if_else(c <= BARRIER_CLIP, q1 * ca.exp(q2 * ca.fmin(c, BARRIER_CLIP)),
+                      top * (1.0 + q2 * (c - BARRIER_CLIP)))
+
+
 def _chol5(p: ca.SX) -> ca.SX:
     """Lower Cholesky factor of a symbolic 5×5 matrix (the sizes are fixed, so unrolled)."""
     n = 5
@@ -172,7 +180,7 @@ class TrackingProblem:
         db, du = b - bref, u - uref
         track = ca.sum1(w * db**2) + ca.sum1(wu * du**2)
         cons = self._symbolic_constraints(b, u, obs)
-        expo = c.barrier_q1 * ca.exp(c.barrier_q2 * ca.fmin(cons, BARRIER_CLIP))
+        expo = _barrier(cons, c.barrier_q1, c.barrier_q2)
         barrier = ca.sum1(expo)
         stage = track + barrier
         z = ca.vertcat(b, u)
@@ -183,7 +191,7 @@ class TrackingProblem:
         term = ca.sum1(wn * db**2)
         # the terminal belief has no input; its barrier uses the reference input
         cons_n = self._symbolic_constraints(b, uref, obs)
-        expo_n = c.barrier_q1 * ca.exp(c.barrier_q2 * ca.fmin(cons_n, BARRIER_CLIP))
+        expo_n = _barrier(cons_n, c.barrier_q1, c.barrier_q2)
         term_full = term + ca.sum1(expo_n)
         jn = ca.jacobian(cons_n, b)
         hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(c.barrier_q2**2 * expo_n) @ jn

@@ -118,3 +118,33 @@ def test_offline_closed_loop_is_deterministic() -> None:
         np.testing.assert_array_equal(a1[key], a2[key])
     assert m1["estimation_error_rms_m"] == m2["estimation_error_rms_m"]
     assert m1["collisions"] == 0 and m1["steps"] == 80
+
+
+@pytest.fixture(scope="module")
+def ipopt(problem: TrackingProblem):  # type: ignore[no-untyped-def]
+    from planner.ipopt_baseline import IpoptTracker
+
+    return IpoptTracker(problem)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cilqg_reaches_the_ipopt_optimum(problem: TrackingProblem, ipopt, seed: int) -> None:  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    b0, b_ref, u_ref = _instance(problem, rng.normal(size=5) * [2.0, 2.0, 1.0, 0.02, 0.05])
+    obs = obstacle_array([], b0[:2])
+    ours = CILQG(problem, tolerance=1e-5).solve(b0, b_ref, u_ref, obs)
+    ref = ipopt.solve(b0, b_ref, u_ref, obs)
+    assert ref.converged, ref.message
+    assert ours.cost == pytest.approx(ref.cost, rel=2e-3, abs=1e-4)
+    assert ours.cost >= ref.cost - 1e-4 * max(1.0, ref.cost)  # IPOPT is the optimum
+
+
+def test_ipopt_respects_the_hard_constraints(problem: TrackingProblem, ipopt) -> None:  # type: ignore[no-untyped-def]
+    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    x, y = b0[0] + 6.0, b0[1] + 17.0
+    obs = obstacle_array([(x, y, 10.0)], b0[:2])
+    res = ipopt.solve(b0, b_ref, u_ref, obs)
+    assert res.converged, res.message
+    assert np.max(ipopt.constraint_values(res.beliefs, res.inputs, obs)) <= 1e-6
+    lo, hi = problem.input_bounds
+    assert np.all(res.inputs >= lo - 1e-9) and np.all(res.inputs <= hi + 1e-9)
