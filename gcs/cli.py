@@ -46,7 +46,7 @@ def load_signing_key(path: Path) -> bytes:
 def add_gcs_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack gcs`` arguments."""
     parser.add_argument("scenario", help="scenario file or shipped scenario name (e.g. paper)")
-    parser.add_argument("--controller", choices=["cilqg"], default=None,
+    parser.add_argument("--controller", choices=["cilqg", "ipopt"], default=None,
                         help="tracking controller (default: the scenario's)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="mission length in sim seconds (default: the scenario's)")
