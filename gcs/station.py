@@ -150,6 +150,9 @@ class GroundStation:
         self._lagging: set[int] = set()
         self._acked: dict[int, int] = {}
         self._wall0 = time.perf_counter()
+        # hooks for the API (api.live): pause state, the latest simulator truth of the target
+        self.paused = False
+        self.truth_target_latest: tuple[float, FloatArray] | None = None
 
     # -- lifecycle of the process -----------------------------------------------------------
     def _clock(self) -> float:
@@ -212,6 +215,24 @@ class GroundStation:
         self._stop.set()
         self._tick.set()
 
+    def pause(self) -> None:
+        """Hold every vehicle (AUTO.LOITER) and stop sending setpoints; fusion, the track and
+        the mission clock carry on (the duration still counts). :meth:`resume` undoes it."""
+        if self.paused:
+            return
+        self.paused = True
+        for lc in self.lifecycles.values():
+            lc.set_goal(Goal.HOLD)
+            lc.reset_stream()
+
+    def resume(self) -> None:
+        """Back to tracking after :meth:`pause` (setpoints first, then OFFBOARD again)."""
+        if not self.paused:
+            return
+        self.paused = False
+        for lc in self.lifecycles.values():
+            lc.set_goal(Goal.TRACK)
+
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
         try:
@@ -272,7 +293,9 @@ class GroundStation:
         raw = float(msg.time_usec) * 1e-6
         if msg.get_type() == "SWARMTRACK_TARGET_TRUTH":
             if abs(raw - now) <= jump:
-                self.recorder.truth_target(round(raw, 6), truth_target_enu(msg))
+                state = truth_target_enu(msg)
+                self.recorder.truth_target(round(raw, 6), state)
+                self.truth_target_latest = (raw, state)
             return
         index = int(msg.vehicle_system_id) - 1
         stream = self.fusion.vehicles.get(index)
@@ -495,7 +518,7 @@ class GroundStation:
         lim = self.scenario.airframe.pitch_limit_rad
         for i, u in sorted(out.commands.items()):
             uav = self._uav(i)
-            if uav is None:
+            if uav is None or self.paused:
                 continue
             state = beliefs[i][0].copy()
             state[3] = float(np.clip(state[3] + u[1] * self.config.pitch_lead_s, -lim, lim))

@@ -1,0 +1,76 @@
+"""The FastAPI application: ``/api/v1`` (bearer token), ``/health``, ``/metrics``, dashboard.
+
+:func:`create_app` builds it over a :class:`api.service.MissionService` (by default one with
+no station: missions can be created but not started). Routes are ``async`` so that they run
+on the ground station's event loop between control steps (:mod:`api.serve` starts uvicorn as
+a task beside ``GroundStation.run()``). Errors are JSON ``{"detail": ...}``: a string, or for
+422 FastAPI's list of ``{loc, msg, type}`` naming the field and the reason. The access log
+never carries query strings (the dashboard's ``?token=``) or headers.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, FastAPI, Request, Response
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from api.deps import require_token
+from api.routes import formation, missions, obstacles, stream, system, target, vehicles
+from api.schemas import ErrorPublic
+from api.service import ApiError, MissionService
+from api.settings import Settings, resolve_token
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+API_PREFIX = "/api/v1"
+
+access_log = logging.getLogger("swarmtrack.api.access")
+
+
+def create_app(service: MissionService | None = None, token: str | None = None,
+               settings: Settings | None = None) -> FastAPI:
+    """The app; ``token`` defaults to the settings' (environment) token, else a random one."""
+    settings = settings or Settings()
+    if token is None:
+        token, _ = resolve_token(settings, None)
+    app = FastAPI(title="swarmtrack ground station", version="0.1.0",
+                  description="Multi-UAV target tracking: vehicles, missions, target, "
+                  "formation, obstacles, live stream. Every /api/v1 route and /metrics need "
+                  "`Authorization: Bearer <token>`.")
+    app.state.service = service or MissionService(None, settings.max_missions)
+    app.state.settings = settings
+    app.state.token = token
+    app.state.requests = {}
+
+    @app.exception_handler(ApiError)
+    async def _api_error(_request: Request, err: ApiError) -> JSONResponse:
+        return JSONResponse({"detail": err.detail}, status_code=err.status)
+
+    @app.middleware("http")
+    async def _count(request: Request,
+                     call_next: Callable[[Request], Awaitable[Response]]) -> Response:
+        t0 = time.perf_counter()
+        response = await call_next(request)
+        key = (request.method, response.status_code)
+        app.state.requests[key] = app.state.requests.get(key, 0) + 1
+        access_log.info("%s %s %d %.1f ms", request.method, request.url.path,
+                        response.status_code, 1e3 * (time.perf_counter() - t0))
+        return response
+
+    v1 = APIRouter(prefix=API_PREFIX, dependencies=[Depends(require_token)],
+                   responses={401: {"model": ErrorPublic, "description": "no or wrong token"}})
+    for module in (vehicles, missions, target, formation, obstacles, stream):
+        v1.include_router(module.router)
+    app.include_router(v1)
+    app.include_router(system.router)
+
+    @app.get("/", include_in_schema=False)
+    async def dashboard() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app

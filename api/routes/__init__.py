@@ -1,0 +1,1 @@
+"""One router per resource under ``/api/v1`` (see :func:`api.app.create_app`)."""

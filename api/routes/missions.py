@@ -1,0 +1,57 @@
+"""``/api/v1/missions``: create, list, detail, actions (state machine of :mod:`api.service`)
+and metrics."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Path
+
+from api.deps import ServiceDep
+from api.schemas import (
+    ErrorPublic,
+    MissionCreate,
+    MissionList,
+    MissionMetrics,
+    MissionPublic,
+)
+
+router = APIRouter(prefix="/missions", tags=["missions"])
+
+MissionId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+@router.post("", response_model=MissionPublic, status_code=201,
+             responses={409: {"model": ErrorPublic}})
+async def create_mission(service: ServiceDep, body: MissionCreate) -> MissionPublic:
+    """From a shipped scenario (``scenario_name``) or an inline scenario (``scenario``, the
+    schema of the scenario files); the mission waits in ``created`` until ``start``."""
+    return service.create(body).public()
+
+
+@router.get("", response_model=MissionList)
+async def list_missions(service: ServiceDep) -> MissionList:
+    return MissionList(items=[m.public() for m in service.missions.values()])
+
+
+@router.get("/{mission_id}", response_model=MissionPublic,
+            responses={404: {"model": ErrorPublic}})
+async def get_mission(service: ServiceDep, mission_id: MissionId) -> MissionPublic:
+    return service.get(mission_id).public()
+
+
+@router.post("/{mission_id}/{action}", response_model=MissionPublic,
+             responses={404: {"model": ErrorPublic}, 409: {"model": ErrorPublic}})
+async def mission_action(service: ServiceDep, mission_id: MissionId,
+                         action: Literal["start", "pause", "resume", "abort"]) -> MissionPublic:
+    """``start`` (created → running), ``pause`` (running → paused), ``resume`` (paused →
+    running), ``abort`` (created/running/paused → aborted); any other transition is 409."""
+    return service.act(mission_id, action).public()
+
+
+@router.get("/{mission_id}/metrics", response_model=MissionMetrics,
+            responses={404: {"model": ErrorPublic}})
+async def mission_metrics(service: ServiceDep, mission_id: MissionId) -> MissionMetrics:
+    """Live while the mission flies, final once it ended (NaN figures as null)."""
+    m = service.get(mission_id)
+    return MissionMetrics(mission_id=m.id, state=m.state, metrics=service.metrics(mission_id))

@@ -1,0 +1,68 @@
+"""``/api/v1/stream``: server-sent events, one ``state`` event (vehicles, target, formation,
+obstacles, mission) every ``1 / rate_hz`` seconds."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import StreamingResponse
+
+from api.deps import ServiceDep
+from api.live import json_safe
+from api.service import MissionService
+
+router = APIRouter(prefix="/stream", tags=["stream"])
+
+
+def snapshot(service: MissionService) -> dict[str, Any]:
+    """What the dashboard draws: the active (else last) mission and its flight's state."""
+    missions = list(service.missions.values())
+    mission = service.active or (missions[-1] if missions else None)
+    flight = service.flight
+    out: dict[str, Any] = {
+        "mission": None if mission is None else mission.public().model_dump(mode="json"),
+        "missions": [{"id": m.id, "state": m.state.value, "name": m.name} for m in missions],
+        "vehicles": [], "target": None, "formation": None, "obstacles": [],
+        "scenario": None,
+    }
+    if flight is not None:
+        out["vehicles"] = [v.model_dump(mode="json") for v in flight.vehicles()]
+        out["target"] = flight.target().model_dump(mode="json")
+        out["formation"] = flight.formation().model_dump(mode="json")
+        out["obstacles"] = [o.model_dump(mode="json") for o in flight.obstacles()]
+        r = flight.scenario.radar
+        out["scenario"] = {"name": flight.scenario.scenario.name, "hfov_rad": r.hfov_rad,
+                           "mount_yaw_rad": r.mount_yaw_rad, "max_range_m": r.max_range_m}
+    return out
+
+
+async def _events(request: Request, service: MissionService, period_s: float,
+                  max_events: int | None) -> AsyncIterator[str]:
+    sent = 0
+    loop = asyncio.get_running_loop()
+    next_t = loop.time()
+    while max_events is None or sent < max_events:
+        if await request.is_disconnected():
+            return
+        data = json.dumps(json_safe(snapshot(service)), allow_nan=False)
+        yield f"event: state\nid: {sent}\ndata: {data}\n\n"
+        sent += 1
+        next_t = max(next_t + period_s, loop.time() - period_s)
+        await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+
+@router.get("", response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "server-sent events named `state`"}})
+async def stream(request: Request, service: ServiceDep,
+                 rate_hz: Annotated[float, Query(ge=5.0, le=50.0)] = 10.0,
+                 max_events: Annotated[int | None, Query(ge=1, le=10**6)] = None,
+                 ) -> StreamingResponse:
+    """Send ``max_events`` events (default: until the client disconnects)."""
+    return StreamingResponse(_events(request, service, 1.0 / rate_hz, max_events),
+                             media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})

@@ -1,0 +1,231 @@
+"""Request (``*Create`` / ``*Update``) and response (``*Public``) bodies of the REST API.
+
+Units are in the names (``_m``, ``_rad``, ``_s``); positions are ENU metres about the scenario's
+origin (x east, y north, z up), geodetic positions WGS-84 (:mod:`planner.frames`).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)]
+Matrix = list[list[float | None]]
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorPublic(BaseModel):
+    detail: str
+
+
+# ------------------------------------------------------------------------------ vehicles
+class LinkPublic(BaseModel):
+    heartbeat_age_s: float | None
+    packets_received: int
+    packets_lost: int
+    loss_fraction: float
+    rtt_s: float | None
+    rtt_smoothed_s: float | None
+
+
+class PositionPublic(BaseModel):
+    enu_m: list[float] = Field(description="[x east, y north, z up] about the scenario origin")
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+class VehiclePublic(BaseModel):
+    system_id: int
+    mode: str = Field(description="PX4 mode from the last HEARTBEAT, 'unknown' before one")
+    armed: bool | None
+    in_formation: bool
+    t_s: float | None = Field(description="mission time of the belief")
+    position: PositionPublic | None
+    pitch_rad: float | None
+    yaw_rad: float | None
+    covariance: Matrix | None = Field(description="belief covariance [5, 5] of x, y, z, φ, β")
+    reference_enu_m: list[float] | None
+    link: LinkPublic | None
+
+
+class VehicleList(BaseModel):
+    items: list[VehiclePublic]
+
+
+# ------------------------------------------------------------------------------ target
+class TargetState(BaseModel):
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float
+    turn_rate_radps: float
+
+
+class EllipsePublic(BaseModel):
+    """The 95 % confidence ellipse of the position estimate (χ²₂ = 5.991)."""
+
+    semi_major_m: float
+    semi_minor_m: float
+    angle_rad: float = Field(description="of the major axis, CCW from east")
+
+
+class TruthPublic(BaseModel):
+    t_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+
+
+class TargetPublic(BaseModel):
+    tracking: bool
+    lost: bool
+    t_s: float | None
+    state: TargetState | None
+    covariance: Matrix | None = Field(description="[5, 5] of x, y, θ, V, ω")
+    position: PositionPublic | None
+    ellipse95: EllipsePublic | None
+    truth: TruthPublic | None = Field(description="simulator truth (evaluation only)")
+
+
+class TrackPoint(BaseModel):
+    t_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float
+    turn_rate_radps: float
+    covariance_xy: Matrix
+
+
+class TrackPage(BaseModel):
+    total: int
+    offset: int
+    limit: int
+    items: list[TrackPoint]
+
+
+# ------------------------------------------------------------------------------ formation
+class FormationPublic(BaseModel):
+    mode: str
+    alpha_rad: float | None = Field(description="half spread α of the formation")
+    angles_rad: list[float] | None = Field(description="α_i of each member slot")
+    range_m: float | None
+    rotation_rad: float | None
+    fim_logdet: float | None
+    fim: Matrix | None = Field(description="position FIM [2, 2] over the horizon")
+    feasible: bool | None
+    violations: list[str]
+    members: list[int] = Field(description="system ids in the formation")
+    config: dict[str, Any] = Field(description="the optimiser's FormationConfig")
+
+
+TABLE2_CASES: dict[int, dict[str, float]] = {
+    1: {"alpha_rad": 0.5235987755982988, "range_m": 100.0},
+    2: {"alpha_rad": 0.08726646259971647, "range_m": 100.0},
+    3: {"alpha_rad": 1.5707963267948966, "range_m": 100.0},
+    4: {"alpha_rad": 0.5235987755982988, "range_m": 50.0},
+}
+
+
+class FormationUpdate(_Body):
+    """A live change: ``case`` (Table 2, fixed) or any of the config fields; the result is
+    validated by :class:`planner.config.FormationConfig` as a whole."""
+
+    case: Literal[1, 2, 3, 4] | None = Field(
+        default=None, description="Table 2 case: fixed ±α, 0 at R (1: π/6, 100; 2: π/36, 100; "
+        "3: π/2, 100; 4: π/6, 50)")
+    mode: Literal["optimise", "fixed"] | None = None
+    alpha_rad: Finite | None = None
+    range_m: Finite | None = None
+    rotation_rad: Finite | None = None
+    range_min_m: Finite | None = None
+    range_max_m: Finite | None = None
+    comm_margin_m: Finite | None = None
+    hfov_margin_rad: Finite | None = None
+    separation_min_m: Finite | None = None
+    obstacle_margin_m: Finite | None = None
+
+    def changes(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.model_dump().items() if v is not None and k != "case"}
+        if self.case is not None:
+            out = {"mode": "fixed", "rotation_rad": 0.0, **TABLE2_CASES[self.case], **out}
+        return out
+
+
+# ------------------------------------------------------------------------------ obstacles
+class ObstacleCreate(_Body):
+    center_xy_m: tuple[Coordinate, Coordinate]
+    height_m: Annotated[float, Field(gt=0.0, le=1e5, allow_inf_nan=False)]
+    radius_m: Annotated[float, Field(gt=0.0, le=1e5, allow_inf_nan=False)]
+
+
+class ObstaclePublic(BaseModel):
+    id: int
+    center_xy_m: tuple[float, float]
+    height_m: float
+    radius_m: float
+
+
+class ObstacleList(BaseModel):
+    items: list[ObstaclePublic]
+
+
+# ------------------------------------------------------------------------------ missions
+class MissionState(enum.StrEnum):
+    CREATED = "created"
+    RUNNING = "running"
+    PAUSED = "paused"
+    DONE = "done"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+class MissionCreate(_Body):
+    """Exactly one of ``scenario_name`` (a shipped scenario) and ``scenario`` (inline, the
+    scenario-file schema, validated by :func:`planner.config.parse_scenario`)."""
+
+    scenario_name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = None
+    scenario: dict[str, Any] | None = None
+    duration_s: Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> MissionCreate:
+        if (self.scenario_name is None) == (self.scenario is None):
+            raise ValueError("give exactly one of scenario_name and scenario")
+        return self
+
+
+class MissionPublic(BaseModel):
+    id: int
+    name: str
+    source: str
+    state: MissionState
+    created_at: str
+    started_at: str | None
+    ended_at: str | None
+    mission_time_s: float | None
+    duration_s: float
+    end_reason: str | None
+    actions: list[str] = Field(description="transitions allowed now")
+
+
+class MissionList(BaseModel):
+    items: list[MissionPublic]
+
+
+class MissionMetrics(BaseModel):
+    mission_id: int
+    state: MissionState
+    metrics: dict[str, Any]
+
+
+class HealthPublic(BaseModel):
+    status: Literal["ok"]
+    mission_state: MissionState | None

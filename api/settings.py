@@ -1,0 +1,48 @@
+"""The API's one settings object, read from the environment (``SWARMTRACK_API_*``).
+
+``SWARMTRACK_API_TOKEN`` is the bearer token every ``/api/v1`` route and ``/metrics`` need; when
+it is unset, :func:`resolve_token` generates one into the mission directory (``api_token``,
+mode 0600) at first start and reuses it afterwards. The token is never logged.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+TOKEN_FILE = "api_token"
+
+
+class Settings(BaseSettings):
+    """Where the API listens and how it streams; ``token`` None until :func:`resolve_token`."""
+
+    model_config = SettingsConfigDict(env_prefix="SWARMTRACK_API_", extra="ignore")
+
+    token: SecretStr | None = None
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    stream_rate_hz: float = Field(default=10.0, ge=5.0, le=50.0)
+    max_missions: int = Field(default=200, ge=1)
+
+
+def resolve_token(settings: Settings, mission_dir: Path | None) -> tuple[str, bool]:
+    """``(token, generated)``: the environment's token, else the mission directory's saved one,
+    else a new one (saved there when a directory is given; ``generated`` is then True)."""
+    if settings.token is not None and settings.token.get_secret_value():
+        return settings.token.get_secret_value(), False
+    path = None if mission_dir is None else mission_dir / TOKEN_FILE
+    if path is not None and path.is_file():
+        saved = path.read_text(encoding="utf-8").strip()
+        if saved:
+            return saved, False
+    token = secrets.token_urlsafe(32)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(token + "\n")
+    return token, True
