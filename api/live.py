@@ -196,11 +196,12 @@ class LiveStation(StationPort):
         f = p.last_formation
         cfg = p.formation.cfg
         members = [i + 1 for i in st.members]
-        base = dict(mode=cfg.mode, members=members, config=cfg.model_dump(mode="json"))
+        base: dict[str, Any] = dict(mode=cfg.mode, members=members,
+                                    config=cfg.model_dump(mode="json"))
         if f is None:
             return FormationPublic(alpha_rad=None, angles_rad=None, range_m=None,
                                    rotation_rad=None, fim_logdet=None, fim=None, feasible=None,
-                                   violations=[], **base)  # type: ignore[arg-type]
+                                   violations=[], **base)
         fim = None
         if p.frame is not None and st.members:
             alt = np.array([p.altitudes.get(i, 300.0 + i) for i in st.members])
@@ -214,7 +215,7 @@ class LiveStation(StationPort):
             alpha_rad=float(f.alpha_rad), angles_rad=[float(a) for a in f.angles_rad],
             range_m=float(f.range_m), rotation_rad=float(f.rotation_rad),
             fim_logdet=json_safe(float(f.fim_logdet)), fim=fim, feasible=bool(f.feasible),
-            violations=list(f.violations), **base)  # type: ignore[arg-type]
+            violations=list(f.violations), **base)
 
     def obstacles(self) -> list[ObstaclePublic]:
         return [ObstaclePublic(id=k, center_xy_m=o.center_xy_m, height_m=o.height_m,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import PlainTextResponse
 
@@ -33,7 +35,7 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
     out: list[str] = []
 
     def metric(name: str, kind: str, help_text: str,
-               samples: list[tuple[dict[str, str] | None, float]]) -> None:
+               samples: Sequence[tuple[dict[str, str] | None, float]]) -> None:
         out.append(f"# HELP {name} {help_text}")
         out.append(f"# TYPE {name} {kind}")
         out.extend(_line(name, v, labels) for labels, v in samples)
