@@ -1,0 +1,365 @@
+"""A UDP impairment proxy: loss, delay, jitter, duplication, reordering and corruption.
+
+Placed between a ground station and its vehicles (or any two UDP peers), one
+:class:`ProxyLink` per vehicle link::
+
+    vehicle ──► listen ┐                ┌──► target (the station's udpin port)
+                       │  ProxyLink k   │
+    vehicle ◄── (peer) ┘   (forward ►)  └─── upstream socket ◄── station's replies
+                           (◄ back)
+
+``forward`` is what arrives on ``listen`` (vehicle → station: telemetry); the proxy sends it
+to ``target`` from its own upstream socket, so the station sees one stable address per
+vehicle and replies there; ``back`` is what arrives on the upstream socket (station →
+vehicle: setpoints, commands), sent to the last address that spoke to ``listen``.
+
+Each direction has its own :class:`Impairment` and its own random generator, seeded from
+``(seed, link name, direction)``, so one link's draws never depend on another's traffic.
+Per datagram, in this order: cut (drop all) → loss → corruption (1–3 bytes XOR-ed with a
+non-zero value) → delay ``delay_s + U(−jitter_s, +jitter_s)`` (clipped at 0), plus
+``reorder_delay_s`` with probability ``reorder`` → duplication (a second copy after its own
+delay draw). Delays are timers on the event loop, so jitter alone reorders too. Every count is
+in :class:`DirectionStats`. Impairments can be changed while running (:meth:`ProxyLink.set`),
+e.g. to cut one vehicle's link for 5 s.
+
+``swarmtrack impair --link LISTEN:TARGET [--link ...] [--loss P] [--delay S] [--jitter S]
+[--duplicate P] [--reorder P] [--corrupt P] [--direction both|forward|back] [--seed N]
+[--duration S] [--json]`` runs the proxy from the command line (ports on ``--host``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import random
+import signal
+import sys
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+Address = tuple[str, int]
+
+
+class ImpairmentError(ValueError):
+    """An impairment value out of range (names the field and the value)."""
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """What happens to the datagrams of one direction (probabilities per datagram)."""
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_delay_s: float = 0.05
+    corrupt: float = 0.0
+    cut: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate", "reorder", "corrupt"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ImpairmentError(f"{name}: probability must be in [0, 1], got {p}")
+        for name in ("delay_s", "jitter_s", "reorder_delay_s"):
+            v = getattr(self, name)
+            if not v >= 0.0:
+                raise ImpairmentError(f"{name}: must be >= 0, got {v}")
+
+
+CLEAN = Impairment()
+CUT = Impairment(cut=True)
+
+
+@dataclass
+class DirectionStats:
+    """Counts of one direction of one link."""
+
+    received: int = 0
+    delivered: int = 0
+    dropped_cut: int = 0
+    dropped_loss: int = 0
+    corrupted: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    no_peer: int = 0
+    send_errors: int = 0
+
+
+class _Side(asyncio.DatagramProtocol):
+    def __init__(self, link: ProxyLink, direction: str) -> None:
+        self.link = link
+        self.direction = direction
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.link._received(self.direction, bytes(data), (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable: the far side is not listening (yet)
+        self.link.stats["back" if self.direction == "forward" else "forward"].send_errors += 1
+
+
+@dataclass
+class ProxyLink:
+    """One proxied link: ``listen`` (vehicle side) ⇄ ``target`` (station side)."""
+
+    name: str
+    listen: Address
+    target: Address
+    forward: Impairment = CLEAN
+    back: Impairment = CLEAN
+    seed: int = 0
+    stats: dict[str, DirectionStats] = field(default_factory=lambda: {
+        "forward": DirectionStats(), "back": DirectionStats()})
+
+    def __post_init__(self) -> None:
+        self._rng = {d: random.Random(f"{self.seed}:{self.name}:{d}")
+                     for d in ("forward", "back")}
+        self._listen: asyncio.DatagramTransport | None = None
+        self._upstream: asyncio.DatagramTransport | None = None
+        self._peer: Address | None = None
+        self._timers: set[asyncio.TimerHandle] = set()
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def start(self) -> None:
+        """Bind ``listen`` and an ephemeral upstream socket towards ``target``."""
+        loop = self._loop = asyncio.get_running_loop()
+        self._listen, _ = await loop.create_datagram_endpoint(
+            lambda: _Side(self, "forward"), local_addr=self.listen)
+        self._upstream, _ = await loop.create_datagram_endpoint(
+            lambda: _Side(self, "back"), local_addr=(self.listen[0], 0))
+
+    def close(self) -> None:
+        for t in self._timers:
+            t.cancel()
+        self._timers.clear()
+        for tr in (self._listen, self._upstream):
+            if tr is not None:
+                tr.close()
+
+    @property
+    def upstream_address(self) -> Address:
+        """The address the target sees this link's datagrams come from."""
+        assert self._upstream is not None, "not started"
+        host, port = self._upstream.get_extra_info("sockname")[:2]
+        return (str(host), int(port))
+
+    def set(self, forward: Impairment | None = None, back: Impairment | None = None) -> None:
+        """Change one or both directions' impairment (takes effect on the next datagram)."""
+        if forward is not None:
+            self.forward = forward
+        if back is not None:
+            self.back = back
+
+    def set_both(self, impairment: Impairment) -> None:
+        self.set(impairment, impairment)
+
+    # -- the datagram path ------------------------------------------------------------------
+    def _received(self, direction: str, data: bytes, addr: Address) -> None:
+        stats = self.stats[direction]
+        stats.received += 1
+        if direction == "forward":
+            self._peer = addr
+            imp, dest, out = self.forward, self.target, self._upstream
+        elif self._peer is None:
+            stats.no_peer += 1
+            return
+        else:
+            imp, dest, out = self.back, self._peer, self._listen
+        if imp.cut:
+            stats.dropped_cut += 1
+            return
+        rng = self._rng[direction]
+        if imp.loss and rng.random() < imp.loss:
+            stats.dropped_loss += 1
+            return
+        if imp.corrupt and data and rng.random() < imp.corrupt:
+            data = corrupt(data, rng)
+            stats.corrupted += 1
+        copies = 2 if imp.duplicate and rng.random() < imp.duplicate else 1
+        if copies == 2:
+            stats.duplicated += 1
+        for _ in range(copies):
+            delay = imp.delay_s
+            if imp.jitter_s:
+                delay = max(0.0, delay + rng.uniform(-imp.jitter_s, imp.jitter_s))
+            if imp.reorder and rng.random() < imp.reorder:
+                delay += imp.reorder_delay_s
+                stats.reordered += 1
+            self._schedule(delay, out, data, dest, stats)
+
+    def _schedule(self, delay_s: float, out: asyncio.DatagramTransport | None, data: bytes,
+                  dest: Address, stats: DirectionStats) -> None:
+        if out is None:
+            return
+        if delay_s <= 0.0:
+            self._send(out, data, dest, stats)
+            return
+        assert self._loop is not None
+        handle: asyncio.TimerHandle | None = None
+
+        def fire() -> None:
+            if handle is not None:
+                self._timers.discard(handle)
+            self._send(out, data, dest, stats)
+
+        handle = self._loop.call_later(delay_s, fire)
+        self._timers.add(handle)
+
+    @staticmethod
+    def _send(out: asyncio.DatagramTransport, data: bytes, dest: Address,
+              stats: DirectionStats) -> None:
+        if out.is_closing():
+            return
+        try:
+            out.sendto(data, dest)
+            stats.delivered += 1
+        except OSError:
+            stats.send_errors += 1
+
+    def summary(self) -> dict[str, Any]:
+        return {"listen": list(self.listen), "target": list(self.target),
+                "forward": asdict(self.stats["forward"]), "back": asdict(self.stats["back"])}
+
+
+def corrupt(data: bytes, rng: random.Random) -> bytes:
+    """``data`` with 1–3 bytes XOR-ed with a random non-zero value."""
+    buf = bytearray(data)
+    for _ in range(rng.randint(1, 3)):
+        buf[rng.randrange(len(buf))] ^= rng.randint(1, 255)
+    return bytes(buf)
+
+
+class ImpairmentProxy:
+    """Several :class:`ProxyLink` (one per vehicle), started and closed together."""
+
+    def __init__(self, links: list[ProxyLink]) -> None:
+        self.links = {link.name: link for link in links}
+
+    @classmethod
+    def for_vehicles(cls, listen_ports: list[int], target_ports: list[int],
+                     impairment: Impairment = CLEAN, seed: int = 0,
+                     host: str = "127.0.0.1") -> ImpairmentProxy:
+        """Link ``k`` listens on ``listen_ports[k]`` and forwards to ``target_ports[k]``,
+        both directions impaired alike (change them per link afterwards)."""
+        return cls([ProxyLink(f"v{k}", (host, lp), (host, tp), impairment, impairment, seed)
+                    for k, (lp, tp) in enumerate(zip(listen_ports, target_ports, strict=True))])
+
+    async def __aenter__(self) -> ImpairmentProxy:
+        try:
+            for link in self.links.values():
+                await link.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
+
+    def __getitem__(self, name: str) -> ProxyLink:
+        return self.links[name]
+
+    def summary(self) -> dict[str, Any]:
+        return {name: link.summary() for name, link in self.links.items()}
+
+
+# -- the command -----------------------------------------------------------------------------
+def _link_spec(text: str) -> tuple[int, int]:
+    try:
+        listen, target = (int(p) for p in text.split(":"))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected LISTEN_PORT:TARGET_PORT, got {text!r}") \
+            from err
+    return listen, target
+
+
+def add_impair_args(parser: argparse.ArgumentParser) -> None:
+    """The ``swarmtrack impair`` arguments."""
+    parser.add_argument("--link", type=_link_spec, action="append", required=True,
+                        metavar="LISTEN:TARGET",
+                        help="listen on LISTEN, forward to TARGET (once per vehicle link)")
+    parser.add_argument("--host", default="127.0.0.1", help="address of every port")
+    parser.add_argument("--loss", type=float, default=0.0, help="drop probability")
+    parser.add_argument("--delay", type=float, default=0.0, metavar="S", help="one-way delay")
+    parser.add_argument("--jitter", type=float, default=0.0, metavar="S",
+                        help="uniform ±S added to the delay")
+    parser.add_argument("--duplicate", type=float, default=0.0, help="duplication probability")
+    parser.add_argument("--reorder", type=float, default=0.0,
+                        help="probability of holding a datagram back by --reorder-delay")
+    parser.add_argument("--reorder-delay", type=float, default=0.05, metavar="S")
+    parser.add_argument("--corrupt", type=float, default=0.0, help="corruption probability")
+    parser.add_argument("--direction", choices=["both", "forward", "back"], default="both",
+                        help="impair vehicle→target (forward), target→vehicle (back) or both")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="wall seconds to run (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--json", action="store_true", help="print the counts as one JSON line")
+
+
+def impair(args: argparse.Namespace) -> int:
+    """Run ``swarmtrack impair``; returns the exit status."""
+    try:
+        imp = Impairment(loss=args.loss, delay_s=args.delay, jitter_s=args.jitter,
+                         duplicate=args.duplicate, reorder=args.reorder,
+                         reorder_delay_s=args.reorder_delay, corrupt=args.corrupt)
+    except ImpairmentError as err:
+        sys.stderr.write(f"swarmtrack impair: {err}\n")
+        return 2
+    fwd = imp if args.direction in ("both", "forward") else CLEAN
+    back = imp if args.direction in ("both", "back") else CLEAN
+    links = [ProxyLink(f"link{k}", (args.host, lp), (args.host, tp), fwd, back, args.seed)
+             for k, (lp, tp) in enumerate(args.link)]
+    proxy = ImpairmentProxy(links)
+    try:
+        asyncio.run(_serve(proxy, args.duration))
+    except OSError as err:
+        sys.stderr.write(f"swarmtrack impair: cannot open the ports: {err}\n")
+        return 1
+    summary = proxy.summary()
+    if args.json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        for name, s in summary.items():
+            sys.stdout.write(f"{name} {s['listen'][1]}->{s['target'][1]}: forward {s['forward']}"
+                             f"; back {s['back']}\n")
+    return 0
+
+
+async def _serve(proxy: ImpairmentProxy, duration_s: float | None) -> None:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(s, stop.set)
+    try:
+        async with proxy:
+            sys.stdout.write(json.dumps({"event": "start", "links": {
+                n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}}) + "\n")
+            sys.stdout.flush()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), duration_s)
+    finally:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="swarmtrack impair",
+                                     description=__doc__.splitlines()[0])
+    add_impair_args(parser)
+    return impair(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["CLEAN", "CUT", "DirectionStats", "Impairment", "ImpairmentError",
+           "ImpairmentProxy", "ProxyLink", "corrupt"]
