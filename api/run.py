@@ -1,0 +1,202 @@
+"""``swarmtrack run [SCENARIO] [--lockstep | --speed X] [--duration S] [--mission-dir DIR]
+[--no-api] [--api-port P] [--json]``: emulators, ground station and API in one command.
+
+Starts two child processes — the emulators (``python -m vehicle_sim``, i.e. ``swarmtrack
+sim``) and the ground station with its API (``python -m api.serve``, i.e. ``swarmtrack gcs
+--api-port``) — on a free port range, shows a progress bar and the dashboard's address on
+stderr, and at the end (or on Ctrl-C, which aborts the mission) stops both (SIGINT, then
+SIGTERM, then SIGKILL, each bounded), so that no process is left. The station writes
+``timeseries.npz``, ``metrics.json`` and ``scenario.toml`` into the mission directory (default
+``missions/<scenario>-<UTC time>``); this command then adds the figures and ``report.html``
+(:func:`api.report.write_report`). ``--json`` prints the final metrics as one JSON line on
+stdout. With no scenario it flies ``paper``. The API token is ``SWARMTRACK_API_TOKEN`` or a new
+one, passed to the station in its environment and shown once in the dashboard's address.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from api.report import MissionError, write_report
+from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from vehicle_sim.launch import free_base_port
+
+STOP_TIMEOUT_S = 20.0
+
+
+def add_run_args(parser: argparse.ArgumentParser) -> None:
+    """The ``swarmtrack run`` arguments."""
+    parser.add_argument("scenario", nargs="?", default="paper",
+                        help="scenario file or shipped name (default paper)")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true",
+                       help="emulators step only when the station acknowledges (fast, exact)")
+    clock.add_argument("--speed", type=float, default=1.0, help="real-time factor (default 1)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="mission length in sim seconds (default: the scenario's)")
+    parser.add_argument("--mission-dir", type=Path, default=None, metavar="DIR",
+                        help="default: missions/<scenario>-<UTC time>")
+    parser.add_argument("--no-api", action="store_true", help="no REST API or dashboard")
+    parser.add_argument("--api-port", type=int, default=8000, metavar="P",
+                        help="API and dashboard port on 127.0.0.1 (default 8000; 0: any)")
+    parser.add_argument("--json", action="store_true", help="print the final metrics as JSON")
+
+
+def _bar(t: float | None, total: float, state: str, width: int = 30) -> str:
+    frac = 0.0 if t is None or total <= 0 else min(1.0, t / total)
+    fill = int(round(frac * width))
+    return (f"\r[{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}% "
+            f"{0.0 if t is None else t:7.1f}/{total:.0f} s {state:<8}")
+
+
+def _stop(proc: subprocess.Popen[Any], timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, each waited for (bounded)."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            return
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=timeout_s if sig != signal.SIGKILL else 5.0)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _drain(stream: IO[str], sink: IO[str]) -> None:
+    for line in stream:
+        sink.write(line)
+    sink.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``swarmtrack run``; 0 when the mission flew and the report was written."""
+    try:
+        path = resolve_scenario_path(args.scenario)
+        scenario = load_scenario(path)
+    except ScenarioError as err:
+        print(f"swarmtrack run: {err}", file=sys.stderr)  # noqa: T201
+        return 2
+    if not args.lockstep and not args.speed > 0:
+        print("swarmtrack run: --speed must be positive", file=sys.stderr)  # noqa: T201
+        return 2
+    duration = scenario.scenario.duration_s if args.duration is None else args.duration
+    if not duration > 0:
+        print("swarmtrack run: --duration must be positive", file=sys.stderr)  # noqa: T201
+        return 2
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    mission_dir = args.mission_dir or Path("missions") / f"{scenario.scenario.name}-{stamp}"
+    mission_dir.mkdir(parents=True, exist_ok=True)
+    n = len(scenario.uavs)
+    base = free_base_port(n)
+    env = dict(os.environ)
+    token = env.get("SWARMTRACK_API_TOKEN") or secrets.token_urlsafe(32)
+    env["SWARMTRACK_API_TOKEN"] = token
+    env["PYTHONUNBUFFERED"] = "1"
+    py = sys.executable
+    sim_cmd = [py, "-m", "vehicle_sim", str(path), "--base-port", str(base),
+               "--duration", str(duration + 60.0), "--out", str(mission_dir / "sim")]
+    sim_cmd += (["--lockstep", "--lockstep-timeout", "30"] if args.lockstep
+                else ["--speed", str(args.speed)])
+    gcs_cmd = [py, "-m", "api.serve", str(path), "--base-port", str(base), "--duration",
+               str(duration), "--mission-dir", str(mission_dir), "--json", "--progress",
+               "--discover-timeout", "30"]
+    if not args.no_api:
+        gcs_cmd += ["--api-port", str(args.api_port)]
+    logs = {name: (mission_dir / f"{name}.log").open("w", encoding="utf-8")
+            for name in ("sim", "gcs")}
+    procs: list[subprocess.Popen[str]] = []
+    summary: dict[str, Any] | None = None
+    interrupted = False
+    tty = sys.stderr.isatty()
+    try:
+        sim = subprocess.Popen(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, text=True,
+                               env=env)
+        procs.append(sim)
+        gcs = subprocess.Popen(gcs_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, env=env)
+        procs.append(gcs)
+        assert gcs.stdout is not None and gcs.stderr is not None
+        err_thread = threading.Thread(target=_drain, args=(gcs.stderr, logs["gcs"]), daemon=True)
+        err_thread.start()
+        last_draw = 0.0
+        for line in gcs.stdout:
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                logs["gcs"].write(line)
+                continue
+            if not isinstance(rec, dict):
+                continue
+            ev = rec.get("event")
+            if ev == "api":
+                url = f"{rec['url']}?token={token}"
+                print(f"swarmtrack run: dashboard {url}", file=sys.stderr, flush=True)  # noqa: T201
+            elif ev == "progress":
+                now = time.monotonic()
+                if tty or now - last_draw >= 5.0:
+                    last_draw = now
+                    text = _bar(rec.get("mission_time_s"), duration, str(rec.get("state")))
+                    sys.stderr.write(text if tty else text.lstrip("\r") + "\n")
+                    sys.stderr.flush()
+            elif ev is None:
+                summary = rec
+        gcs.wait()
+        err_thread.join(timeout=5)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("\nswarmtrack run: interrupted, stopping", file=sys.stderr)  # noqa: T201
+    finally:
+        for proc in reversed(procs):  # the station first (it holds the vehicles), then the sim
+            try:
+                _stop(proc)
+            except KeyboardInterrupt:
+                proc.kill()
+                proc.wait()
+        for proc in procs:
+            for s in (proc.stdout, proc.stderr):
+                if s is not None:
+                    s.close()
+        for f in logs.values():
+            f.close()
+    if tty:
+        sys.stderr.write("\n")
+    try:
+        paths = write_report(mission_dir)
+    except MissionError as err:
+        print(f"swarmtrack run: no report: {err} (logs in {mission_dir})",  # noqa: T201
+              file=sys.stderr)
+        return 1
+    print(f"swarmtrack run: report {paths[-1]}", file=sys.stderr)  # noqa: T201
+    metrics = summary
+    if metrics is None:
+        metrics = json.loads((mission_dir / "metrics.json").read_text(encoding="utf-8"))
+    metrics = {**metrics, "mission_dir": str(mission_dir), "report": str(paths[-1])}
+    if args.json:
+        print(json.dumps(metrics), flush=True)  # noqa: T201
+    else:
+        for k, value in metrics.items():
+            print(f"{k:>28}: {value}")  # noqa: T201
+    if interrupted:
+        return 130
+    return 0 if metrics.get("control_steps", 0) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="swarmtrack run", description=__doc__.splitlines()[0])
+    add_run_args(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
