@@ -394,9 +394,27 @@ class FormationOptimizer:
         if self.previous is not None:
             rate = np.array([cfg.angle_rate_max_radps, cfg.range_rate_max_mps,
                              cfg.angle_rate_max_radps]) * self.dt_s
-            stepped = self.previous + np.clip(goal - self.previous, -rate, rate)
-            if np.min(constraints(stepped).values, initial=0.0) >= -FEASIBILITY_TOL:
-                applied = stepped
+            delta = goal - self.previous
+            with np.errstate(divide="ignore", invalid="ignore"):
+                limits = np.where(np.abs(delta) > 0, rate / np.abs(delta), np.inf)
+            lo_s = float(min(1.0, np.min(limits)))
+
+            def ok(frac: float) -> bool:
+                cand = self.previous + frac * delta
+                return bool(np.min(constraints(cand).values, initial=0.0) >= -FEASIBILITY_TOL)
+
+            if not ok(lo_s):
+                # the smallest move towards the goal that satisfies every constraint (the goal
+                # itself does): a bisection, so the formation jumps no further than it must
+                hi_s = 1.0
+                for _ in range(8):
+                    mid = 0.5 * (lo_s + hi_s)
+                    if ok(mid):
+                        hi_s = mid
+                    else:
+                        lo_s = mid
+                lo_s = hi_s
+            applied = self.previous + lo_s * delta
         self.previous = applied.copy()
         val = fim_logdet(applied, track, alt, self.radar)[0]
         return FormationResult(applied[0], applied[1], applied[2],
