@@ -17,9 +17,12 @@ from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI, Request, Response
 from fastapi.responses import FileResponse, JSONResponse
+from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Route
 
-from api.deps import require_token
+from api.deps import require_token, token_ok
 from api.routes import formation, missions, obstacles, stream, system, target, vehicles
 from api.schemas import ErrorPublic
 from api.service import ApiError, MissionService
@@ -50,11 +53,32 @@ def create_app(service: MissionService | None = None, token: str | None = None,
     async def _api_error(_request: Request, err: ApiError) -> JSONResponse:
         return JSONResponse({"detail": err.detail}, status_code=err.status)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, err: StarletteHTTPException) -> Response:
+        headers = dict(err.headers or {})
+        if err.status_code == 405:  # Starlette lists only the first route's methods
+            allowed: set[str] = set()
+            for route in app.router.routes:
+                match, _ = route.matches({**request.scope, "method": "\x00"})
+                if match != Match.NONE and isinstance(route, APIRoute | Route):
+                    allowed |= route.methods or set()
+            headers["Allow"] = ", ".join(sorted(allowed))
+        return JSONResponse({"detail": err.detail}, status_code=err.status_code,
+                            headers=headers)
+
     @app.middleware("http")
     async def _count(request: Request,
                      call_next: Callable[[Request], Awaitable[Response]]) -> Response:
         t0 = time.perf_counter()
-        response = await call_next(request)
+        path = request.url.path
+        if (path.startswith(API_PREFIX + "/") or path in (API_PREFIX, "/metrics")) and not \
+                token_ok(request.headers.get("authorization"), token):
+            # before the body is parsed: without the token nothing else is answered
+            response: Response = JSONResponse({"detail": "missing or invalid bearer token"},
+                                              status_code=401,
+                                              headers={"WWW-Authenticate": "Bearer"})
+        else:
+            response = await call_next(request)
         key = (request.method, response.status_code)
         app.state.requests[key] = app.state.requests.get(key, 0) + 1
         access_log.info("%s %s %d %.1f ms", request.method, request.url.path,
@@ -62,7 +86,8 @@ def create_app(service: MissionService | None = None, token: str | None = None,
         return response
 
     v1 = APIRouter(prefix=API_PREFIX, dependencies=[Depends(require_token)],
-                   responses={401: {"model": ErrorPublic, "description": "no or wrong token"}})
+                   responses={401: {"model": ErrorPublic, "description": "no or wrong token"},
+                              400: {"model": ErrorPublic, "description": "unreadable body"}})
     for module in (vehicles, missions, target, formation, obstacles, stream):
         v1.include_router(module.router)
     app.include_router(v1)

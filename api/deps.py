@@ -25,14 +25,21 @@ def get_settings(request: Request) -> Settings:
     return settings
 
 
+def token_ok(authorization: str | None, token: str) -> bool:
+    """``Authorization: Bearer <token>`` (scheme case-insensitive), compared in constant time."""
+    scheme, _, given = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer":
+        given = ""
+    return secrets.compare_digest(given.strip().encode(), token.encode())
+
+
 async def require_token(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> None:
-    """401 unless ``Authorization: Bearer <token>`` carries this station's token."""
-    token: str = request.app.state.token
-    given = "" if credentials is None else credentials.credentials
-    if not secrets.compare_digest(given.encode(), token.encode()):
+    """(Also declares the scheme in the OpenAPI; the app's middleware checks first.) 401 unless ``Authorization: Bearer <token>`` carries this station's token."""
+    given = None if credentials is None else f"Bearer {credentials.credentials}"
+    if not token_ok(given, request.app.state.token):
         raise HTTPException(401, "missing or invalid bearer token",
                             headers={"WWW-Authenticate": "Bearer"})
 

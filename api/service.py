@@ -226,22 +226,24 @@ class MissionService:
         moves = ACTIONS[action]
         if m.state not in moves:
             raise ApiError(409, f"cannot {action} mission {m.id}: it is {m.state.value}")
+        new = moves[m.state]
         if action == "start":
             self._start(m)
+            m.state = new
         elif action == "pause":
             assert m.flight is not None
             m.flight.pause()
+            m.state = new
         elif action == "resume":
             assert m.flight is not None
             m.flight.resume()
+            m.state = new
         elif action == "abort":
+            m.state, m.end_reason, m.ended_at = new, "aborted", _now()
             if m.flight is not None:
-                m.flight.stop()
-            m.end_reason = "aborted"
-            m.ended_at = _now()
-            if m.flight is None:
+                m.flight.stop()  # its final metrics arrive through on_end
+            else:
                 m.finished.set()
-        m.state = moves[m.state]
         return m
 
     def _start(self, m: Mission) -> None:

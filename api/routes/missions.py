@@ -3,7 +3,7 @@ and metrics."""
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Path
 
@@ -40,13 +40,22 @@ async def get_mission(service: ServiceDep, mission_id: MissionId) -> MissionPubl
     return service.get(mission_id).public()
 
 
-@router.post("/{mission_id}/{action}", response_model=MissionPublic,
-             responses={404: {"model": ErrorPublic}, 409: {"model": ErrorPublic}})
-async def mission_action(service: ServiceDep, mission_id: MissionId,
-                         action: Literal["start", "pause", "resume", "abort"]) -> MissionPublic:
-    """``start`` (created → running), ``pause`` (running → paused), ``resume`` (paused →
-    running), ``abort`` (created/running/paused → aborted); any other transition is 409."""
-    return service.act(mission_id, action).public()
+def _action_route(action: str, doc: str) -> None:
+    async def endpoint(service: ServiceDep, mission_id: MissionId) -> MissionPublic:
+        return service.act(mission_id, action).public()
+
+    endpoint.__name__ = f"{action}_mission"
+    endpoint.__doc__ = doc + " Any other transition is 409 and changes nothing."
+    router.add_api_route(f"/{{mission_id}}/{action}", endpoint, methods=["POST"],
+                         response_model=MissionPublic, name=f"{action}_mission",
+                         responses={404: {"model": ErrorPublic}, 409: {"model": ErrorPublic}})
+
+
+for _action, _doc in (("start", "created → running (one mission flies at a time)."),
+                      ("pause", "running → paused: the vehicles hold (AUTO.LOITER)."),
+                      ("resume", "paused → running: the vehicles track again."),
+                      ("abort", "created/running/paused → aborted: the vehicles hold.")):
+    _action_route(_action, _doc)
 
 
 @router.get("/{mission_id}/metrics", response_model=MissionMetrics,

@@ -93,7 +93,9 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
 
 @router.get("/metrics", response_class=PlainTextResponse,
             dependencies=[Depends(require_token)],
-            responses={200: {"content": {"text/plain": {}}}, 401: {"model": ErrorPublic}})
+            responses={200: {"content": {"text/plain": {}}}, 401: {
+                "description": "no or wrong token",
+                "content": {"application/json": {"schema": ErrorPublic.model_json_schema()}}}})
 async def metrics(service: ServiceDep, request: Request) -> PlainTextResponse:
     return PlainTextResponse(exposition(service, request.app.state.requests),
                              media_type="text/plain; version=0.0.4; charset=utf-8")
