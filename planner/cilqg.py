@@ -130,12 +130,13 @@ class CILQG:
                 quu = h[NB:, NB:] + bm.T @ vxx @ bm + mu * np.eye(NU)
                 qux = h[NB:, :NB] + bm.T @ vxx_a
                 try:
-                    chol = np.linalg.cholesky(quu)
+                    np.linalg.cholesky(quu)  # positive definite, or regularise more
                 except np.linalg.LinAlgError:
                     ok = False
                     break
-                kk = -np.linalg.solve(chol.T, np.linalg.solve(chol, qu))
-                kg = -np.linalg.solve(chol.T, np.linalg.solve(chol, qux))
+                quu_inv = np.linalg.inv(quu)
+                kk = -quu_inv @ qu
+                kg = -quu_inv @ qux
                 k[j], gain[j] = kk, kg
                 d1 += float(kk @ qu)
                 d2 += 0.5 * float(kk @ quu @ kk)
