@@ -252,9 +252,14 @@ class LiveStation(StationPort):
         return self.station.pipeline.formation.cfg
 
     def set_formation_config(self, cfg: FormationConfig) -> None:
-        opt = self.station.pipeline.formation
+        pipeline = self.station.pipeline
+        opt = pipeline.formation
         if cfg.mode != opt.cfg.mode:
             opt.reset()  # the last optimised goal means nothing for the new mode
+        if cfg.mode == "fixed":
+            # the pipeline keeps its last feasible formation when a solve is infeasible; a
+            # fixed configuration asked for is flown as asked (its violations are reported)
+            pipeline.last_formation = None
         opt.cfg = cfg
 
     def add_obstacle(self, obstacle: ObstacleConfig) -> ObstaclePublic:

@@ -126,12 +126,11 @@ class FormationPublic(BaseModel):
     config: dict[str, Any] = Field(description="the optimiser's FormationConfig")
 
 
-TABLE2_CASES: dict[int, dict[str, float]] = {
-    1: {"alpha_rad": 0.5235987755982988, "range_m": 100.0},
-    2: {"alpha_rad": 0.08726646259971647, "range_m": 100.0},
-    3: {"alpha_rad": 1.5707963267948966, "range_m": 100.0},
-    4: {"alpha_rad": 0.5235987755982988, "range_m": 50.0},
-}
+def table2_case(case: int) -> dict[str, Any]:
+    """The ``[formation]`` of the shipped ``scenarios/case<N>.toml`` (Table 2, fixed)."""
+    from planner.config import SCENARIO_DIR, load_scenario
+
+    return load_scenario(SCENARIO_DIR / f"case{case}.toml").formation.model_dump()
 
 
 class FormationUpdate(_Body):
@@ -139,8 +138,8 @@ class FormationUpdate(_Body):
     validated by :class:`planner.config.FormationConfig` as a whole."""
 
     case: Literal[1, 2, 3, 4] | None = Field(
-        default=None, description="Table 2 case: fixed ±α, 0 at R (1: π/6, 100; 2: π/36, 100; "
-        "3: π/2, 100; 4: π/6, 50)")
+        default=None, description="Table 2 case: the formation of scenarios/case<N>.toml, fixed "
+        "±α, 0 at R (1: π/6, 100 m; 2: π/36, 100 m; 3: π/2, 100 m; 4: π/6, 50 m)")
     mode: Literal["optimise", "fixed"] | None = None
     alpha_rad: Finite | None = None
     range_m: Finite | None = None
@@ -155,7 +154,7 @@ class FormationUpdate(_Body):
     def changes(self) -> dict[str, Any]:
         out = {k: v for k, v in self.model_dump().items() if v is not None and k != "case"}
         if self.case is not None:
-            out = {"mode": "fixed", "rotation_rad": 0.0, **TABLE2_CASES[self.case], **out}
+            out = {**table2_case(self.case), **out}
         return out
 
 
