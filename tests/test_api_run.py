@@ -1,0 +1,78 @@
+"""``swarmtrack run`` end to end (``python -m api.run``): emulators, station and API as child
+processes, 10 s lockstep, report written, metrics as one JSON line, no process left behind;
+and Ctrl-C (SIGINT) in the middle of a long mission stops everything and still reports."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _processes_mentioning(text: str) -> list[str]:
+    out = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = (Path("/proc") / pid / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if text in cmd:
+            out.append(f"{pid}: {cmd}")
+    return out
+
+
+def test_run_flies_reports_and_leaves_nothing(tmp_path: Path) -> None:
+    mission = tmp_path / "m"
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "10",
+         "--mission-dir", str(mission), "--api-port", "0", "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=180)
+    wall = time.monotonic() - t0
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert metrics["end_reason"] == "duration" and metrics["mode"] == "lockstep"
+    assert metrics["control_steps"] >= 95
+    assert metrics["estimation_error_rms_m"] is not None
+    for name in ("timeseries.npz", "metrics.json", "scenario.toml", "report.html",
+                 "mission.sqlite", "gcs.log", "sim.log"):
+        assert (mission / name).is_file(), name
+    assert list((mission / "figures").glob("*.png"))
+    assert "dashboard http://127.0.0.1:" in proc.stderr
+    assert not _processes_mentioning(str(mission))
+    assert wall < 120
+
+
+def test_run_ctrl_c_stops_everything(tmp_path: Path) -> None:
+    mission = tmp_path / "m"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "300",
+         "--mission-dir", str(mission), "--api-port", "0", "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        line = ""
+        deadline = time.monotonic() + 60
+        while "dashboard" not in line and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+        assert "dashboard" in line
+        time.sleep(4.0)  # a few seconds of mission
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["end_reason"] == "aborted" and metrics["control_steps"] > 0
+    assert (mission / "report.html").is_file()
+    assert not _processes_mentioning(str(mission))
