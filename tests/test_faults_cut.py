@@ -1,6 +1,7 @@
 """One vehicle's link cut for 5 s (both directions, at the proxy): it enters its offboard-loss
 failsafe, the other two re-form and keep the target; when the link returns it rejoins and is
-put back into OFFBOARD. Real time, over UDP."""
+put back into OFFBOARD. Real time, over UDP. (Vehicle 1's telemetry is also corrupted, 5 %
+of datagrams, to show rejections in its ``health()``.)"""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.impair import CLEAN, CUT, ImpairmentProxy
+from gcs.impair import CLEAN, CUT, Impairment, ImpairmentProxy
 from gcs.station import GroundStation
 from tests.test_faults_support import (
     launch_proxied_sim,
@@ -28,6 +29,7 @@ def test_cut_link_failsafe_reform_rejoin(tmp_path: Path) -> None:
     times: dict[str, float] = {}
 
     async def cut(station: GroundStation, proxy: ImpairmentProxy) -> None:
+        proxy["v0"].set(forward=Impairment(corrupt=0.05))  # rejections in health() (below)
         while (station.fusion.now_s or 0.0) < CUT_AT_S:
             await asyncio.sleep(0.01)
         proxy["v2"].set_both(CUT)
@@ -68,5 +70,8 @@ def test_cut_link_failsafe_reform_rejoin(tmp_path: Path) -> None:
     offboard = [e for e in events(station, "command_accepted") if e["system_id"] == 3
                 and e["action"] == "offboard" and e["t_s"] >= joined[0]["t_s"]]
     assert offboard, "the vehicle was not put back into OFFBOARD after the cut"
+    # corrupted datagrams from vehicle 1's own address are counted in its link figures
+    health = station._uav(0).health()  # type: ignore[union-attr]
+    assert health.rejected_frames >= 0.5 * proxy["v0"].stats["forward"].corrupted > 0, health
     after = t > offboard[0]["t_s"] + 1.0
     assert after.sum() > 50 and np.all(np.isfinite(a["uav_est"][after, 2, 0]))
