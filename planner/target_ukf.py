@@ -46,7 +46,13 @@ from planner.models import (
     target_step,
     world_from_measurement,
 )
-from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
+from planner.unscented import (
+    SigmaWeights,
+    repair_covariance,
+    residuals,
+    sigma_points,
+    unscented_transform,
+)
 
 TARGET_ANGLE_IDX = (2,)
 MEAS_ANGLE_IDX = (1, 2)
@@ -188,16 +194,14 @@ class TargetUKF:
         z_obs = np.concatenate(z_blocks)
         z_hat, s_cov, dz = unscented_transform(z_sig, w, _block_diag(r_blocks), angle_idx)
         ang = self._angle_idx()
-        dx = chi - self.state
-        for j in ang:
-            dx[:, j] = wrap_angle(dx[:, j])
+        dx = residuals(chi, self.state, ang)
         c = (dx * w.wc[:, None]).T @ dz
         innov = z_obs - z_hat
         innov[angle_idx] = wrap_angle(innov[angle_idx])
         gain = np.linalg.solve(s_cov.T, c.T).T
         self.state = self.state + gain @ innov
-        for j in ang:
-            self.state[j] = float(wrap_angle(self.state[j]))
+        idx = np.asarray(ang)
+        self.state[idx] = wrap_angle(self.state[idx])
         self.state_cov = repair_covariance(self.state_cov - gain @ s_cov @ gain.T)
         report.used = len(observations)
         report.nis = float(innov @ np.linalg.solve(s_cov, innov))

@@ -64,14 +64,14 @@ def repair_covariance(p: FloatArray, min_eig: float = 1e-12) -> FloatArray:
 
 
 def sigma_points(mean: FloatArray, cov: FloatArray, weights: SigmaWeights) -> FloatArray:
-    """Sigma points ``[2n+1, n]`` of ``N(mean, cov)``; the square root is a Cholesky factor."""
+    """Sigma points ``[2n+1, n]`` of ``N(mean, cov)``; the square root is a Cholesky factor
+    (of the repaired covariance when ``cov`` is not positive definite)."""
     n = weights.n
-    scaled = (n + weights.lam) * repair_covariance(cov)
     try:
-        root = np.linalg.cholesky(scaled)
+        root = np.linalg.cholesky(0.5 * (cov + cov.T))
     except np.linalg.LinAlgError:
-        root = np.linalg.cholesky(repair_covariance(scaled, 1e-9))
-    cols = root.T  # row i is the i-th column of the lower factor
+        root = np.linalg.cholesky(repair_covariance(cov, 1e-9))
+    cols = np.sqrt(n + weights.lam) * root.T  # row i is the i-th column of the lower factor
     return np.concatenate([mean[None, :], mean[None, :] + cols, mean[None, :] - cols], axis=0)
 
 
@@ -79,17 +79,19 @@ def weighted_mean(points: FloatArray, wm: FloatArray, angle_idx: Sequence[int] =
     """Mean of ``points: [S, d]``; components in ``angle_idx`` are averaged on offsets from
     ``points[0]`` (the central sigma point) and wrapped."""
     mean: FloatArray = wm @ points
-    for j in angle_idx:
-        ref = points[0, j]
-        mean[j] = wrap_angle(ref + wm @ wrap_angle(points[:, j] - ref))
+    if len(angle_idx):
+        idx = np.asarray(angle_idx)
+        ref = points[0, idx]
+        mean[idx] = wrap_angle(ref + wm @ wrap_angle(points[:, idx] - ref))
     return mean
 
 
 def residuals(points: FloatArray, mean: FloatArray, angle_idx: Sequence[int] = ()) -> FloatArray:
     """``points − mean`` with angle components wrapped to (−π, π]: ``[S, d]``."""
     d = points - mean
-    for j in angle_idx:
-        d[..., j] = wrap_angle(d[..., j])
+    if len(angle_idx):
+        idx = np.asarray(angle_idx)
+        d[..., idx] = wrap_angle(d[..., idx])
     return d
 
 
