@@ -92,6 +92,7 @@ def create_app(service: MissionService | None = None, token: str | None = None,
         v1.include_router(module.router)
     app.include_router(v1)
     app.include_router(system.router)
+    app.add_api_route(**system.health_route)  # type: ignore[arg-type]
 
     @app.get("/", include_in_schema=False)
     async def dashboard() -> FileResponse:

@@ -15,11 +15,15 @@ from api.service import MissionService
 router = APIRouter(tags=["system"])
 
 
-@router.get("/health", response_model=HealthPublic)
 async def health(service: ServiceDep) -> HealthPublic:
     missions = list(service.missions.values())
     active = service.active or (missions[-1] if missions else None)
     return HealthPublic(status="ok", mission_state=None if active is None else active.state)
+
+
+# on the app itself (api.app), so that it is listed in ``app.routes``
+health_route = {"path": "/health", "endpoint": health, "methods": ["GET"],
+                "response_model": HealthPublic, "tags": ["system"]}
 
 
 def _line(name: str, value: float, labels: dict[str, str] | None = None) -> str:
