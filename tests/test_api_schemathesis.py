@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
-from schemathesis.specs.openapi.checks import positive_data_acceptance
+from schemathesis.specs.openapi.checks import negative_data_rejection, positive_data_acceptance
 
 from planner.config import SCENARIO_DIR, load_scenario
 from tests.test_api_unit import TOKEN, make_app
@@ -39,6 +39,10 @@ SEMANTIC_422 = {("POST", "/api/v1/missions"), ("PATCH", "/api/v1/formation")}
 @BOUNDED
 def test_with_token(case: Any) -> None:
     excluded = [positive_data_acceptance] if (case.method, case.path) in SEMANTIC_422 else []
+    if case.path == "/api/v1/target/track":
+        # FastAPI ignores unknown query parameters (OpenAPI does not forbid them); schemathesis
+        # counts a request with an unknown one as schema-violating
+        excluded.append(negative_data_rejection)
     case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
                            excluded_checks=excluded)
 
