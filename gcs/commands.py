@@ -45,7 +45,9 @@ def configure(args: argparse.Namespace) -> int:
     alt = np.array([u.initial_position_m[2] for u in s.uavs])
     opt = FormationOptimizer(s.formation, s.radar, s.control.horizon, s.control.dt_s,
                              obstacles=list(s.obstacles))
-    out = opt.solve(mean, alt).as_dict()
+    first = opt.solve(mean, alt)
+    out = (first if not first.feasible or s.formation.mode == "fixed"
+           else opt.goal_result(mean, alt)).as_dict()
     if args.json:
         print(json.dumps(out))
     else:

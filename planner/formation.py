@@ -312,6 +312,18 @@ class FormationOptimizer:
                                      self._slew_mps())
         return val, cons
 
+    def goal_result(self, target_mean: FloatArray, altitudes_m: FloatArray) -> FormationResult:
+        """The optimiser's goal (the constrained optimum) after :meth:`solve`, which the applied
+        formation approaches at the configured rates."""
+        if self.goal is None:
+            return self.solve(target_mean, altitudes_m)
+        g = self.goal
+        val, cons = self.evaluate(g, target_mean, altitudes_m)
+        bad = tuple(sorted({n for n, v in zip(cons.names, cons.values, strict=True)
+                            if v < -FEASIBILITY_TOL}))
+        return FormationResult(g[0], g[1], g[2], formation_angles(g[0], g[2], len(altitudes_m)),
+                               val, not bad, bad, 0)
+
     def _slew_mps(self) -> float:
         return min(self.cfg.range_rate_max_mps, self.cfg.range_max_m * self.cfg.angle_rate_max_radps)
 
@@ -390,6 +402,11 @@ class FormationOptimizer:
                                    False, bad, iters)
         goal = max(feasible, key=lambda c: c[2])[0]
         self.goal = goal.copy()
+        if self.previous is None:
+            # start from the scenario's configured formation (the UAVs' initial positions)
+            self.previous = np.array([max(0.0, cfg.alpha_rad),
+                                      min(max(cfg.range_m, cfg.range_min_m), cfg.range_max_m),
+                                      cfg.rotation_rad])
         applied = goal
         if self.previous is not None:
             rate = np.array([cfg.angle_rate_max_radps, cfg.range_rate_max_mps,
@@ -399,9 +416,15 @@ class FormationOptimizer:
                 limits = np.where(np.abs(delta) > 0, rate / np.abs(delta), np.inf)
             lo_s = float(min(1.0, np.min(limits)))
 
+            prev_cons = constraints(self.previous)
+            floor = np.where([n.startswith("obstacle") for n in prev_cons.names],
+                             -FEASIBILITY_TOL, np.minimum(-FEASIBILITY_TOL, prev_cons.values))
+
             def ok(frac: float) -> bool:
-                cand = self.previous + frac * delta
-                return bool(np.min(constraints(cand).values, initial=0.0) >= -FEASIBILITY_TOL)
+                # never into an obstacle, and no other constraint worse than it is now (so a
+                # formation that starts outside a margin converges at the configured rates)
+                cand = constraints(self.previous + frac * delta).values
+                return bool(np.all(cand >= floor - 1e-9))
 
             if not ok(lo_s):
                 # the smallest move towards the goal that satisfies every constraint (the goal

@@ -100,9 +100,16 @@ def test_optimiser_returns_case1_for_the_paper() -> None:
 
 def test_project_margins_keep_the_formation_inside_the_limits() -> None:
     s = load_scenario("scenarios/paper.toml")
-    r = FormationOptimizer(s.formation, s.radar, 4, 0.1).solve(
-        np.array([0.0, 0.0, 0.0, 20.0, 0.0]), ALT)
+    opt = FormationOptimizer(s.formation, s.radar, 4, 0.1)
+    x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    first = opt.solve(x, ALT)
+    # it starts from the configured Case 1 and converges at the configured rates
+    assert first.alpha_rad == pytest.approx(math.pi / 6 - 0.005, abs=1e-6)
+    for _ in range(30):
+        x = predict_track(x, 0.1, 1)[1]
+        r = opt.solve(x, ALT)
     assert r.feasible and r.range_m == pytest.approx(100.0)
+    assert opt.goal_result(x, ALT).alpha_rad == pytest.approx(r.alpha_rad)
     assert 2 * r.range_m * math.sin(r.alpha_rad) <= 100.0 - s.formation.comm_margin_m + 1e-6
     assert r.alpha_rad <= math.pi / 6 - s.formation.hfov_margin_rad + 1e-6
 
