@@ -26,6 +26,9 @@ def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
     base = proxied_base_port()
     with launch_proxied_sim(base):
         station, summary, proxy = run_impaired(base, LOSSY, DURATION_S, tmp_path)
+    print("loss/jitter run:", {k: summary[k] for k in (
+        "estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
+        "hfov_visible_fraction", "radar_used", "radar_late_used", "control_steps")})
     assert summary["end_reason"] == "duration"
     assert summary["mode"] == "realtime"
     # the proxy did what it was asked: about a fifth of every link's datagrams dropped
