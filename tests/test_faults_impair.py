@@ -1,0 +1,96 @@
+"""The impairment proxy on its own, over loopback UDP: each impairment does what it says,
+per direction, and the same seed gives the same drops."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from typing import Any
+
+import pytest
+
+from gcs.impair import CUT, Impairment, ImpairmentError, ProxyLink, main
+
+
+def _port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = int(s.getsockname()[1])
+    s.close()
+    return port
+
+
+class _Sink(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.got: list[bytes] = []
+        self.transport: Any = None
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.got.append(data)
+        self.transport.sendto(b"re:" + data, addr)  # the "station" answers
+
+
+async def _exchange(forward: Impairment, back: Impairment, n: int = 400,
+                    seed: int = 3) -> tuple[list[bytes], list[bytes], ProxyLink]:
+    loop = asyncio.get_running_loop()
+    station = _Sink()
+    st, _ = await loop.create_datagram_endpoint(lambda: station, local_addr=("127.0.0.1", 0))
+    target = st.get_extra_info("sockname")[:2]
+    link = ProxyLink("v0", ("127.0.0.1", _port()), target, forward, back, seed)
+    await link.start()
+    answers: list[bytes] = []
+
+    class _Vehicle(asyncio.DatagramProtocol):  # keeps the station's answers
+        def datagram_received(self, data: bytes, addr: Any) -> None:
+            answers.append(data)
+
+    vt, _ = await loop.create_datagram_endpoint(_Vehicle, local_addr=("127.0.0.1", 0))
+    for i in range(n):
+        vt.sendto(b"%05d" % i, link.listen)
+        await asyncio.sleep(0.0005)
+    await asyncio.sleep(0.3)
+    link.close()
+    vt.close()
+    st.close()
+    return station.got, answers, link
+
+
+def test_loss_per_direction_and_seeded() -> None:
+    got, back, link = asyncio.run(_exchange(Impairment(loss=0.25), Impairment()))
+    assert 0.18 < 1 - len(got) / 400 < 0.32
+    assert len(back) == len(got)  # the way back is clean
+    assert link.stats["forward"].dropped_loss == 400 - len(got)
+    again, _, _ = asyncio.run(_exchange(Impairment(loss=0.25), Impairment()))
+    assert again == got  # same seed, same drops
+    other, _, _ = asyncio.run(_exchange(Impairment(loss=0.25), Impairment(), seed=4))
+    assert other != got
+
+
+def test_delay_jitter_reorder_duplicate_corrupt() -> None:
+    imp = Impairment(delay_s=0.02, jitter_s=0.02, duplicate=0.1, reorder=0.1, corrupt=0.1)
+    got, back, link = asyncio.run(_exchange(imp, Impairment(loss=1.0)))
+    fwd = link.stats["forward"]
+    assert back == [] and link.stats["back"].dropped_loss == len(got)
+    assert len(got) == 400 + fwd.duplicated and 20 < fwd.duplicated < 60
+    assert got != sorted(got)  # reordered
+    assert 20 < fwd.corrupted < 60 and 20 < fwd.reordered < 60
+    clean = {b"%05d" % i for i in range(400)}
+    assert 0 < sum(g not in clean for g in got) <= 2 * fwd.corrupted
+
+
+def test_cut_drops_everything() -> None:
+    got, back, link = asyncio.run(_exchange(CUT, CUT, n=50))
+    assert got == [] and back == [] and link.stats["forward"].dropped_cut == 50
+
+
+def test_bad_values_and_cli() -> None:
+    with pytest.raises(ImpairmentError, match="loss"):
+        Impairment(loss=1.5)
+    with pytest.raises(ImpairmentError, match="jitter_s"):
+        Impairment(jitter_s=-1)
+    assert main(["--link", f"{_port()}:{_port()}", "--loss", "2"]) == 2
+    assert main(["--link", f"{_port()}:{_port()}", "--loss", "0.1", "--duration", "0.2",
+                 "--json"]) == 0
