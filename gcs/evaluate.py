@@ -257,6 +257,9 @@ def plot(summary: list[dict[str, Any]], out_dir: Path) -> list[Path]:
         "solve_time.png": (("solve_time_median_ms", "median"),
                            ("solve_time_p99_ms", "p99"), "per-UAV solve time (ms)"),
     }
+    paper_lines = {"estimation_error.png": [(4.0, "paper: < 4 m (CILQG)")],
+                   "tracking_error.png": [(3.0, "paper: < 3 m (CILQG)")],
+                   "solve_time.png": [(9.7, "paper CILQG 9.7 ms"), (710.0, "paper IPOPT 710 ms")]}
     names = [s["configuration"] for s in summary]
     x = np.arange(len(names))
     written = []
@@ -267,6 +270,9 @@ def plot(summary: list[dict[str, Any]], out_dir: Path) -> list[Path]:
             std = [(s["metrics"].get(metric) or {}).get("std") for s in summary]
             ax.bar(x + (j - 0.5) * 0.4, [np.nan if v is None else v for v in mean], 0.4,
                    yerr=[0.0 if v is None else v for v in std], capsize=3, label=label)
+        for y, label in paper_lines[file]:
+            ax.axhline(y, color="k", linestyle="--", linewidth=0.8)
+            ax.annotate(label, (x[-1] + 0.45, y), ha="right", va="bottom", fontsize=8)
         ax.set_xticks(x, names, rotation=30, ha="right")
         ax.set_ylabel(ylabel)
         if file == "solve_time.png":
