@@ -33,7 +33,7 @@ services:
   gcs:
     <<: *swarmtrack
     # listens on udpin://127.0.0.1:14540+K (vehicle K) and :14520 (simulator truth channel)
-    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions", "--host", "127.0.0.1", "--base-port", "14540", "--discover-timeout", "60"]
+    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions", "--host", "127.0.0.1", "--base-port", "14540", "--discover-timeout", "60", "--api-port", "8000", "--api-host", "0.0.0.0"]
     networks: [swarm]
     ports:
       - "8000:8000/tcp"       # REST API

@@ -21,7 +21,8 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "simulate": ("gcs.commands", "add_simulate_args", "simulate"),
     "bench": ("gcs.commands", "add_bench_args", "bench"),
     "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
-    "gcs": ("gcs.cli", "add_gcs_args", "gcs"),
+    "gcs": ("api.serve", "add_serve_args", "serve"),
+    "run": ("api.run", "add_run_args", "run"),
     "report": ("api.report", "add_report_args", "report"),
 }
 
@@ -30,7 +31,8 @@ _HELP = {
     "simulate": "run the offline closed loop (truth, estimation, formation, control)",
     "bench": "print speed figures (estimation, control, sim, e2e)",
     "sim": "run the scenario's MAVLink vehicle emulators",
-    "gcs": "run the ground station against whatever vehicles answer",
+    "gcs": "run the ground station (and with --api-port its REST API) against the vehicles",
+    "run": "fly emulators, ground station and API in one command, then write the report",
     "report": "write figures and an HTML summary of a mission directory",
 }
 

@@ -65,6 +65,7 @@ class Endpoint:
         self.sock.bind(local)
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(_SocketWriter(self), src_system, src_component)
+        self._component_seq: dict[int, int] = {}
         self.mav.robust_parsing = True
         if signing is not None:
             signing.setup(self.mav, link_id, signing_timestamp)
@@ -93,12 +94,16 @@ class Endpoint:
     def send(self, msg: mavlink.MAVLink_message, src_component: int | None = None) -> None:
         """Pack and send ``msg`` (from another component of the same system if given)."""
         if src_component is not None and src_component != self.mav.srcComponent:
-            own = self.mav.srcComponent
+            # MAVLink sequence numbers are per component: keep one counter for each, or a
+            # receiver counting gaps per (system, component) sees loss that is not there
+            own, own_seq = self.mav.srcComponent, self.mav.seq
             self.mav.srcComponent = src_component
+            self.mav.seq = self._component_seq.get(src_component, 0)
             try:
                 self.mav.send(msg)
             finally:
-                self.mav.srcComponent = own
+                self._component_seq[src_component] = self.mav.seq
+                self.mav.srcComponent, self.mav.seq = own, own_seq
         else:
             self.mav.send(msg)
         self.stats.tx_messages += 1
