@@ -313,14 +313,18 @@ class GroundStation:
 
     # -- start ------------------------------------------------------------------------------
     async def _discover(self) -> None:
-        """Wait (bounded, wall) until every link's vehicle answered with a pose, or timeout."""
+        """Wait (bounded, wall) until every link's vehicle answered with a pose, or timeout.
+
+        A lockstep world repeats the telemetry of the step it waits on (HEARTBEAT, ODOMETRY,
+        SIM_STEP; see :mod:`vehicle_sim.world`), so a station that opened its sockets after
+        the world sent step 0 still gets all of it: nothing is acknowledged here, and the
+        first control step is always the world's current step (step 0 for a fresh world)."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.config.discover_timeout_s
         while loop.time() < deadline and not self._stop.is_set():
             posed = [i for i in self.links if self.fusion.belief(i, self._clock()) is not None]
             if len(posed) == len(self.links):
                 break
-            await self._ack_unposed()
             self._tick.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._tick.wait(), max(0.0, deadline - loop.time()))
@@ -330,7 +334,8 @@ class GroundStation:
         def unsettled() -> bool:
             if self.mode is None:
                 return True
-            return any(v.step_t_s is None for v in self.fusion.vehicles.values() if v.poses)
+            return any(v.step_t_s is None or (v.lockstep and i not in self.status)
+                       for i, v in self.fusion.vehicles.items() if v.poses)
 
         while unsettled() and self.fusion.now_s is not None and loop.time() < grace:
             self._tick.clear()
@@ -417,17 +422,6 @@ class GroundStation:
             else:
                 await self._wait_tick(1.0)
         return None
-
-    async def _ack_unposed(self) -> None:
-        """A lockstep world waiting on a step whose telemetry we missed (it was sent before
-        our links were open): acknowledge it, without commands, so that it sends the next."""
-        for i, v in self.fusion.vehicles.items():
-            if v.lockstep and v.step is not None and not v.poses and self._acked.get(i) != v.step:
-                uav = self._uav(i)
-                if uav is not None:
-                    await uav.send(self.links[i].codec.factory.swarmtrack_sim_step_ack_encode(
-                        v.step, i + 1))
-                    self._acked[i] = v.step
 
     async def _ack_steps(self, only_covered: bool = False) -> None:
         """SWARMTRACK_SIM_STEP_ACK{step, system id} on each vehicle's link for its last step

@@ -26,7 +26,7 @@ from planner.dialect import swarmtrack as mavlink
 from planner.frames import enu_to_ned, yaw_enu_to_ned
 from vehicle_sim.link import Endpoint
 from vehicle_sim.ports import PortLayout
-from vehicle_sim.protocol import AUTOPILOT_COMPONENT_ID, VehicleNode
+from vehicle_sim.protocol import AUTOPILOT_COMPONENT_ID, FAST_STREAMS, VehicleNode
 from vehicle_sim.signing import Signing, advance_to_wall_clock
 from vehicle_sim.telemetry import TelemetryBuilder, sim_step
 from vehicle_sim.vehicle import Vehicle
@@ -35,9 +35,13 @@ from vehicle_sim.world import PHYSICS_DT_S, LockstepGate, World
 log = logging.getLogger(__name__)
 
 LOCKSTEP_REPEAT_S = 0.5
+#: Repeat period while no acknowledgement was ever received (a station that starts after the
+#: world sent step 0 learns it at once).
+LOCKSTEP_FIRST_REPEAT_S = 0.05
 SIGNING_PERSIST_S = 10.0
 
 M = mavlink
+_HB = M.MAVLINK_MSG_ID_HEARTBEAT
 
 
 @dataclass
@@ -116,6 +120,7 @@ class SimServer:
             self._truth_log = (options.out_dir / "truth.jsonl").open("w", encoding="utf-8")
             self._event_log = (options.out_dir / "events.jsonl").open("w", encoding="utf-8")
         self._last_persist_wall = time.monotonic()
+        self._last_heartbeat: dict[int, mavlink.MAVLink_message] = {}
 
     def _register(self, ep: Endpoint, node: VehicleNode | None) -> None:
         self.endpoints.append(ep)
@@ -173,7 +178,12 @@ class SimServer:
     def _publish_substep(self, radar: list[Any]) -> None:
         t = self.world.t_s
         for node in self.nodes:
+            hb = node.api.streams
+            hb_due = hb.next_due_s.get(_HB, math.inf) <= t + 1e-9 and \
+                hb.intervals_s.get(_HB, math.inf) < math.inf
             node.publish(t)
+            if hb_due:  # the latest HEARTBEAT, as sent (repeated while waiting, see below)
+                self._last_heartbeat[node.system_id] = node.builder.heartbeat()
         for sample in radar:
             self.nodes[sample.vehicle_index].send_radar(sample.t_s, sample.measurement)
         self.stats.radar_measurements += len(radar)
@@ -202,11 +212,27 @@ class SimServer:
         self.stats.steps = w.step
 
     def _resend_step(self) -> None:
+        """While waiting for an acknowledgement: HEARTBEAT, the state telemetry of ``t_k``
+        (the fast streams enabled on each link, ODOMETRY among them) and SWARMTRACK_SIM_STEP
+        again, so a station that missed the step (it opened its sockets late) has all it
+        needs to run it. Only what was sent at ``t_k`` is repeated, as it was (the HEARTBEAT
+        is the last one sent, not one showing a mode a command changed since), so a repeat
+        adds nothing a station that heard the step knew. Radar is never repeated."""
         w = self.world
-        step_msg = sim_step(w.step, w.t_s, w.dt_s, True)
+        t = w.t_s
+        step_msg = sim_step(w.step, t, w.dt_s, True)
         for node in self.nodes:
-            node.api.send(node.builder.heartbeat())
-            node.gcs.send(node.builder.heartbeat())
+            hb = self._last_heartbeat.get(node.system_id) or node.builder.heartbeat()
+            for ep in node.links:
+                ep.send(hb)
+                for msg_id in FAST_STREAMS:
+                    interval = ep.streams.intervals_s.get(msg_id, math.inf)
+                    sent_at = ep.streams.next_due_s.get(msg_id, math.inf) - interval
+                    if interval == math.inf or abs(sent_at - t) > 1e-6:
+                        continue  # not sent at t_k: repeating it would add information
+                    msg = node.build(msg_id, t)
+                    if msg is not None:
+                        ep.send(msg)
             node.send_sim_step(step_msg)
         self.sim_ep.send(step_msg)
 
@@ -231,7 +257,11 @@ class SimServer:
         self.gate.expect(self.world.step)
         timeout = self.options.lockstep_timeout_s
         start = time.monotonic()
-        next_repeat = start + LOCKSTEP_REPEAT_S
+
+        def period() -> float:
+            return LOCKSTEP_REPEAT_S if self.gate.acks else LOCKSTEP_FIRST_REPEAT_S
+
+        next_repeat = start + period()
         while not self.gate.ready and not self._stop.is_set():
             now = time.monotonic()
             if timeout > 0 and now - start >= timeout:
@@ -239,7 +269,7 @@ class SimServer:
                 break
             if now >= next_repeat:
                 self._resend_step()
-                next_repeat = now + LOCKSTEP_REPEAT_S
+                next_repeat = now + period()
             wait = next_repeat - now
             if timeout > 0:
                 wait = min(wait, start + timeout - now)

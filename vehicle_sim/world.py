@@ -42,8 +42,14 @@ Lockstep handshake (``--lockstep``)
    applied at ``t_k``. Acknowledgements of other steps are ignored.
 4. If no acknowledgement arrives within ``lockstep_timeout_s`` of wall time (0: wait forever)
    the world advances anyway and counts a timeout (such a run is no longer reproducible).
-   While waiting it repeats the last SWARMTRACK_SIM_STEP and HEARTBEAT every 0.5 s of wall
-   time, so a station that starts late still learns where the world is.
+   While waiting it repeats, on every vehicle's links, the last HEARTBEAT sent, the state
+   telemetry sent at ``t_k`` (ODOMETRY, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT,
+   rebuilt from the unchanged state) and SWARMTRACK_SIM_STEP — every 0.05 s of wall time
+   until the first acknowledgement of the run, every 0.5 s after — so a station that starts
+   late (its sockets opened after step 0 was sent) still gets everything step ``k`` carried
+   but the radar (none is due at step 0) and runs step ``k`` itself: the station's first
+   control step is step 0 whichever of the two starts first. A repeat carries nothing a
+   station that heard the step did not already know.
 
 With the same seed and a deterministic station, two lockstep runs produce identical truth.
 """
