@@ -16,7 +16,8 @@ Clock modes (chosen from the vehicles' SWARMTRACK_SIM_STEP ``lockstep`` flag):
   A vehicle that does not deliver within ``lag_timeout_s`` of wall time is no longer waited
   for until it speaks again (a killed process must not stall the swarm).
 - **realtime**: a step runs each time the mission clock passes the next ``dt`` tick, after a
-  short wall-time grace (``realtime_grace_s``) for the other vehicles' data of that tick.
+  short wall-time grace (``realtime_grace_s``) for the other vehicles' data of that tick (up
+  to their SWARMTRACK_SIM_STEP of the tick, which follows its radar, if they send one).
 
 Per step: formation members = vehicles heard within the silence timeout (a silent one leaves,
 a returning one rejoins), their beliefs and the step's radar (aligned by timestamp, late ones
@@ -332,8 +333,7 @@ class GroundStation:
         grace = loop.time() + 0.5
 
         def unsettled() -> bool:
-            if self.mode is None:
-                return True
+            # mode None once every posed vehicle sent SIM_STEP: all said lockstep = 0
             return any(v.step_t_s is None or (v.lockstep and i not in self.status)
                        for i, v in self.fusion.vehicles.items() if v.poses)
 
@@ -345,6 +345,9 @@ class GroundStation:
             self.mode = "realtime"
 
     def _start_mission(self) -> None:
+        # radar heard while discovering waited for the mission, not for a control step: the
+        # latency figures are those of the running loop
+        self._radar_wall = []
         t0 = self._clock()
         resume = self.resumed
         self.recorder = MissionRecorder.create(self.scenario, self.store, t0, resume)
@@ -466,9 +469,14 @@ class GroundStation:
                 return
 
     def _all_posed(self, t_s: float) -> bool:
+        """Every member's data of ``t_s`` is in: its SWARMTRACK_SIM_STEP of ``t_s`` (sent after
+        the step's telemetry and radar) if it sends them, else its pose of ``t_s``."""
         for i in self.fusion.members(t_s):
-            poses = self.fusion.vehicles[i].poses
-            if not poses or poses[-1].t_s < t_s - 1e-6:
+            v = self.fusion.vehicles[i]
+            if v.step_t_s is not None:
+                if v.step_t_s < t_s - 1e-6:
+                    return False
+            elif not v.poses or v.poses[-1].t_s < t_s - 1e-6:
                 return False
         return True
 
