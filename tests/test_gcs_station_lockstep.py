@@ -38,8 +38,9 @@ def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-un
     assert {(s, "loiter") for s in (1, 2, 3)} <= accepted  # hold at the end
     assert not events(station, "command_refused") and not events(station, "vehicle_left_formation")
     a = station.arrays()
-    # the very first control step may come before the simulator's first truth message (the
-    # station can start at step 0 or 1, see gcs/station.py); every later step has truth
+    # the first control step (always step 0) may come before the simulator's first truth
+    # message (step 0's truth may be sent before the station's sockets open and the world
+    # does not repeat truth); every later step has truth
     assert np.all(np.isfinite(a["target_true"][1:])) and np.all(np.isfinite(a["uav_true"][1:]))
     db = out / "mission.sqlite"
     mid = summary["mission_id"]

@@ -1,10 +1,12 @@
 """End to end over UDP with MAVLink 2 signing: a rogue sender of unsigned setpoints and
 commands changes nothing, and perturbing the simulator's truth channel changes no estimate.
 
-Each hostile run is compared step by step with a clean signed run of the same seed. Two clean
-lockstep runs are not bit-identical (they part at the millimetre level when the track starts,
-t = 1.1 s), so the comparison allows 2 m; the rogue's setpoint (42 m/s to the north-west)
-or a truth 580 m off would show as far more."""
+Each hostile run is compared step by step with a clean signed run of the same seed. Lockstep
+runs are bit-reproducible (the world repeats the step it waits on, so the station's first
+control step is step 0 whichever starts first): with a perturbed truth channel the estimates
+must be the same to the micrometre. Under the rogue's flood of unsigned setpoints the runs
+still part at the sub-metre level (cause not found yet), so that comparison allows 2 m; the
+rogue's setpoint (42 m/s to the north-west) or a truth 580 m off would show as far more."""
 
 from __future__ import annotations
 
@@ -76,7 +78,7 @@ def _states(out: Path, table: str, truth: bool = False) -> dict[tuple[float, Any
 
 def _max_diff(a: dict[tuple[float, Any], Any], b: dict[tuple[float, Any], Any]) -> float:
     common = sorted(set(a) & set(b), key=str)
-    assert len(common) > 0.9 * max(len(a), len(b))
+    assert len(common) > 0.99 * max(len(a), len(b))
     return max(float(np.max(np.abs(a[k][:2] - b[k][:2]))) for k in common)
 
 
@@ -124,7 +126,8 @@ def _rogue_truth(base: int) -> Any:
 def test_unsigned_rogue_setpoints_change_nothing(clean, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     _, clean_summary, clean_out = clean
     station, summary, out = _run(tmp_path, "rogue", _rogue_setpoints)
-    assert abs(summary["control_steps"] - clean_summary["control_steps"]) <= 1
+    assert summary["control_steps"] == clean_summary["control_steps"]
+    # not bit-identical under the rogue's flood (sub-metre; cause not found yet)
     assert _max_diff(_states(out, "truth_uav", True), _states(clean_out, "truth_uav", True)) < 2.0
     assert _max_diff(_states(out, "estimates"), _states(clean_out, "estimates")) < 2.0
     assert not [e for e in station.recorder.events if e["kind"] == "vehicle_statustext"
@@ -140,6 +143,6 @@ def test_perturbed_truth_changes_no_estimate(clean, tmp_path: Path) -> None:  # 
     station, summary, out = _run(tmp_path, "truth", _rogue_truth)
     assert _table(out, "truth_target", truth=True) != _table(clean_out, "truth_target",
                                                              truth=True)
-    assert _max_diff(_states(out, "estimates"), _states(clean_out, "estimates")) < 2.0
+    assert _max_diff(_states(out, "estimates"), _states(clean_out, "estimates")) < 1e-6
     # the metric (estimate against the recorded truth) moved; the estimates did not
     assert summary["estimation_error_rms_m"] > 10.0
