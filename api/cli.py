@@ -23,6 +23,8 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
     "gcs": ("api.serve", "add_serve_args", "serve"),
     "run": ("api.run", "add_run_args", "run"),
+    "evaluate": ("gcs.evaluate", "add_evaluate_args", "evaluate"),
+    "impair": ("gcs.impair", "add_impair_args", "impair"),
     "report": ("api.report", "add_report_args", "report"),
 }
 
@@ -33,6 +35,8 @@ _HELP = {
     "sim": "run the scenario's MAVLink vehicle emulators",
     "gcs": "run the ground station (and with --api-port its REST API) against the vehicles",
     "run": "fly emulators, ground station and API in one command, then write the report",
+    "evaluate": "run the paper's comparisons over seeds (process pool or Dask)",
+    "impair": "UDP impairment proxy (loss, delay, jitter, duplication, reordering, corruption)",
     "report": "write figures and an HTML summary of a mission directory",
 }
 

@@ -9,7 +9,7 @@
 - the key appears nowhere: not in the logs (DEBUG), the tlog, the SQLite store, the
   emulators' output files or JSON lines, nor the station's summary (raw, hex, base64).
 
-And, without sockets, a known weakness of pymavlink's ``check_signature`` (xfail)."""
+And, without sockets, that a forged far-future timestamp does not silence a signed stream."""
 
 from __future__ import annotations
 
@@ -167,11 +167,9 @@ def test_key_in_no_log(attacked: dict[str, Any]) -> None:
             assert needle not in blob
 
 
-@pytest.mark.xfail(strict=True, reason="pymavlink's check_signature records a frame's "
-                   "timestamp before checking its signature: one forged frame with a high "
-                   "timestamp makes every later genuine frame of that stream 'old' (planner/"
-                   "dialect/swarmtrack.py; fix: compare the HMAC first)")
 def test_forged_timestamp_does_not_poison_the_stream() -> None:
+    """pymavlink's own check records a frame's timestamp before it checks the signature;
+    ``planner.dialect.signing`` verifies the HMAC first, for the station and the emulators."""
     codec = MavCodec(signing=SigningConfig(KEY, link_id=0))
     vehicle, out = _signed_mav(1, 1, link_id=3)
     peer = ("127.0.0.1", 5000)
@@ -184,4 +182,4 @@ def test_forged_timestamp_does_not_poison_the_stream() -> None:
     forged = bytearray(genuine())
     forged[-12:-6] = (2**48 - 1).to_bytes(6, "little")  # far-future timestamp, bad signature
     assert codec.unpack(bytes(forged), peer) == []
-    assert len(codec.unpack(genuine(), peer)) == 1  # fails: "old timestamp"
+    assert len(codec.unpack(genuine(), peer)) == 1

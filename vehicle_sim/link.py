@@ -20,6 +20,7 @@ import socket
 from dataclasses import dataclass, field
 
 from planner.dialect import swarmtrack as mavlink
+from planner.dialect.signing import harden
 from vehicle_sim.signing import Signing
 
 Address = tuple[str, int]
@@ -67,6 +68,7 @@ class Endpoint:
         self.mav = mavlink.MAVLink(_SocketWriter(self), src_system, src_component)
         self._component_seq: dict[int, int] = {}
         self.mav.robust_parsing = True
+        harden(self.mav)
         if signing is not None:
             signing.setup(self.mav, link_id, signing_timestamp)
         self.stats = LinkStats()

@@ -25,6 +25,7 @@ from typing import Any
 
 from gcs.links.dialect import default_dialect
 from gcs.links.transport import Address
+from planner.dialect.signing import harden
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, the usual GCS component
@@ -111,6 +112,7 @@ class MavCodec:
     def _new_mav(self) -> Any:
         mav = self.dialect.MAVLink(None, srcSystem=self.system_id, srcComponent=self.component_id)
         mav.robust_parsing = True
+        harden(mav)
         if self.signing is not None:
             mav.signing.secret_key = self.signing.secret_key
             mav.signing.link_id = self.signing.link_id

@@ -51,6 +51,12 @@ class SequenceTracker:
             if gap == 255:
                 stats.duplicates += 1
                 return
+            if gap >= 256 - 32:
+                # a late (reordered) packet: it was counted lost when the gap opened
+                if stats.lost > 0:
+                    stats.lost -= 1
+                stats.received += 1
+                return
             if gap > self.max_gap:
                 stats.restarts += 1
             else:

@@ -1,0 +1,47 @@
+"""A stricter MAVLink 2 signature check for every parser of the project.
+
+pymavlink's generated ``MAVLink.check_signature`` records a frame's timestamp for its stream
+*before* it verifies the signature, so a single forged frame carrying a far-future timestamp
+makes every later genuine frame of that stream look replayed and silences the link. This
+check verifies the HMAC first and only then applies the timestamp rules (monotonic per
+stream; a new stream at most one minute behind our clock) and records the timestamp.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+import types
+from typing import Any
+
+_TIMESTAMP = struct.Struct("<IH")
+
+
+def check_signature(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """``True`` for a frame signed with our key whose timestamp is acceptable."""
+    signing = mav.signing
+    if signing.secret_key is None:
+        return False
+    h = hashlib.new("sha256")
+    h.update(signing.secret_key)
+    h.update(msgbuf[:-6])
+    if h.digest()[:6] != bytes(msgbuf[-6:]):
+        return False
+    tlow, thigh = _TIMESTAMP.unpack(bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    stream_key = (msgbuf[-13], src_system, src_component)
+    last = signing.stream_timestamps.get(stream_key)
+    if last is not None:
+        if timestamp <= last:
+            return False
+    elif timestamp + 6000 * 1000 < signing.timestamp:
+        return False
+    signing.stream_timestamps[stream_key] = timestamp
+    signing.timestamp = max(signing.timestamp, timestamp)
+    return True
+
+
+def harden(mav: Any) -> Any:
+    """Install :func:`check_signature` on a pymavlink ``MAVLink`` object; returns it."""
+    mav.check_signature = types.MethodType(check_signature, mav)
+    return mav
