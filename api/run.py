@@ -48,6 +48,9 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission-dir", type=Path, default=None, metavar="DIR",
                         help="default: missions/<scenario>-<UTC time>")
     parser.add_argument("--no-api", action="store_true", help="no REST API or dashboard")
+    parser.add_argument("--no-signing", action="store_true",
+                        help="unsigned MAVLink (by default a key is generated per mission "
+                             "directory and every link is signed)")
     parser.add_argument("--api-port", type=int, default=8000, metavar="P",
                         help="API and dashboard port on 127.0.0.1 (default 8000; 0: any)")
     parser.add_argument("--json", action="store_true", help="print the final metrics as JSON")
@@ -71,6 +74,17 @@ def _stop(proc: subprocess.Popen[Any], timeout_s: float = STOP_TIMEOUT_S) -> Non
             return
         except subprocess.TimeoutExpired:
             continue
+
+
+def signing_key_file(mission_dir: Path) -> Path:
+    """The mission directory's MAVLink 2 key (64 hex characters, mode 0600), made on first use
+    and kept across runs in the same directory. Only its path is ever logged."""
+    path = mission_dir / "signing.key"
+    if not path.exists():
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(secrets.token_hex(32) + "\n")
+    return path
 
 
 def _drain(stream: IO[str], sink: IO[str]) -> None:
@@ -113,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
                "--discover-timeout", "30"]
     if not args.no_api:
         gcs_cmd += ["--api-port", str(args.api_port)]
+    if not args.no_signing:
+        key = signing_key_file(mission_dir)
+        sim_cmd += ["--signing-key", str(key)]
+        gcs_cmd += ["--signing-key", str(key)]
     logs = {name: (mission_dir / f"{name}.log").open("w", encoding="utf-8")
             for name in ("sim", "gcs")}
     procs: list[subprocess.Popen[str]] = []

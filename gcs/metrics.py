@@ -38,14 +38,15 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         iu = np.triu_indices(count, 1)
         pair = dist[:, iu[0], iu[1]]
         comm_violation_steps = int(np.sum(np.any(pair > scenario.formation.comm_radius_m, axis=1)))
-        min_pair = float(np.min(pair))
+        min_pair = float(np.nanmin(pair)) if np.any(np.isfinite(pair)) else float("nan")
     clearance = float("inf")
     collisions = 0
     for ob in scenario.obstacles:
         d = np.hypot(pos[:, :, 0] - ob.center_xy_m[0], pos[:, :, 1] - ob.center_xy_m[1]) - ob.radius_m
         inside = (d < 0) & (pos[:, :, 2] < ob.height_m)
         collisions += int(np.sum(np.any(inside, axis=0)))
-        clearance = min(clearance, float(np.min(d)))
+        if np.any(np.isfinite(d)):
+            clearance = min(clearance, float(np.nanmin(d)))
     solve = a["solve_ms"][np.isfinite(a["solve_ms"])]
     return {
         "estimation_error_rms_m": round(_rms(est_err), 4),
@@ -55,7 +56,7 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "tracking_error_true_rms_m": round(_rms(trk_true), 4),
         "hfov_visible_fraction": round(float(np.mean(np.sum(vis, axis=1) >= min(2, count))), 4),
         "comm_radius_violation_s": round(comm_violation_steps * dt, 2),
-        "min_pair_distance_m": round(min_pair, 3),
+        "min_pair_distance_m": round(min_pair, 3) if np.isfinite(min_pair) else None,
         "min_obstacle_clearance_m": round(clearance, 3) if np.isfinite(clearance) else None,
         "collisions": collisions,
         "solve_time_median_ms": round(float(np.median(solve)), 4) if solve.size else None,

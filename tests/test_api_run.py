@@ -76,3 +76,15 @@ def test_run_ctrl_c_stops_everything(tmp_path: Path) -> None:
     assert metrics["end_reason"] == "aborted" and metrics["control_steps"] > 0
     assert (mission / "report.html").is_file()
     assert not _processes_mentioning(str(mission))
+
+
+def test_signing_key_file_is_private_and_kept(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import stat
+
+    from api.run import signing_key_file
+
+    path = signing_key_file(tmp_path)
+    text = path.read_text().strip()
+    assert len(text) == 64 and bytes.fromhex(text)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert signing_key_file(tmp_path).read_text().strip() == text  # kept across runs
