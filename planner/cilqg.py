@@ -175,8 +175,9 @@ class CILQG:
                 break
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(beliefs))):
             return self._fallback(b0, u_ref, "solver produced non-finite values")
-        _, tracking = p.cost(beliefs, u, b_ref, u_ref, np.asarray(obstacles, float))
-        return ControlResult(u, beliefs, cost, tracking, it, converged)
+        track = float(np.sum(self._stage(beliefs[:n].T, u.T, b_ref[:n].T, u_ref.T, obs_n)[3]))
+        track += float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[3][0, 0])
+        return ControlResult(u, beliefs, cost, track, it, converged)
 
     def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
         lo, hi = self.problem.input_bounds
