@@ -15,32 +15,11 @@ armed flag. ``MAV_CMD_DO_SET_MODE`` takes ``param1 = base_mode``, ``param2 = mai
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
+from planner.dialect.px4 import AutoSubMode, MainMode
 
-class MainMode(enum.IntEnum):
-    """``PX4_CUSTOM_MAIN_MODE``."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
-
-
-class AutoSubMode(enum.IntEnum):
-    """``PX4_CUSTOM_SUB_MODE_AUTO``."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
+__all__ = ["AutoSubMode", "MainMode", "Px4Mode"]
 
 
 @dataclass(frozen=True)

@@ -7,31 +7,10 @@ change as MAV_CMD_DO_SET_MODE with ``param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`
 
 from __future__ import annotations
 
-import enum
+from planner.dialect.px4 import AutoSubMode, MainMode
 
-
-class Px4MainMode(enum.IntEnum):
-    """PX4 ``PX4_CUSTOM_MAIN_MODE``."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
-
-
-class Px4AutoSubMode(enum.IntEnum):
-    """PX4 ``PX4_CUSTOM_SUB_MODE_AUTO`` (sub modes of AUTO)."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
+Px4MainMode = MainMode
+Px4AutoSubMode = AutoSubMode
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
