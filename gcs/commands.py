@@ -69,7 +69,7 @@ def bench(args: argparse.Namespace) -> int:
     if fn is None:
         import importlib
 
-        mod = {"sim": "vehicle_sim.bench", "e2e": "gcs.bench_e2e"}[args.what]
+        mod = {"sim": "vehicle_sim.bench", "e2e": "api.bench_e2e"}[args.what]
         try:
             fn = getattr(importlib.import_module(mod), f"bench_{args.what}")
         except (ImportError, AttributeError) as err:
