@@ -126,7 +126,7 @@ def simulate(args: argparse.Namespace) -> int:
     save_recording(rec, out)
     metrics["recording"] = str(out)
     if args.mission_dir:
-        from api.report import write_mission_dir
+        from gcs.records.mission_dir import write_mission_dir
 
         write_mission_dir(Path(args.mission_dir), resolve_scenario_path(args.scenario), metrics, rec)
     if args.json:
