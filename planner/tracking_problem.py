@@ -168,7 +168,8 @@ class TrackingProblem:
 
     @cached_property
     def functions(self) -> dict[str, ca.Function]:
-        """Compiled functions: ``dynamics``, ``linearise``, ``stage``, ``terminal``, ``constraints``."""
+        """Interpreted functions: ``dynamics``, ``stage``, ``terminal``, ``constraints`` (the
+        Jacobians of the dynamics are in :attr:`horizon_functions`, compiled)."""
         b = ca.SX.sym("b", NB)
         u = ca.SX.sym("u", NU)
         bref = ca.SX.sym("bref", NB)
@@ -197,8 +198,6 @@ class TrackingProblem:
         hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(c.barrier_q2**2 * expo_n) @ jn
         return {
             "dynamics": ca.Function("dynamics", [b, u], [nxt]),
-            "linearise": ca.Function("linearise", [b, u], [ca.cse(x) for x in (
-                nxt, ca.jacobian(nxt, b), ca.jacobian(nxt, u))]),
             "stage": ca.Function("stage", [b, u, bref, uref, obs], [stage, grad, hess, track]),
             "terminal": ca.Function("terminal", [b, bref, uref, obs],
                                     [term_full, ca.gradient(term_full, b), hess_n, term]),
