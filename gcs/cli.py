@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import hashlib
 import json
 import signal
 import sys
@@ -20,27 +19,10 @@ from typing import Any
 
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from planner.dialect.signing import SigningKeyError, load_key
 
-
-class SigningKeyError(ValueError):
-    """A signing key file that cannot be used."""
-
-
-def load_signing_key(path: Path) -> bytes:
-    """The 32-byte MAVLink 2 key from a file: 64 hex characters, or any other text whose
-    SHA-256 is the key (MAVProxy's ``signing setup <passphrase>``; the emulators agree)."""
-    try:
-        text = path.read_text(encoding="utf-8").strip()
-    except (OSError, UnicodeDecodeError) as err:
-        raise SigningKeyError(f"cannot read signing key {path}: {err}") from err
-    if not text:
-        raise SigningKeyError(f"signing key file {path} is empty")
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    return hashlib.sha256(text.encode()).digest()
+load_signing_key = load_key
+__all__ = ["SigningKeyError", "add_gcs_args", "gcs", "load_signing_key"]
 
 
 def add_gcs_args(parser: argparse.ArgumentParser) -> None:

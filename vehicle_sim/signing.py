@@ -13,12 +13,12 @@ start at ``max(wall clock, persisted + 1)`` and the highest value used is writte
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from planner.dialect import swarmtrack as mavlink
+from planner.dialect.signing import SigningKeyError, load_key
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
 
@@ -31,24 +31,7 @@ PROTECTED_MESSAGES = frozenset({
 })
 
 
-class SigningKeyError(ValueError):
-    """The key file cannot be read."""
-
-
-def load_key(path: Path) -> bytes:
-    """The 32-byte secret key from a key file."""
-    try:
-        text = path.read_text(encoding="utf-8").strip()
-    except (OSError, UnicodeDecodeError) as err:
-        raise SigningKeyError(f"cannot read signing key {path}: {err}") from err
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise SigningKeyError(f"signing key file {path} is empty")
-    return hashlib.sha256(text.encode()).digest()
+__all__ = ["SigningKeyError", "load_key"]
 
 
 def wall_timestamp() -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import struct
 import types
+from pathlib import Path
 from typing import Any
 
 _TIMESTAMP = struct.Struct("<IH")
@@ -45,3 +46,25 @@ def harden(mav: Any) -> Any:
     """Install :func:`check_signature` on a pymavlink ``MAVLink`` object; returns it."""
     mav.check_signature = types.MethodType(check_signature, mav)
     return mav
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used."""
+
+
+def load_key(path: Path) -> bytes:
+    """The 32-byte MAVLink 2 key from a file: 64 hex characters, or any other text whose
+    SHA-256 is the key (MAVProxy's ``signing setup <passphrase>`` convention). The station and
+    the emulators read key files through this one function."""
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as err:
+        raise SigningKeyError(f"cannot read signing key {path}: {err}") from err
+    if not text:
+        raise SigningKeyError(f"signing key file {path} is empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode()).digest()
