@@ -293,7 +293,7 @@ class GroundStation:
         assert self.recorder is not None
         raw = float(msg.time_usec) * 1e-6
         if msg.get_type() == "SWARMTRACK_TARGET_TRUTH":
-            if abs(raw - now) <= jump:
+            if abs(raw - now) <= jump and not self._after_end(raw):
                 state = truth_target_enu(msg)
                 self.recorder.truth_target(round(raw, 6), state)
                 self.truth_target_latest = (raw, state)
@@ -301,7 +301,7 @@ class GroundStation:
         index = int(msg.vehicle_system_id) - 1
         stream = self.fusion.vehicles.get(index)
         t = raw + (stream.offset_s if stream is not None else 0.0)
-        if 0 <= index < self.recorder.count and abs(t - now) <= jump:
+        if 0 <= index < self.recorder.count and abs(t - now) <= jump and not self._after_end(t):
             self.recorder.truth_uav(round(t, 6), index, truth_uav_enu(msg))
 
     def _event(self, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
@@ -374,12 +374,20 @@ class GroundStation:
         self._last_t = est.t_s
 
     # -- loops ------------------------------------------------------------------------------
-    def _ended(self, t_s: float) -> bool:
+    def _end_t_s(self) -> float:
         duration = self.config.duration_s
         if duration is None:
             duration = self.scenario.scenario.duration_s
         assert self.start_t_s is not None
-        return t_s >= self.start_t_s + duration - 1e-6
+        return self.start_t_s + duration
+
+    def _ended(self, t_s: float) -> bool:
+        return t_s >= self._end_t_s() - 1e-6
+
+    def _after_end(self, t_s: float) -> bool:
+        """Past the mission's last step: the world runs on while the end goal is commanded,
+        and how much of that reaches the truth tables is a race, so none of it does."""
+        return self.start_t_s is not None and t_s > self._end_t_s() + 1e-6
 
     async def _wait_tick(self, timeout_s: float | None) -> None:
         self._tick.clear()

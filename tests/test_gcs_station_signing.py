@@ -4,9 +4,9 @@ commands changes nothing, and perturbing the simulator's truth channel changes n
 Each hostile run is compared step by step with a clean signed run of the same seed. Lockstep
 runs are bit-reproducible (the world repeats the step it waits on, so the station's first
 control step is step 0 whichever starts first): with a perturbed truth channel the estimates
-must be the same to the micrometre. Under the rogue's flood of unsigned setpoints the runs
-still part at the sub-metre level (cause not found yet), so that comparison allows 2 m; the
-rogue's setpoint (42 m/s to the north-west) or a truth 580 m off would show as far more."""
+must be the same to the micrometre, and so must the truth and the estimates under a rogue's
+flood of unsigned setpoints and mode commands. Both runs record the same steps: truth the world
+computes after the mission's last step (while the end goal is commanded) is not recorded."""
 
 from __future__ import annotations
 
@@ -77,9 +77,8 @@ def _states(out: Path, table: str, truth: bool = False) -> dict[tuple[float, Any
 
 
 def _max_diff(a: dict[tuple[float, Any], Any], b: dict[tuple[float, Any], Any]) -> float:
-    common = sorted(set(a) & set(b), key=str)
-    assert len(common) > 0.99 * max(len(a), len(b))
-    return max(float(np.max(np.abs(a[k][:2] - b[k][:2]))) for k in common)
+    assert set(a) == set(b)
+    return max(float(np.max(np.abs(a[k][:2] - b[k][:2]))) for k in a)
 
 
 def _rogue_setpoints(base: int) -> Any:
@@ -127,12 +126,13 @@ def test_unsigned_rogue_setpoints_change_nothing(clean, tmp_path: Path) -> None:
     _, clean_summary, clean_out = clean
     station, summary, out = _run(tmp_path, "rogue", _rogue_setpoints)
     assert summary["control_steps"] == clean_summary["control_steps"]
-    # not bit-identical under the rogue's flood (sub-metre; cause not found yet)
-    assert _max_diff(_states(out, "truth_uav", True), _states(clean_out, "truth_uav", True)) < 2.0
-    assert _max_diff(_states(out, "estimates"), _states(clean_out, "estimates")) < 2.0
+    sim = json.loads((out / "sim" / "summary.json").read_text())
+    assert sim["stats"]["lockstep_timeouts"] == 0
+    assert _max_diff(_states(out, "truth_uav", True), _states(clean_out, "truth_uav", True)) < 1e-6
+    assert _max_diff(_states(out, "estimates"), _states(clean_out, "estimates")) < 1e-6
     assert not [e for e in station.recorder.events if e["kind"] == "vehicle_statustext"
                 and "Failsafe" in e["text"]]
-    links = json.loads((out / "sim" / "summary.json").read_text())["links"]
+    links = sim["links"]
     assert all(links[f"api{k}"]["rx_signature_rejects"] > 10 for k in (1, 2, 3))
     assert summary["command_refusals"] == 0
 
