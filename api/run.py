@@ -93,6 +93,18 @@ def _drain(stream: IO[str], sink: IO[str]) -> None:
     sink.flush()
 
 
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _interrupt_on_signals() -> dict[int, Any]:
+    """Ctrl-C and SIGTERM abort the mission — also when the shell that started us ignores
+    SIGINT (a background job), where Python would otherwise never raise KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {s: signal.signal(s, _raise_interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``swarmtrack run``; 0 when the mission flew and the report was written."""
     try:
@@ -137,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] | None = None
     interrupted = False
     tty = sys.stderr.isatty()
+    previous = _interrupt_on_signals()
     try:
         sim = subprocess.Popen(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, text=True,
                                env=env)
@@ -187,6 +200,8 @@ def run(args: argparse.Namespace) -> int:
                     s.close()
         for f in logs.values():
             f.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if tty:
         sys.stderr.write("\n")
     try:
