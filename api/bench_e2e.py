@@ -32,11 +32,27 @@ SWARM_SIZES = (3, 6, 12, 24)
 
 
 def swarm_scenario_text(count: int, base: str = "paper") -> str:
-    """The scenario file ``base`` with ``count`` UAVs on the formation arc (TOML text)."""
+    """The scenario file ``base`` with ``count`` UAVs on the formation arc (TOML text).
+
+    The arc is as wide as the base scenario allows (the outer pair inside the HFOV margin
+    and the communication radius), so many UAVs stand closer than the base's separation:
+    ``separation_min_m`` becomes 80 % of the neighbour spacing at the widest arc (if lower),
+    or every step would be an infeasible formation search."""
     raw = tomllib.loads(resolve_scenario_path(base).read_text(encoding="utf-8"))
-    spread = float(raw["formation"]["alpha_rad"])
-    r = float(raw["formation"]["range_m"])
+    form, radar = raw["formation"], raw["radar"]
+    spread = float(form["alpha_rad"])
+    r = float(form["range_m"])
+    widest = min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
+                 math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
+                                           - float(form.get("comm_margin_m", 0.0)))
+                               / float(form["range_max_m"]))))
+    separation = float(form.get("separation_min_m", 0.0))
+    if count > 1:
+        spacing = 2 * float(form["range_max_m"]) * math.sin(widest / (count - 1))
+        separation = min(separation, 0.8 * spacing)
     lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
+    lines = [f"separation_min_m = {separation:.3f}" if ln.startswith("separation_min_m")
+             else ln for ln in lines]
     cut = next(i for i, ln in enumerate(lines) if ln.strip() == "[[uavs]]")
     head = [ln for ln in lines[:cut] if not ln.startswith("name = ")]
     head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,

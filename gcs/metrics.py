@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from planner.config import Scenario
+from planner.models import body_from_world, radar_measurement
 
 
 def _rms(x: np.ndarray) -> float:
@@ -17,6 +18,28 @@ def _rms(x: np.ndarray) -> float:
 def _max(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     return float(np.max(x)) if x.size else float("nan")
+
+
+def shared_fix_shift(uav_true: np.ndarray, uav_est: np.ndarray,
+                     target_xy: np.ndarray) -> np.ndarray:
+    """The horizontal displacement ``[T, 2]`` that the navigation errors alone give every UAV's
+    target fix, averaged over the UAVs.
+
+    For UAV ``i`` the noise-free measurement ``h(sᵛ_true, sᵗ)`` mapped back to the world with
+    the belief ``sᵛ_est`` lands ``δ_i`` from the target (its position error plus its attitude
+    error turning the line of sight: altitude × pitch error along the heading). ``mean_i δ_i``
+    moves every fix the same way, like a shift of the target itself, so the radar data cannot
+    tell it apart from target motion; its size shows how much of the estimation error the
+    navigation errors impose. ``uav_*: [T, I, 5]``, ``target_xy: [T, 2]``.
+    """
+    z = radar_measurement(uav_true, target_xy[:, None, :])  # [T, I, 3]
+    rng, az, el = z[..., 0], z[..., 1], z[..., 2]
+    d_body = rng[..., None] * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
+                                        np.sin(el)], axis=-1)
+    r = body_from_world(uav_est[..., 4], uav_est[..., 3])  # [T, I, 3, 3], body ← world
+    fix = uav_est[..., :3] + np.einsum("...ji,...j->...i", r, d_body)
+    out: np.ndarray = np.mean(fix[..., :2] - target_xy[:, None, :], axis=1)
+    return out
 
 
 def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, Any]:
@@ -48,9 +71,13 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         if np.any(np.isfinite(d)):
             clearance = min(clearance, float(np.nanmin(d)))
     solve = a["solve_ms"][np.isfinite(a["solve_ms"])]
+    shared = np.hypot(*shared_fix_shift(a["uav_true"], a["uav_est"], a["target_true"][:, :2]).T)
+    shared[~np.isfinite(est_err)] = np.nan
     return {
         "estimation_error_rms_m": round(_rms(est_err), 4),
         "estimation_error_max_m": round(_max(est_err), 4),
+        "nav_shared_shift_rms_m": round(_rms(shared), 4),
+        "nav_shared_shift_max_m": round(_max(shared), 4),
         "tracking_error_rms_m": round(_rms(trk), 4),
         "tracking_error_max_m": round(_max(trk), 4),
         "tracking_error_true_rms_m": round(_rms(trk_true), 4),

@@ -1,0 +1,32 @@
+"""The run metrics' navigation diagnostic against closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.metrics import shared_fix_shift
+
+# three UAVs 300 m up, 100 m to the right of a target heading east (the paper's geometry)
+UAVS = np.array([[[-50.0, -86.6, 300.0, 0.0, 0.0], [50.0, -86.6, 301.0, 0.0, 0.0],
+                  [0.0, -100.0, 302.0, 0.0, 0.0]]])
+TARGET = np.zeros((1, 2))
+
+
+def test_no_navigation_error_no_shift() -> None:
+    assert np.allclose(shared_fix_shift(UAVS, UAVS, TARGET), 0.0, atol=1e-9)
+
+
+def test_position_error_shifts_the_fix_by_itself() -> None:
+    est = UAVS.copy()
+    est[0, :, :2] += np.array([[1.0, -2.0], [3.0, 0.0], [-1.0, 5.0]])
+    assert np.allclose(shared_fix_shift(UAVS, est, TARGET), [[1.0, 1.0]], atol=1e-9)
+
+
+def test_pitch_error_shifts_along_the_heading_by_altitude_times_error() -> None:
+    est = UAVS.copy()
+    e = 0.01
+    est[0, :, 3] += e
+    shift = shared_fix_shift(UAVS, est, TARGET)[0]
+    # rotating the line of sight about the body's left axis by e: ≈ h·e along the nose
+    assert abs(shift[1]) < 0.05 * abs(shift[0])
+    assert np.isclose(abs(shift[0]), np.mean(UAVS[0, :, 2]) * e, rtol=0.02)
