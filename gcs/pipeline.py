@@ -14,6 +14,7 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.cilqg import CILQG, ControlResult
+from planner.cilqg_batch import BatchCILQG
 from planner.config import Scenario
 from planner.formation import (
     FormationOptimizer,
@@ -61,6 +62,8 @@ class TrackingPipeline:
         name = controller or scenario.control.controller
         self.controller_name = name
         self.solver = self._make_solver(name)
+        # CILQG solves every UAV's problem in one vectorised pass (same result per UAV)
+        self.batch = BatchCILQG(self.problem) if name == "cilqg" else None
         self.obstacles = list(scenario.obstacles)
         c = scenario.control
         self.formation = FormationOptimizer(scenario.formation, scenario.radar, c.horizon, c.dt_s,
@@ -153,19 +156,39 @@ class TrackingPipeline:
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                                     for o in self.obstacles if o.height_m >= float(np.min(alt))],
                                    target[:2])
+        problems = []
         for slot, i in enumerate(ids):
             mean, cov = uav_beliefs[i]
             b0 = pack_belief(mean, cov)
             b_ref = np.concatenate([refs[:, slot, :], np.tile(ref_cov_packed, (n + 1, 1))], axis=1)
             u_ref = urefs[:, slot, :]
-            warm = self.warm.get(i)
             if self.solve_log is not None:
                 self.solve_log.append((b0, b_ref, u_ref, obstacles))
-            ts = time.perf_counter()
-            res = self.solver.solve(b0, b_ref, u_ref, obstacles, warm)
-            out.solve_time_s[i] = time.perf_counter() - ts
+            problems.append((b0, b_ref, u_ref, self.warm.get(i)))
+        results, times = self._solve(problems, obstacles)
+        for slot, i in enumerate(ids):
+            res = results[slot]
+            out.solve_time_s[i] = times[slot]
             out.results[i] = res
             self.warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
             out.commands[i] = clip_input(res.inputs[0], self.scenario.airframe)
             out.references[i] = refs[0, slot, :]
         return out
+
+    def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
+               obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:
+        """Every UAV's tracking problem; each solve time is the batch's share per UAV."""
+        if self.batch is None or not problems:
+            results, times = [], []
+            for b0, b_ref, u_ref, warm in problems:
+                ts = time.perf_counter()
+                results.append(self.solver.solve(b0, b_ref, u_ref, obstacles, warm))
+                times.append(time.perf_counter() - ts)
+            return results, times
+        ts = time.perf_counter()
+        warm = np.stack([w if w is not None else u for _, _, u, w in problems])
+        results = self.batch.solve_many(
+            np.stack([p[0] for p in problems]), np.stack([p[1] for p in problems]),
+            np.stack([p[2] for p in problems]), np.tile(obstacles, (len(problems), 1, 1)), warm)
+        share = (time.perf_counter() - ts) / len(problems)
+        return results, [share] * len(problems)

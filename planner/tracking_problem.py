@@ -206,7 +206,16 @@ class TrackingProblem:
 
     @cached_property
     def horizon_functions(self) -> dict[str, ca.Function]:
-        """The per-stage functions mapped over the horizon (one call for all ``N`` stages).
+        """The per-stage functions mapped over the horizon (one call for all ``N`` stages)."""
+        f = self.stage_functions
+        n = self.horizon
+        return {"linearise": f["linearise"].map(n), "stage": f["stage"].map(n),
+                "dynamics": f["dynamics"]}
+
+    @cached_property
+    def stage_functions(self) -> dict[str, ca.Function]:
+        """One stage's compiled ``dynamics (b, u) -> b'`` and ``linearise (b, u) -> (b', A,
+        B)``, and the interpreted ``stage`` and ``terminal`` costs, each unmapped.
 
         The Jacobian is compiled once for every scenario: ``ΔT``, ``Σ_m`` and ``R`` are its
         inputs rather than constants (see :mod:`planner.compiled`).
@@ -228,9 +237,8 @@ class TrackingProblem:
         dyn = _compiled_generic(dyn_generic)
         dyn_bound = ca.Function("dynamics_bound", [bb, uu],
                                 [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))])
-        n = self.horizon
-        return {"linearise": bound.map(n), "stage": self.functions["stage"].map(n),
-                "dynamics": dyn_bound}
+        return {"linearise": bound, "dynamics": dyn_bound, "stage": self.functions["stage"],
+                "terminal": self.functions["terminal"]}
 
     def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
              u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:

@@ -1,0 +1,215 @@
+"""CILQG for ``M`` UAVs at once: the algorithm of :mod:`planner.cilqg`, vectorised across UAVs.
+
+Each UAV keeps its own regularisation ``μ_m``, line-search step ``λ_m``, iteration count and
+stopping decision, exactly as :class:`planner.cilqg.CILQG` takes them, so each result equals
+the one-UAV solver's (tested to round-off). What is shared is the work: one call of each
+CasADi function per pass for every UAV and stage (dynamics mapped over ``M``, Jacobians and
+stage costs over ``M·N``), and the backward pass as stacked NumPy products ``[M, 20, 20]``.
+The Python overhead per pass is then paid once instead of ``M`` times.
+
+Shapes: ``b0 [M, 20]``, ``b_ref [M, N+1, 20]``, ``u_ref [M, N, 3]``,
+``obstacles [M, P_MAX, 3]``, ``warm_start [M, N, 3]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.angles import FloatArray
+from planner.cilqg import ControlResult, align_reference_yaw
+from planner.fastcall import BufferedFunction
+from planner.tracking_problem import NB, NU, TrackingProblem
+
+_NZ = NB + NU
+LINE_SEARCH_STEPS = 8
+
+
+class _Mapped:
+    """The stage functions mapped for ``M`` UAVs (``M·N`` stages)."""
+
+    def __init__(self, problem: TrackingProblem, m: int) -> None:
+        f = problem.stage_functions
+        n = problem.horizon
+        self.dyn = BufferedFunction(f["dynamics"].map(m))
+        self.lin = BufferedFunction(f["linearise"].map(m * n))
+        self.stage = BufferedFunction(f["stage"].map(m * n))
+        self.term = BufferedFunction(f["terminal"].map(m))
+
+
+class BatchCILQG:
+    """Belief-space iLQG for several UAVs' tracking problems in one vectorised pass."""
+
+    def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
+                 tolerance: float = 1e-3) -> None:
+        self.problem = problem
+        self.max_iterations = max_iterations or problem.control.max_iterations
+        self.tolerance = tolerance
+        self._mapped: dict[int, _Mapped] = {}
+
+    def _functions(self, m: int) -> _Mapped:
+        if m not in self._mapped:
+            self._mapped[m] = _Mapped(self.problem, m)
+        return self._mapped[m]
+
+    def _costs(self, f: _Mapped, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
+               u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+               ) -> tuple[list[FloatArray], list[FloatArray]]:
+        """Stage outputs over ``M·N`` stages and terminal outputs over ``M`` UAVs."""
+        m, n = inputs.shape[:2]
+        stage = f.stage(beliefs[:, :n].reshape(m * n, NB).T, inputs.reshape(m * n, NU).T,
+                        b_ref[:, :n].reshape(m * n, NB).T, u_ref.reshape(m * n, NU).T, obs_k)
+        term = f.term(beliefs[:, n].T, b_ref[:, n].T, u_ref[:, -1].T, obs_m)
+        return stage, term
+
+    def _rollout(self, f: _Mapped, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
+                 k: FloatArray, gain: FloatArray, step: FloatArray, b_ref: FloatArray,
+                 u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+                 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)`` for every UAV;
+        returns beliefs ``[M, N+1, 20]``, inputs ``[M, N, 3]`` and costs ``[M]``."""
+        m, n = u_nom.shape[:2]
+        beliefs = np.zeros((m, n + 1, NB))
+        inputs = np.zeros((m, n, NU))
+        beliefs[:, 0] = b0
+        for j in range(n):
+            inputs[:, j] = (u_nom[:, j] + step[:, None] * k[:, j]
+                            + np.einsum("mij,mj->mi", gain[:, j], beliefs[:, j] - b_nom[:, j]))
+            beliefs[:, j + 1] = f.dyn(beliefs[:, j].T, inputs[:, j].T)[0].T
+        stage, term = self._costs(f, beliefs, inputs, b_ref, u_ref, obs_k, obs_m)
+        cost = stage[0].reshape(m, n).sum(axis=1) + term[0].ravel()
+        return beliefs, inputs, cost
+
+    def solve_many(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
+                   obstacles: FloatArray, warm_start: FloatArray | None = None,
+                   ) -> list[ControlResult]:
+        """One :class:`~planner.cilqg.ControlResult` per UAV; shapes in the module docstring."""
+        p = self.problem
+        n = p.horizon
+        lo, hi = p.input_bounds
+        b0 = np.asarray(b0, float)
+        m = b0.shape[0]
+        f = self._functions(m)
+        b_ref = np.stack([align_reference_yaw(b0[i], np.asarray(b_ref[i], float))
+                          for i in range(m)])
+        u_ref = np.asarray(u_ref, float)
+        obs = np.asarray(obstacles, float)
+        obs_m = np.concatenate(list(obs), axis=1)  # [P_MAX, 3M]
+        obs_k = np.concatenate([np.tile(o, (1, n)) for o in obs], axis=1)  # [P_MAX, 3MN]
+        start = warm_start if warm_start is not None else u_ref
+        u = np.clip(np.asarray(start, float), lo, hi)
+        zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
+        beliefs, u, cost = self._rollout(f, b0, u, np.zeros((m, n + 1, NB)), zero_k, zero_gain,
+                                         np.zeros(m), b_ref, u_ref, obs_k, obs_m)
+        mu = np.full(m, 1e-6)
+        active = np.isfinite(cost)
+        converged = np.zeros(m, bool)
+        iters = np.zeros(m, int)
+        eye = np.eye(NU)
+        for iteration in range(1, self.max_iterations + 1):
+            if not active.any():
+                break
+            iters[active] = iteration
+            lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
+            a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
+            b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
+            stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+            grads = stage[1].T.reshape(m, n, _NZ)
+            hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
+            vx = term[1].T.copy()  # [M, 20]
+            vxx = term[2].reshape(NB, m, NB).transpose(1, 0, 2).copy()
+            k = np.zeros((m, n, NU))
+            gain = np.zeros((m, n, NU, NB))
+            d1, d2 = np.zeros(m), np.zeros(m)
+            ok = np.ones(m, bool)
+            for j in range(n - 1, -1, -1):
+                a, bm = a_all[:, j], b_all[:, j]
+                at, bt = a.transpose(0, 2, 1), bm.transpose(0, 2, 1)
+                g, h = grads[:, j], hess[:, j]
+                qx = g[:, :NB] + np.einsum("mij,mi->mj", a, vx)
+                qu = g[:, NB:] + np.einsum("mij,mi->mj", bm, vx)
+                vxx_a = vxx @ a
+                qxx = h[:, :NB, :NB] + at @ vxx_a
+                quu = h[:, NB:, NB:] + bt @ vxx @ bm + mu[:, None, None] * eye
+                qux = h[:, NB:, :NB] + bt @ vxx_a
+                ok &= _positive_definite(quu)
+                quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
+                quu_inv = np.linalg.inv(quu)
+                kk = -np.einsum("mij,mj->mi", quu_inv, qu)
+                kg = -quu_inv @ qux
+                k[:, j], gain[:, j] = kk, kg
+                kgt = kg.transpose(0, 2, 1)
+                d1 += np.einsum("mi,mi->m", kk, qu)
+                d2 += 0.5 * np.einsum("mi,mij,mj->m", kk, quu, kk)
+                vx = (qx + np.einsum("mij,mj->mi", kgt @ quu, kk) + np.einsum("mij,mj->mi", kgt, qu)
+                      + np.einsum("mji,mj->mi", qux, kk))
+                vxx = qxx + kgt @ quu @ kg + kgt @ qux + qux.transpose(0, 2, 1) @ kg
+                vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
+            failed = active & ~ok
+            mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)
+            active &= ~(failed & (mu > 1e8))
+            expected = -(d1 + d2)
+            done = active & ok & (expected < self.tolerance * np.maximum(1.0, cost))
+            converged |= done
+            active &= ~done
+            search = active & ok
+            if not search.any():
+                continue
+            step = np.where(search, 1.0, 0.0)
+            pending = search.copy()
+            accepted = np.zeros(m, bool)
+            improvement = np.zeros(m)
+            for _ in range(LINE_SEARCH_STEPS):
+                nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
+                                           obs_k, obs_m)
+                exp_red = -(step * d1 + step * step * d2)
+                take = pending & np.isfinite(nc) & (cost - nc >= 0.1 * exp_red)
+                if take.any():
+                    beliefs[take], u[take] = nb[take], nu[take]
+                    improvement[take] = cost[take] - nc[take]
+                    cost[take] = nc[take]
+                    accepted |= take
+                    pending &= ~take
+                if not pending.any():
+                    break
+                step = np.where(pending, 0.5 * step, step)
+            rejected = search & ~accepted
+            mu[rejected] = np.maximum(mu[rejected] * 10.0, 1e-4)
+            active &= ~(rejected & (mu > 1e8))
+            mu[accepted] = np.maximum(mu[accepted] / 10.0, 1e-9)
+            small = accepted & (improvement < self.tolerance * np.maximum(1.0, np.abs(cost)))
+            converged |= small
+            active &= ~small
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        track = stage[3].reshape(m, n).sum(axis=1) + term[3].ravel()
+        out = []
+        for i in range(m):
+            if not np.isfinite(cost[i]) and iters[i] == 0:
+                out.append(self._fallback(b0[i], u_ref[i], "initial rollout is not finite"))
+            elif not (np.all(np.isfinite(u[i])) and np.all(np.isfinite(beliefs[i]))):
+                out.append(self._fallback(b0[i], u_ref[i], "solver produced non-finite values"))
+            else:
+                out.append(ControlResult(u[i].copy(), beliefs[i].copy(), float(cost[i]),
+                                         float(track[i]), int(iters[i]), bool(converged[i])))
+        return out
+
+    def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
+        lo, hi = self.problem.input_bounds
+        u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
+        beliefs = np.tile(np.nan_to_num(b0), (len(u) + 1, 1))
+        return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)
+
+
+def _positive_definite(a: FloatArray) -> np.ndarray:
+    """Whether each ``a [M, k, k]`` admits a Cholesky factor (the one-UAV solver's test)."""
+    try:
+        np.linalg.cholesky(a)
+        return np.ones(a.shape[0], bool)
+    except np.linalg.LinAlgError:
+        out = np.ones(a.shape[0], bool)
+        for i in range(a.shape[0]):
+            try:
+                np.linalg.cholesky(a[i])
+            except np.linalg.LinAlgError:
+                out[i] = False
+        return out
+

@@ -1,0 +1,79 @@
+"""The batched CILQG against the one-UAV solver (the reference): the same result per UAV."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.cilqg import CILQG
+from planner.cilqg_batch import BatchCILQG
+from planner.tracking_problem import TrackingProblem, obstacle_array
+from tests.test_cilqg import _instance, problem  # noqa: F401  (the module's fixture)
+
+
+def _instances(prob: TrackingProblem, count: int, seed: int):  # type: ignore[no-untyped-def]
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(count):
+        offset = rng.normal(0.0, [3.0, 3.0, 1.5, 0.02, 0.08])
+        b0, b_ref, u_ref = _instance(prob, offset)
+        obs = obstacle_array([], b0[:2])
+        if i % 3 == 1:  # an obstacle next to the path: the barriers are active
+            obs = obstacle_array([(b0[0] + 6.0, b0[1] + 17.0 + rng.normal(), 10.0)], b0[:2])
+        warm = u_ref + rng.normal(0.0, [1.0, 0.01, 0.02], u_ref.shape) if i % 2 else None
+        out.append((b0, b_ref, u_ref, obs, warm))
+    return out
+
+
+def _check(prob: TrackingProblem, cases) -> None:  # type: ignore[no-untyped-def]
+    single = CILQG(prob)
+    expect = [single.solve(b0, br, ur, ob, w) for b0, br, ur, ob, w in cases]
+    warm = np.stack([w if w is not None else ur for _, _, ur, _, w in cases])
+    got = BatchCILQG(prob).solve_many(
+        np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
+        np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]), warm)
+    for e, g in zip(expect, got, strict=True):
+        assert (g.iterations, g.converged, g.fallback) == (e.iterations, e.converged, e.fallback)
+        np.testing.assert_allclose(g.inputs, e.inputs, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(g.beliefs, e.beliefs, rtol=1e-7, atol=1e-9)
+        assert g.cost == pytest.approx(e.cost, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("count,seed", [(1, 0), (3, 1), (7, 2), (24, 3)])
+def test_batch_equals_the_single_solver(problem: TrackingProblem, count: int, seed: int) -> None:  # noqa: F811
+    _check(problem, _instances(problem, count, seed))
+
+
+def test_batch_falls_back_per_uav(problem: TrackingProblem) -> None:  # noqa: F811
+    cases = _instances(problem, 3, 4)
+    bad = cases[1][0].copy()
+    bad[0] = np.nan
+    cases[1] = (bad, *cases[1][1:])
+    got = BatchCILQG(problem).solve_many(
+        np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
+        np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]),
+        np.stack([c[4] if c[4] is not None else c[2] for c in cases]))
+    assert got[1].fallback and got[1].message and np.all(np.isfinite(got[1].inputs))
+    assert not got[0].fallback and not got[2].fallback
+    _check(problem, [cases[0], cases[2]])
+
+
+def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # noqa: F811
+    """Not a timing test: the batch makes a bounded number of CasADi calls per pass."""
+    cases = _instances(problem, 12, 5)
+    solver = BatchCILQG(problem)
+    calls = {"n": 0}
+    f = solver._functions(12)
+    for name in ("dyn", "lin", "stage", "term"):
+        fn = getattr(f, name)
+
+        def counted(*a, _fn=fn):  # type: ignore[no-untyped-def]
+            calls["n"] += 1
+            return _fn(*a)
+        setattr(f, name, counted)
+    res = solver.solve_many(np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
+                            np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]))
+    passes = max(r.iterations for r in res)
+    n = problem.horizon
+    # per pass: linearise, stage, terminal, and up to 8 line-search rollouts of N + 2 calls
+    assert calls["n"] <= (n + 2) + 1 + passes * (3 + 8 * (n + 2)) + 2
