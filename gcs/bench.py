@@ -76,6 +76,7 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
     from gcs.offline import simulate
     from gcs.pipeline import TrackingPipeline
     from planner.cilqg import CILQG
+    from planner.cilqg_batch import BatchCILQG
     from planner.ipopt_baseline import IpoptTracker
 
     s = load_scenario(resolve_scenario_path("paper"))
@@ -97,8 +98,25 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
             warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
         return np.asarray(times) * 1e3, np.asarray(costs)
 
+    def run_batch(items: list[Any]) -> np.ndarray:
+        """The step's ``count`` problems in one batched solve; the time per UAV."""
+        solver = BatchCILQG(pipeline.problem)
+        warm: np.ndarray | None = None
+        times = []
+        for k in range(0, len(items) - count + 1, count):
+            step = items[k:k + count]
+            u_ref = np.stack([p[2] for p in step])
+            t0 = time.perf_counter()
+            res = solver.solve_many(np.stack([p[0] for p in step]), np.stack([p[1] for p in step]),
+                                    u_ref, np.stack([p[3] for p in step]),
+                                    u_ref if warm is None else warm)
+            times.append((time.perf_counter() - t0) / count)
+            warm = np.stack([np.concatenate([r.inputs[1:], r.inputs[-1:]]) for r in res])
+        return np.asarray(times) * 1e3
+
     cilqg_items = problems[: max(repeats, ipopt_problems)]
     c_times, c_costs = run(CILQG(pipeline.problem), cilqg_items)
+    b_times = run_batch(cilqg_items)
     i_times, i_costs = run(IpoptTracker(pipeline.problem), problems[:ipopt_problems])
     n = min(len(i_costs), len(c_costs))
     gap = (c_costs[:n] - i_costs[:n]) / np.maximum(1.0, np.abs(i_costs[:n]))
@@ -109,6 +127,9 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
         "ipopt_median_ms": round(float(np.median(i_times)), 3),
         "ipopt_p99_ms": round(float(np.percentile(i_times, 99)), 3),
         "speedup_median": round(float(np.median(i_times) / np.median(c_times)), 1),
+        # the pipeline's path: a step's UAVs solved together, time per UAV
+        "cilqg_batched_per_uav_median_ms": round(float(np.median(b_times)), 3),
+        "cilqg_batched_per_uav_p99_ms": round(float(np.percentile(b_times, 99)), 3),
         "cilqg_cost_gap_median": float(np.median(gap)),
         "ipopt_backend": "CasADi SX virtual machine, exact Hessian, warm-started",
     }
