@@ -3,11 +3,13 @@
 - Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
   paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
   (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each.
-- The per-step wall-time split of the 3-UAV run: ``decode`` (the station's handling of the
-  step's messages after the link decoded them: frame swap, fusion), ``ukf``, ``formation``,
-  ``cilqg`` (sum over UAVs), ``encode`` (setpoint conversion, packing, sending).
-- In real time (3 UAVs, speed 1): latency from a radar message's arrival to the step's last
-  setpoint leaving (p50, p99).
+- The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24-UAV run
+  (``step_24_uavs_*``): ``decode`` (the station's handling of the step's messages after the
+  link decoded them: frame swap, fusion), ``ukf``, ``formation``, ``cilqg`` (all UAVs),
+  ``encode`` (setpoint conversion, packing, sending).
+- In real time (speed 1), for 3 UAVs (``realtime_*``) and 24 (``realtime_24_uavs_*``):
+  latency from a radar message's arrival to the step's last setpoint leaving (p50, p99), the
+  control ticks skipped because a step ran late, and the control steps run.
 Wall-clock times here are figures only; the station decides on sim time.
 """
 
@@ -90,17 +92,28 @@ def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
     return station, summary, wall
 
 
-def _split(station: GroundStation) -> dict[str, float]:
+def _split(station: GroundStation, prefix: str = "step") -> dict[str, float]:
     t = station.timings[5:] or station.timings
     def med(name: str) -> float:
         return round(float(np.median([getattr(s, name) for s in t])) * 1e3, 3)
-    return {f"step_{k}_median_ms": med(f"{k}_s")
+    return {f"{prefix}_{k}_median_ms": med(f"{k}_s")
             for k in ("decode", "ukf", "formation", "cilqg", "encode")}
+
+
+def _latency(station: GroundStation, summary: dict[str, Any], prefix: str) -> dict[str, Any]:
+    lat = np.asarray(station.latencies_s) * 1e3
+    def pct(q: float) -> float | None:
+        return round(float(np.percentile(lat, q)), 3) if lat.size else None
+    return {f"{prefix}_radar_to_setpoint_p50_ms": pct(50),
+            f"{prefix}_radar_to_setpoint_p99_ms": pct(99),
+            f"{prefix}_skipped_ticks": summary.get("skipped_ticks"),
+            f"{prefix}_control_steps": summary.get("control_steps")}
 
 
 def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
               realtime_s: float = 10.0) -> dict[str, Any]:
-    """Throughput per swarm size, the 3-UAV step split and the real-time latency."""
+    """Throughput per swarm size, the step split of the smallest and largest swarm, and the
+    real-time latency and skipped control ticks of the paper's swarm and the largest."""
     out: dict[str, Any] = {"sim_s_per_run": sim_s}
     for count in sizes:
         with _swarm_file(count) as path:
@@ -112,13 +125,14 @@ def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
             "estimation_error_rms_m")
         if count == sizes[0]:
             out.update(_split(station))
-    with _swarm_file(3) as path:
-        sc = load_scenario(path)
-        station, summary, _ = _run(sc, path, 3, realtime_s, lockstep=False)
-    lat = np.asarray(station.latencies_s) * 1e3
-    out["realtime_radar_to_setpoint_p50_ms"] = round(float(np.percentile(lat, 50)), 3) \
-        if lat.size else None
-    out["realtime_radar_to_setpoint_p99_ms"] = round(float(np.percentile(lat, 99)), 3) \
-        if lat.size else None
-    out["realtime_skipped_ticks"] = summary.get("skipped_ticks")
+        elif count == sizes[-1]:
+            out.update(_split(station, f"step_{count}_uavs"))
+    # real time (10 Hz of sim time per wall second): the paper's swarm, then the largest
+    for count, prefix in ((3, "realtime"), (sizes[-1], f"realtime_{sizes[-1]}_uavs")):
+        with _swarm_file(count) as path:
+            sc = load_scenario(path)
+            station, summary, _ = _run(sc, path, count, realtime_s, lockstep=False)
+        out.update(_latency(station, summary, prefix))
+        if count == sizes[-1]:
+            break  # sizes == (3,): one real-time run
     return out
