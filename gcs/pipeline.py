@@ -12,13 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.angles import FloatArray
+from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.cilqg_batch import BatchCILQG
 from planner.config import Scenario
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
+    fit_frame,
     predict_track,
     reference_inputs,
     reference_states,
@@ -29,6 +30,9 @@ from planner.tracking_problem import TrackingProblem, obstacle_array
 from planner.truth import clip_input, navigation_covariance
 from planner.uav_belief import pack_belief, steady_state_covariance
 from planner.unscented import SigmaWeights
+
+# a swarm whose UAVs are within this RMS distance of their slots is flying in formation
+JOIN_RESIDUAL_M = 10.0
 
 
 @dataclass
@@ -101,6 +105,42 @@ class TrackingPipeline:
         self.last_seen_s = t_s
         self.frame = None
 
+    def _join_frame(self, ids: list[int],
+                    uav_beliefs: dict[int, tuple[FloatArray, FloatArray]]) -> FloatArray | None:
+        """The formation frame the swarm already flies, when a track starts (or is restored).
+
+        The frame that puts the current formation's slots nearest the UAVs (:func:`fit_frame`),
+        if they are in formation (RMS distance ≤ ``JOIN_RESIDUAL_M``) and the frame agrees with
+        the new estimate within its uncertainty; the complementary filter then carries it to
+        the estimate over ``reference_smoothing_s``. Without it the references would jump by
+        the new track's heading error times the range (0.1 rad × 100 m = 10 m) and every UAV
+        would chase the jump. ``None`` (start from the estimate) otherwise.
+        """
+        assert self.ukf is not None
+        if not ids or self.scenario.formation.reference_smoothing_s <= 0.0:
+            return None
+        cfg = self.scenario.formation
+        params = self.formation.previous
+        if params is None or len(ids) != len(self.scenario.uavs):
+            params = np.array([cfg.alpha_rad, min(max(cfg.range_m, cfg.range_min_m),
+                                                  cfg.range_max_m), cfg.rotation_rad])
+        alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
+        offsets = reference_states(np.zeros(5), float(params[0]), float(params[1]),
+                                   float(params[2]), alt)[:, :2]
+        positions = np.array([uav_beliefs[i][0][:2] for i in ids])
+        fit, rms = fit_frame(positions, offsets)
+        mean, cov = self.ukf.mean, self.ukf.cov
+        if len(ids) < 2:
+            fit[2] = mean[2]
+            fit[:2] = positions[0] - offsets[0] @ np.array(
+                [[np.cos(mean[2]), np.sin(mean[2])], [-np.sin(mean[2]), np.cos(mean[2])]])
+        sigma_xy = float(np.sqrt(np.max(np.linalg.eigvalsh(cov[:2, :2]))))
+        heading_off = abs(float(wrap_angle(fit[2] - mean[2])))
+        if (rms > JOIN_RESIDUAL_M or np.hypot(*(fit[:2] - mean[:2])) > 3 * sigma_xy + 10.0
+                or heading_off > 3 * float(np.sqrt(cov[2, 2])) + 0.1):
+            return None
+        return np.array([fit[0], fit[1], fit[2], mean[3], mean[4]])
+
     def set_obstacles(self, obstacles: list) -> None:  # type: ignore[type-arg]
         self.obstacles = list(obstacles)
         self.formation.obstacles = self.obstacles
@@ -133,8 +173,12 @@ class TrackingPipeline:
         lost_after = self.scenario.tracker.lost_after_s
         out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
         out.target_mean, out.target_cov = self.ukf.mean, self.ukf.cov
-        self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s,
-                                  self.scenario.formation.reference_smoothing_s)
+        if self.frame is None:
+            self.frame = self._join_frame(ids, uav_beliefs)
+        form_cfg = self.scenario.formation
+        self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s, form_cfg.reference_smoothing_s,
+                                  float(np.sqrt(max(self.ukf.cov[2, 2], 0.0))),
+                                  form_cfg.reference_heading_sigma_rad)
         target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         form = self.formation.solve(target, alt)

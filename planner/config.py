@@ -131,6 +131,9 @@ class FormationConfig(_Model):
     angle_rate_max_radps: Positive = 0.05
     # time constant of the formation frame's complementary filter (0: use the estimate as is)
     reference_smoothing_s: NonNegative = 2.0
+    # heading standard deviation above which the frame's heading follows the estimate less
+    # (weight (σ_ref/σ_θ)²; 0: never); the steady-state σ_θ of the paper's track is ≈ 0.027
+    reference_heading_sigma_rad: NonNegative = 0.03
 
     @model_validator(mode="after")
     def _range_bounds(self) -> FormationConfig:
@@ -149,7 +152,9 @@ class ControlConfig(_Model):
     dt_s: Positive = 0.1
     max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
     weight_position: Positive = 3.0
-    weight_altitude: Positive = 1.0
+    # altitude 5: the belief's altitude carries the navigation unit's vertical error (σ 1.5 m,
+    # 10 s), which a weaker weight leaves uncorrected for seconds (chosen by 500 s runs)
+    weight_altitude: Positive = 5.0
     weight_pitch: Positive = 500.0
     weight_yaw: Positive = 200.0
     weight_covariance: NonNegative = 0.1

@@ -74,6 +74,29 @@ def reference_states(target_mean: FloatArray, alpha_rad: float, range_m: float,
     return out
 
 
+def fit_frame(positions_xy: FloatArray, offsets_xy: FloatArray) -> tuple[FloatArray, float]:
+    r"""The frame ``(x, y, θ)`` that puts slot offsets ``o_i [I, 2]`` (target frame) nearest the
+    positions ``p_i [I, 2]``, and the RMS distance left: 2-D Procrustes,
+
+    .. math:: θ = \operatorname{atan2}\Big(\sum_i õ_i × p̃_i,\ \sum_i õ_i · p̃_i\Big),\quad
+              c = p̄ − R(θ)\,ō
+
+    with ``õ, p̃`` the centred offsets and positions. One UAV fixes no heading: ``θ = 0``.
+    """
+    p = np.asarray(positions_xy, float)
+    o = np.asarray(offsets_xy, float)
+    pc, oc = p - p.mean(axis=0), o - o.mean(axis=0)
+    if len(p) < 2:
+        th = 0.0
+    else:
+        th = float(np.arctan2(np.sum(oc[:, 0] * pc[:, 1] - oc[:, 1] * pc[:, 0]),
+                              np.sum(oc[:, 0] * pc[:, 0] + oc[:, 1] * pc[:, 1])))
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    centre = p.mean(axis=0) - rot @ o.mean(axis=0)
+    resid = p - (centre + o @ rot.T)
+    return np.array([centre[0], centre[1], th]), float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
+
+
 def reference_inputs(target_mean: FloatArray, alpha_rad: float, range_m: float,
                      rotation_rad: float, count: int) -> FloatArray:
     """Feed-forward inputs ``ū_i = [V_i, 0, ω]`` ``[I, 3]`` that keep the formation.
@@ -97,7 +120,8 @@ def predict_track(target_mean: FloatArray, dt_s: float, steps: int) -> FloatArra
 
 
 def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
-                 time_constant_s: float) -> FloatArray:
+                 time_constant_s: float, heading_sigma_rad: float = 0.0,
+                 heading_sigma_ref_rad: float = 0.0) -> FloatArray:
     """Complementary filter of the formation frame ``[x, y, θ, V, ω]`` (``[5]``).
 
     .. math:: f^- = g(f, ΔT),\\quad f = f^- + \\frac{ΔT}{τ}(x̃ − f^-)\\ \\text{(θ wrapped)}
@@ -106,6 +130,11 @@ def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
     straight or turning motion passes without lag while the estimate's step-to-step noise
     (the radar's angle noise at 300 m slant range moves it by about a metre per step) is
     averaged over ``τ``. With ``τ = 0`` or no previous frame the estimate is returned.
+
+    The heading's gain is further weighted by confidence, ``min(1, (σ_ref / σ_θ)²)`` with
+    ``σ_θ`` the estimate's heading standard deviation: a new track's heading (σ ≈ 0.1 rad)
+    swings by a tenth of a radian while it settles, which the range (100 m) turns into 10 m
+    of reference motion; the frame follows those swings only as the estimate firms up.
     """
     x = np.asarray(target_mean, float)
     if frame is None or time_constant_s <= 0.0:
@@ -115,6 +144,8 @@ def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
     pred = target_step(pred, dt_s)
     gain = min(1.0, dt_s / time_constant_s)
     out = pred + gain * (x - pred)
+    if heading_sigma_rad > heading_sigma_ref_rad > 0.0:
+        gain *= (heading_sigma_ref_rad / heading_sigma_rad) ** 2
     out[2] = float(wrap_angle(pred[2] + gain * float(wrap_angle(x[2] - pred[2]))))
     out[3:] = x[3:]
     return out
@@ -416,15 +447,27 @@ class FormationOptimizer:
                 limits = np.where(np.abs(delta) > 0, rate / np.abs(delta), np.inf)
             lo_s = float(min(1.0, np.min(limits)))
 
-            prev_cons = constraints(self.previous)
-            floor = np.where([n.startswith("obstacle") for n in prev_cons.names],
-                             -FEASIBILITY_TOL, np.minimum(-FEASIBILITY_TOL, prev_cons.values))
+            near, near_taus = self._preview(target_mean, horizon_only=True)
+
+            def near_constraints(p: FloatArray) -> Constraint:
+                return formation_constraints(p, count, cfg, self.radar, near, near_taus,
+                                             obstacles, slew)
+
+            # no constraint worse than it is now (so a formation that starts outside a margin
+            # converges at the configured rates) and, over the horizon, never into an
+            # obstacle's margin; the far preview is a forecast that moves with the turn-rate
+            # estimate, so a step that leaves it no worse is taken at the configured rate
+            # rather than jumping the formation (and every reference) to meet it at once
+            floor = np.minimum(-FEASIBILITY_TOL, constraints(self.previous).values)
+            prev_near = near_constraints(self.previous)
+            floor_near = np.where([n.startswith("obstacle") for n in prev_near.names],
+                                  -FEASIBILITY_TOL,
+                                  np.minimum(-FEASIBILITY_TOL, prev_near.values))
 
             def ok(frac: float) -> bool:
-                # never into an obstacle, and no other constraint worse than it is now (so a
-                # formation that starts outside a margin converges at the configured rates)
-                cand = constraints(self.previous + frac * delta).values
-                return bool(np.all(cand >= floor - 1e-9))
+                cand = self.previous + frac * delta
+                return bool(np.all(constraints(cand).values >= floor - 1e-9)
+                            and np.all(near_constraints(cand).values >= floor_near - 1e-9))
 
             if not ok(lo_s):
                 # the smallest move towards the goal that satisfies every constraint (the goal

@@ -164,3 +164,45 @@ def test_single_uav_formation() -> None:
     # alone, angle information dominates: the optimum is at least as good as the paper's 100 m
     other, _ = opt.evaluate(np.array([0.0, 100.0, 0.0]), x, ALT[:1])
     assert r.fim_logdet >= other - 1e-9
+
+
+def test_fit_frame_recovers_the_frame_a_formation_flies() -> None:
+    from planner.formation import fit_frame
+
+    alt = np.array([300.0, 301.0, 302.0])
+    offsets = reference_states(np.zeros(5), 0.45, 90.0, 0.1, alt)[:, :2]
+    frame = np.array([12.0, -7.0, 0.3, 20.0, 0.0])
+    positions = reference_states(frame, 0.45, 90.0, 0.1, alt)[:, :2]
+    fit, rms = fit_frame(positions, offsets)
+    np.testing.assert_allclose(fit, frame[:3], atol=1e-9)
+    assert rms < 1e-9
+    noisy = positions + np.array([[1.0, 0.0], [0.0, -1.0], [-1.0, 1.0]])
+    fit, rms = fit_frame(noisy, offsets)
+    assert 0.3 < rms < 1.3 and abs(fit[2] - 0.3) < 0.03
+
+
+def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:
+    from gcs.pipeline import TrackingPipeline
+    from planner.target_ukf import TargetUKF
+
+    s = load_scenario("scenarios/paper.toml")
+    pipe = TrackingPipeline(s)
+    alt = np.array([u.initial_position_m[2] for u in s.uavs])
+    truth = np.array([40.0, 1.0, 0.0, 20.0, 0.0])
+    slots = reference_states(truth, s.formation.alpha_rad, s.formation.range_m,
+                             s.formation.rotation_rad, alt)
+    beliefs = {i: (slots[i], np.eye(5)) for i in range(3)}
+    # a new track 3 m off with its heading 0.08 rad off (σ 0.1 rad)
+    est = truth + np.array([3.0, -1.0, 0.08, 1.0, 0.0])
+    pipe.ukf = TargetUKF(s.tracker, s.radar, est, np.diag([9.0, 9.0, 0.01, 1.0, 1e-4]))
+    frame = pipe._join_frame([0, 1, 2], beliefs)
+    assert frame is not None
+    np.testing.assert_allclose(frame[:3], truth[:3], atol=1e-6)
+    np.testing.assert_allclose(frame[3:], est[3:])
+    # a swarm out of formation: start from the estimate
+    scattered = {i: (slots[i] + np.array([0.0, 30.0 * i, 0, 0, 0]), np.eye(5)) for i in range(3)}
+    assert pipe._join_frame([0, 1, 2], scattered) is None
+    # a frame the estimate rules out (heading 0.5 rad away, σ 0.1): the estimate
+    pipe.ukf = TargetUKF(s.tracker, s.radar, truth + np.array([0, 0, 0.5, 0, 0]),
+                         np.diag([9.0, 9.0, 0.01, 1.0, 1e-4]))
+    assert pipe._join_frame([0, 1, 2], beliefs) is None

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from gcs.offline import simulate
 from gcs.records import rows, truth_rows
+from planner.config import load_scenario, resolve_scenario_path
 from tests.test_gcs_station_support import events, run_station
 from vehicle_sim.launch import free_base_port, launch_sim
 
@@ -52,13 +54,32 @@ def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-un
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="estimation max error 4.5 m > 4 m in the track's first "
-                   "seconds with the current pipeline (issue 3 targets not met yet)")
 def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped-def]
     _, summary, _ = long_run
     assert summary["estimation_error_rms_m"] <= 2.0
     assert summary["tracking_error_rms_m"] <= 1.5
+    assert summary["hfov_visible_fraction"] >= 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="the estimation maximum is set by the navigation errors "
+                   "every UAV's fix shares (nav_shared_shift_max_m ≈ 3.4–4.9 m), not met yet")
+def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyped-def]
+    _, summary, _ = long_run
     assert summary["estimation_error_max_m"] <= 4.0
+
+
+@pytest.mark.slow
+def test_lockstep_metrics_match_the_offline_loop(long_run) -> None:  # type: ignore[no-untyped-def]
+    """Same scenario and seed, same pipeline; the emulators draw their noise from their own
+    streams (per entity) and put an autopilot between setpoint and airframe, so the runs
+    agree statistically, not step for step."""
+    _, summary, _ = long_run
+    offline, _ = simulate(load_scenario(resolve_scenario_path("paper")), duration_s=LONG_S)
+    for key, tol in (("estimation_error_rms_m", 0.5), ("tracking_error_rms_m", 0.5),
+                     ("hfov_visible_fraction", 0.05)):
+        assert abs(summary[key] - offline[key]) <= tol, (key, summary[key], offline[key])
+    assert summary["comm_radius_violation_s"] <= offline["comm_radius_violation_s"] + 1.0
 
 
 @pytest.mark.slow
