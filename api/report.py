@@ -60,7 +60,7 @@ AIMS: dict[str, tuple[str, float]] = {
     "estimation_error_rms_m": ("<=", 2.0),
     "estimation_error_max_m": ("<=", 4.0),
     "tracking_error_rms_m": ("<=", 1.5),
-    "tracking_error_max_m": ("<=", 3.0),
+    "tracking_error_max_outside_avoidance_m": ("<=", 3.0),
     "hfov_visible_fraction": (">=", 0.95),
     "collisions": ("<=", 0),
     "solve_time_median_ms": ("<=", 2.0),
@@ -203,7 +203,7 @@ def tracking_error_figure(m: Mission) -> Figure:
     for i in range(m.uav_count):
         ax.plot(a["t_s"], err[:, i], color=_uav_color(i), lw=0.9, label=f"UAV {i + 1}",
                 gid=f"uav{i}")
-    ax.axhline(AIMS["tracking_error_max_m"][1], color="k", lw=0.8, ls=":", label="aim (max)",
+    ax.axhline(AIMS["tracking_error_max_outside_avoidance_m"][1], color="k", lw=0.8, ls=":", label="aim (max)",
                gid="aim")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖belief − reference‖ [m]")

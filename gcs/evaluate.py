@@ -73,7 +73,8 @@ CONFIGURATIONS: tuple[Configuration, ...] = (
 
 TABLE_METRICS: tuple[str, ...] = (
     "estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
-    "tracking_error_max_m", "hfov_visible_fraction", "target_unseen_fraction",
+    "tracking_error_max_m", "tracking_error_max_outside_avoidance_m", "hfov_visible_fraction",
+    "target_unseen_fraction",
     "target_lost_first_s", "comm_radius_violation_s", "min_obstacle_clearance_m",
     "collisions", "solve_time_median_ms", "solve_time_p99_ms", "wall_time_s",
 )

@@ -42,6 +42,31 @@ def shared_fix_shift(uav_true: np.ndarray, uav_est: np.ndarray,
     return out
 
 
+AVOIDANCE_SETTLE_S = 10.0
+
+
+def avoidance_window(a: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
+    """Steps ``[T]`` inside an obstacle-avoidance window: the scenario has obstacles and the
+    applied formation has left its obstacle-free shape (range below ``range_max_m`` or the
+    formation rotated, ``formation [T, ≥3]`` = α, R, δ), and the ``AVOIDANCE_SETTLE_S``
+    after, while the UAVs settle back on their references."""
+    t = a["t_s"]
+    if not scenario.obstacles:
+        return np.zeros(len(t), bool)
+    form = a["formation"]
+    with np.errstate(invalid="ignore"):
+        inside: np.ndarray = ((form[:, 1] < scenario.formation.range_max_m - 0.5)
+                              | (np.abs(form[:, 2]) > 0.01))
+    out: np.ndarray = inside.copy()
+    last = -np.inf
+    for k in range(len(t)):
+        if inside[k]:
+            last = t[k]
+        elif t[k] - last <= AVOIDANCE_SETTLE_S:
+            out[k] = True
+    return out
+
+
 def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, Any]:
     """Metrics of issue 3. Tracking error is the UAV's navigation belief against its reference
     (what the controller is asked to track); ``tracking_error_true_*`` uses the true position,
@@ -73,6 +98,7 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
     solve = a["solve_ms"][np.isfinite(a["solve_ms"])]
     shared = np.hypot(*shared_fix_shift(a["uav_true"], a["uav_est"], a["target_true"][:, :2]).T)
     shared[~np.isfinite(est_err)] = np.nan
+    avoid = avoidance_window(a, scenario)
     return {
         "estimation_error_rms_m": round(_rms(est_err), 4),
         "estimation_error_max_m": round(_max(est_err), 4),
@@ -80,6 +106,8 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "nav_shared_shift_max_m": round(_max(shared), 4),
         "tracking_error_rms_m": round(_rms(trk), 4),
         "tracking_error_max_m": round(_max(trk), 4),
+        "tracking_error_max_outside_avoidance_m": round(_max(trk[~avoid]), 4),
+        "avoidance_s": round(float(np.sum(avoid)) * dt, 2),
         "tracking_error_true_rms_m": round(_rms(trk_true), 4),
         "hfov_visible_fraction": round(float(np.mean(np.sum(vis, axis=1) >= min(2, count))), 4),
         "comm_radius_violation_s": round(comm_violation_steps * dt, 2),

@@ -30,3 +30,22 @@ def test_pitch_error_shifts_along_the_heading_by_altitude_times_error() -> None:
     # rotating the line of sight about the body's left axis by e: ≈ h·e along the nose
     assert abs(shift[1]) < 0.05 * abs(shift[0])
     assert np.isclose(abs(shift[0]), np.mean(UAVS[0, :, 2]) * e, rtol=0.02)
+
+
+def test_avoidance_window_covers_the_reshaped_formation_and_the_settling() -> None:
+    from gcs.metrics import AVOIDANCE_SETTLE_S, avoidance_window
+    from planner.config import load_scenario
+
+    t = np.arange(1, 601) * 0.1
+    form = np.tile([0.42, 100.0, 0.0, 1.0], (600, 1))
+    form[100:150, 1] = 80.0  # range shrunk for 5 s
+    form[300:310, 2] = 0.05  # rotated for 1 s
+    a = {"t_s": t, "formation": form}
+    win = avoidance_window(a, load_scenario("scenarios/paper_obstacles.toml"))
+    settle = int(round(AVOIDANCE_SETTLE_S / 0.1))
+    expect = np.zeros(600, bool)
+    expect[100:150 + settle] = True
+    expect[300:310 + settle] = True
+    np.testing.assert_array_equal(win, expect)
+    # no obstacles: no window, whatever the formation does
+    assert not avoidance_window(a, load_scenario("scenarios/paper.toml")).any()
