@@ -41,6 +41,7 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -400,8 +401,10 @@ class GroundStation:
             t_k = await self._next_lockstep_step(half)
             if t_k is None:
                 continue
-            await self._control_step(t_k, wait_commands=True)
+            record = await self._control_step(t_k, wait_commands=True)
+            # the world may compute the next step while this one is written to the store
             await self._ack_steps()
+            record()
             if self._ended(t_k):
                 self.end_reason = "duration"
                 return
@@ -470,7 +473,7 @@ class GroundStation:
             now = self.fusion.now_s or next_tick
             t_k = round(math.floor(now / self.dt_s + 1e-6) * self.dt_s, 6)
             self.skipped_ticks += max(0, int(round((t_k - next_tick) / self.dt_s)))
-            await self._control_step(t_k, wait_commands=False)
+            (await self._control_step(t_k, wait_commands=False))()
             next_tick = t_k + self.dt_s
             if self._ended(t_k):
                 self.end_reason = "duration"
@@ -512,7 +515,9 @@ class GroundStation:
         self.members = members
         return members
 
-    async def _control_step(self, t_k: float, wait_commands: bool) -> StepOutput:
+    async def _control_step(self, t_k: float, wait_commands: bool) -> Callable[[], None]:
+        """Decide and send the step's setpoints and commands; returns the step's recording
+        (run it next: it touches nothing the vehicles see)."""
         dt = self.dt_s if self._last_t is None else max(t_k - self._last_t, 1e-6)
         members = self._update_members(t_k)
         beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
@@ -543,16 +548,18 @@ class GroundStation:
                                        t_sent - t_enc))
         self._decode_s = 0.0
         self._note_target(t_k, out)
-        assert self.recorder is not None
-        self.recorder.step(t_k, out, beliefs, visible, sent)
-        if self.recorder.link_figures_due(t_k):
-            for i in members:
-                uav = self._uav(i)
-                if uav is not None:
-                    self.recorder.link_health(t_k, i + 1, uav.health())
         await self._service_lifecycles(t_k, members, wait_commands)
         self.steps += 1
-        return out
+
+        def record() -> None:
+            assert self.recorder is not None
+            self.recorder.step(t_k, out, beliefs, visible, sent)
+            if self.recorder.link_figures_due(t_k):
+                for i in members:
+                    uav = self._uav(i)
+                    if uav is not None:
+                        self.recorder.link_health(t_k, i + 1, uav.health())
+        return record
 
     def _uav(self, index: int) -> VehicleLink | None:
         link = self.links.get(index)
