@@ -180,8 +180,13 @@ class CILQG:
         return ControlResult(u, beliefs, cost, track, it, converged)
 
     def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
-        lo, hi = self.problem.input_bounds
-        u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
-        n = len(u)
-        beliefs = np.tile(np.nan_to_num(b0), (n + 1, 1))
-        return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)
+        return fallback_result(self.problem, b0, u_ref, message)
+
+
+def fallback_result(problem: TrackingProblem, b0: FloatArray, u_ref: FloatArray,
+                    message: str) -> ControlResult:
+    """A failed solve's result: the clipped reference inputs, finite whatever came in."""
+    lo, hi = problem.input_bounds
+    u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
+    beliefs = np.tile(np.nan_to_num(b0), (len(u) + 1, 1))
+    return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.angles import FloatArray
-from planner.cilqg import ControlResult, align_reference_yaw
+from planner.cilqg import ControlResult, align_reference_yaw, fallback_result
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU, TrackingProblem
 
@@ -184,20 +184,14 @@ class BatchCILQG:
         out = []
         for i in range(m):
             if not np.isfinite(cost[i]) and iters[i] == 0:
-                out.append(self._fallback(b0[i], u_ref[i], "initial rollout is not finite"))
+                out.append(fallback_result(p, b0[i], u_ref[i], "initial rollout is not finite"))
             elif not (np.all(np.isfinite(u[i])) and np.all(np.isfinite(beliefs[i]))):
-                out.append(self._fallback(b0[i], u_ref[i], "solver produced non-finite values"))
+                out.append(fallback_result(p, b0[i], u_ref[i],
+                                           "solver produced non-finite values"))
             else:
                 out.append(ControlResult(u[i].copy(), beliefs[i].copy(), float(cost[i]),
                                          float(track[i]), int(iters[i]), bool(converged[i])))
         return out
-
-    def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
-        lo, hi = self.problem.input_bounds
-        u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
-        beliefs = np.tile(np.nan_to_num(b0), (len(u) + 1, 1))
-        return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)
-
 
 def _positive_definite(a: FloatArray) -> np.ndarray:
     """Whether each ``a [M, k, k]`` admits a Cholesky factor (the one-UAV solver's test)."""
