@@ -151,7 +151,9 @@ class ControlConfig(_Model):
     horizon: Annotated[int, Field(ge=1, le=50)] = 4
     dt_s: Positive = 0.1
     max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
-    weight_position: Positive = 3.0
+    # position 10 (chosen by 500 s runs of both paper scenarios, seeds 1–3): the outer UAVs'
+    # references swing with the track's heading at turn ends, and a weaker pull lags them
+    weight_position: Positive = 10.0
     # altitude 5: the belief's altitude carries the navigation unit's vertical error (σ 1.5 m,
     # 10 s), which a weaker weight leaves uncorrected for seconds (chosen by 500 s runs)
     weight_altitude: Positive = 5.0
