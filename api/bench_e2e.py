@@ -29,6 +29,7 @@ import numpy as np
 
 from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
+from planner.formation import slot_offsets
 
 SWARM_SIZES = (3, 6, 12, 24)
 
@@ -60,8 +61,8 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
     head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,
                 f'name = "swarm{count}"')
     out = head
-    for i in range(count):
-        a = 0.0 if count == 1 else -spread + 2 * spread * i / (count - 1)
+    for i, offset in enumerate(slot_offsets(count)):  # UAV i in formation slot i
+        a = float(offset) * spread
         x, y = r * math.sin(a), -r * math.cos(a)
         out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {300.0 + i:.1f}]",
                 "initial_speed_mps = 20.0"]

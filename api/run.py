@@ -93,8 +93,16 @@ def _drain(stream: IO[str], sink: IO[str]) -> None:
     sink.flush()
 
 
+class _Stopped(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM: the mission is aborted; the exit code is 128 + the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
 def _raise_interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
+    raise _Stopped(signum)
 
 
 def _interrupt_on_signals() -> dict[int, Any]:
@@ -148,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
     procs: list[subprocess.Popen[str]] = []
     summary: dict[str, Any] | None = None
     interrupted = False
+    exit_signal = int(signal.SIGINT)
     tty = sys.stderr.isatty()
     previous = _interrupt_on_signals()
     try:
@@ -184,8 +193,10 @@ def run(args: argparse.Namespace) -> int:
                 summary = rec
         gcs.wait()
         err_thread.join(timeout=5)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         interrupted = True
+        if isinstance(err, _Stopped):
+            exit_signal = err.signum
         print("\nswarmtrack run: interrupted, stopping", file=sys.stderr)  # noqa: T201
     finally:
         for proc in reversed(procs):  # the station first (it holds the vehicles), then the sim
@@ -221,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
         for k, value in metrics.items():
             print(f"{k:>28}: {value}")  # noqa: T201
     if interrupted:
-        return 130
+        return 128 + exit_signal
     return 0 if metrics.get("control_steps", 0) else 1
 
 

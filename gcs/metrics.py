@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,8 @@ def shared_fix_shift(uav_true: np.ndarray, uav_est: np.ndarray,
     error turning the line of sight: altitude × pitch error along the heading). ``mean_i δ_i``
     moves every fix the same way, like a shift of the target itself, so the radar data cannot
     tell it apart from target motion; its size shows how much of the estimation error the
-    navigation errors impose. ``uav_*: [T, I, 5]``, ``target_xy: [T, 2]``.
+    navigation errors impose. ``uav_*: [T, I, 5]``, ``target_xy: [T, 2]``; a UAV without
+    data at a step (NaN) is left out of that step's mean.
     """
     z = radar_measurement(uav_true, target_xy[:, None, :])  # [T, I, 3]
     rng, az, el = z[..., 0], z[..., 1], z[..., 2]
@@ -38,7 +40,9 @@ def shared_fix_shift(uav_true: np.ndarray, uav_est: np.ndarray,
                                         np.sin(el)], axis=-1)
     r = body_from_world(uav_est[..., 4], uav_est[..., 3])  # [T, I, 3, 3], body ← world
     fix = uav_est[..., :3] + np.einsum("...ji,...j->...i", r, d_body)
-    out: np.ndarray = np.mean(fix[..., :2] - target_xy[:, None, :], axis=1)
+    with warnings.catch_warnings():  # a step with no UAV at all stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        out: np.ndarray = np.nanmean(fix[..., :2] - target_xy[:, None, :], axis=1)
     return out
 
 

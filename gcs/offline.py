@@ -19,7 +19,14 @@ from gcs.metrics import compute_metrics
 from gcs.pipeline import TrackingPipeline
 from planner.config import Scenario
 from planner.target_ukf import RadarObservation
-from planner.truth import NavigationError, TargetTruth, UavTruth, initial_uav_states, sample_radar
+from planner.truth import (
+    NavigationError,
+    TargetTruth,
+    UavTruth,
+    initial_uav_states,
+    rng_for,
+    sample_radar,
+)
 
 
 @dataclass
@@ -48,12 +55,15 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     """Run the scenario; returns ``(metrics, recording)``. A ``pipeline`` may be passed in
     (e.g. one that logs its control problems)."""
     seed = scenario.scenario.seed if seed is None else seed
-    rng = np.random.default_rng(seed)
     dt = scenario.scenario.dt_s
     steps = int(round((duration_s or scenario.scenario.duration_s) / dt))
-    target = TargetTruth(scenario.target, rng)
-    uavs = [UavTruth(s0, scenario.airframe, rng) for s0 in initial_uav_states(scenario)]
-    navs = [NavigationError(scenario.navigation, rng) for _ in uavs]
+    # one stream per entity (planner.truth.rng_for): a change in the loop's decisions changes
+    # no target motion or navigation error, so runs of two versions compare like for like
+    target = TargetTruth(scenario.target, rng_for(seed, 0))
+    uavs = [UavTruth(s0, scenario.airframe, rng_for(seed, 1, i, 0))
+            for i, s0 in enumerate(initial_uav_states(scenario))]
+    navs = [NavigationError(scenario.navigation, rng_for(seed, 1, i, 1)) for i in range(len(uavs))]
+    radar_rngs = [rng_for(seed, 1, i, 2) for i in range(len(uavs))]
     pipeline = pipeline or TrackingPipeline(scenario, controller)
     nav_cov = pipeline.nav_cov
     commands = {i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
@@ -69,7 +79,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
         est = [u.state + n.error for u, n in zip(uavs, navs, strict=True)]
         obs, vis = [], []
         for i, u in enumerate(uavs):
-            z = sample_radar(u.state, target.xy_m, scenario.radar, rng)
+            z = sample_radar(u.state, target.xy_m, scenario.radar, radar_rngs[i])
             vis.append(z is not None)
             if z is not None:
                 obs.append(RadarObservation(z, est[i], nav_cov, i))

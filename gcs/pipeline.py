@@ -173,12 +173,15 @@ class TrackingPipeline:
         lost_after = self.scenario.tracker.lost_after_s
         out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
         out.target_mean, out.target_cov = self.ukf.mean, self.ukf.cov
-        if self.frame is None:
-            self.frame = self._join_frame(ids, uav_beliefs)
-        form_cfg = self.scenario.formation
-        self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s, form_cfg.reference_smoothing_s,
-                                  float(np.sqrt(max(self.ukf.cov[2, 2], 0.0))),
-                                  form_cfg.reference_heading_sigma_rad)
+        joined = self._join_frame(ids, uav_beliefs) if self.frame is None else None
+        if joined is not None:
+            self.frame = joined  # fitted at t_s: already where the swarm is now
+        else:
+            form_cfg = self.scenario.formation
+            self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s,
+                                      form_cfg.reference_smoothing_s,
+                                      float(np.sqrt(max(self.ukf.cov[2, 2], 0.0))),
+                                      form_cfg.reference_heading_sigma_rad)
         target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         form = self.formation.solve(target, alt)

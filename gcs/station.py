@@ -402,9 +402,11 @@ class GroundStation:
             if t_k is None:
                 continue
             record = await self._control_step(t_k, wait_commands=True)
-            # the world may compute the next step while this one is written to the store
-            await self._ack_steps()
-            record()
+            try:
+                # the world may compute the next step while this one is written to the store
+                await self._ack_steps()
+            finally:
+                record()
             if self._ended(t_k):
                 self.end_reason = "duration"
                 return

@@ -132,14 +132,26 @@ def clip_input(u: FloatArray, a: AirframeConfig) -> FloatArray:
     return clipped
 
 
+def rng_for(seed: int, *key: int) -> np.random.Generator:
+    """An independent random stream for one entity of a simulation, ``SeedSequence(seed,
+    spawn_key=key)``: target ``(0,)``; UAV ``i``'s process noise ``(1, i, 0)``, navigation
+    error ``(1, i, 1)``, radar ``(1, i, 2)``. The offline loop and the emulators draw the same
+    target and navigation errors for a seed, and one entity's draws never shift another's."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
 def sample_radar(uav_true: FloatArray, target_xy: FloatArray, radar: RadarConfig,
                  rng: np.random.Generator) -> FloatArray | None:
-    """A noisy body-frame radar measurement ``[3]``, or ``None`` outside the HFOV or range."""
+    """A noisy body-frame radar measurement ``[3]``, or ``None`` outside the HFOV or range.
+
+    The noise is drawn either way, so the stream's later draws do not depend on what the
+    radar happened to see."""
     z = radar_measurement(uav_true, target_xy)
+    noise = rng.normal(0.0, 1.0, 3)
     if not bool(in_field_of_view(z, radar.mount_yaw_rad, radar.hfov_rad, radar.max_range_m)):
         return None
     std = np.sqrt([radar.range_var_m2, radar.angle_var_rad2, radar.angle_var_rad2])
-    return z + rng.normal(0.0, 1.0, 3) * std
+    return z + noise * std
 
 
 def initial_uav_states(scenario: Scenario) -> list[FloatArray]:

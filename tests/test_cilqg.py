@@ -136,7 +136,13 @@ def test_cilqg_reaches_the_ipopt_optimum(problem: TrackingProblem, ipopt, seed: 
     ref = ipopt.solve(b0, b_ref, u_ref, obs)
     assert ref.converged, ref.message
     assert ours.cost == pytest.approx(ref.cost, rel=2e-3, abs=1e-4)
-    assert ours.cost >= ref.cost - 1e-4 * max(1.0, ref.cost)  # IPOPT is the optimum
+    # IPOPT is the optimum among inputs within their bounds; CILQG's barriers are soft, so
+    # compare with its inputs clipped to the bounds (what the pipeline sends)
+    lo, hi = problem.input_bounds
+    clipped = np.clip(ours.inputs, lo, hi)
+    feasible_cost, _ = problem.cost(problem.rollout(b0, clipped), clipped, b_ref, u_ref, obs)
+    assert feasible_cost >= ref.cost - 1e-4 * max(1.0, ref.cost)
+    assert feasible_cost == pytest.approx(ref.cost, rel=2e-3, abs=1e-4)
 
 
 def test_ipopt_respects_the_hard_constraints(problem: TrackingProblem, ipopt) -> None:  # type: ignore[no-untyped-def]

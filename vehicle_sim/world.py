@@ -65,15 +65,10 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import Scenario
 from planner.frames import enu_to_ned, yaw_enu_to_ned
-from planner.truth import TargetTruth, sample_radar
+from planner.truth import TargetTruth, rng_for, sample_radar
 from vehicle_sim.vehicle import Vehicle
 
 PHYSICS_DT_S = 0.02
-
-
-def rng_for(seed: int, *key: int) -> np.random.Generator:
-    """An independent random stream for one entity of the world."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
 @dataclass(frozen=True)
