@@ -62,8 +62,8 @@ def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the estimation maximum is set by the navigation errors "
-                   "every UAV's fix shares (nav_shared_shift_max_m ≈ 3.4–4.9 m), not met yet")
+@pytest.mark.xfail(strict=False, reason="estimation maximum 5.6 m > 4 m, in the new track's first "
+                   "seconds (the offline loop: 4.3 m), not met yet")
 def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyped-def]
     _, summary, _ = long_run
     assert summary["estimation_error_max_m"] <= 4.0
@@ -71,13 +71,14 @@ def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyp
 
 @pytest.mark.slow
 def test_lockstep_metrics_match_the_offline_loop(long_run) -> None:  # type: ignore[no-untyped-def]
-    """Same scenario and seed, same pipeline; the emulators draw their noise from their own
-    streams (per entity) and put an autopilot between setpoint and airframe, so the runs
-    agree statistically, not step for step."""
+    """Same scenario, seed and pipeline, and the same target motion and navigation errors
+    (both draw them from planner.truth.rng_for's streams); the emulators put 50 Hz physics and
+    an autopilot between setpoint and airframe, so the runs agree closely, not step for step
+    (measured: 0.04 m, 0.04 m and 0.001 apart)."""
     _, summary, _ = long_run
     offline, _ = simulate(load_scenario(resolve_scenario_path("paper")), duration_s=LONG_S)
-    for key, tol in (("estimation_error_rms_m", 0.5), ("tracking_error_rms_m", 0.5),
-                     ("hfov_visible_fraction", 0.05)):
+    for key, tol in (("estimation_error_rms_m", 0.25), ("tracking_error_rms_m", 0.25),
+                     ("hfov_visible_fraction", 0.03)):
         assert abs(summary[key] - offline[key]) <= tol, (key, summary[key], offline[key])
     assert summary["comm_radius_violation_s"] <= offline["comm_radius_violation_s"] + 1.0
 
