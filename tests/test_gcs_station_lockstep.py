@@ -62,8 +62,8 @@ def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="estimation maximum 5.6 m > 4 m, in the new track's first "
-                   "seconds (the offline loop: 4.3 m), not met yet")
+@pytest.mark.xfail(strict=False, reason="estimation maximum 5.6 m > 4 m at 11.5 s, while both "
+                   "outer UAVs lose the target for 2 s (the offline loop: 4.3 m), not met yet")
 def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyped-def]
     _, summary, _ = long_run
     assert summary["estimation_error_max_m"] <= 4.0
