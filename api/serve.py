@@ -22,7 +22,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import signal
 import sys
 from collections.abc import Iterator
 from typing import Any
@@ -34,6 +33,7 @@ from api.live import StationLauncher, json_safe
 from api.service import ACTIVE, Mission, MissionService
 from api.settings import Settings, resolve_token
 from gcs.cli import SigningKeyError, add_gcs_args, gcs, load_signing_key
+from gcs.signals import on_stop_signals
 from gcs.station import StationConfig
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 
@@ -142,9 +142,6 @@ async def _serve(args: argparse.Namespace, service: MissionService, mission: Mis
             service.act(mission.id, "abort")
         shutdown.set()
 
-    loop = asyncio.get_running_loop()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(s, on_signal)
 
     async def progress() -> None:
         while True:
@@ -156,19 +153,18 @@ async def _serve(args: argparse.Namespace, service: MissionService, mission: Mis
 
     progress_task = asyncio.create_task(progress(), name="progress")
     try:
-        if not args.wait_start:
-            service.act(mission.id, "start")
-        await mission.finished.wait()
-        if args.keep_serving:
-            await shutdown.wait()
-            for m in service.missions.values():
-                if m.state in ACTIVE:
-                    await m.finished.wait()
-        while service.launcher is not None and service.launcher.busy():
-            await asyncio.sleep(0.05)
+        with on_stop_signals(on_signal):
+            if not args.wait_start:
+                service.act(mission.id, "start")
+            await mission.finished.wait()
+            if args.keep_serving:
+                await shutdown.wait()
+                for m in service.missions.values():
+                    if m.state in ACTIVE:
+                        await m.finished.wait()
+            while service.launcher is not None and service.launcher.busy():
+                await asyncio.sleep(0.05)
     finally:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(s)
         progress_task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await progress_task

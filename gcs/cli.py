@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
+from gcs.signals import on_stop_signals
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 from planner.dialect.signing import SigningKeyError, load_key
@@ -83,14 +83,8 @@ def gcs(args: argparse.Namespace) -> int:
 
 
 async def _run(station: GroundStation) -> dict[str, Any]:
-    loop = asyncio.get_running_loop()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(s, station.stop)
-    try:
+    with on_stop_signals(station.stop):
         return await station.run()
-    finally:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(s)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,10 +34,11 @@ import asyncio
 import contextlib
 import json
 import random
-import signal
 import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from gcs.signals import on_stop_signals
 
 Address = tuple[str, int]
 
@@ -334,20 +335,14 @@ def impair(args: argparse.Namespace) -> int:
 
 
 async def _serve(proxy: ImpairmentProxy, duration_s: float | None) -> None:
-    loop = asyncio.get_running_loop()
     stop = asyncio.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(s, stop.set)
-    try:
+    with on_stop_signals(stop.set):
         async with proxy:
             sys.stdout.write(json.dumps({"event": "start", "links": {
                 n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}}) + "\n")
             sys.stdout.flush()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), duration_s)
-    finally:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(s)
 
 
 def main(argv: list[str] | None = None) -> int:

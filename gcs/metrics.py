@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from planner.config import Scenario
-from planner.models import body_from_world, radar_measurement
+from planner.models import radar_measurement, world_from_measurement
 
 
 def _rms(x: np.ndarray) -> float:
@@ -35,11 +35,7 @@ def shared_fix_shift(uav_true: np.ndarray, uav_est: np.ndarray,
     data at a step (NaN) is left out of that step's mean.
     """
     z = radar_measurement(uav_true, target_xy[:, None, :])  # [T, I, 3]
-    rng, az, el = z[..., 0], z[..., 1], z[..., 2]
-    d_body = rng[..., None] * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
-                                        np.sin(el)], axis=-1)
-    r = body_from_world(uav_est[..., 4], uav_est[..., 3])  # [T, I, 3, 3], body ← world
-    fix = uav_est[..., :3] + np.einsum("...ji,...j->...i", r, d_body)
+    fix = world_from_measurement(uav_est, z)  # [T, I, 3]
     with warnings.catch_warnings():  # a step with no UAV at all stays NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         out: np.ndarray = np.nanmean(fix[..., :2] - target_xy[:, None, :], axis=1)
@@ -61,13 +57,8 @@ def avoidance_window(a: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray
     with np.errstate(invalid="ignore"):
         inside: np.ndarray = ((form[:, 1] < scenario.formation.range_max_m - 0.5)
                               | (np.abs(form[:, 2]) > 0.01))
-    out: np.ndarray = inside.copy()
-    last = -np.inf
-    for k in range(len(t)):
-        if inside[k]:
-            last = t[k]
-        elif t[k] - last <= AVOIDANCE_SETTLE_S:
-            out[k] = True
+    last_inside = np.maximum.accumulate(np.where(inside, t, -np.inf))
+    out: np.ndarray = inside | (t - last_inside <= AVOIDANCE_SETTLE_S)
     return out
 
 

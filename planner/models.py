@@ -165,13 +165,16 @@ def in_field_of_view(measurement: ArrayLike, mount_yaw_rad: float, hfov_rad: flo
 
 
 def world_from_measurement(uav: ArrayLike, measurement: ArrayLike) -> FloatArray:
-    """Invert the radar model: the target position ``[3]`` in ENU from a body-frame ``[ρ, a, e]``.
+    """Invert the radar model: the target position ``[..., 3]`` in ENU from a body-frame
+    ``[ρ, a, e]``, ``uav: [..., 5]``, ``measurement: [..., 3]`` (broadcast against each other).
 
-    Used to initialise a track; ``uav: [5]``, ``measurement: [3]``.
+    Used to initialise a track and to gate fixes.
     """
     uav = np.asarray(uav, dtype=float)
-    rng, az, el = (float(v) for v in np.asarray(measurement, dtype=float))
-    d_body = rng * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    r = body_from_world(uav[4], uav[3])
-    out: FloatArray = uav[:3] + r.T @ d_body
+    z = np.asarray(measurement, dtype=float)
+    rng, az, el = z[..., 0], z[..., 1], z[..., 2]
+    d_body = rng[..., None] * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
+                                        np.sin(el)], axis=-1)
+    r = body_from_world(uav[..., 4], uav[..., 3])  # body ← world; its transpose maps back
+    out: FloatArray = uav[..., :3] + np.einsum("...ji,...j->...i", r, d_body)
     return out
