@@ -1,15 +1,7 @@
 """``swarmtrack report MISSION_DIR``: the paper's figures and an HTML summary of one mission.
 
-A *mission directory* is what :func:`gcs.records.mission_dir.write_mission_dir` writes (``swarmtrack simulate
---mission-dir`` and the ground station use it)::
-
-    timeseries.npz   arrays of gcs.offline.Recording.arrays(), T steps, I UAVs:
-                     t_s [T], target_true [T,5] (x, y, θ, V, ω ENU), target_est [T,5] (NaN
-                     before the track starts), target_cov [T,5,5], uav_true [T,I,5]
-                     (x, y, z, pitch, yaw), uav_est [T,I,5], reference [T,I,5], inputs [T,I,3],
-                     visible [T,I] (0/1), solve_ms [T,I], formation [T,4] (α, R, δ, feasible)
-    metrics.json     the metrics dict (gcs.metrics.compute_metrics plus run facts)
-    scenario.toml    the scenario the mission flew (planner.config.load_scenario reads it)
+It reads a *mission directory* (``timeseries.npz``, ``metrics.json``, ``scenario.toml``; the
+format is documented once, in :mod:`gcs.records.mission_dir`).
 
 :func:`write_report` adds ``figures/<name>.png`` (one per entry of :data:`FIGURES`, the
 counterparts of the paper's Figures 9–17) and ``report.html``, which references the images
