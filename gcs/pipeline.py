@@ -154,8 +154,7 @@ class TrackingPipeline:
         if self.ukf is None:
             self.initializer.add(t_s, observations)
             if self.initializer.ready:
-                _, mean, cov = self.initializer.start()
-                self.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, mean, cov)
+                self.ukf = self.initializer.start_filter(self.scenario.radar)
         else:
             self.ukf.predict(dt_s)
             self.ukf.update(observations)
@@ -181,7 +180,8 @@ class TrackingPipeline:
             self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s,
                                       form_cfg.reference_smoothing_s,
                                       float(np.sqrt(max(self.ukf.cov[2, 2], 0.0))),
-                                      form_cfg.reference_heading_sigma_rad)
+                                      form_cfg.reference_heading_sigma_rad,
+                                      form_cfg.reference_heading_rate_max_radps)
         target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         form = self.formation.solve(target, alt)

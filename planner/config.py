@@ -134,6 +134,9 @@ class FormationConfig(_Model):
     # heading standard deviation above which the frame's heading follows the estimate less
     # (weight (σ_ref/σ_θ)²; 0: never); the steady-state σ_θ of the paper's track is ≈ 0.027
     reference_heading_sigma_rad: NonNegative = 0.03
+    # largest rate of the frame heading's correction towards the estimate, beyond the
+    # estimate's own turn rate (0: unbounded)
+    reference_heading_rate_max_radps: NonNegative = 0.03
 
     @model_validator(mode="after")
     def _range_bounds(self) -> FormationConfig:
@@ -151,16 +154,17 @@ class ControlConfig(_Model):
     horizon: Annotated[int, Field(ge=1, le=50)] = 4
     dt_s: Positive = 0.1
     max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
-    # position 10 (chosen by 500 s runs of both paper scenarios, seeds 1–3): the outer UAVs'
-    # references swing with the track's heading at turn ends, and a weaker pull lags them
-    weight_position: Positive = 10.0
+    # position 20, yaw 30, terminal ×30 (chosen by 500 s runs of both paper scenarios, seeds
+    # 1–3): over a 0.4 s horizon a UAV can only close a sideways error by turning, which the
+    # yaw weight resists; the heavier terminal term stands in for the rest of the approach
+    weight_position: Positive = 20.0
     # altitude 5: the belief's altitude carries the navigation unit's vertical error (σ 1.5 m,
     # 10 s), which a weaker weight leaves uncorrected for seconds (chosen by 500 s runs)
     weight_altitude: Positive = 5.0
     weight_pitch: Positive = 500.0
-    weight_yaw: Positive = 200.0
+    weight_yaw: Positive = 30.0
     weight_covariance: NonNegative = 0.1
-    weight_terminal: Positive = 10.0
+    weight_terminal: Positive = 30.0
     weight_speed: Positive = 0.5
     weight_pitch_rate: Positive = 1000.0
     weight_yaw_rate: Positive = 50.0

@@ -121,7 +121,8 @@ def predict_track(target_mean: FloatArray, dt_s: float, steps: int) -> FloatArra
 
 def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
                  time_constant_s: float, heading_sigma_rad: float = 0.0,
-                 heading_sigma_ref_rad: float = 0.0) -> FloatArray:
+                 heading_sigma_ref_rad: float = 0.0,
+                 heading_rate_max_radps: float = 0.0) -> FloatArray:
     """Complementary filter of the formation frame ``[x, y, θ, V, ω]`` (``[5]``).
 
     .. math:: f^- = g(f, ΔT),\\quad f = f^- + \\frac{ΔT}{τ}(x̃ − f^-)\\ \\text{(θ wrapped)}
@@ -135,6 +136,11 @@ def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
     ``σ_θ`` the estimate's heading standard deviation: a new track's heading (σ ≈ 0.1 rad)
     swings by a tenth of a radian while it settles, which the range (100 m) turns into 10 m
     of reference motion; the frame follows those swings only as the estimate firms up.
+
+    With ``heading_rate_max_radps > 0`` the heading's correction (beyond the estimate's own
+    turn rate ``ω``) is at most that rate: when a lagging heading estimate catches up at the end
+    of a turn (0.09 rad within a second), the outer UAVs' slots, 100 m out, would otherwise
+    swing sideways faster than a UAV limited in yaw rate can follow.
     """
     x = np.asarray(target_mean, float)
     if frame is None or time_constant_s <= 0.0:
@@ -146,7 +152,11 @@ def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
     out = pred + gain * (x - pred)
     if heading_sigma_rad > heading_sigma_ref_rad > 0.0:
         gain *= (heading_sigma_ref_rad / heading_sigma_rad) ** 2
-    out[2] = float(wrap_angle(pred[2] + gain * float(wrap_angle(x[2] - pred[2]))))
+    correction = gain * float(wrap_angle(x[2] - pred[2]))
+    if heading_rate_max_radps > 0.0:
+        bound = heading_rate_max_radps * dt_s
+        correction = min(max(correction, -bound), bound)
+    out[2] = float(wrap_angle(pred[2] + correction))
     out[3:] = x[3:]
     return out
 

@@ -234,13 +234,16 @@ class TrackInitializer:
     Each measurement is inverted to a ground position fix; once fixes span ``init_window_s``
     a straight-line least-squares fit ``p(t) = p_0 + v t`` gives position, speed and heading,
     with the fit's covariance as the initial uncertainty (``ω`` starts at 0).
+    :meth:`start_filter` then runs the filter over the window's measurements from that fit.
     """
 
     tracker: TrackerConfig
     times_s: list[float] = field(default_factory=list)
     fixes: list[FloatArray] = field(default_factory=list)
+    steps: list[tuple[float, list[RadarObservation]]] = field(default_factory=list)
 
     def add(self, t_s: float, observations: Sequence[RadarObservation]) -> None:
+        self.steps.append((t_s, list(observations)))
         for obs in observations:
             self.times_s.append(t_s)
             self.fixes.append(world_from_measurement(obs.uav_mean, obs.z)[:2])
@@ -251,8 +254,11 @@ class TrackInitializer:
                                          >= self.tracker.init_window_s - 1e-9)
 
     def start(self) -> tuple[float, FloatArray, FloatArray]:
-        """``(t_s, mean [5], cov [5, 5])`` at the time of the last fix."""
-        t = np.asarray(self.times_s) - self.times_s[-1]
+        """``(t_s, mean [5], cov [5, 5])`` of the fit at the time of the last fix."""
+        return self._fit(self.times_s[-1])
+
+    def _fit(self, t_ref_s: float) -> tuple[float, FloatArray, FloatArray]:
+        t = np.asarray(self.times_s) - t_ref_s
         p = np.asarray(self.fixes)
         a = np.stack([np.ones_like(t), t], axis=1)
         coef, *_ = np.linalg.lstsq(a, p, rcond=None)
@@ -267,4 +273,28 @@ class TrackInitializer:
         var_heading = min(var_v / max(speed, 1.0) ** 2, np.pi**2)
         mean = np.array([pos[0], pos[1], heading, speed, 0.0])
         cov = np.diag([cov_coef[0, 0], cov_coef[0, 0], var_heading, var_v, 0.05**2])
-        return self.times_s[-1], mean, cov
+        return t_ref_s, mean, cov
+
+    def start_filter(self, radar: RadarConfig) -> TargetUKF:
+        """The filter at the last fix's time, run over the window's measurements.
+
+        It starts at the window's first step from the fit, its covariance widened by the
+        number of fixes (the prior then holds about one fix's worth of the same data, so the
+        replay counts it nearly once), and fuses each step's measurements in turn. The fixes
+        invert each measurement through its elevation, 0.017 rad of noise or about 6 m on the
+        ground at 300 m; the filter uses the 0.1 m range and models the navigation errors, so
+        the track starts metres closer than the fit alone would put it.
+        """
+        t0 = self.steps[0][0]
+        _, mean, cov = self._fit(t0)
+        widen = np.array([len(self.fixes)] * 4 + [1.0])  # ω's prior is not from the fit
+        cov = cov * np.sqrt(np.outer(widen, widen))
+        cov[2, 2] = min(cov[2, 2], (np.pi / 2) ** 2)
+        ukf = TargetUKF(self.tracker, radar, mean, cov)
+        t_prev = t0
+        for t_s, observations in self.steps:
+            if t_s > t_prev:
+                ukf.predict(t_s - t_prev)
+                t_prev = t_s
+            ukf.update(observations)
+        return ukf

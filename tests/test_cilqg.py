@@ -135,9 +135,10 @@ def test_cilqg_reaches_the_ipopt_optimum(problem: TrackingProblem, ipopt, seed: 
     ours = CILQG(problem, tolerance=1e-5).solve(b0, b_ref, u_ref, obs)
     ref = ipopt.solve(b0, b_ref, u_ref, obs)
     assert ref.converged, ref.message
-    assert ours.cost == pytest.approx(ref.cost, rel=2e-3, abs=1e-4)
-    # IPOPT is the optimum among inputs within their bounds; CILQG's barriers are soft, so
-    # compare with its inputs clipped to the bounds (what the pipeline sends)
+    # IPOPT is the optimum among inputs within their bounds; CILQG's barriers are soft (a
+    # saturated yaw rate overshoots its bound by ~0.007 rad/s, which lowers its own cost a
+    # little), so compare with its inputs clipped to the bounds (what the pipeline sends)
+    assert ours.cost >= ref.cost * (1.0 - 5e-3) - 1e-4
     lo, hi = problem.input_bounds
     clipped = np.clip(ours.inputs, lo, hi)
     feasible_cost, _ = problem.cost(problem.rollout(b0, clipped), clipped, b_ref, u_ref, obs)

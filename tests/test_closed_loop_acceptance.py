@@ -1,13 +1,12 @@
 """Full 500 s offline runs of the paper's scenarios with CILQG (seeded; slow, run in CI).
 
-Issue 3's targets that the loop meets are asserted at the target. Those it does not meet yet
-are asserted as regression bounds a little above today's measured values (README, *Numbers*),
-so a change that makes them worse fails: the estimation RMS (target 2 m; measured 2.04 m on
-both), the estimation maximum (target 4 m; measured 6.3 m and 6.1 m, while the displacement
-the navigation errors give every fix alike, ``nav_shared_shift_max_m``, alone reaches 6.5 m on
-this seed) and the tracking maximum outside obstacle-avoidance windows (target 3 m; measured
-4.3 m). Each entity draws from its own stream (``planner.truth.rng_for``), so the target's
-motion and the navigation errors are the same whatever the loop decides.
+Issue 3's targets that the loop meets are asserted at the target. The one it does not meet
+yet, the estimation maximum (target 4 m; measured 5.9 m and 5.8 m, while the displacement the
+navigation errors give every fix alike, ``nav_shared_shift_max_m``, alone reaches 6.5 m on
+this seed), is asserted as a regression bound a little above today's value (README,
+*Numbers*), so a change that makes it worse fails. Each entity draws from its own stream
+(``planner.truth.rng_for``), so the target's motion and the navigation errors are the same
+whatever the loop decides.
 """
 
 from __future__ import annotations
@@ -34,6 +33,8 @@ def obstacles() -> dict[str, float]:
 
 def test_paper_targets_met(paper: dict[str, float]) -> None:
     assert paper["steps"] == 5000
+    assert paper["estimation_error_rms_m"] <= 2.0
+    assert paper["tracking_error_max_outside_avoidance_m"] <= 3.0
     assert paper["tracking_error_rms_m"] <= 1.5
     assert paper["hfov_visible_fraction"] >= 0.95
     assert paper["comm_radius_violation_s"] <= 0.01 * 500
@@ -41,21 +42,19 @@ def test_paper_targets_met(paper: dict[str, float]) -> None:
 
 
 def test_paper_regression(paper: dict[str, float]) -> None:
-    assert paper["estimation_error_rms_m"] <= 2.2
-    assert paper["estimation_error_max_m"] <= 6.8
-    assert paper["tracking_error_max_outside_avoidance_m"] <= 4.7
+    assert paper["estimation_error_max_m"] <= 6.3
 
 
 def test_obstacles_targets_met(obstacles: dict[str, float]) -> None:
     assert obstacles["collisions"] == 0
     assert obstacles["min_obstacle_clearance_m"] > 0.0
+    assert obstacles["estimation_error_rms_m"] <= 2.0
+    assert obstacles["tracking_error_max_outside_avoidance_m"] <= 3.0
     assert obstacles["tracking_error_rms_m"] <= 1.5
     assert obstacles["hfov_visible_fraction"] >= 0.95
     assert obstacles["comm_radius_violation_s"] <= 0.01 * 500
 
 
 def test_obstacles_regression(obstacles: dict[str, float]) -> None:
-    assert obstacles["estimation_error_rms_m"] <= 2.2
-    assert obstacles["estimation_error_max_m"] <= 6.6
-    assert obstacles["tracking_error_max_outside_avoidance_m"] <= 4.7
-    assert obstacles["tracking_error_max_m"] <= 4.7
+    assert obstacles["estimation_error_max_m"] <= 6.3
+    assert obstacles["tracking_error_max_m"] <= 3.5

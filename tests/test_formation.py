@@ -206,3 +206,29 @@ def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:
     pipe.ukf = TargetUKF(s.tracker, s.radar, truth + np.array([0, 0, 0.5, 0, 0]),
                          np.diag([9.0, 9.0, 0.01, 1.0, 1e-4]))
     assert pipe._join_frame([0, 1, 2], beliefs) is None
+
+
+def test_smooth_frame_passes_a_steady_turn_and_bounds_the_heading_catch_up() -> None:
+    from planner.formation import smooth_frame
+    from planner.models import target_step
+
+    # an estimate on a steady turn passes through the filter without lag
+    x = np.array([0.0, 0.0, 0.2, 20.0, 0.05])
+    frame = x.copy()
+    for _ in range(50):
+        x = target_step(x, 0.1)
+        frame = smooth_frame(frame, x, 0.1, 2.0, 0.02, 0.03, 0.03)
+    np.testing.assert_allclose(frame, x, atol=1e-9)
+    # a heading 0.1 rad ahead: the unbounded filter closes dt/τ of it per step, the bounded
+    # one at most 0.03 rad/s beyond the turn rate (the frame's own prediction)
+    ahead = x + np.array([0.0, 0.0, 0.1, 0.0, 0.0])
+    pred = target_step(np.concatenate([frame[:3], ahead[3:]]), 0.1)
+    free = smooth_frame(frame, ahead, 0.1, 2.0, 0.02, 0.03, 0.0)
+    bounded = smooth_frame(frame, ahead, 0.1, 2.0, 0.02, 0.03, 0.03)
+    assert free[2] - pred[2] == pytest.approx(0.05 * float(ahead[2] - pred[2]), rel=1e-9)
+    assert bounded[2] - pred[2] == pytest.approx(0.003, rel=1e-9)
+    np.testing.assert_allclose(bounded[:2], free[:2])
+    # a small correction is left as the filter made it
+    near = x + np.array([0.0, 0.0, 0.01, 0.0, 0.0])
+    np.testing.assert_allclose(smooth_frame(frame, near, 0.1, 2.0, 0.02, 0.03, 0.03),
+                               smooth_frame(frame, near, 0.1, 2.0, 0.02, 0.03, 0.0))

@@ -283,3 +283,47 @@ def test_uav_belief_propagation_and_vector() -> None:
     b2 = belief_step(b, u, 0.1, np.diag([0.25, 1e-4, 1e-4]), cov, w)
     _, c4 = unpack_belief(b2)
     assert np.trace(c4) < np.trace(c3)  # the navigation update shrinks it again
+
+
+def _first_window(seed: int):  # type: ignore[no-untyped-def]
+    """One init window of measurements from the ideal Case-1 formation, with navigation error;
+    returns the initializer and the true target state at the window's last step."""
+    s = load_scenario("scenarios/paper.toml")
+    rng = np.random.default_rng(seed)
+    truth = TargetTruth(s.target, rng)
+    navs = [NavigationError(s.navigation, rng) for _ in range(3)]
+    nav_cov = navigation_covariance(s.navigation)
+    init = TrackInitializer(s.tracker)
+    k = 0
+    while not init.ready:
+        truth.step(0.1)
+        uav_true = reference_states(truth.as_tracker_state(), math.pi / 6, 100.0, 0.0,
+                                    np.array([300.0, 301.0, 302.0]))
+        obs = []
+        for i in range(3):
+            navs[i].step(0.1)
+            z = sample_radar(uav_true[i], truth.xy_m, s.radar, rng)
+            if z is not None:
+                obs.append(RadarObservation(z, uav_true[i] + navs[i].error, nav_cov, i))
+        init.add(k * 0.1, obs)
+        k += 1
+    return s, init, truth.as_tracker_state()
+
+
+def test_replayed_start_is_closer_than_the_fit_and_consistent() -> None:
+    """The track started by running the filter over the window (precise range, modelled
+    navigation error) against the straight-line fit of the elevation-based fixes: closer on
+    average over 40 seeded windows (measured: 1.78 m against 2.18 m), and its position NEES
+    within the χ² bounds of its 2 degrees of freedom."""
+    fit_err, ukf_err, nees = [], [], []
+    for seed in range(40):
+        s, init, x = _first_window(seed)
+        _, fit_mean, _ = init.start()
+        ukf = init.start_filter(s.radar)
+        e = ukf.mean[:2] - x[:2]
+        fit_err.append(float(np.hypot(*(fit_mean[:2] - x[:2]))))
+        ukf_err.append(float(np.hypot(*e)))
+        nees.append(float(e @ np.linalg.solve(ukf.cov[:2, :2], e)))
+    assert np.mean(ukf_err) < 0.9 * np.mean(fit_err), (np.mean(ukf_err), np.mean(fit_err))
+    n = len(nees)
+    assert chi2.ppf(0.005, 2 * n) / n <= np.mean(nees) <= chi2.ppf(0.995, 2 * n) / n, np.mean(nees)
