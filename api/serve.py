@@ -6,7 +6,7 @@ runs (``swarmtrack gcs`` without ``--api-port`` is the plain station of :mod:`gc
 uvicorn's :class:`~uvicorn.Server` runs as an asyncio task beside the flight's
 ``GroundStation.run()`` task; the command line's scenario is mission 1, started at once unless
 ``--wait-start`` (then ``POST /api/v1/missions/1/start``). The process ends when mission 1
-ends (``--keep-serving``: on Ctrl-C, so that further missions can be created and flown).
+ends, a few seconds later (``--keep-serving``: on Ctrl-C, so that further missions can be created and flown).
 Ctrl-C / SIGTERM abort the flying mission (vehicles to hold) and shut down cleanly.
 
 Token: ``SWARMTRACK_API_TOKEN``, else ``<mission dir>/api_token`` (generated at first start and
@@ -38,6 +38,8 @@ from gcs.station import StationConfig
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 
 log = logging.getLogger(__name__)
+# seconds the API keeps serving a finished mission (two of the dashboard's polls)
+FINAL_STATE_S = 2.5
 
 
 class _Server(uvicorn.Server):
@@ -162,6 +164,11 @@ async def _serve(args: argparse.Namespace, service: MissionService, mission: Mis
                 for m in service.missions.values():
                     if m.state in ACTIVE:
                         await m.finished.wait()
+            else:
+                # the dashboard polls once a second: serve the final state for a few more
+                # polls before the server goes (Ctrl-C cuts this short)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(shutdown.wait(), FINAL_STATE_S)
             while service.launcher is not None and service.launcher.busy():
                 await asyncio.sleep(0.05)
     finally:
