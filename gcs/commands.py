@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from planner.config import ScenarioError, load_scenario, resolve_scenario_path, with_overrides
 
 
 def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -93,6 +93,9 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output", default=None, help="where to write the time series (.npz)")
     p.add_argument("--mission-dir", default=None,
                    help="also write a mission directory (timeseries, metrics, scenario) for report")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a scenario value, e.g. navigation.sigma_pitch_rad=0.0044 "
+                        "(repeatable)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
 
 
@@ -105,6 +108,12 @@ def simulate(args: argparse.Namespace) -> int:
     s = _load(args.scenario)
     if s is None:
         return 2
+    if args.set:
+        try:
+            s = with_overrides(s, args.set)
+        except ScenarioError as err:
+            print(f"swarmtrack: {err}", file=sys.stderr)
+            return 2
     duration = args.duration or s.scenario.duration_s
     bar = None
     progress = None

@@ -13,6 +13,8 @@ Shapes: ``b0 [M, 20]``, ``b_ref [M, N+1, 20]``, ``u_ref [M, N, 3]``,
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from planner.angles import FloatArray
@@ -22,6 +24,26 @@ from planner.tracking_problem import NB, NU, TrackingProblem
 
 _NZ = NB + NU
 LINE_SEARCH_STEPS = 8
+
+
+@dataclass
+class _Iteration:
+    """What one pass leaves for the UAVs it computed (arrays over those UAVs)."""
+
+    beliefs: FloatArray
+    inputs: FloatArray
+    cost: FloatArray
+    mu: FloatArray
+    converged: np.ndarray
+    active: np.ndarray
+
+
+def _obstacle_columns(obs: FloatArray, n: int) -> tuple[FloatArray, FloatArray]:
+    """``obstacles [M, P_MAX, 3]`` as the mapped functions take them: per UAV ``[P_MAX, 3M]``
+    and per stage ``[P_MAX, 3MN]``."""
+    obs_m = np.concatenate(list(obs), axis=1)
+    obs_k = np.concatenate([np.tile(o, (1, n)) for o in obs], axis=1)
+    return obs_m, obs_k
 
 
 class _Mapped:
@@ -93,8 +115,7 @@ class BatchCILQG:
                           for i in range(m)])
         u_ref = np.asarray(u_ref, float)
         obs = np.asarray(obstacles, float)
-        obs_m = np.concatenate(list(obs), axis=1)  # [P_MAX, 3M]
-        obs_k = np.concatenate([np.tile(o, (1, n)) for o in obs], axis=1)  # [P_MAX, 3MN]
+        obs_m, obs_k = _obstacle_columns(obs, n)
         start = warm_start if warm_start is not None else u_ref
         u = np.clip(np.asarray(start, float), lo, hi)
         zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
@@ -104,81 +125,25 @@ class BatchCILQG:
         active = np.isfinite(cost)
         converged = np.zeros(m, bool)
         iters = np.zeros(m, int)
-        eye = np.eye(NU)
         for iteration in range(1, self.max_iterations + 1):
             if not active.any():
                 break
-            iters[active] = iteration
-            lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
-            a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
-            b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
-            stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
-            grads = stage[1].T.reshape(m, n, _NZ)
-            hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
-            vx = term[1].T.copy()  # [M, 20]
-            vxx = term[2].reshape(NB, m, NB).transpose(1, 0, 2).copy()
-            k = np.zeros((m, n, NU))
-            gain = np.zeros((m, n, NU, NB))
-            d1, d2 = np.zeros(m), np.zeros(m)
-            ok = np.ones(m, bool)
-            for j in range(n - 1, -1, -1):
-                a, bm = a_all[:, j], b_all[:, j]
-                at, bt = a.transpose(0, 2, 1), bm.transpose(0, 2, 1)
-                g, h = grads[:, j], hess[:, j]
-                qx = g[:, :NB] + np.einsum("mij,mi->mj", a, vx)
-                qu = g[:, NB:] + np.einsum("mij,mi->mj", bm, vx)
-                vxx_a = vxx @ a
-                qxx = h[:, :NB, :NB] + at @ vxx_a
-                quu = h[:, NB:, NB:] + bt @ vxx @ bm + mu[:, None, None] * eye
-                qux = h[:, NB:, :NB] + bt @ vxx_a
-                ok &= _positive_definite(quu)
-                quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
-                quu_inv = np.linalg.inv(quu)
-                kk = -np.einsum("mij,mj->mi", quu_inv, qu)
-                kg = -quu_inv @ qux
-                k[:, j], gain[:, j] = kk, kg
-                kgt = kg.transpose(0, 2, 1)
-                d1 += np.einsum("mi,mi->m", kk, qu)
-                d2 += 0.5 * np.einsum("mi,mij,mj->m", kk, quu, kk)
-                vx = (qx + np.einsum("mij,mj->mi", kgt @ quu, kk) + np.einsum("mij,mj->mi", kgt, qu)
-                      + np.einsum("mji,mj->mi", qux, kk))
-                vxx = qxx + kgt @ quu @ kg + kgt @ qux + qux.transpose(0, 2, 1) @ kg
-                vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
-            failed = active & ~ok
-            mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)
-            active &= ~(failed & (mu > 1e8))
-            expected = -(d1 + d2)
-            done = active & ok & (expected < self.tolerance * np.maximum(1.0, cost))
-            converged |= done
-            active &= ~done
-            search = active & ok
-            if not search.any():
+            if active.all():
+                iters[:] = iteration
+                it = self._iterate(f, b0, beliefs, u, cost, mu, b_ref, u_ref, obs_k, obs_m)
+                beliefs, u, cost, mu = it.beliefs, it.inputs, it.cost, it.mu
+                converged, active = it.converged, it.active
                 continue
-            step = np.where(search, 1.0, 0.0)
-            pending = search.copy()
-            accepted = np.zeros(m, bool)
-            improvement = np.zeros(m)
-            for _ in range(LINE_SEARCH_STEPS):
-                nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
-                                           obs_k, obs_m)
-                exp_red = -(step * d1 + step * step * d2)
-                take = pending & np.isfinite(nc) & (cost - nc >= 0.1 * exp_red)
-                if take.any():
-                    beliefs[take], u[take] = nb[take], nu[take]
-                    improvement[take] = cost[take] - nc[take]
-                    cost[take] = nc[take]
-                    accepted |= take
-                    pending &= ~take
-                if not pending.any():
-                    break
-                step = np.where(pending, 0.5 * step, step)
-            rejected = search & ~accepted
-            mu[rejected] = np.maximum(mu[rejected] * 10.0, 1e-4)
-            active &= ~(rejected & (mu > 1e8))
-            mu[accepted] = np.maximum(mu[accepted] / 10.0, 1e-9)
-            small = accepted & (improvement < self.tolerance * np.maximum(1.0, np.abs(cost)))
-            converged |= small
-            active &= ~small
+            # only the UAVs still iterating are computed: a pass costs what they need (at 24
+            # UAVs one UAV at its yaw-rate bound would otherwise keep all 24 iterating)
+            s = np.flatnonzero(active)
+            iters[s] = iteration
+            s_obs_m, s_obs_k = _obstacle_columns(obs[s], n)
+            it = self._iterate(self._functions(len(s)), b0[s], beliefs[s], u[s], cost[s],
+                               mu[s], b_ref[s], u_ref[s], s_obs_k, s_obs_m)
+            beliefs[s], u[s], cost[s], mu[s] = it.beliefs, it.inputs, it.cost, it.mu
+            converged[s] = it.converged
+            active[s] = it.active
         stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
         track = stage[3].reshape(m, n).sum(axis=1) + term[3].ravel()
         out = []
@@ -192,6 +157,89 @@ class BatchCILQG:
                 out.append(ControlResult(u[i].copy(), beliefs[i].copy(), float(cost[i]),
                                          float(track[i]), int(iters[i]), bool(converged[i])))
         return out
+
+    def _iterate(self, f: _Mapped, b0: FloatArray, beliefs: FloatArray, u: FloatArray,
+                 cost: FloatArray, mu: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
+                 obs_k: FloatArray, obs_m: FloatArray) -> _Iteration:
+        """One pass (linearise, backward pass, line search) for ``M`` UAVs that are all still
+        iterating; the arrays are theirs (copies), updated and returned."""
+        m, n = u.shape[:2]
+        beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
+        active = np.isfinite(cost)
+        converged = np.zeros(m, bool)
+        eye = np.eye(NU)
+        lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
+        a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
+        b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        grads = stage[1].T.reshape(m, n, _NZ)
+        hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
+        vx = term[1].T.copy()  # [M, 20]
+        vxx = term[2].reshape(NB, m, NB).transpose(1, 0, 2).copy()
+        k = np.zeros((m, n, NU))
+        gain = np.zeros((m, n, NU, NB))
+        d1, d2 = np.zeros(m), np.zeros(m)
+        ok = np.ones(m, bool)
+        for j in range(n - 1, -1, -1):
+            a, bm = a_all[:, j], b_all[:, j]
+            at, bt = a.transpose(0, 2, 1), bm.transpose(0, 2, 1)
+            g, h = grads[:, j], hess[:, j]
+            qx = g[:, :NB] + np.einsum("mij,mi->mj", a, vx)
+            qu = g[:, NB:] + np.einsum("mij,mi->mj", bm, vx)
+            vxx_a = vxx @ a
+            qxx = h[:, :NB, :NB] + at @ vxx_a
+            quu = h[:, NB:, NB:] + bt @ vxx @ bm + mu[:, None, None] * eye
+            qux = h[:, NB:, :NB] + bt @ vxx_a
+            ok &= _positive_definite(quu)
+            quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
+            quu_inv = np.linalg.inv(quu)
+            kk = -np.einsum("mij,mj->mi", quu_inv, qu)
+            kg = -quu_inv @ qux
+            k[:, j], gain[:, j] = kk, kg
+            kgt = kg.transpose(0, 2, 1)
+            d1 += np.einsum("mi,mi->m", kk, qu)
+            d2 += 0.5 * np.einsum("mi,mij,mj->m", kk, quu, kk)
+            vx = (qx + np.einsum("mij,mj->mi", kgt @ quu, kk) + np.einsum("mij,mj->mi", kgt, qu)
+                  + np.einsum("mji,mj->mi", qux, kk))
+            vxx = qxx + kgt @ quu @ kg + kgt @ qux + qux.transpose(0, 2, 1) @ kg
+            vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
+        failed = active & ~ok
+        mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)
+        active &= ~(failed & (mu > 1e8))
+        expected = -(d1 + d2)
+        done = active & ok & (expected < self.tolerance * np.maximum(1.0, cost))
+        converged |= done
+        active &= ~done
+        search = active & ok
+        if not search.any():
+            return _Iteration(beliefs, u, cost, mu, converged, active)
+        step = np.where(search, 1.0, 0.0)
+        pending = search.copy()
+        accepted = np.zeros(m, bool)
+        improvement = np.zeros(m)
+        for _ in range(LINE_SEARCH_STEPS):
+            nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
+                                       obs_k, obs_m)
+            exp_red = -(step * d1 + step * step * d2)
+            take = pending & np.isfinite(nc) & (cost - nc >= 0.1 * exp_red)
+            if take.any():
+                beliefs[take], u[take] = nb[take], nu[take]
+                improvement[take] = cost[take] - nc[take]
+                cost[take] = nc[take]
+                accepted |= take
+                pending &= ~take
+            if not pending.any():
+                break
+            step = np.where(pending, 0.5 * step, step)
+        rejected = search & ~accepted
+        mu[rejected] = np.maximum(mu[rejected] * 10.0, 1e-4)
+        active &= ~(rejected & (mu > 1e8))
+        mu[accepted] = np.maximum(mu[accepted] / 10.0, 1e-9)
+        small = accepted & (improvement < self.tolerance * np.maximum(1.0, np.abs(cost)))
+        converged |= small
+        active &= ~small
+        return _Iteration(beliefs, u, cost, mu, converged, active)
+
 
 def _positive_definite(a: FloatArray) -> np.ndarray:
     """Whether each ``a [M, k, k]`` admits a Cholesky factor (the one-UAV solver's test)."""

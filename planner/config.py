@@ -246,6 +246,29 @@ def load_scenario(path: str | Path) -> Scenario:
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 
 
+def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
+    """The scenario with ``section.field=value`` assignments applied and re-validated.
+
+    ``value`` is read as a TOML value (``0.5``, ``true``, ``[1, 2]``, ``"text"``; a bare word
+    is taken as a string). Unknown sections or fields and invalid values raise
+    :class:`ScenarioError` naming them, like a scenario file would.
+    """
+    data = scenario.model_dump()
+    for item in assignments:
+        key, sep, raw = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not name:
+            raise ScenarioError(f"override {item!r}: expected section.field=value")
+        if not isinstance(data.get(section), dict):
+            raise ScenarioError(f"override {item!r}: no section {section!r}")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        data[section][name] = value
+    return parse_scenario(data, "with overrides " + " ".join(assignments))
+
+
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """A path as given, or the name of a shipped scenario (``paper`` -> ``scenarios/paper.toml``)."""
     p = Path(name_or_path)

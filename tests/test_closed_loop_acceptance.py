@@ -11,10 +11,12 @@ whatever the loop decides.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from gcs.offline import simulate
-from planner.config import load_scenario
+from planner.config import load_scenario, with_overrides
 
 pytestmark = pytest.mark.slow
 
@@ -58,3 +60,18 @@ def test_obstacles_targets_met(obstacles: dict[str, float]) -> None:
 def test_obstacles_regression(obstacles: dict[str, float]) -> None:
     assert obstacles["estimation_error_max_m"] <= 6.3
     assert obstacles["tracking_error_max_m"] <= 3.5
+
+
+def test_halved_navigation_error_meets_the_estimation_targets() -> None:
+    """The estimation maximum is set by the navigation errors: halve them (0.5 m horizontal,
+    0.75 m vertical, 0.25° in pitch and yaw) and the paper's scenario meets 4 m (README,
+    *Numbers*: 3.6 m)."""
+    half = math.radians(0.25)
+    s = with_overrides(load_scenario("scenarios/paper.toml"), [
+        "navigation.sigma_horizontal_m=0.5", "navigation.sigma_vertical_m=0.75",
+        f"navigation.sigma_pitch_rad={half}", f"navigation.sigma_yaw_rad={half}"])
+    metrics, _ = simulate(s)
+    assert metrics["estimation_error_max_m"] <= 4.0
+    assert metrics["estimation_error_rms_m"] <= 2.0
+    assert metrics["tracking_error_max_outside_avoidance_m"] <= 3.0
+    assert metrics["hfov_visible_fraction"] >= 0.95

@@ -10,7 +10,13 @@ import pymap3d
 import pytest
 
 from planner.angles import circular_weighted_mean, wrap_angle
-from planner.config import SCENARIO_DIR, ScenarioError, load_scenario, parse_scenario
+from planner.config import (
+    SCENARIO_DIR,
+    ScenarioError,
+    load_scenario,
+    parse_scenario,
+    with_overrides,
+)
 from planner.frames import (
     covariance_enu_to_ned,
     enu_to_geodetic,
@@ -125,3 +131,19 @@ def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
     bad.write_text("[scenario\nname = 1")
     with pytest.raises(ScenarioError, match="not valid TOML"):
         load_scenario(bad)
+
+
+def test_overrides_apply_and_are_validated() -> None:
+    s = load_scenario(SCENARIO_DIR / "paper.toml")
+    t = with_overrides(s, ["navigation.sigma_pitch_rad=0.0044", "formation.mode=fixed",
+                           'scenario.name="half"', "radar.max_range_m = 800"])
+    assert t.navigation.sigma_pitch_rad == 0.0044 and t.formation.mode == "fixed"
+    assert t.scenario.name == "half" and t.radar.max_range_m == 800.0
+    assert t.navigation.sigma_yaw_rad == s.navigation.sigma_yaw_rad  # the rest unchanged
+    for bad, says in (("navigation.sigma_pitch_rad=-1", "navigation.sigma_pitch_rad"),
+                      ("formation.bogus=1", "formation.bogus"), ("nav.x=1", "no section 'nav'"),
+                      ("navigation", "section.field=value"), ("formation.mode=diagonal",
+                                                               "formation.mode")):
+        with pytest.raises(ScenarioError, match=says):
+            with_overrides(s, [bad])
+    assert s.navigation.sigma_pitch_rad == pytest.approx(math.radians(0.5))  # not modified
