@@ -112,9 +112,11 @@ def _latency(station: GroundStation, summary: dict[str, Any], prefix: str) -> di
 
 
 def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
-              realtime_s: float = 10.0) -> dict[str, Any]:
+              realtime_s: float = 30.0) -> dict[str, Any]:
     """Throughput per swarm size, the step split of the smallest and largest swarm, and the
-    real-time latency and skipped control ticks of the paper's swarm and the largest."""
+    real-time latency and skipped control ticks of the paper's swarm and the largest (30 s
+    each: a p99 over 10 s, about 300 radar messages, is the third-worst one and varies by half
+    from run to run)."""
     out: dict[str, Any] = {"sim_s_per_run": sim_s}
     for count in sizes:
         with _swarm_file(count) as path:
