@@ -116,27 +116,36 @@ def test_target_ukf_matches_filterpy_without_navigation_error() -> None:
         np.testing.assert_allclose(ours.cov, ref.P, rtol=1e-7, atol=1e-10)
 
 
-def _run_fixed_formation(seed: int, steps: int, nav: bool):  # type: ignore[no-untyped-def]
-    """Truth with UAVs flying the ideal Case-1 formation, beliefs with navigation error."""
-    s = load_scenario("scenarios/paper.toml")
-    rng = np.random.default_rng(seed)
+def _case1_steps(s, rng, nav_cov, nav_error: bool = True):  # type: ignore[no-untyped-def]
+    """Truth with UAVs flying the ideal Case-1 formation, one 0.1 s step per item:
+    ``(truth, observations)``, each UAV's belief its true state plus its navigation error
+    (``nav_error``), reported with ``nav_cov``."""
     truth = TargetTruth(s.target, rng)
     navs = [NavigationError(s.navigation, rng) for _ in range(3)]
-    nav_cov = navigation_covariance(s.navigation) if nav else np.zeros((5, 5))
-    init = TrackInitializer(s.tracker)
-    ukf = None
-    errors, nees = [], []
-    for k in range(steps):
+    while True:
         truth.step(0.1)
-        ts = truth.as_tracker_state()
-        uav_true = reference_states(ts, math.pi / 6, 100.0, 0.0, np.array([300.0, 301.0, 302.0]))
+        uav_true = reference_states(truth.as_tracker_state(), math.pi / 6, 100.0, 0.0,
+                                    np.array([300.0, 301.0, 302.0]))
         obs = []
         for i in range(3):
             navs[i].step(0.1)
             z = sample_radar(uav_true[i], truth.xy_m, s.radar, rng)
-            est = uav_true[i] + (navs[i].error if nav else 0.0)
+            est = uav_true[i] + (navs[i].error if nav_error else 0.0)
             if z is not None:
                 obs.append(RadarObservation(z, est, nav_cov, i))
+        yield truth, obs
+
+
+def _run_fixed_formation(seed: int, steps: int, nav: bool):  # type: ignore[no-untyped-def]
+    """The filter over the ideal Case-1 formation, beliefs with navigation error."""
+    s = load_scenario("scenarios/paper.toml")
+    nav_cov = navigation_covariance(s.navigation) if nav else np.zeros((5, 5))
+    init = TrackInitializer(s.tracker)
+    ukf = None
+    errors, nees = [], []
+    for k, (truth, obs) in zip(range(steps), _case1_steps(s, np.random.default_rng(seed),
+                                                         nav_cov, nav), strict=False):
+        ts = truth.as_tracker_state()
         if ukf is None:
             init.add(k * 0.1, obs)
             if init.ready:
@@ -173,22 +182,11 @@ def test_covariance_consistent_with_navigation_error() -> None:
 def test_ignoring_navigation_error_is_overconfident() -> None:
     """Same truth, but the filter is told the UAV positions are exact: NEES far above 2."""
     s = load_scenario("scenarios/paper.toml")
-    rng = np.random.default_rng(4)
-    truth = TargetTruth(s.target, rng)
-    navs = [NavigationError(s.navigation, rng) for _ in range(3)]
     ukf = TargetUKF(s.tracker, s.radar, np.array([0.0, 0.0, 0.0, 20.0, 0.0]),
                     np.diag([1.0, 1.0, 0.01, 1.0, 0.001]))
     nees = []
-    for k in range(3000):
-        truth.step(0.1)
-        uav_true = reference_states(truth.as_tracker_state(), math.pi / 6, 100.0, 0.0,
-                                    np.array([300.0, 301.0, 302.0]))
-        obs = []
-        for i in range(3):
-            navs[i].step(0.1)
-            z = sample_radar(uav_true[i], truth.xy_m, s.radar, rng)
-            if z is not None:
-                obs.append(RadarObservation(z, uav_true[i] + navs[i].error, np.zeros((5, 5))))
+    steps = _case1_steps(s, np.random.default_rng(4), np.zeros((5, 5)))
+    for k, (truth, obs) in zip(range(3000), steps, strict=False):
         ukf.predict(0.1)
         ukf.update(obs)
         if k > 200:
@@ -289,24 +287,12 @@ def _first_window(seed: int):  # type: ignore[no-untyped-def]
     """One init window of measurements from the ideal Case-1 formation, with navigation error;
     returns the initializer and the true target state at the window's last step."""
     s = load_scenario("scenarios/paper.toml")
-    rng = np.random.default_rng(seed)
-    truth = TargetTruth(s.target, rng)
-    navs = [NavigationError(s.navigation, rng) for _ in range(3)]
-    nav_cov = navigation_covariance(s.navigation)
     init = TrackInitializer(s.tracker)
-    k = 0
-    while not init.ready:
-        truth.step(0.1)
-        uav_true = reference_states(truth.as_tracker_state(), math.pi / 6, 100.0, 0.0,
-                                    np.array([300.0, 301.0, 302.0]))
-        obs = []
-        for i in range(3):
-            navs[i].step(0.1)
-            z = sample_radar(uav_true[i], truth.xy_m, s.radar, rng)
-            if z is not None:
-                obs.append(RadarObservation(z, uav_true[i] + navs[i].error, nav_cov, i))
+    steps = _case1_steps(s, np.random.default_rng(seed), navigation_covariance(s.navigation))
+    for k, (truth, obs) in enumerate(steps):  # noqa: B007 (the last truth is returned)
         init.add(k * 0.1, obs)
-        k += 1
+        if init.ready:
+            break
     return s, init, truth.as_tracker_state()
 
 
