@@ -137,7 +137,8 @@ def simulate(args: argparse.Namespace) -> int:
     if args.mission_dir:
         from gcs.records.mission_dir import write_mission_dir
 
-        write_mission_dir(Path(args.mission_dir), resolve_scenario_path(args.scenario), metrics, rec)
+        write_mission_dir(Path(args.mission_dir), resolve_scenario_path(args.scenario), metrics,
+                          rec, args.set)
     if args.json:
         print(json.dumps(metrics))
     else:

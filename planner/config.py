@@ -8,6 +8,7 @@ default. :func:`load_scenario` raises :class:`ScenarioError` with ``field: reaso
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from pathlib import Path
@@ -250,15 +251,18 @@ def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
     """The scenario with ``section.field=value`` assignments applied and re-validated.
 
     ``value`` is read as a TOML value (``0.5``, ``true``, ``[1, 2]``, ``"text"``; a bare word
-    is taken as a string). Unknown sections or fields and invalid values raise
+    is taken as a string, so quote a string that reads as another value, ``"true"``). Unknown sections or fields and invalid values raise
     :class:`ScenarioError` naming them, like a scenario file would.
     """
     data = scenario.model_dump()
     for item in assignments:
         key, sep, raw = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or not name:
+        section, dot, name = (part.strip() for part in key.partition("."))
+        if not sep or not dot or not section or not name:
             raise ScenarioError(f"override {item!r}: expected section.field=value")
+        if isinstance(data.get(section), list):
+            raise ScenarioError(f"override {item!r}: {section!r} is a list of entries; change "
+                                "it in the scenario file")
         if not isinstance(data.get(section), dict):
             raise ScenarioError(f"override {item!r}: no section {section!r}")
         try:
@@ -267,6 +271,32 @@ def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
             value = raw.strip()
         data[section][name] = value
     return parse_scenario(data, "with overrides " + " ".join(assignments))
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """The scenario as TOML text that :func:`load_scenario` reads back to an equal scenario
+    (every field written, comments not kept): tables for the sections, arrays of tables for
+    ``uavs`` and ``obstacles``, inline tables for the route's segments."""
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int | float):
+            return repr(float(v)) if isinstance(v, float) else str(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return "[" + ", ".join(value(x) for x in v) + "]"
+
+    lines: list[str] = []
+    for section, body in scenario.model_dump().items():
+        if isinstance(body, dict):
+            lines += [f"[{section}]", *(f"{k} = {value(v)}" for k, v in body.items()), ""]
+        else:
+            for item in body:
+                lines += [f"[[{section}]]", *(f"{k} = {value(v)}" for k, v in item.items()), ""]
+    return "\n".join(lines)
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:

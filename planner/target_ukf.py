@@ -243,7 +243,8 @@ class TrackInitializer:
     steps: list[tuple[float, list[RadarObservation]]] = field(default_factory=list)
 
     def add(self, t_s: float, observations: Sequence[RadarObservation]) -> None:
-        self.steps.append((t_s, list(observations)))
+        if observations or self.steps:  # the window starts at the first fix
+            self.steps.append((t_s, list(observations)))
         for obs in observations:
             self.times_s.append(t_s)
             self.fixes.append(world_from_measurement(obs.uav_mean, obs.z)[:2])

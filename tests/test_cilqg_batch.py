@@ -63,14 +63,22 @@ def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # 
     cases = _instances(problem, 12, 5)
     solver = BatchCILQG(problem)
     calls = {"n": 0}
-    f = solver._functions(12)
-    for name in ("dyn", "lin", "stage", "term"):
-        fn = getattr(f, name)
+    make = solver._functions
 
-        def counted(*a, _fn=fn):  # type: ignore[no-untyped-def]
-            calls["n"] += 1
-            return _fn(*a)
-        setattr(f, name, counted)
+    def functions(m: int):  # type: ignore[no-untyped-def]
+        # every mapped set, the whole swarm's and those of the UAVs still iterating
+        f = make(m)
+        if not getattr(f, "counted", False):
+            for name in ("dyn", "lin", "stage", "term"):
+                fn = getattr(f, name)
+
+                def counted(*a, _fn=fn):  # type: ignore[no-untyped-def]
+                    calls["n"] += 1
+                    return _fn(*a)
+                setattr(f, name, counted)
+            f.counted = True
+        return f
+    solver._functions = functions  # type: ignore[method-assign]
     res = solver.solve_many(np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
                             np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]))
     passes = max(r.iterations for r in res)

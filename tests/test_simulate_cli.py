@@ -30,3 +30,21 @@ def test_simulate_prints_metrics_and_applies_overrides(
 def test_simulate_refuses_a_bad_override(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "paper", "--duration", "1", "--set", "formation.bogus=1"]) == 2
     assert "formation.bogus" in capsys.readouterr().err
+
+
+def test_a_mission_directory_keeps_the_overridden_scenario(tmp_path: Path) -> None:
+    from api.report import write_report
+    from gcs.records.mission_dir import SCENARIO
+    from planner.config import load_scenario
+
+    out = tmp_path / "mission"
+    assert main(["simulate", "paper", "--duration", "2", "--json", "--output",
+                 str(tmp_path / "r.npz"), "--mission-dir", str(out),
+                 "--set", "navigation.sigma_pitch_rad=0.001", "--set", "radar.max_range_m=900"]) == 0
+    text = (out / SCENARIO).read_text(encoding="utf-8")
+    assert text.startswith("# paper.toml with --set navigation.sigma_pitch_rad=0.001")
+    flown = load_scenario(out / SCENARIO)
+    assert flown.navigation.sigma_pitch_rad == 0.001 and flown.radar.max_range_m == 900.0
+    paper = load_scenario("scenarios/paper.toml")
+    assert flown.model_copy(update={"navigation": paper.navigation, "radar": paper.radar}) == paper
+    assert write_report(out)  # the report reads the directory, changed scenario and all

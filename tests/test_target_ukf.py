@@ -313,3 +313,17 @@ def test_replayed_start_is_closer_than_the_fit_and_consistent() -> None:
     assert np.mean(ukf_err) < 0.9 * np.mean(fit_err), (np.mean(ukf_err), np.mean(fit_err))
     n = len(nees)
     assert chi2.ppf(0.005, 2 * n) / n <= np.mean(nees) <= chi2.ppf(0.995, 2 * n) / n, np.mean(nees)
+
+
+def test_steps_before_the_first_fix_do_not_stretch_the_window() -> None:
+    """A station steps the initializer before the target is first seen; those empty steps are
+    not part of the window (else the fit and the replay would reach back to them)."""
+    s, init, _ = _first_window(7)
+    late = TrackInitializer(s.tracker)
+    for k in range(50):
+        late.add(-5.0 + 0.1 * k, [])
+    for t_s, obs in init.steps:
+        late.add(t_s, obs)
+    assert late.steps == init.steps
+    np.testing.assert_array_equal(late.start_filter(s.radar).state,
+                                  init.start_filter(s.radar).state)

@@ -18,14 +18,21 @@ import json
 import math
 import shutil
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from planner.config import Scenario, ScenarioError, load_scenario, resolve_scenario_path
+from planner.config import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    resolve_scenario_path,
+    scenario_to_toml,
+    with_overrides,
+)
 
 if TYPE_CHECKING:
     from gcs.offline import Recording
@@ -87,7 +94,8 @@ def _json_safe(value: Any) -> Any:
 
 def write_mission_dir(directory: str | Path, scenario_path: str | Path,
                       metrics: Mapping[str, Any],
-                      recording: Recording | Mapping[str, np.ndarray]) -> Path:
+                      recording: Recording | Mapping[str, np.ndarray],
+                      overrides: Sequence[str] = ()) -> Path:
     """Write a mission directory that :func:`write_report` (and ``swarmtrack report``) reads.
 
     Parameters
@@ -97,6 +105,10 @@ def write_mission_dir(directory: str | Path, scenario_path: str | Path,
     scenario_path
         The scenario file flown, or a shipped scenario's name (``"paper"``); it is validated
         and copied byte for byte to ``scenario.toml``.
+    overrides
+        ``section.field=value`` changes the run was flown with
+        (:func:`planner.config.with_overrides`): ``scenario.toml`` is then the changed
+        scenario written out in full, under a comment naming the file and the changes.
     metrics
         The metrics dict (``gcs.offline.simulate``'s first result); written as strict JSON,
         non-finite floats as ``null``.
@@ -110,13 +122,19 @@ def write_mission_dir(directory: str | Path, scenario_path: str | Path,
     try:
         source = resolve_scenario_path(scenario_path)
         scenario = load_scenario(source)
+        if overrides:
+            scenario = with_overrides(scenario, list(overrides))
     except ScenarioError as err:
         raise MissionError(str(err)) from err
     raw: Mapping[str, Any] = recording if isinstance(recording, Mapping) else recording.arrays()
     arrays = {k: np.asarray(v, dtype=float) for k, v in raw.items()}
     _check_arrays(arrays, scenario, f"recording for {out}")
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(source, out / SCENARIO)
+    if overrides:
+        header = f"# {source.name} with " + " ".join(f"--set {o}" for o in overrides) + "\n"
+        (out / SCENARIO).write_text(header + scenario_to_toml(scenario), encoding="utf-8")
+    else:
+        shutil.copyfile(source, out / SCENARIO)
     np.savez_compressed(out / TIMESERIES, **arrays)  # type: ignore[arg-type]
     text = json.dumps(_json_safe(dict(metrics)), indent=2, allow_nan=False)
     (out / METRICS).write_text(text + "\n", encoding="utf-8")
