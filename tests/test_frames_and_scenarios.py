@@ -15,6 +15,7 @@ from planner.config import (
     ScenarioError,
     load_scenario,
     parse_scenario,
+    scenario_to_toml,
     with_overrides,
 )
 from planner.frames import (
@@ -147,3 +148,14 @@ def test_overrides_apply_and_are_validated() -> None:
         with pytest.raises(ScenarioError, match=says):
             with_overrides(s, [bad])
     assert s.navigation.sigma_pitch_rad == pytest.approx(math.radians(0.5))  # not modified
+
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIO_DIR.glob("*.toml")), ids=lambda p: p.stem)
+def test_scenario_written_as_toml_reads_back_equal(path: Path) -> None:
+    import tomllib
+
+    s = load_scenario(path)
+    assert parse_scenario(tomllib.loads(scenario_to_toml(s))) == s
+    changed = with_overrides(s, ["scenario.name=\"a \\\"quoted\\\" name\"", "radar.max_range_m=750.5"])
+    assert parse_scenario(tomllib.loads(scenario_to_toml(changed))) == changed
