@@ -16,7 +16,6 @@ end the mission directory gets ``timeseries.npz``, ``metrics.json`` and ``scenar
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 import tempfile
@@ -45,7 +44,7 @@ from api.service import Mission, StationPort
 from gcs.links.px4 import Px4AutoSubMode, Px4MainMode
 from gcs.metrics import compute_metrics
 from gcs.station import GroundStation, StationConfig
-from planner.config import FormationConfig, ObstacleConfig, Scenario
+from planner.config import FormationConfig, ObstacleConfig, Scenario, scenario_to_toml
 from planner.formation import fim_logdet, predict_track
 from planner.frames import enu_to_geodetic
 
@@ -287,36 +286,6 @@ class LiveStation(StationPort):
 
 
 # ------------------------------------------------------------------------------ scenario TOML
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v) if isinstance(v, int) or math.isfinite(v) else (
-            "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, Mapping):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
-def scenario_toml(scenario: Scenario) -> str:
-    """A TOML scenario file that :func:`planner.config.load_scenario` reads back as ``scenario``
-    (for missions created from an inline body)."""
-    lines = ["# written by swarmtrack's API from a mission created with an inline scenario"]
-    for key, value in scenario.model_dump(mode="json").items():
-        if isinstance(value, dict):
-            lines.append(f"\n[{key}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in value.items()]
-        else:
-            for item in value:
-                lines.append(f"\n[[{key}]]")
-                lines += [f"{k} = {_toml_value(v)}" for k, v in item.items()]
-    return "\n".join(lines) + "\n"
-
-
 def write_mission_files(directory: Path, mission: Mission, station: GroundStation,
                         summary: Mapping[str, Any]) -> Path | None:
     """``timeseries.npz``, ``metrics.json``, ``scenario.toml`` of a flown mission (None, with a
@@ -330,7 +299,8 @@ def write_mission_files(directory: Path, mission: Mission, station: GroundStatio
             return write_mission_dir(directory, mission.scenario_path, summary, arrays)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "scenario.toml"
-            path.write_text(scenario_toml(mission.scenario), encoding="utf-8")
+            path.write_text("# written by swarmtrack's API from a mission created with an inline "
+                            "scenario\n" + scenario_to_toml(mission.scenario), encoding="utf-8")
             return write_mission_dir(directory, path, summary, arrays)
     except MissionError as err:
         log.error("mission %d: cannot write the mission directory: %s", mission.id, err)

@@ -74,6 +74,15 @@ def gcs(args: argparse.Namespace) -> int:
     except OSError as err:
         print(f"swarmtrack gcs: cannot open the links: {err}", file=sys.stderr)
         return 1
+    if args.mission_dir is not None and station.recorder is not None \
+            and station.recorder.steps["t_s"]:
+        from gcs.records.mission_dir import MissionError, write_mission_dir
+
+        try:  # timeseries, metrics and scenario beside the store: `swarmtrack report` reads them
+            write_mission_dir(args.mission_dir, resolve_scenario_path(args.scenario), summary,
+                              station.arrays())
+        except MissionError as err:
+            print(f"swarmtrack gcs: cannot write the mission directory: {err}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary), flush=True)
     else:

@@ -282,12 +282,14 @@ def scenario_to_toml(scenario: Scenario) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, int | float):
-            return repr(float(v)) if isinstance(v, float) else str(v)
+            return repr(v)  # floats as Python writes them: TOML reads 1e-05, inf, nan alike
         if isinstance(v, str):
-            return json.dumps(v)
+            return json.dumps(v)  # JSON's escapes are TOML's
         if isinstance(v, dict):
             return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
-        return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
     lines: list[str] = []
     for section, body in scenario.model_dump().items():

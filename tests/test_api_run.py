@@ -51,6 +51,21 @@ def test_run_flies_reports_and_leaves_nothing(tmp_path: Path) -> None:
     assert wall < 120
 
 
+def test_run_without_the_api_still_reports(tmp_path: Path) -> None:
+    mission = tmp_path / "m"
+    proc = subprocess.run(
+        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "5",
+         "--mission-dir", str(mission), "--no-api", "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert metrics["end_reason"] == "duration" and metrics["control_steps"] >= 45
+    for name in ("timeseries.npz", "metrics.json", "scenario.toml", "report.html"):
+        assert (mission / name).is_file(), name
+    assert "dashboard" not in proc.stderr
+    assert not _processes_mentioning(str(mission))
+
+
 def test_run_ctrl_c_stops_everything(tmp_path: Path) -> None:
     mission = tmp_path / "m"
     proc = subprocess.Popen(

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from api.app import create_app
-from api.live import ellipse95, scenario_toml
+from api.live import ellipse95
 from api.schemas import (
     FormationPublic,
     LinkPublic,
@@ -33,7 +33,13 @@ from api.schemas import (
 )
 from api.service import Mission, MissionService
 from api.settings import Settings, resolve_token
-from planner.config import FormationConfig, ObstacleConfig, Scenario, load_scenario
+from planner.config import (
+    FormationConfig,
+    ObstacleConfig,
+    Scenario,
+    load_scenario,
+    scenario_to_toml,
+)
 from planner.config import resolve_scenario_path as resolve
 
 TOKEN = "unit-test-token"
@@ -336,5 +342,5 @@ def test_inline_scenario_written_back_as_toml(tmp_path: Any) -> None:
     for name in ("paper", "paper_obstacles", "case3"):
         sc = load_scenario(resolve(name))
         path = tmp_path / f"{name}.toml"
-        path.write_text(scenario_toml(sc), encoding="utf-8")
+        path.write_text(scenario_to_toml(sc), encoding="utf-8")
         assert load_scenario(path) == sc
