@@ -62,7 +62,7 @@ def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="estimation maximum 4.5 m > 4 m: at 10.4 s, while both "
+@pytest.mark.xfail(strict=False, reason="estimation maximum 4.4 m > 4 m: at 10.4 s, while both "
                    "outer UAVs lose the target for 1 s; without that, 4.2 m at 66 s, where the "
                    "navigation errors' shared shift alone is 3.1 m (offline loop: 4.2 m)")
 def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyped-def]
