@@ -195,8 +195,8 @@ def tracking_error_figure(m: Mission) -> Figure:
     for i in range(m.uav_count):
         ax.plot(a["t_s"], err[:, i], color=_uav_color(i), lw=0.9, label=f"UAV {i + 1}",
                 gid=f"uav{i}")
-    ax.axhline(AIMS["tracking_error_max_outside_avoidance_m"][1], color="k", lw=0.8, ls=":", label="aim (max)",
-               gid="aim")
+    ax.axhline(AIMS["tracking_error_max_outside_avoidance_m"][1], color="k", lw=0.8, ls=":",
+               label="aim (max)", gid="aim")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖belief − reference‖ [m]")
     ax.set_title("reference tracking error")

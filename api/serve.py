@@ -5,8 +5,9 @@
 runs (``swarmtrack gcs`` without ``--api-port`` is the plain station of :mod:`gcs.cli`).
 uvicorn's :class:`~uvicorn.Server` runs as an asyncio task beside the flight's
 ``GroundStation.run()`` task; the command line's scenario is mission 1, started at once unless
-``--wait-start`` (then ``POST /api/v1/missions/1/start``). The process ends when mission 1
-ends, a few seconds later (``--keep-serving``: on Ctrl-C, so that further missions can be created and flown).
+``--wait-start`` (then ``POST /api/v1/missions/1/start``). The process ends a few seconds
+after mission 1 ends (``--keep-serving``: on Ctrl-C, so that further missions can be created
+and flown).
 Ctrl-C / SIGTERM abort the flying mission (vehicles to hold) and shut down cleanly.
 
 Token: ``SWARMTRACK_API_TOKEN``, else ``<mission dir>/api_token`` (generated at first start and

@@ -22,10 +22,11 @@ from planner.target_ukf import RadarObservation
 from planner.truth import (
     NavigationError,
     TargetTruth,
+    UavStreams,
     UavTruth,
     initial_uav_states,
-    rng_for,
     sample_radar,
+    target_rng,
 )
 
 
@@ -59,11 +60,13 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     steps = int(round((duration_s or scenario.scenario.duration_s) / dt))
     # one stream per entity (planner.truth.rng_for): a change in the loop's decisions changes
     # no target motion or navigation error, so runs of two versions compare like for like
-    target = TargetTruth(scenario.target, rng_for(seed, 0))
-    uavs = [UavTruth(s0, scenario.airframe, rng_for(seed, 1, i, 0))
-            for i, s0 in enumerate(initial_uav_states(scenario))]
-    navs = [NavigationError(scenario.navigation, rng_for(seed, 1, i, 1)) for i in range(len(uavs))]
-    radar_rngs = [rng_for(seed, 1, i, 2) for i in range(len(uavs))]
+    target = TargetTruth(scenario.target, target_rng(seed))
+    starts = initial_uav_states(scenario)
+    streams = [UavStreams.of(seed, i) for i in range(len(starts))]
+    uavs = [UavTruth(s0, scenario.airframe, st.process)
+            for s0, st in zip(starts, streams, strict=True)]
+    navs = [NavigationError(scenario.navigation, st.navigation) for st in streams]
+    radar_rngs = [st.radar for st in streams]
     pipeline = pipeline or TrackingPipeline(scenario, controller)
     nav_cov = pipeline.nav_cov
     commands = {i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}

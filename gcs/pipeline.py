@@ -128,12 +128,9 @@ class TrackingPipeline:
         offsets = reference_states(np.zeros(5), float(params[0]), float(params[1]),
                                    float(params[2]), alt)[:, :2]
         positions = np.array([uav_beliefs[i][0][:2] for i in ids])
-        fit, rms = fit_frame(positions, offsets)
         mean, cov = self.ukf.mean, self.ukf.cov
-        if len(ids) < 2:
-            fit[2] = mean[2]
-            fit[:2] = positions[0] - offsets[0] @ np.array(
-                [[np.cos(mean[2]), np.sin(mean[2])], [-np.sin(mean[2]), np.cos(mean[2])]])
+        # one UAV fixes no heading: the estimate's
+        fit, rms = fit_frame(positions, offsets, float(mean[2]) if len(ids) < 2 else None)
         sigma_xy = float(np.sqrt(np.max(np.linalg.eigvalsh(cov[:2, :2]))))
         heading_off = abs(float(wrap_angle(fit[2] - mean[2])))
         if (rms > JOIN_RESIDUAL_M or np.hypot(*(fit[:2] - mean[:2])) > 3 * sigma_xy + 10.0

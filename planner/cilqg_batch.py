@@ -128,19 +128,18 @@ class BatchCILQG:
         for iteration in range(1, self.max_iterations + 1):
             if not active.any():
                 break
-            if active.all():
-                iters[:] = iteration
-                it = self._iterate(f, b0, beliefs, u, cost, mu, b_ref, u_ref, obs_k, obs_m)
-                beliefs, u, cost, mu = it.beliefs, it.inputs, it.cost, it.mu
-                converged, active = it.converged, it.active
-                continue
             # only the UAVs still iterating are computed: a pass costs what they need (at 24
             # UAVs one UAV at its yaw-rate bound would otherwise keep all 24 iterating)
-            s = np.flatnonzero(active)
+            if active.all():
+                s: slice | np.ndarray = slice(None)
+                fs, s_obs_m, s_obs_k = f, obs_m, obs_k
+            else:
+                s = np.flatnonzero(active)
+                fs = self._functions(len(s))
+                s_obs_m, s_obs_k = _obstacle_columns(obs[s], n)
             iters[s] = iteration
-            s_obs_m, s_obs_k = _obstacle_columns(obs[s], n)
-            it = self._iterate(self._functions(len(s)), b0[s], beliefs[s], u[s], cost[s],
-                               mu[s], b_ref[s], u_ref[s], s_obs_k, s_obs_m)
+            it = self._iterate(fs, b0[s], beliefs[s], u[s], cost[s], mu[s], b_ref[s], u_ref[s],
+                               s_obs_k, s_obs_m)
             beliefs[s], u[s], cost[s], mu[s] = it.beliefs, it.inputs, it.cost, it.mu
             converged[s] = it.converged
             active[s] = it.active
@@ -165,7 +164,7 @@ class BatchCILQG:
         iterating; the arrays are theirs (copies), updated and returned."""
         m, n = u.shape[:2]
         beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
-        active = np.isfinite(cost)
+        active = np.ones(m, bool)
         converged = np.zeros(m, bool)
         eye = np.eye(NU)
         lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)

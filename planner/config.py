@@ -251,8 +251,9 @@ def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
     """The scenario with ``section.field=value`` assignments applied and re-validated.
 
     ``value`` is read as a TOML value (``0.5``, ``true``, ``[1, 2]``, ``"text"``; a bare word
-    is taken as a string, so quote a string that reads as another value, ``"true"``). Unknown sections or fields and invalid values raise
-    :class:`ScenarioError` naming them, like a scenario file would.
+    is taken as a string, so quote a string that reads as another value, ``"true"``). Unknown
+    sections or fields and invalid values raise :class:`ScenarioError` naming them, like a
+    scenario file would.
     """
     data = scenario.model_dump()
     for item in assignments:

@@ -74,19 +74,23 @@ def reference_states(target_mean: FloatArray, alpha_rad: float, range_m: float,
     return out
 
 
-def fit_frame(positions_xy: FloatArray, offsets_xy: FloatArray) -> tuple[FloatArray, float]:
+def fit_frame(positions_xy: FloatArray, offsets_xy: FloatArray,
+              heading_rad: float | None = None) -> tuple[FloatArray, float]:
     r"""The frame ``(x, y, θ)`` that puts slot offsets ``o_i [I, 2]`` (target frame) nearest the
     positions ``p_i [I, 2]``, and the RMS distance left: 2-D Procrustes,
 
     .. math:: θ = \operatorname{atan2}\Big(\sum_i õ_i × p̃_i,\ \sum_i õ_i · p̃_i\Big),\quad
               c = p̄ − R(θ)\,ō
 
-    with ``õ, p̃`` the centred offsets and positions. One UAV fixes no heading: ``θ = 0``.
+    with ``õ, p̃`` the centred offsets and positions. A given ``heading_rad`` is used as ``θ``
+    (one UAV fixes no heading; without one it is 0).
     """
     p = np.asarray(positions_xy, float)
     o = np.asarray(offsets_xy, float)
     pc, oc = p - p.mean(axis=0), o - o.mean(axis=0)
-    if len(p) < 2:
+    if heading_rad is not None:
+        th = float(heading_rad)
+    elif len(p) < 2:
         th = 0.0
     else:
         th = float(np.arctan2(np.sum(oc[:, 0] * pc[:, 1] - oc[:, 1] * pc[:, 0]),

@@ -238,29 +238,27 @@ class TrackInitializer:
     """
 
     tracker: TrackerConfig
-    times_s: list[float] = field(default_factory=list)
-    fixes: list[FloatArray] = field(default_factory=list)
+    # the window's steps from the first fix on (empty steps before it are not kept)
     steps: list[tuple[float, list[RadarObservation]]] = field(default_factory=list)
 
     def add(self, t_s: float, observations: Sequence[RadarObservation]) -> None:
-        if observations or self.steps:  # the window starts at the first fix
+        if observations or self.steps:
             self.steps.append((t_s, list(observations)))
-        for obs in observations:
-            self.times_s.append(t_s)
-            self.fixes.append(world_from_measurement(obs.uav_mean, obs.z)[:2])
 
     @property
     def ready(self) -> bool:
-        return len(self.fixes) >= 3 and (max(self.times_s) - min(self.times_s)
-                                         >= self.tracker.init_window_s - 1e-9)
+        seen = [t for t, obs in self.steps if obs]
+        return (sum(len(obs) for _, obs in self.steps) >= 3
+                and seen[-1] - seen[0] >= self.tracker.init_window_s - 1e-9)
 
     def start(self) -> tuple[float, FloatArray, FloatArray]:
         """``(t_s, mean [5], cov [5, 5])`` of the fit at the time of the last fix."""
-        return self._fit(self.times_s[-1])
+        return self._fit(max(t for t, obs in self.steps if obs))
 
     def _fit(self, t_ref_s: float) -> tuple[float, FloatArray, FloatArray]:
-        t = np.asarray(self.times_s) - t_ref_s
-        p = np.asarray(self.fixes)
+        t = np.array([t_s for t_s, obs in self.steps for _ in obs]) - t_ref_s
+        p = np.array([world_from_measurement(o.uav_mean, o.z)[:2]
+                      for _, obs in self.steps for o in obs])
         a = np.stack([np.ones_like(t), t], axis=1)
         coef, *_ = np.linalg.lstsq(a, p, rcond=None)
         res = p - a @ coef
@@ -288,7 +286,8 @@ class TrackInitializer:
         """
         t0 = self.steps[0][0]
         _, mean, cov = self._fit(t0)
-        widen = np.array([len(self.fixes)] * 4 + [1.0])  # ω's prior is not from the fit
+        fixes = sum(len(obs) for _, obs in self.steps)
+        widen = np.array([fixes] * 4 + [1.0])  # ω's prior is not from the fit
         cov = cov * np.sqrt(np.outer(widen, widen))
         cov[2, 2] = min(cov[2, 2], (np.pi / 2) ** 2)
         ukf = TargetUKF(self.tracker, radar, mean, cov)

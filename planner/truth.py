@@ -134,10 +134,29 @@ def clip_input(u: FloatArray, a: AirframeConfig) -> FloatArray:
 
 def rng_for(seed: int, *key: int) -> np.random.Generator:
     """An independent random stream for one entity of a simulation, ``SeedSequence(seed,
-    spawn_key=key)``: target ``(0,)``; UAV ``i``'s process noise ``(1, i, 0)``, navigation
-    error ``(1, i, 1)``, radar ``(1, i, 2)``. The offline loop and the emulators draw the same
-    target and navigation errors for a seed, and one entity's draws never shift another's."""
+    spawn_key=key)``; the entities' keys are those of :func:`target_rng` and
+    :class:`UavStreams`. The offline loop and the emulators draw the same target and
+    navigation errors for a seed, and one entity's draws never shift another's."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def target_rng(seed: int) -> np.random.Generator:
+    """The target's stream (key ``(0,)``)."""
+    return rng_for(seed, 0)
+
+
+@dataclass
+class UavStreams:
+    """UAV ``i``'s streams: process noise ``(1, i, 0)``, navigation error ``(1, i, 1)``, radar
+    ``(1, i, 2)``."""
+
+    process: np.random.Generator
+    navigation: np.random.Generator
+    radar: np.random.Generator
+
+    @classmethod
+    def of(cls, seed: int, index: int) -> UavStreams:
+        return cls(*(rng_for(seed, 1, index, k) for k in range(3)))
 
 
 def sample_radar(uav_true: FloatArray, target_xy: FloatArray, radar: RadarConfig,

@@ -179,6 +179,10 @@ def test_fit_frame_recovers_the_frame_a_formation_flies() -> None:
     noisy = positions + np.array([[1.0, 0.0], [0.0, -1.0], [-1.0, 1.0]])
     fit, rms = fit_frame(noisy, offsets)
     assert 0.3 < rms < 1.3 and abs(fit[2] - 0.3) < 0.03
+    # one UAV fixes no heading: with the heading given, the centre follows from it
+    fit, rms = fit_frame(positions[:1], offsets[:1], 0.3)
+    np.testing.assert_allclose(fit, frame[:3], atol=1e-9)
+    assert rms < 1e-9
 
 
 def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:

@@ -65,7 +65,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import Scenario
 from planner.frames import enu_to_ned, yaw_enu_to_ned
-from planner.truth import TargetTruth, rng_for, sample_radar
+from planner.truth import TargetTruth, UavStreams, sample_radar, target_rng
 from vehicle_sim.vehicle import Vehicle
 
 PHYSICS_DT_S = 0.02
@@ -89,12 +89,11 @@ class World:
         self.dt_s = scenario.scenario.dt_s
         self.n_sub = max(1, int(round(self.dt_s / physics_dt_s)))
         self.physics_dt_s = self.dt_s / self.n_sub
-        self.target = TargetTruth(scenario.target, rng_for(seed, 0))
-        self.vehicles = [
-            Vehicle(scenario, i, rng_for(seed, 1, i, 0), rng_for(seed, 1, i, 1))
-            for i in self.indices
-        ]
-        self._radar_rng = [rng_for(seed, 1, i, 2) for i in self.indices]
+        self.target = TargetTruth(scenario.target, target_rng(seed))
+        streams = [UavStreams.of(seed, i) for i in self.indices]
+        self.vehicles = [Vehicle(scenario, i, st.process, st.navigation)
+                         for i, st in zip(self.indices, streams, strict=True)]
+        self._radar_rng = [st.radar for st in streams]
         self.radar_period_s = 1.0 / scenario.radar.rate_hz
         self._radar_count = [0 for _ in self.indices]
         self.step = 0
