@@ -81,6 +81,9 @@ class TrackingPipeline:
         self.last_seen_s: float | None = None
         self.last_formation: FormationResult | None = None
         self.warm: dict[int, FloatArray] = {}
+        # the inputs commanded at the last step, flown until this one
+        self.last_commands: dict[int, FloatArray] = {
+            i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
         self.frame: FloatArray | None = None
         # when a list, every control problem solved is appended (benchmarks replay them)
         self.solve_log: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] | None = None
@@ -153,8 +156,8 @@ class TrackingPipeline:
             if self.initializer.ready:
                 self.ukf = self.initializer.start_filter(self.scenario.radar)
         else:
-            self.ukf.predict(dt_s)
-            self.ukf.update(observations)
+            self.ukf.predict(dt_s, {i: float(c[0]) for i, c in self.last_commands.items()})
+            self.ukf.update(observations, {i: b[0] for i, b in uav_beliefs.items()})
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
         out = StepOutput({}, {}, None, None, None, ukf_time_s=t1 - t0)
@@ -163,6 +166,7 @@ class TrackingPipeline:
             for i in ids:
                 u0 = self.scenario.uavs[i].initial_speed_mps if i < len(self.scenario.uavs) else 20.0
                 out.commands[i] = clip_input(np.array([u0, 0.0, 0.0]), self.scenario.airframe)
+            self.last_commands.update(out.commands)
             return out
         for gone in [s for s in self.ukf.sensors if s not in uav_beliefs]:
             self.ukf.drop_sensor(gone)
@@ -217,6 +221,7 @@ class TrackingPipeline:
             self.warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
             out.commands[i] = clip_input(res.inputs[0], self.scenario.airframe)
             out.references[i] = refs[0, slot, :]
+        self.last_commands.update(out.commands)
         return out
 
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],

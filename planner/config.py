@@ -60,6 +60,8 @@ class TrackerConfig(_Model):
     # correlation time the fusion assumes for each UAV's navigation error (its Gauss–Markov
     # model); matches [navigation] in the shipped scenarios
     nav_correlation_time_s: Positive = 10.0
+    altitude_coupling: bool = True
+    climb_noise_mps: Positive = 0.08
 
 
 class RadarConfig(_Model):

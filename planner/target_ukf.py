@@ -33,7 +33,7 @@ azimuth dropped when the UAV is nearly above the target (``a`` undefined there).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +58,8 @@ TARGET_ANGLE_IDX = (2,)
 MEAS_ANGLE_IDX = (1, 2)
 # below this horizontal distance (m) in the body frame the azimuth is not used
 OVERHEAD_HORIZONTAL_M = 5.0
+# variance (m²) of a believed altitude as a measurement of true altitude plus navigation error
+ALTITUDE_FIX_VAR_M2 = 1e-4
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,10 @@ class TargetUKF:
         self.state_cov = repair_covariance(np.asarray(cov, dtype=float))
         self.sensors: list[int] = []
         self._nav_prior: list[FloatArray] = []
+        # block per sensor: navigation error e [5], then (coupled) the true altitude ζ
+        self._bs = 6 if tracker.altitude_coupling else 5
+        self._last_belief: dict[int, FloatArray] = {}
+        self._last_speed: dict[int, float] = {}
         self._weights: dict[int, SigmaWeights] = {}
         r = radar
         self._meas_var = np.array([r.range_var_m2, r.angle_var_rad2, r.angle_var_rad2])
@@ -115,9 +121,13 @@ class TargetUKF:
         return self._weights[n]
 
     def _angle_idx(self) -> tuple[int, ...]:
-        return (2,) + tuple(5 + 5 * k + j for k in range(len(self.sensors)) for j in (3, 4))
+        bs = self._bs
+        return (2,) + tuple(5 + bs * k + j for k in range(len(self.sensors)) for j in (3, 4))
 
-    def predict(self, dt_s: float) -> None:
+    def _err(self, k: int) -> slice:
+        return slice(5 + self._bs * k, 10 + self._bs * k)
+
+    def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None) -> None:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
         error through its Gauss–Markov decay."""
         n = len(self.state)
@@ -130,9 +140,17 @@ class TargetUKF:
                                          self.tracker.turn_accel_std_radps2)
         if self.sensors:
             phi = float(np.exp(-dt_s / self.tracker.nav_correlation_time_s))
-            out[:, 5:] *= phi
-            for k in range(len(self.sensors)):
-                sl = slice(5 + 5 * k, 10 + 5 * k)
+            for k, sid in enumerate(self.sensors):
+                sl = self._err(k)
+                if self._bs == 6:
+                    # ζ flies the UAV model with the believed pitch less its error
+                    z = 10 + 6 * k
+                    speed = (speeds or {}).get(sid, self._last_speed.get(sid, 0.0))
+                    self._last_speed[sid] = speed
+                    pitch = self._last_belief[sid][3] - chi[:, 5 + 6 * k + 3]
+                    out[:, z] += speed * np.sin(pitch) * dt_s
+                    q[z, z] = (self.tracker.climb_noise_mps * dt_s) ** 2
+                out[:, sl] *= phi
                 q[sl, sl] = (1.0 - phi**2) * self._nav_prior[k]
         self.state, self.state_cov, _ = unscented_transform(out, w, q, self._angle_idx())
 
@@ -143,11 +161,18 @@ class TargetUKF:
             return None
         if obs.sensor_id in self.sensors:
             return self.sensors.index(obs.sensor_id)
-        n = len(self.state)
-        self.state = np.concatenate([self.state, np.zeros(5)])
-        big = np.zeros((n + 5, n + 5))
+        n, bs = len(self.state), self._bs
+        block = np.zeros(bs)
+        big = np.zeros((n + bs, n + bs))
         big[:n, :n] = self.state_cov
-        big[n:, n:] = cov
+        big[n:n + 5, n:n + 5] = cov
+        if bs == 6:
+            # ζ = z̄ − e_z exactly; a little slack keeps the block positive definite
+            block[5] = obs.uav_mean[2]
+            big[n + 5, n + 5] = cov[2, 2] + ALTITUDE_FIX_VAR_M2
+            big[n + 5, n + 2] = big[n + 2, n + 5] = -cov[2, 2]
+            self._last_belief[obs.sensor_id] = np.asarray(obs.uav_mean, float).copy()
+        self.state = np.concatenate([self.state, block])
         self.state_cov = big
         self.sensors.append(obs.sensor_id)
         self._nav_prior.append(cov.copy())
@@ -157,19 +182,24 @@ class TargetUKF:
         """Marginalise a UAV's navigation error out (it left the formation)."""
         if sensor_id not in self.sensors:
             return
-        k = self.sensors.index(sensor_id)
-        keep = np.r_[0:5 + 5 * k, 10 + 5 * k:len(self.state)]
+        k, bs = self.sensors.index(sensor_id), self._bs
+        keep = np.r_[0:5 + bs * k, 5 + bs * (k + 1):len(self.state)]
         self.state = self.state[keep]
         self.state_cov = self.state_cov[np.ix_(keep, keep)]
         del self.sensors[k]
         del self._nav_prior[k]
 
-    def update(self, observations: Sequence[RadarObservation]) -> UpdateReport:
+    def update(self, observations: Sequence[RadarObservation],
+               beliefs: Mapping[int, FloatArray] | None = None) -> UpdateReport:
         """Fuse all measurements of one step; with none, the belief is left as predicted."""
         report = UpdateReport()
-        if not observations:
-            return report
         blocks = [self._ensure_sensor(o) for o in observations]
+        fixes = [(k, np.asarray(beliefs[sid], float)) for k, sid in enumerate(self.sensors)
+                 if self._bs == 6 and beliefs is not None and sid in beliefs]
+        for k, b in fixes:
+            self._last_belief[self.sensors[k]] = b.copy()
+        if not observations and not fixes:
+            return report
         n = len(self.state)
         w = self._w(n)
         chi = sigma_points(self.state, self.state_cov, w)
@@ -178,7 +208,7 @@ class TargetUKF:
         for obs, blk in zip(observations, blocks, strict=True):
             uav = np.broadcast_to(np.asarray(obs.uav_mean, float), (chi.shape[0], 5))
             if blk is not None:
-                uav = uav - chi[:, 5 + 5 * blk:10 + 5 * blk]
+                uav = uav - chi[:, self._err(blk)]
             zs = radar_measurement(uav, chi[:, :2])
             rows = [0, 1, 2]
             horiz = float(np.hypot(*_body_horizontal(obs.uav_mean, self.state[:2])))
@@ -190,6 +220,13 @@ class TargetUKF:
             r_blocks.append(np.diag(self._meas_var[rows]))
             angle_idx += [offset + k for k, row in enumerate(rows) if row in MEAS_ANGLE_IDX]
             offset += len(rows)
+        for k, b in fixes:
+            # the believed altitude is the true one plus the navigation error
+            ek = 5 + 6 * k
+            z_pred_blocks.append((chi[:, ek + 5] + chi[:, ek + 2])[:, None])
+            z_blocks.append(b[2:3])
+            r_blocks.append(np.array([[ALTITUDE_FIX_VAR_M2]]))
+            offset += 1
         z_sig = np.concatenate(z_pred_blocks, axis=1)
         z_obs = np.concatenate(z_blocks)
         z_hat, s_cov, dz = unscented_transform(z_sig, w, _block_diag(r_blocks), angle_idx)
@@ -204,8 +241,8 @@ class TargetUKF:
         self.state[idx] = wrap_angle(self.state[idx])
         self.state_cov = repair_covariance(self.state_cov - gain @ s_cov @ gain.T)
         report.used = len(observations)
-        report.nis = float(innov @ np.linalg.solve(s_cov, innov))
         report.dof = len(innov)
+        report.nis = float(innov @ np.linalg.solve(s_cov, innov))
         return report
 
 
