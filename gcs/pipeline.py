@@ -151,13 +151,15 @@ class TrackingPipeline:
         t0 = time.perf_counter()
         if observations:
             self.last_seen_s = t_s
+        speeds = {i: float(c[0]) for i, c in self.last_commands.items()}
+        beliefs = {i: b[0] for i, b in uav_beliefs.items()}
         if self.ukf is None:
-            self.initializer.add(t_s, observations)
+            self.initializer.add(t_s, observations, beliefs, speeds)
             if self.initializer.ready:
                 self.ukf = self.initializer.start_filter(self.scenario.radar)
         else:
-            self.ukf.predict(dt_s, {i: float(c[0]) for i, c in self.last_commands.items()})
-            self.ukf.update(observations, {i: b[0] for i, b in uav_beliefs.items()})
+            self.ukf.predict(dt_s, speeds)
+            self.ukf.update(observations, beliefs)
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
         out = StepOutput({}, {}, None, None, None, ukf_time_s=t1 - t0)

@@ -60,8 +60,12 @@ class TrackerConfig(_Model):
     # correlation time the fusion assumes for each UAV's navigation error (its Gauss–Markov
     # model); matches [navigation] in the shipped scenarios
     nav_correlation_time_s: Positive = 10.0
-    altitude_coupling: bool = True
-    climb_noise_mps: Positive = 0.08
+    # each UAV's true position is a state flown by the UAV model (planner.target_ukf); the
+    # flown speed's spread about the commanded one (matches [airframe] speed_noise_mps), and a
+    # slack for motion the model lacks (wind, the pitch limit)
+    uav_motion_coupling: bool = True
+    uav_speed_std_mps: NonNegative = 0.5
+    uav_motion_slack_mps: Positive = 0.05
 
 
 class RadarConfig(_Model):

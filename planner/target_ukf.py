@@ -24,6 +24,21 @@ are drawn jointly over target and navigation errors (SPEC §2):
 .. math:: X = [x; e_1; …; e_m],\\quad e_{i,k+1} = φ e_{i,k} + w,\\ φ = e^{−ΔT/τ},\\
           w ∼ N(0, (1 − φ²) P_i),\\quad z_i = h(s̄_i − e_i, x) + n_i
 
+UAV motion (``tracker.uav_motion_coupling``): the errors alone leave the filter blind to what the
+belief's own path says. The UAV's true position ``p_i [3]`` is appended too, flown by the UAV
+model with the commanded speed ``V_i`` and the believed attitude less its error, and each
+step the believed position is a measurement of truth plus error:
+
+.. math:: p_{i,k+1} = p_{i,k} + V_i [\\cos φ \\cos β, \\cos φ \\sin β, \\sin φ]ᵀ ΔT + w_p,\\quad
+          (φ, β) = (φ̄_i, β̄_i)_k − (e_{i,φ}, e_{i,β}),\\qquad \\bar p_i = p_i + e_{i,xyz}
+
+with ``w_p ∼ N(0, ΔT²(σ_V² u uᵀ + σ_s² I))`` (``u`` the flight direction, ``σ_V`` the flown
+speed's spread about the command, ``σ_s`` a slack for motion the model does not have, such as
+wind). The believed path then separates the error's fast part from the smooth true motion,
+and the radar's elevation, which fixes the true altitude above the ground target, ties the
+error's slow part and (through the climb ``V sin φ``) the pitch error. Block of UAV ``i``:
+``[e_i (5), p_i (3)]``.
+
 A UAV whose navigation covariance is zero adds no states (its error is known to be zero), so
 with perfect navigation this is exactly the plain 5-state UKF.
 
@@ -58,8 +73,10 @@ TARGET_ANGLE_IDX = (2,)
 MEAS_ANGLE_IDX = (1, 2)
 # below this horizontal distance (m) in the body frame the azimuth is not used
 OVERHEAD_HORIZONTAL_M = 5.0
-# variance (m²) of a believed altitude as a measurement of true altitude plus navigation error
-ALTITUDE_FIX_VAR_M2 = 1e-4
+# variance (m²) of a believed position as a measurement of true position plus navigation error:
+# the belief is known exactly, this only keeps the joint covariance positive definite
+BELIEF_FIX_VAR_M2 = 1e-4
+NAV_DIM, POS_DIM = 5, 3
 
 
 @dataclass(frozen=True)
@@ -88,7 +105,8 @@ class TargetUKF:
     """Target belief with appended navigation errors; see the module docstring.
 
     ``mean [5]`` / ``cov [5, 5]`` are the target marginal; ``state`` / ``state_cov`` the full
-    augmented belief ``[5 + 5m]``; ``sensors`` lists the UAV ids of the appended blocks.
+    augmented belief ``[5 + b m]`` (``b`` = 8 with UAV motion, else 5); ``sensors`` lists the
+    UAV ids of the appended blocks.
     """
 
     def __init__(self, tracker: TrackerConfig, radar: RadarConfig, mean: FloatArray,
@@ -98,8 +116,9 @@ class TargetUKF:
         self.state_cov = repair_covariance(np.asarray(cov, dtype=float))
         self.sensors: list[int] = []
         self._nav_prior: list[FloatArray] = []
-        # block per sensor: navigation error e [5], then (coupled) the true altitude ζ
-        self._bs = 6 if tracker.altitude_coupling else 5
+        self._motion = tracker.uav_motion_coupling
+        self._bs = NAV_DIM + (POS_DIM if self._motion else 0)
+        # per sensor, the believed state and commanded speed the next prediction starts from
         self._last_belief: dict[int, FloatArray] = {}
         self._last_speed: dict[int, float] = {}
         self._weights: dict[int, SigmaWeights] = {}
@@ -125,11 +144,18 @@ class TargetUKF:
         return (2,) + tuple(5 + bs * k + j for k in range(len(self.sensors)) for j in (3, 4))
 
     def _err(self, k: int) -> slice:
+        """Sensor ``k``'s navigation error ``e [5]`` in the state."""
         return slice(5 + self._bs * k, 10 + self._bs * k)
+
+    def _pos(self, k: int) -> slice:
+        """Sensor ``k``'s true position ``p [3]`` in the state (with UAV motion)."""
+        return slice(10 + self._bs * k, 13 + self._bs * k)
 
     def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None) -> None:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
-        error through its Gauss–Markov decay."""
+        error through its Gauss–Markov decay and (with UAV motion) each UAV's true position
+        through its model at ``speeds[id]``, the speed commanded for this interval (a
+        sensor without one keeps its last)."""
         n = len(self.state)
         w = self._w(n)
         chi = sigma_points(self.state, self.state_cov, w)
@@ -138,21 +164,25 @@ class TargetUKF:
         q = np.zeros((n, n))
         q[:5, :5] = target_process_noise(self.state, dt_s, self.tracker.accel_std_mps2,
                                          self.tracker.turn_accel_std_radps2)
-        if self.sensors:
-            phi = float(np.exp(-dt_s / self.tracker.nav_correlation_time_s))
-            for k, sid in enumerate(self.sensors):
-                sl = self._err(k)
-                if self._bs == 6:
-                    # ζ flies the UAV model with the believed pitch less its error
-                    z = 10 + 6 * k
-                    speed = (speeds or {}).get(sid, self._last_speed.get(sid, 0.0))
-                    self._last_speed[sid] = speed
-                    pitch = self._last_belief[sid][3] - chi[:, 5 + 6 * k + 3]
-                    out[:, z] += speed * np.sin(pitch) * dt_s
-                    q[z, z] = (self.tracker.climb_noise_mps * dt_s) ** 2
-                out[:, sl] *= phi
-                q[sl, sl] = (1.0 - phi**2) * self._nav_prior[k]
+        phi = float(np.exp(-dt_s / self.tracker.nav_correlation_time_s))
+        for k, sid in enumerate(self.sensors):
+            err = self._err(k)
+            if self._motion:
+                speed = self._last_speed[sid] = (speeds or {}).get(sid, self._last_speed[sid])
+                pos = self._pos(k)
+                out[:, pos] += dt_s * speed * _direction(self._last_belief[sid][3:5]
+                                                         - chi[:, err][:, 3:5])
+                q[pos, pos] = self._position_noise(self._last_belief[sid][3:5], dt_s)
+            out[:, err] *= phi
+            q[err, err] = (1.0 - phi**2) * self._nav_prior[k]
         self.state, self.state_cov, _ = unscented_transform(out, w, q, self._angle_idx())
+
+    def _position_noise(self, attitude: FloatArray, dt_s: float) -> FloatArray:
+        """``ΔT² (σ_V² u uᵀ + σ_s² I)`` ``[3, 3]``; ``u`` the flight direction."""
+        t = self.tracker
+        u = _direction(attitude)
+        return dt_s**2 * (t.uav_speed_std_mps**2 * np.outer(u, u)
+                          + t.uav_motion_slack_mps**2 * np.eye(POS_DIM))
 
     def _ensure_sensor(self, obs: RadarObservation) -> int | None:
         """Index of the sensor's navigation block (appended on first sight), or None."""
@@ -165,13 +195,16 @@ class TargetUKF:
         block = np.zeros(bs)
         big = np.zeros((n + bs, n + bs))
         big[:n, :n] = self.state_cov
-        big[n:n + 5, n:n + 5] = cov
-        if bs == 6:
-            # ζ = z̄ − e_z exactly; a little slack keeps the block positive definite
-            block[5] = obs.uav_mean[2]
-            big[n + 5, n + 5] = cov[2, 2] + ALTITUDE_FIX_VAR_M2
-            big[n + 5, n + 2] = big[n + 2, n + 5] = -cov[2, 2]
+        big[n:n + NAV_DIM, n:n + NAV_DIM] = cov
+        if self._motion:
+            # p = s̄_xyz − e_xyz exactly; the fix variance keeps the block positive definite
+            p = slice(n + NAV_DIM, n + bs)
+            block[NAV_DIM:] = obs.uav_mean[:3]
+            big[p, p] = cov[:3, :3] + BELIEF_FIX_VAR_M2 * np.eye(POS_DIM)
+            big[p, n:n + NAV_DIM] = -cov[:3, :]
+            big[n:n + NAV_DIM, p] = -cov[:, :3]
             self._last_belief[obs.sensor_id] = np.asarray(obs.uav_mean, float).copy()
+            self._last_speed.setdefault(obs.sensor_id, 0.0)
         self.state = np.concatenate([self.state, block])
         self.state_cov = big
         self.sensors.append(obs.sensor_id)
@@ -188,14 +221,19 @@ class TargetUKF:
         self.state_cov = self.state_cov[np.ix_(keep, keep)]
         del self.sensors[k]
         del self._nav_prior[k]
+        self._last_belief.pop(sensor_id, None)
+        self._last_speed.pop(sensor_id, None)
 
     def update(self, observations: Sequence[RadarObservation],
                beliefs: Mapping[int, FloatArray] | None = None) -> UpdateReport:
-        """Fuse all measurements of one step; with none, the belief is left as predicted."""
+        """Fuse all measurements of one step; with none, the belief is left as predicted.
+
+        ``beliefs`` (UAV id → believed state ``[5]`` now) are, with UAV motion, the
+        measurements ``s̄_xyz = p + e_xyz`` of the sensors already in the state."""
         report = UpdateReport()
         blocks = [self._ensure_sensor(o) for o in observations]
         fixes = [(k, np.asarray(beliefs[sid], float)) for k, sid in enumerate(self.sensors)
-                 if self._bs == 6 and beliefs is not None and sid in beliefs]
+                 if self._motion and beliefs is not None and sid in beliefs]
         for k, b in fixes:
             self._last_belief[self.sensors[k]] = b.copy()
         if not observations and not fixes:
@@ -221,12 +259,10 @@ class TargetUKF:
             angle_idx += [offset + k for k, row in enumerate(rows) if row in MEAS_ANGLE_IDX]
             offset += len(rows)
         for k, b in fixes:
-            # the believed altitude is the true one plus the navigation error
-            ek = 5 + 6 * k
-            z_pred_blocks.append((chi[:, ek + 5] + chi[:, ek + 2])[:, None])
-            z_blocks.append(b[2:3])
-            r_blocks.append(np.array([[ALTITUDE_FIX_VAR_M2]]))
-            offset += 1
+            z_pred_blocks.append(chi[:, self._pos(k)] + chi[:, self._err(k)][:, :3])
+            z_blocks.append(b[:3])
+            r_blocks.append(BELIEF_FIX_VAR_M2 * np.eye(POS_DIM))
+            offset += POS_DIM
         z_sig = np.concatenate(z_pred_blocks, axis=1)
         z_obs = np.concatenate(z_blocks)
         z_hat, s_cov, dz = unscented_transform(z_sig, w, _block_diag(r_blocks), angle_idx)
@@ -244,6 +280,15 @@ class TargetUKF:
         report.dof = len(innov)
         report.nis = float(innov @ np.linalg.solve(s_cov, innov))
         return report
+
+
+def _direction(attitude: FloatArray) -> FloatArray:
+    """Flight direction ``[cos φ cos β, cos φ sin β, sin φ]`` of ``attitude [..., 2]`` =
+    ``(φ, β)``: ``[..., 3]``."""
+    a = np.asarray(attitude, float)
+    pitch, yaw = a[..., 0], a[..., 1]
+    return np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)],
+                    axis=-1)
 
 
 def _body_horizontal(uav_mean: FloatArray, target_xy: FloatArray) -> tuple[float, float]:
@@ -265,6 +310,16 @@ def _block_diag(blocks: Sequence[FloatArray]) -> FloatArray:
 
 
 @dataclass
+class InitStep:
+    """One step of a track's init window (the arguments of :meth:`TrackInitializer.add`)."""
+
+    t_s: float
+    observations: list[RadarObservation]
+    beliefs: dict[int, FloatArray]
+    speeds: dict[int, float]
+
+
+@dataclass
 class TrackInitializer:
     """Starts a track from the first measurements only (never from the true state).
 
@@ -276,26 +331,31 @@ class TrackInitializer:
 
     tracker: TrackerConfig
     # the window's steps from the first fix on (empty steps before it are not kept)
-    steps: list[tuple[float, list[RadarObservation]]] = field(default_factory=list)
+    steps: list[InitStep] = field(default_factory=list)
 
-    def add(self, t_s: float, observations: Sequence[RadarObservation]) -> None:
+    def add(self, t_s: float, observations: Sequence[RadarObservation],
+            beliefs: Mapping[int, FloatArray] | None = None,
+            speeds: Mapping[int, float] | None = None) -> None:
+        """One step's measurements, with the UAVs' beliefs then and the speeds commanded up
+        to it (see :meth:`TargetUKF.predict` and :meth:`TargetUKF.update`)."""
         if observations or self.steps:
-            self.steps.append((t_s, list(observations)))
+            self.steps.append(InitStep(t_s, list(observations), dict(beliefs or {}),
+                                       dict(speeds or {})))
 
     @property
     def ready(self) -> bool:
-        seen = [t for t, obs in self.steps if obs]
-        return (sum(len(obs) for _, obs in self.steps) >= 3
+        seen = [st.t_s for st in self.steps if st.observations]
+        return (sum(len(st.observations) for st in self.steps) >= 3
                 and seen[-1] - seen[0] >= self.tracker.init_window_s - 1e-9)
 
     def start(self) -> tuple[float, FloatArray, FloatArray]:
         """``(t_s, mean [5], cov [5, 5])`` of the fit at the time of the last fix."""
-        return self._fit(max(t for t, obs in self.steps if obs))
+        return self._fit(max(st.t_s for st in self.steps if st.observations))
 
     def _fit(self, t_ref_s: float) -> tuple[float, FloatArray, FloatArray]:
-        t = np.array([t_s for t_s, obs in self.steps for _ in obs]) - t_ref_s
+        t = np.array([st.t_s for st in self.steps for _ in st.observations]) - t_ref_s
         p = np.array([world_from_measurement(o.uav_mean, o.z)[:2]
-                      for _, obs in self.steps for o in obs])
+                      for st in self.steps for o in st.observations])
         a = np.stack([np.ones_like(t), t], axis=1)
         coef, *_ = np.linalg.lstsq(a, p, rcond=None)
         res = p - a @ coef
@@ -321,17 +381,17 @@ class TrackInitializer:
         ground at 300 m; the filter uses the 0.1 m range and models the navigation errors, so
         the track starts metres closer than the fit alone would put it.
         """
-        t0 = self.steps[0][0]
+        t0 = self.steps[0].t_s
         _, mean, cov = self._fit(t0)
-        fixes = sum(len(obs) for _, obs in self.steps)
+        fixes = sum(len(st.observations) for st in self.steps)
         widen = np.array([fixes] * 4 + [1.0])  # ω's prior is not from the fit
         cov = cov * np.sqrt(np.outer(widen, widen))
         cov[2, 2] = min(cov[2, 2], (np.pi / 2) ** 2)
         ukf = TargetUKF(self.tracker, radar, mean, cov)
         t_prev = t0
-        for t_s, observations in self.steps:
-            if t_s > t_prev:
-                ukf.predict(t_s - t_prev)
-                t_prev = t_s
-            ukf.update(observations)
+        for st in self.steps:
+            if st.t_s > t_prev:
+                ukf.predict(st.t_s - t_prev, st.speeds)
+                t_prev = st.t_s
+            ukf.update(st.observations, st.beliefs)
         return ukf
