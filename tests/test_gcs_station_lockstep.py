@@ -62,9 +62,6 @@ def test_lockstep_accuracy_targets(long_run) -> None:  # type: ignore[no-untyped
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="estimation maximum 4.4 m > 4 m: at 10.4 s, while both "
-                   "outer UAVs lose the target for 1 s; without that, 4.2 m at 66 s, where the "
-                   "navigation errors' shared shift alone is 3.1 m (offline loop: 4.2 m)")
 def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyped-def]
     _, summary, _ = long_run
     assert summary["estimation_error_max_m"] <= 4.0
@@ -75,7 +72,7 @@ def test_lockstep_metrics_match_the_offline_loop(long_run) -> None:  # type: ign
     """Same scenario, seed and pipeline, and the same target motion and navigation errors
     (both draw them from planner.truth.rng_for's streams); the emulators put 50 Hz physics and
     an autopilot between setpoint and airframe, so the runs agree closely, not step for step
-    (measured: 0.01 m, 0.02 m and 0.010 apart)."""
+    (measured: 0.02 m, 0.02 m and 0.010 apart)."""
     _, summary, _ = long_run
     offline, _ = simulate(load_scenario(resolve_scenario_path("paper")), duration_s=LONG_S)
     for key, tol in (("estimation_error_rms_m", 0.25), ("tracking_error_rms_m", 0.25),

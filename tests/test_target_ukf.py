@@ -322,8 +322,8 @@ def test_steps_before_the_first_fix_do_not_stretch_the_window() -> None:
     late = TrackInitializer(s.tracker)
     for k in range(50):
         late.add(-5.0 + 0.1 * k, [])
-    for t_s, obs in init.steps:
-        late.add(t_s, obs)
+    for st in init.steps:
+        late.add(st.t_s, st.observations, st.beliefs, st.speeds)
     assert late.steps == init.steps
     np.testing.assert_array_equal(late.start_filter(s.radar).state,
                                   init.start_filter(s.radar).state)

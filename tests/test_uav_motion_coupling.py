@@ -1,0 +1,151 @@
+"""The target UKF's UAV motion states: each UAV's true position flown by its model, the
+believed position a measurement of truth plus navigation error (planner.target_ukf)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from planner.config import Scenario, load_scenario
+from planner.formation import reference_states
+from planner.models import radar_measurement
+from planner.target_ukf import RadarObservation, TargetUKF
+from planner.truth import (
+    NavigationError,
+    TargetTruth,
+    UavStreams,
+    UavTruth,
+    navigation_covariance,
+    sample_radar,
+    target_rng,
+)
+
+DT = 0.1
+
+
+def _scenario(coupling: bool) -> Scenario:
+    s = load_scenario("scenarios/paper.toml")
+    return s.model_copy(update={"tracker": s.tracker.model_copy(
+        update={"uav_motion_coupling": coupling})})
+
+
+def _filter(s: Scenario, x0: np.ndarray) -> TargetUKF:
+    return TargetUKF(s.tracker, s.radar, x0, np.diag([1.0, 1.0, 1e-3, 0.1, 1e-5]))
+
+
+def test_block_layout_and_the_believed_position_fix() -> None:
+    """A sensor adds ``[e (5), p (3)]``; the fix keeps ``p + e_xyz`` on the belief, and one
+    prediction moves ``p`` by ``V [cos φ cos β, cos φ sin β, sin φ] ΔT`` (closed form)."""
+    s = _scenario(True)
+    x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    ukf = _filter(s, x0)
+    nav_cov = navigation_covariance(s.navigation)
+    uav = np.array([0.0, -100.0, 300.0, 0.05, 0.3])
+    z = radar_measurement(uav, x0[:2])
+    ukf.update([RadarObservation(z, uav, nav_cov, 7)], {7: uav})
+    assert ukf.state.shape == (13,) and ukf.sensors == [7]
+    np.testing.assert_allclose(ukf.state[10:13] + ukf.state[5:8], uav[:3], atol=1e-3)
+    before = ukf.state[10:13].copy()
+    ukf.predict(DT, {7: 25.0})
+    step = 25.0 * DT * np.array([math.cos(0.05) * math.cos(0.3),
+                                 math.cos(0.05) * math.sin(0.3), math.sin(0.05)])
+    # the attitude error's spread shrinks E[cos] by e^{-σ²/2} ≈ 1 − 4e-5: far below 1e-3 m
+    np.testing.assert_allclose(ukf.state[10:13] - before, step, atol=1e-3)
+    moved = uav + np.array([*step, 0.0, 0.0]) + np.array([0.2, -0.1, 0.3, 0.0, 0.0])
+    ukf.update([], {7: moved})
+    np.testing.assert_allclose(ukf.state[10:13] + ukf.state[5:8], moved[:3], atol=1e-3)
+
+
+def test_without_coupling_a_sensor_adds_its_error_only() -> None:
+    s = _scenario(False)
+    x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    ukf = _filter(s, x0)
+    uav = np.array([0.0, -100.0, 300.0, 0.0, 0.0])
+    obs = RadarObservation(radar_measurement(uav, x0[:2]), uav,
+                           navigation_covariance(s.navigation), 0)
+    ukf.update([obs], {0: uav})
+    ukf.predict(DT, {0: 20.0})
+    assert ukf.state.shape == (10,)
+
+
+def test_dropping_a_sensor_keeps_the_others_blocks() -> None:
+    s = _scenario(True)
+    x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    ukf = _filter(s, x0)
+    nav_cov = navigation_covariance(s.navigation)
+    uavs = {i: np.array([-50.0 + 50.0 * i, -90.0, 300.0 + i, 0.0, 0.0]) for i in range(3)}
+    ukf.update([RadarObservation(radar_measurement(u, x0[:2]), u, nav_cov, i)
+                for i, u in uavs.items()], uavs)
+    ukf.drop_sensor(1)
+    assert ukf.sensors == [0, 2] and ukf.state.shape == (5 + 2 * 8,)
+    ukf.predict(DT, {0: 20.0, 2: 20.0})
+    shifted = {i: u + np.array([2.0, 0.0, 0.0, 0.0, 0.0]) for i, u in uavs.items() if i != 1}
+    ukf.update([], shifted)
+    for k, i in enumerate(ukf.sensors):
+        blk = 5 + 8 * k
+        np.testing.assert_allclose(ukf.state[blk + 5:blk + 8] + ukf.state[blk:blk + 3],
+                                   shifted[i][:3], atol=1e-3)
+
+
+def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 200):
+    """Three UAVs flown by the UAV model (process noise, navigation error) abreast of a target
+    driving east; the filter starts at the truth. Returns per-step position errors ``[T, 2]``
+    and covariances after ``settle`` steps, and the pitch-error estimate's errors of UAV 0."""
+    s = _scenario(coupling)
+    nav_cov = navigation_covariance(s.navigation)
+    target = TargetTruth(s.target, target_rng(seed))
+    x0 = target.as_tracker_state()
+    starts = reference_states(x0, 0.4, 100.0, 0.0, np.array([300.0, 301.0, 302.0]))
+    streams = [UavStreams.of(seed, i) for i in range(3)]
+    uavs = [UavTruth(st, s.airframe, m.process) for st, m in zip(starts, streams, strict=True)]
+    navs = [NavigationError(s.navigation, m.navigation) for m in streams]
+    ukf = _filter(s, x0)
+    command = np.array([20.0, 0.0, 0.0])
+    errors, covs, pitch_errors = [], [], []
+    for k in range(steps):
+        target.step(DT)
+        for u, n in zip(uavs, navs, strict=True):
+            u.step(command, DT)
+            n.step(DT)
+        beliefs = {i: u.state + n.error for i, (u, n) in enumerate(zip(uavs, navs, strict=True))}
+        obs = []
+        for i, (u, m) in enumerate(zip(uavs, streams, strict=True)):
+            z = sample_radar(u.state, target.xy_m, s.radar, m.radar)
+            if z is not None:
+                obs.append(RadarObservation(z, beliefs[i], nav_cov, i))
+        ukf.predict(DT, {i: float(command[0]) for i in range(3)})
+        ukf.update(obs, beliefs)
+        if k >= settle:
+            errors.append(ukf.mean[:2] - target.xy_m)
+            covs.append(ukf.cov[:2, :2])
+            blk = 5 + (8 if coupling else 5) * ukf.sensors.index(0)
+            pitch_errors.append(ukf.state[blk + 3] - navs[0].error[3])
+    return np.array(errors), np.array(covs), np.array(pitch_errors)
+
+
+def test_flown_motion_lowers_the_error_and_stays_consistent() -> None:
+    """Over 12 seeded 60 s runs (the first 20 s to settle), the UAVs' flown motion against
+    the errors alone: target position RMS at most 0.75 × (measured 1.19 against 1.86 m), NEES
+    within its 99 % χ² bounds (one sample per 10 s correlation time; measured 2.13), and the
+    pitch error learnt (RMS below 0.6 σ; 0.0040 against 0.0064 rad without)."""
+    rms, pitch, nees = {}, {}, []
+    for coupling in (True, False):
+        sq, pe = [], []
+        for seed in range(12):
+            err, cov, pitch_err = _flown_formation(seed, coupling)
+            sq.append(np.sum(err**2, axis=1))
+            pe.append(pitch_err)
+            if coupling:
+                nees += [float(e @ np.linalg.solve(c, e)) for e, c in zip(err[50::100],
+                                                                           cov[50::100],
+                                                                           strict=True)]
+        rms[coupling] = float(np.sqrt(np.mean(np.concatenate(sq))))
+        pitch[coupling] = float(np.sqrt(np.mean(np.concatenate(pe) ** 2)))
+    assert rms[True] <= 0.75 * rms[False], rms
+    sigma_pitch = load_scenario("scenarios/paper.toml").navigation.sigma_pitch_rad
+    assert pitch[True] < 0.6 * sigma_pitch < pitch[False], pitch
+    n = len(nees)
+    lo, hi = chi2.ppf(0.005, 2 * n) / n, chi2.ppf(0.995, 2 * n) / n
+    assert lo <= float(np.mean(nees)) <= hi, (float(np.mean(nees)), lo, hi)
