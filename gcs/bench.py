@@ -29,8 +29,9 @@ def machine() -> dict[str, Any]:
 
 
 def bench_estimation(repeats: int = 2000) -> dict[str, Any]:
-    """One target-UKF step (predict + update with 3 radar measurements, navigation errors
-    appended) and one warm-started formation solve, on the paper's scenario."""
+    """One target-UKF step (predict + update with 3 radar measurements and the 3 believed
+    positions, navigation errors and UAV motion appended) and one warm-started formation
+    solve, on the paper's scenario."""
     from planner.formation import FormationOptimizer, predict_track, reference_states
     from planner.models import radar_measurement
     from planner.target_ukf import RadarObservation, TargetUKF
@@ -43,11 +44,13 @@ def bench_estimation(repeats: int = 2000) -> dict[str, Any]:
     nav = navigation_covariance(s.navigation)
     obs = [RadarObservation(radar_measurement(u, x[:2]), u, nav, i) for i, u in enumerate(uavs)]
     ukf = TargetUKF(s.tracker, s.radar, x, np.diag([1.0, 1.0, 0.01, 1.0, 1e-4]))
-    ukf.update(obs)  # appends the navigation blocks once
+    beliefs = dict(enumerate(uavs))
+    speeds = {i: 20.0 for i in beliefs}
+    ukf.update(obs, beliefs)  # appends the navigation blocks once
 
     def ukf_step() -> None:
-        ukf.predict(0.1)
-        ukf.update(obs)
+        ukf.predict(0.1, speeds)
+        ukf.update(obs, beliefs)
 
     opt = FormationOptimizer(s.formation, s.radar, s.control.horizon, s.control.dt_s)
     track = predict_track(x, 0.1, repeats + 100)
