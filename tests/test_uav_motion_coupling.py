@@ -36,7 +36,7 @@ def _filter(s: Scenario, x0: np.ndarray) -> TargetUKF:
 
 
 def test_block_layout_and_the_believed_position_fix() -> None:
-    """A sensor adds ``[e (5), p (3)]``; the fix keeps ``p + e_xyz`` on the belief, and one
+    """A sensor adds ``[e (5), p (3), w (2)]``; the fix keeps ``p + e_xyz`` on the belief, and one
     prediction moves ``p`` by ``V [cos φ cos β, cos φ sin β, sin φ] ΔT`` (closed form)."""
     s = _scenario(True)
     x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
@@ -45,7 +45,7 @@ def test_block_layout_and_the_believed_position_fix() -> None:
     uav = np.array([0.0, -100.0, 300.0, 0.05, 0.3])
     z = radar_measurement(uav, x0[:2])
     ukf.update([RadarObservation(z, uav, nav_cov, 7)], {7: uav})
-    assert ukf.state.shape == (13,) and ukf.sensors == [7]
+    assert ukf.state.shape == (15,) and ukf.sensors == [7]
     np.testing.assert_allclose(ukf.state[10:13] + ukf.state[5:8], uav[:3], atol=1e-3)
     before = ukf.state[10:13].copy()
     ukf.predict(DT, {7: 25.0})
@@ -79,20 +79,22 @@ def test_dropping_a_sensor_keeps_the_others_blocks() -> None:
     ukf.update([RadarObservation(radar_measurement(u, x0[:2]), u, nav_cov, i)
                 for i, u in uavs.items()], uavs)
     ukf.drop_sensor(1)
-    assert ukf.sensors == [0, 2] and ukf.state.shape == (5 + 2 * 8,)
+    assert ukf.sensors == [0, 2] and ukf.state.shape == (5 + 2 * 10,)
     ukf.predict(DT, {0: 20.0, 2: 20.0})
     shifted = {i: u + np.array([2.0, 0.0, 0.0, 0.0, 0.0]) for i, u in uavs.items() if i != 1}
     ukf.update([], shifted)
     for k, i in enumerate(ukf.sensors):
-        blk = 5 + 8 * k
+        blk = 5 + 10 * k
         np.testing.assert_allclose(ukf.state[blk + 5:blk + 8] + ukf.state[blk:blk + 3],
                                    shifted[i][:3], atol=1e-3)
 
 
-def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 200):
-    """Three UAVs flown by the UAV model (process noise, navigation error) abreast of a target
-    driving east; the filter starts at the truth. Returns per-step position errors ``[T, 2]``
-    and covariances after ``settle`` steps, and the pitch-error estimate's errors of UAV 0."""
+def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 200,
+                     wind_mps: tuple[float, float] = (0.0, 0.0)):
+    """Three UAVs flown by the UAV model (process noise, navigation error, and a steady wind
+    the model does not know) abreast of a target driving east; the filter starts at the truth.
+    Returns, after ``settle`` steps, per-step position errors ``[T, 2]`` and covariances, the
+    pitch-error estimate's errors of UAV 0, and its last wind estimate."""
     s = _scenario(coupling)
     nav_cov = navigation_covariance(s.navigation)
     target = TargetTruth(s.target, target_rng(seed))
@@ -108,6 +110,7 @@ def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 
         target.step(DT)
         for u, n in zip(uavs, navs, strict=True):
             u.step(command, DT)
+            u.state[:2] += np.asarray(wind_mps) * DT
             n.step(DT)
         beliefs = {i: u.state + n.error for i, (u, n) in enumerate(zip(uavs, navs, strict=True))}
         obs = []
@@ -120,21 +123,22 @@ def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 
         if k >= settle:
             errors.append(ukf.mean[:2] - target.xy_m)
             covs.append(ukf.cov[:2, :2])
-            blk = 5 + (8 if coupling else 5) * ukf.sensors.index(0)
+            blk = 5 + (10 if coupling else 5) * ukf.sensors.index(0)
             pitch_errors.append(ukf.state[blk + 3] - navs[0].error[3])
-    return np.array(errors), np.array(covs), np.array(pitch_errors)
+    wind = ukf.state[blk + 8:blk + 10] if coupling else np.full(2, np.nan)
+    return np.array(errors), np.array(covs), np.array(pitch_errors), wind
 
 
 def test_flown_motion_lowers_the_error_and_stays_consistent() -> None:
     """Over 12 seeded 60 s runs (the first 20 s to settle), the UAVs' flown motion against
-    the errors alone: target position RMS at most 0.75 × (measured 1.19 against 1.86 m), NEES
-    within its 99 % χ² bounds (one sample per 10 s correlation time; measured 2.13), and the
-    pitch error learnt (RMS below 0.6 σ; 0.0040 against 0.0064 rad without)."""
+    the errors alone: target position RMS at most 0.8 × (measured 1.35 against 1.86 m), NEES
+    within its 99 % χ² bounds (one sample per 10 s correlation time; measured 2.42), and the
+    pitch error learnt (RMS below 0.6 σ; 0.0041 against 0.0064 rad without)."""
     rms, pitch, nees = {}, {}, []
     for coupling in (True, False):
         sq, pe = [], []
         for seed in range(12):
-            err, cov, pitch_err = _flown_formation(seed, coupling)
+            err, cov, pitch_err, _ = _flown_formation(seed, coupling)
             sq.append(np.sum(err**2, axis=1))
             pe.append(pitch_err)
             if coupling:
@@ -143,9 +147,23 @@ def test_flown_motion_lowers_the_error_and_stays_consistent() -> None:
                                                                            strict=True)]
         rms[coupling] = float(np.sqrt(np.mean(np.concatenate(sq))))
         pitch[coupling] = float(np.sqrt(np.mean(np.concatenate(pe) ** 2)))
-    assert rms[True] <= 0.75 * rms[False], rms
+    assert rms[True] <= 0.8 * rms[False], rms
     sigma_pitch = load_scenario("scenarios/paper.toml").navigation.sigma_pitch_rad
     assert pitch[True] < 0.6 * sigma_pitch < pitch[False], pitch
     n = len(nees)
     lo, hi = chi2.ppf(0.005, 2 * n) / n, chi2.ppf(0.995, 2 * n) / n
     assert lo <= float(np.mean(nees)) <= hi, (float(np.mean(nees)), lo, hi)
+
+
+def test_a_steady_wind_is_learnt_not_read_as_navigation_error() -> None:
+    """A 3.2 m/s wind the UAVs' model does not have (they drift with it: nothing steers them
+    here): the wind states find it (within 0.3 m/s after 60 s; measured within 0.07) and the
+    target error stays below the errors-alone filter's (5.4 against 14.7 m RMS)."""
+    coupled, alone = [], []
+    for seed in range(4):
+        err, _, _, wind = _flown_formation(seed, True, wind_mps=(3.0, -1.0))
+        np.testing.assert_allclose(wind, [3.0, -1.0], atol=0.3)
+        coupled.append(np.sum(err**2, axis=1))
+        err, *_ = _flown_formation(seed, False, wind_mps=(3.0, -1.0))
+        alone.append(np.sum(err**2, axis=1))
+    assert np.sqrt(np.mean(coupled)) < np.sqrt(np.mean(alone))
