@@ -219,6 +219,16 @@ class Fusion:
         pose = past[-1] if past else v.poses[0]
         return pose.at(t_s), pose.cov
 
+    def speed(self, index: int, t_s: float) -> float | None:
+        """UAV ``index``'s speed (m/s) from its latest pose up to ``t_s`` (the navigation
+        unit's velocity), or None without one."""
+        v = self.vehicles.get(index)
+        if v is None or not v.poses:
+            return None
+        past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
+        pose = past[-1] if past else v.poses[0]
+        return float(np.linalg.norm(pose.velocity_mps))
+
     def observations(self, t_s: float, members: list[int],
                      target: tuple[FloatArray, FloatArray] | None = None,
                      ) -> tuple[list[RadarObservation], set[int]]:

@@ -86,7 +86,8 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
             vis.append(z is not None)
             if z is not None:
                 obs.append(RadarObservation(z, est[i], nav_cov, i))
-        out = pipeline.step(t, obs, {i: (est[i], nav_cov) for i in range(count)}, dt)
+        out = pipeline.step(t, obs, {i: (est[i], nav_cov) for i in range(count)}, dt,
+                            {i: u.speed_mps for i, u in enumerate(uavs)})
         commands.update(out.commands)
         nan5 = np.full(5, np.nan)
         rec.t_s.append(t)

@@ -146,12 +146,18 @@ class TrackingPipeline:
         self.formation.obstacles = self.obstacles
 
     def step(self, t_s: float, observations: list[RadarObservation],
-             uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float) -> StepOutput:
-        """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation)."""
+             uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
+             flown_speeds: dict[int, float] | None = None) -> StepOutput:
+        """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation).
+
+        ``flown_speeds``: the speed each UAV flew up to ``t_s`` where its navigation reports
+        one; the others are taken to have flown the speed commanded at the last step (the
+        target filter's UAV motion model, :class:`planner.target_ukf.TargetUKF`)."""
         t0 = time.perf_counter()
         if observations:
             self.last_seen_s = t_s
         speeds = {i: float(c[0]) for i, c in self.last_commands.items()}
+        speeds.update(flown_speeds or {})
         beliefs = {i: b[0] for i, b in uav_beliefs.items()}
         if self.ukf is None:
             self.initializer.add(t_s, observations, beliefs, speeds)

@@ -523,12 +523,18 @@ class GroundStation:
         dt = self.dt_s if self._last_t is None else max(t_k - self._last_t, 1e-6)
         members = self._update_members(t_k)
         beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
+        speeds: dict[int, float] = {}
         for i in members:
             b = self.fusion.belief(i, t_k)
             if b is not None:
                 beliefs[i] = b
+            v = self.fusion.speed(i, t_k)
+            if v is not None:
+                speeds[i] = v
         obs, visible = self.fusion.observations(t_k, members, self._target_prediction(dt))
-        out = self.pipeline.step(t_k, obs, beliefs, dt)
+        # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
+        # before the mission starts, or in its failsafe) flies its own
+        out = self.pipeline.step(t_k, obs, beliefs, dt, speeds)
         self._last_t = t_k
         t_enc = time.perf_counter()
         sent: dict[int, FloatArray] = {}

@@ -61,11 +61,11 @@ class TrackerConfig(_Model):
     # model); matches [navigation] in the shipped scenarios
     nav_correlation_time_s: Positive = 10.0
     # each UAV's true position and wind are states, the position flown by the UAV model
-    # (planner.target_ukf): the flown speed's spread about the commanded one (matches
-    # [airframe] speed_noise_mps), a slack for motion the model lacks, the wind's prior σ and
-    # its random walk (m/s per √s)
+    # (planner.target_ukf): the error of the flown speed it is given (the navigation unit's,
+    # else the commanded one), a slack for motion the model lacks, the wind's prior σ and its
+    # random walk (m/s per √s)
     uav_motion_coupling: bool = True
-    uav_speed_std_mps: NonNegative = 0.5
+    uav_speed_std_mps: NonNegative = 0.1
     uav_motion_slack_mps: Positive = 0.05
     uav_wind_std_mps: NonNegative = 5.0
     uav_wind_walk_mps: NonNegative = 0.005

@@ -26,16 +26,16 @@ are drawn jointly over target and navigation errors (SPEC §2):
 
 UAV motion (``tracker.uav_motion_coupling``): the errors alone leave the filter blind to what the
 belief's own path says. The UAV's true position ``p_i [3]`` and the wind ``w_i [2]`` it flies
-in are appended too; ``p_i`` is flown by the UAV model with the commanded speed ``V_i`` and
-the believed attitude less its error, and each step the believed position is a measurement
-of truth plus error:
+in are appended too; ``p_i`` is flown by the UAV model with its flown speed ``V_i`` (the
+navigation unit's, else the commanded one) and the believed attitude less its error, and
+each step the believed position is a measurement of truth plus error:
 
 .. math:: p_{i,k+1} = p_{i,k} + (V_i [\\cos φ \\cos β, \\cos φ \\sin β, \\sin φ]ᵀ + [w_i; 0]) ΔT
           + n_p,\\quad (φ, β) = (φ̄_i, β̄_i)_k − (e_{i,φ}, e_{i,β}),\\quad
           w_{i,k+1} = w_{i,k} + n_w,\\qquad \\bar p_i = p_i + e_{i,xyz}
 
-with ``n_p ∼ N(0, ΔT²(σ_V² u uᵀ + σ_s² I))`` (``u`` the flight direction, ``σ_V`` the flown
-speed's spread about the command, ``σ_s`` a slack for motion the model does not have) and
+with ``n_p ∼ N(0, ΔT²(σ_V² u uᵀ + σ_s² I))`` (``u`` the flight direction, ``σ_V`` the error of
+that speed, ``σ_s`` a slack for motion the model does not have) and
 ``n_w ∼ N(0, σ_w² ΔT I)``. The believed path then separates the error's fast part from the
 smooth true motion; the radar's elevation, which fixes the true altitude above the ground
 target, ties the error's slow part and (through the climb ``V sin φ``) the pitch error. The
@@ -162,8 +162,8 @@ class TargetUKF:
     def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None) -> None:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
         error through its Gauss–Markov decay and (with UAV motion) each UAV's true position
-        through its model at ``speeds[id]``, the speed commanded for this interval (a
-        sensor without one keeps its last)."""
+        through its model at ``speeds[id]``, the speed it flew over this interval (a sensor
+        without one keeps its last)."""
         n = len(self.state)
         w = self._w(n)
         chi = sigma_points(self.state, self.state_cov, w)

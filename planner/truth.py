@@ -112,6 +112,9 @@ class UavTruth:
         self.state = np.asarray(initial_state, dtype=float).copy()
         self.airframe = airframe
         self.rng = rng
+        # the speed flown in the last step (input noise included), as a navigation unit's
+        # velocity reports it (the emulators' ODOMETRY does the same)
+        self.speed_mps = 0.0
 
     def step(self, u: FloatArray, dt_s: float) -> None:
         a = self.airframe
@@ -120,6 +123,7 @@ class UavTruth:
             0.0, [a.speed_noise_mps, a.pitch_rate_noise_radps, a.yaw_rate_noise_radps]
         )
         self.state = uav_step(self.state, u_applied + noise, dt_s)
+        self.speed_mps = float(u_applied[0] + noise[0])
         self.state[3] = float(np.clip(self.state[3], -a.pitch_limit_rad, a.pitch_limit_rad))
 
 
