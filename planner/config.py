@@ -138,7 +138,7 @@ class FormationConfig(_Model):
     obstacle_margin_m: NonNegative = 20.0
     preview_s: Positive = 30.0
     range_rate_max_mps: Positive = 3.0
-    angle_rate_max_radps: Positive = 0.05
+    angle_rate_max_radps: Positive = 0.04
     # time constant of the formation frame's complementary filter (0: use the estimate as is)
     reference_smoothing_s: NonNegative = 2.0
     # heading standard deviation above which the frame's heading follows the estimate less

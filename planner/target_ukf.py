@@ -56,6 +56,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from planner.angles import FloatArray, wrap_angle
 from planner.config import RadarConfig, TrackerConfig
@@ -97,6 +98,34 @@ class RadarObservation:
     sensor_id: int = 0
 
 
+@dataclass(frozen=True)
+class _Rows:
+    """The measurement rows an update keeps: their noise ``[r, r]`` and angle positions."""
+
+    r_cov: FloatArray
+    angle_idx: tuple[int, ...]
+
+
+@dataclass
+class _Layout:
+    """Where an update's observations sit in the state: ``sub`` the indices the radar sees,
+    ``with_error [m]`` which observers have a navigation block, ``error_cols [m', 5]`` its
+    columns among the sigma points (see :meth:`TargetUKF.update`)."""
+
+    sub: NDArray[np.intp]
+    with_error: NDArray[np.bool_]
+    error_cols: NDArray[np.intp]
+    _rows: dict[bytes, _Rows] = field(default_factory=dict)
+
+    def rows(self, used: NDArray[np.bool_], meas_var: FloatArray) -> _Rows:
+        key = used.tobytes()
+        if key not in self._rows:
+            var = np.broadcast_to(meas_var, used.shape)[used]
+            angles = np.broadcast_to(np.arange(3) > 0, used.shape)[used]
+            self._rows[key] = _Rows(np.diag(var), tuple(int(i) for i in np.flatnonzero(angles)))
+        return self._rows[key]
+
+
 @dataclass
 class UpdateReport:
     used: int = 0
@@ -126,6 +155,9 @@ class TargetUKF:
         self._last_belief: dict[int, FloatArray] = {}
         self._last_speed: dict[int, float] = {}
         self._weights: dict[int, SigmaWeights] = {}
+        self._layouts: dict[tuple[int, tuple[int | None, ...]], _Layout] = {}
+        self._constants: tuple[float, FloatArray, FloatArray] | None = None
+        self._constants_key: tuple[int, float] | None = None
         r = radar
         self._meas_var = np.array([r.range_var_m2, r.angle_var_rad2, r.angle_var_rad2])
 
@@ -143,9 +175,23 @@ class TargetUKF:
             self._weights[n] = SigmaWeights.merwe(n, t.ukf_alpha, t.ukf_beta, t.ukf_kappa)
         return self._weights[n]
 
-    def _angle_idx(self) -> tuple[int, ...]:
-        bs = self._bs
-        return (2,) + tuple(5 + bs * k + j for k in range(len(self.sensors)) for j in (3, 4))
+    def _layout(self, blocks: tuple[int | None, ...]) -> _Layout:
+        """Index arrays of an update whose observations come from ``blocks`` (cached)."""
+        key = (len(self.sensors), blocks)
+        lay = self._layouts.get(key)
+        if lay is None:
+            observers = sorted({b for b in blocks if b is not None})
+            starts = 5 + self._bs * np.asarray(observers, int)
+            sub = np.concatenate([np.arange(5), (starts[:, None] + np.arange(NAV_DIM)).ravel()])
+            pos = {k: 5 + NAV_DIM * j for j, k in enumerate(observers)}
+            with_error = np.array([b is not None for b in blocks], dtype=bool)
+            cols = np.array([pos[b] + np.arange(NAV_DIM) for b in blocks if b is not None],
+                            int).reshape(-1, NAV_DIM)
+            lay = _Layout(sub, with_error, cols)
+            if len(self._layouts) > 256:
+                self._layouts.clear()
+            self._layouts[key] = lay
+        return lay
 
     def _err(self, k: int) -> slice:
         """Sensor ``k``'s navigation error ``e [5]`` in the state."""
@@ -163,37 +209,92 @@ class TargetUKF:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
         error through its Gauss–Markov decay and (with UAV motion) each UAV's true position
         through its model at ``speeds[id]``, the speed it flew over this interval (a sensor
-        without one keeps its last)."""
-        n = len(self.state)
-        w = self._w(n)
-        chi = sigma_points(self.state, self.state_cov, w)
-        out = chi.copy()
-        out[:, :5] = target_step(chi[:, :5], dt_s)
-        q = np.zeros((n, n))
-        q[:5, :5] = target_process_noise(self.state, dt_s, self.tracker.accel_std_mps2,
-                                         self.tracker.turn_accel_std_radps2)
-        phi = float(np.exp(-dt_s / self.tracker.nav_correlation_time_s))
-        for k, sid in enumerate(self.sensors):
-            err = self._err(k)
-            if self._motion:
-                speed = self._last_speed[sid] = (speeds or {}).get(sid, self._last_speed[sid])
-                pos = self._pos(k)
-                out[:, pos] += dt_s * speed * _direction(self._last_belief[sid][3:5]
-                                                         - chi[:, err][:, 3:5])
-                q[pos, pos] = self._position_noise(self._last_belief[sid][3:5], dt_s)
-                wind = self._wind(k)
-                out[:, pos.start:pos.start + WIND_DIM] += dt_s * chi[:, wind]
-                q[wind, wind] = self.tracker.uav_wind_walk_mps**2 * dt_s * np.eye(WIND_DIM)
-            out[:, err] *= phi
-            q[err, err] = (1.0 - phi**2) * self._nav_prior[k]
-        self.state, self.state_cov, _ = unscented_transform(out, w, q, self._angle_idx())
+        without one keeps its last).
 
-    def _position_noise(self, attitude: FloatArray, dt_s: float) -> FloatArray:
-        """``ΔT² (σ_V² u uᵀ + σ_s² I)`` ``[3, 3]``; ``u`` the flight direction."""
+        The target (5 states) takes the unscented transform; its cross-covariances follow
+        the transform's statistical linearisation ``A = C_{x'x} P_{xx}^{-1}``. The UAV blocks
+        are linear but for the attitude error in the flight direction (10⁻² rad), so they
+        take their Jacobian ``F_k`` at the mean: ``P' = F P Fᵀ + Q`` block by block, which
+        costs ``O(n²)`` instead of the ``O(n³)`` of sigma points over all ``n`` states.
+        """
+        w = self._w(5)
+        mean_t, cov_t = self.state[:5], self.state_cov[:5, :5]
+        chi = sigma_points(mean_t, cov_t, w)
+        q_t = target_process_noise(mean_t, dt_s, self.tracker.accel_std_mps2,
+                                   self.tracker.turn_accel_std_radps2)
+        new_t, new_cov_t, dev = unscented_transform(target_step(chi, dt_s), w, q_t,
+                                                    TARGET_ANGLE_IDX)
+        m = len(self.sensors)
+        if m == 0:
+            self.state, self.state_cov = new_t, new_cov_t
+            return
+        dx = residuals(chi, mean_t, TARGET_ANGLE_IDX)
+        a_t = np.linalg.solve(cov_t.T, ((dev * w.wc[:, None]).T @ dx).T).T
+        blocks, f, q = self._block_step(dt_s, speeds or {})
+        bs = self._bs
+        p_tu = self.state_cov[:5, 5:].reshape(5, m, bs)
+        p_uu = self.state_cov[5:, 5:].reshape(m, bs, m, bs)
+        new_tu = a_t @ np.einsum("tbj,bij->tbi", p_tu, f).reshape(5, m * bs)
+        fp = np.einsum("aij,ajbk->aibk", f, p_uu)
+        new_uu4 = np.einsum("aibk,blk->aibl", fp, f)
+        diag = np.arange(m)
+        new_uu4[diag, :, diag, :] += q
+        new_uu = new_uu4.reshape(m * bs, m * bs)
+        cov = np.empty_like(self.state_cov)
+        cov[:5, :5], cov[:5, 5:], cov[5:, :5], cov[5:, 5:] = new_cov_t, new_tu, new_tu.T, new_uu
+        self.state = np.concatenate([new_t, blocks.ravel()])
+        self.state_cov = 0.5 * (cov + cov.T)
+
+    def _block_constants(self, dt_s: float) -> tuple[float, FloatArray, FloatArray]:
+        """``φ`` and fresh copies of the UAV blocks' Jacobian and process noise ``[m, b, b]``
+        with their constant parts filled in (cached per ``dt_s`` until a block comes or
+        goes)."""
+        m, bs, t = len(self.sensors), self._bs, self.tracker
+        key = (m, dt_s)
+        if self._constants_key != key or self._constants is None:
+            phi = float(np.exp(-dt_s / t.nav_correlation_time_s))
+            f = np.zeros((m, bs, bs))
+            f[:, :NAV_DIM, :NAV_DIM] = phi * np.eye(NAV_DIM)
+            q = np.zeros((m, bs, bs))
+            if self._motion:
+                pos, wind = slice(NAV_DIM, NAV_DIM + POS_DIM), slice(NAV_DIM + POS_DIM, bs)
+                f[:, pos, pos] = np.eye(POS_DIM)
+                f[:, NAV_DIM:NAV_DIM + WIND_DIM, wind] = dt_s * np.eye(WIND_DIM)
+                f[:, wind, wind] = np.eye(WIND_DIM)
+                q[:, wind, wind] = t.uav_wind_walk_mps**2 * dt_s * np.eye(WIND_DIM)
+            q[:, :NAV_DIM, :NAV_DIM] = (1.0 - phi**2) * np.stack(self._nav_prior)
+            self._constants, self._constants_key = (phi, f, q), key
+        phi, f, q = self._constants
+        return phi, f.copy(), q.copy()
+
+    def _block_step(self, dt_s: float, speeds: Mapping[int, float],
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Every UAV block's mean moved by ``dt_s`` ``[m, b]``, its Jacobian ``[m, b, b]`` and
+        process noise ``[m, b, b]`` (see :meth:`predict`)."""
+        m, bs = len(self.sensors), self._bs
         t = self.tracker
-        u = _direction(attitude)
-        return dt_s**2 * (t.uav_speed_std_mps**2 * np.outer(u, u)
-                          + t.uav_motion_slack_mps**2 * np.eye(POS_DIM))
+        blocks = self.state[5:].reshape(m, bs).copy()
+        phi, f, q = self._block_constants(dt_s)
+        if self._motion:
+            v = np.array([speeds.get(sid, self._last_speed[sid]) for sid in self.sensors])
+            for sid, speed in zip(self.sensors, v, strict=True):
+                self._last_speed[sid] = float(speed)
+            believed = np.stack([self._last_belief[sid][3:5] for sid in self.sensors])
+            attitude = believed - blocks[:, 3:5]  # true (φ, β)
+            pitch, yaw = attitude[:, 0], attitude[:, 1]
+            pos = slice(NAV_DIM, NAV_DIM + POS_DIM)
+            blocks[:, pos] += (v * dt_s)[:, None] * _direction(attitude)
+            blocks[:, NAV_DIM:NAV_DIM + WIND_DIM] += dt_s * blocks[:, NAV_DIM + POS_DIM:]
+            # ∂p'/∂(e_φ, e_β) = −V ΔT ∂u/∂(φ, β)
+            vdt = (v * dt_s)[:, None]
+            sp, cp, sy, cy = np.sin(pitch), np.cos(pitch), np.sin(yaw), np.cos(yaw)
+            f[:, pos, 3] = -vdt * np.stack([-sp * cy, -sp * sy, cp], axis=1)
+            f[:, pos, 4] = -vdt * np.stack([-cp * sy, cp * cy, np.zeros(m)], axis=1)
+            u = _direction(believed)
+            q[:, pos, pos] = dt_s**2 * (t.uav_speed_std_mps**2 * u[:, :, None] * u[:, None, :]
+                                        + t.uav_motion_slack_mps**2 * np.eye(POS_DIM))
+        blocks[:, :NAV_DIM] *= phi
+        return blocks, f, q
 
     def _ensure_sensor(self, obs: RadarObservation) -> int | None:
         """Index of the sensor's navigation block (appended on first sight), or None."""
@@ -222,6 +323,7 @@ class TargetUKF:
         self.state_cov = big
         self.sensors.append(obs.sensor_id)
         self._nav_prior.append(cov.copy())
+        self._constants_key = None
         return len(self.sensors) - 1
 
     def drop_sensor(self, sensor_id: int) -> None:
@@ -234,6 +336,7 @@ class TargetUKF:
         self.state_cov = self.state_cov[np.ix_(keep, keep)]
         del self.sensors[k]
         del self._nav_prior[k]
+        self._constants_key = None
         self._last_belief.pop(sensor_id, None)
         self._last_speed.pop(sensor_id, None)
 
@@ -251,47 +354,63 @@ class TargetUKF:
             self._last_belief[self.sensors[k]] = b.copy()
         if not observations and not fixes:
             return report
+        # sigma points over the states the radar sees: the target and the observers' errors
+        lay = self._layout(tuple(blocks))
+        w = self._w(len(lay.sub))
+        p_ss = self.state_cov[np.ix_(lay.sub, lay.sub)]
+        chi = sigma_points(self.state[lay.sub], p_ss, w)
         n = len(self.state)
-        w = self._w(n)
-        chi = sigma_points(self.state, self.state_cov, w)
-        z_pred_blocks, z_blocks, r_blocks, angle_idx = [], [], [], []
-        offset = 0
-        for obs, blk in zip(observations, blocks, strict=True):
-            uav = np.broadcast_to(np.asarray(obs.uav_mean, float), (chi.shape[0], 5))
-            if blk is not None:
-                uav = uav - chi[:, self._err(blk)]
-            zs = radar_measurement(uav, chi[:, :2])
-            rows = [0, 1, 2]
-            horiz = float(np.hypot(*_body_horizontal(obs.uav_mean, self.state[:2])))
-            if horiz < OVERHEAD_HORIZONTAL_M:
-                rows = [0, 2]
-                report.azimuth_dropped += 1
-            z_pred_blocks.append(zs[:, rows])
-            z_blocks.append(np.asarray(obs.z, float)[rows])
-            r_blocks.append(np.diag(self._meas_var[rows]))
-            angle_idx += [offset + k for k, row in enumerate(rows) if row in MEAS_ANGLE_IDX]
-            offset += len(rows)
-        for k, b in fixes:
-            z_pred_blocks.append(chi[:, self._pos(k)] + chi[:, self._err(k)][:, :3])
-            z_blocks.append(b[:3])
-            r_blocks.append(BELIEF_FIX_VAR_M2 * np.eye(POS_DIM))
-            offset += POS_DIM
-        z_sig = np.concatenate(z_pred_blocks, axis=1)
-        z_obs = np.concatenate(z_blocks)
-        z_hat, s_cov, dz = unscented_transform(z_sig, w, _block_diag(r_blocks), angle_idx)
-        ang = self._angle_idx()
-        dx = residuals(chi, self.state, ang)
-        c = (dx * w.wc[:, None]).T @ dz
-        innov = z_obs - z_hat
-        innov[angle_idx] = wrap_angle(innov[angle_idx])
-        gain = np.linalg.solve(s_cov.T, c.T).T
+        if observations:
+            # every observation at once: the UAVs' true states [S, m, 5] at the sigma points
+            means = np.stack([np.asarray(o.uav_mean, float) for o in observations])
+            uav = np.broadcast_to(means, (chi.shape[0], *means.shape)).copy()
+            uav[:, lay.with_error] -= chi[:, lay.error_cols]
+            zs = radar_measurement(uav, chi[:, None, :2])
+            used = np.ones((len(observations), 3), dtype=bool)
+            # the azimuth is undefined with the UAV above the target: ρ cos e small
+            used[:, 1] = zs[0, :, 0] * np.cos(zs[0, :, 2]) >= OVERHEAD_HORIZONTAL_M
+            report.azimuth_dropped = int(np.sum(~used[:, 1]))
+            rows = lay.rows(used, self._meas_var)
+            z_hat, s_cov, dz = unscented_transform(zs[:, used], w, rows.r_cov, rows.angle_idx)
+            dx = residuals(chi, self.state[lay.sub], TARGET_ANGLE_IDX)
+            c_sub = (dx * w.wc[:, None]).T @ dz
+            if len(lay.sub) == n:
+                c = c_sub
+            else:
+                # the other states' cross-covariance by linear regression on the seen ones
+                c = self.state_cov[:, lay.sub] @ np.linalg.solve(p_ss, c_sub)
+                c[lay.sub] = c_sub
+            innov = np.stack([np.asarray(o.z, float) for o in observations])[used] - z_hat
+            ang = np.asarray(rows.angle_idx, int)
+            innov[ang] = wrap_angle(innov[ang])
+        else:
+            c, s_cov, innov = np.zeros((n, 0)), np.zeros((0, 0)), np.zeros(0)
+        if fixes:
+            # the believed positions: linear, p + e_xyz, so exact without sigma points
+            ks = np.array([k for k, _ in fixes])
+            e_idx = ((5 + self._bs * ks)[:, None] + np.arange(POS_DIM)).ravel()
+            p_idx = e_idx + NAV_DIM
+            ph = self.state_cov[:, e_idx] + self.state_cov[:, p_idx]
+            s_rf = c[e_idx] + c[p_idx]
+            s_ff = ph[e_idx] + ph[p_idx] + BELIEF_FIX_VAR_M2 * np.eye(len(e_idx))
+            m_r = len(innov)
+            full = np.empty((m_r + len(e_idx), m_r + len(e_idx)))
+            full[:m_r, :m_r], full[:m_r, m_r:], full[m_r:, :m_r] = s_cov, s_rf.T, s_rf
+            full[m_r:, m_r:] = s_ff
+            s_cov = full
+            c = np.concatenate([c, ph], axis=1)
+            fix_innov = (np.concatenate([b[:3] for _, b in fixes])
+                         - self.state[e_idx] - self.state[p_idx])
+            innov = np.concatenate([innov, fix_innov])
+        # S⁻¹ [Cᵀ | ν] in one solve: the gain and the NIS
+        sol = np.linalg.solve(s_cov, np.concatenate([c.T, innov[:, None]], axis=1))
+        gain = sol[:, :-1].T
         self.state = self.state + gain @ innov
-        idx = np.asarray(ang)
-        self.state[idx] = wrap_angle(self.state[idx])
-        self.state_cov = repair_covariance(self.state_cov - gain @ s_cov @ gain.T)
+        self.state[2] = wrap_angle(self.state[2])
+        self.state_cov = repair_covariance(self.state_cov - gain @ c.T)
+        report.nis = float(innov @ sol[:, -1])
         report.used = len(observations)
         report.dof = len(innov)
-        report.nis = float(innov @ np.linalg.solve(s_cov, innov))
         return report
 
 
@@ -302,24 +421,6 @@ def _direction(attitude: FloatArray) -> FloatArray:
     pitch, yaw = a[..., 0], a[..., 1]
     return np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)],
                     axis=-1)
-
-
-def _body_horizontal(uav_mean: FloatArray, target_xy: FloatArray) -> tuple[float, float]:
-    from planner.models import line_of_sight_body
-
-    d = line_of_sight_body(np.asarray(uav_mean, float), np.asarray(target_xy, float))
-    return float(d[0]), float(d[1])
-
-
-def _block_diag(blocks: Sequence[FloatArray]) -> FloatArray:
-    size = sum(b.shape[0] for b in blocks)
-    out = np.zeros((size, size))
-    k = 0
-    for b in blocks:
-        m = b.shape[0]
-        out[k:k + m, k:k + m] = b
-        k += m
-    return out
 
 
 @dataclass
