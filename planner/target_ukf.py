@@ -43,6 +43,14 @@ wind states keep a steady wind from being read as navigation error (without them
 wind took the estimation error RMS of the paper's scenario to 37 m). Block of UAV ``i``:
 ``[e_i (5), p_i (3), w_i (2)]``.
 
+Sigma points go only where the model is nonlinear. The prediction draws them over the target
+(5 states) and carries its cross-covariances by the transform's statistical linearisation;
+the UAV blocks are linear but for the small attitude error in the flight direction and take
+their Jacobian. The update draws them over the target and the observing UAVs' errors (what
+the radar sees), carries the other states by linear regression, ``C_r = P_{r,s} P_{s,s}^{-1}
+C_s``, and adds the believed positions, which are linear, exactly. With 24 UAVs (245
+states) a step then takes about 6 ms, against 13 ms with sigma points over every state.
+
 A UAV whose navigation covariance is zero adds no states (its error is known to be zero), so
 with perfect navigation this is exactly the plain 5-state UKF.
 

@@ -104,7 +104,8 @@ def test_project_margins_keep_the_formation_inside_the_limits() -> None:
     x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
     first = opt.solve(x, ALT)
     # it starts from the configured Case 1 and converges at the configured rates
-    assert first.alpha_rad == pytest.approx(math.pi / 6 - 0.005, abs=1e-6)
+    step = s.formation.angle_rate_max_radps * 0.1
+    assert first.alpha_rad == pytest.approx(math.pi / 6 - step, abs=1e-6)
     for _ in range(30):
         x = predict_track(x, 0.1, 1)[1]
         r = opt.solve(x, ALT)
