@@ -90,6 +90,10 @@ OVERHEAD_HORIZONTAL_M = 5.0
 # the belief is known exactly, this only keeps the joint covariance positive definite
 BELIEF_FIX_VAR_M2 = 1e-4
 NAV_DIM, POS_DIM, WIND_DIM = 5, 3, 2
+# a new track's prior is widened by its fix count up to this many (3 UAVs over the 1 s window);
+# wider, the prior of a large swarm (24 UAVs: 240 fixes, heading σ 0.6 rad) spreads the
+# update's sigma points over 115 states so far that the track diverged at its start
+INIT_WIDEN_MAX = 30
 
 
 @dataclass(frozen=True)
@@ -497,8 +501,8 @@ class TrackInitializer:
         """The filter at the last fix's time, run over the window's measurements.
 
         It starts at the window's first step from the fit, its covariance widened by the
-        number of fixes (the prior then holds about one fix's worth of the same data, so the
-        replay counts it nearly once), and fuses each step's measurements in turn. The fixes
+        number of fixes up to ``INIT_WIDEN_MAX`` (the prior then holds about one fix's worth
+        of the same data, so the replay counts it nearly once), and fuses each step's measurements in turn. The fixes
         invert each measurement through its elevation, 0.017 rad of noise or about 6 m on the
         ground at 300 m; the filter uses the 0.1 m range and models the navigation errors, so
         the track starts metres closer than the fit alone would put it.
@@ -506,7 +510,7 @@ class TrackInitializer:
         t0 = self.steps[0].t_s
         _, mean, cov = self._fit(t0)
         fixes = sum(len(st.observations) for st in self.steps)
-        widen = np.array([fixes] * 4 + [1.0])  # ω's prior is not from the fit
+        widen = np.array([min(fixes, INIT_WIDEN_MAX)] * 4 + [1.0])  # ω's is not from the fit
         cov = cov * np.sqrt(np.outer(widen, widen))
         cov[2, 2] = min(cov[2, 2], (np.pi / 2) ** 2)
         ukf = TargetUKF(self.tracker, radar, mean, cov)

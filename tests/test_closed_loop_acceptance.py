@@ -1,7 +1,7 @@
 """Full 500 s offline runs of the paper's scenarios with CILQG (seeded; slow, run in CI).
 
 Issue 3's targets are asserted at the target, on seed 1 of both scenarios and seeds 2 and 3 of
-``paper.toml`` (README, *Numbers*), but for seed 3's tracking maximum (see below). Each entity draws from its own stream
+``paper.toml`` (README, *Numbers*). Each entity draws from its own stream
 (``planner.truth.rng_for``), so the target's motion and the navigation errors are the same
 whatever the loop decides.
 """
@@ -28,12 +28,12 @@ def obstacles() -> dict[str, float]:
     return metrics
 
 
-def _assert_targets(m: dict[str, float], tracking_max_m: float = 3.0) -> None:
+def _assert_targets(m: dict[str, float]) -> None:
     assert m["steps"] == 5000
     assert m["estimation_error_rms_m"] <= 2.0
     assert m["estimation_error_max_m"] <= 4.0
     assert m["tracking_error_rms_m"] <= 1.5
-    assert m["tracking_error_max_outside_avoidance_m"] <= tracking_max_m
+    assert m["tracking_error_max_outside_avoidance_m"] <= 3.0
     assert m["hfov_visible_fraction"] >= 0.95
     assert m["comm_radius_violation_s"] <= 0.01 * 500
     assert m["collisions"] == 0
@@ -49,13 +49,11 @@ def test_obstacles_targets_met(obstacles: dict[str, float]) -> None:
 
 
 def test_obstacles_regression(obstacles: dict[str, float]) -> None:
-    """The avoidance windows' tracking maximum (no target there; measured 3.0 m)."""
+    """The avoidance windows' tracking maximum (no target there; measured 2.8 m)."""
     assert obstacles["tracking_error_max_m"] <= 3.5
 
 
-# seed 3 misses the 3 m tracking maximum by 0.1 m, at 2.1 s, while the swarm first closes on
-# the references of the new track (README, *Numbers*): a regression bound there
-@pytest.mark.parametrize(("seed", "tracking_max_m"), [(2, 3.0), (3, 3.2)])
-def test_paper_targets_on_other_seeds(seed: int, tracking_max_m: float) -> None:
+@pytest.mark.parametrize("seed", [2, 3])
+def test_paper_targets_on_other_seeds(seed: int) -> None:
     metrics, _ = simulate(load_scenario("scenarios/paper.toml"), seed=seed)
-    _assert_targets(metrics, tracking_max_m)
+    _assert_targets(metrics)

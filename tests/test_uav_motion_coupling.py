@@ -131,8 +131,9 @@ def _flown_formation(seed: int, coupling: bool, steps: int = 600, settle: int = 
 
 def test_flown_motion_lowers_the_error_and_stays_consistent() -> None:
     """Over 12 seeded 60 s runs (the first 20 s to settle), the UAVs' flown motion against
-    the errors alone: target position RMS at most 0.8 × (measured 1.35 against 1.86 m), NEES
-    within its 99 % χ² bounds (one sample per 10 s correlation time; measured 2.42), and the
+    the errors alone: target position RMS at most 0.8 × (measured 1.37 against 1.86 m), NEES
+    within its 99 % χ² bounds (one sample per 10 s correlation time; measured 2.62 in
+    [1.33, 2.82]), and the
     pitch error learnt (RMS below 0.6 σ; 0.0041 against 0.0064 rad without)."""
     rms, pitch, nees = {}, {}, []
     for coupling in (True, False):
@@ -158,7 +159,7 @@ def test_flown_motion_lowers_the_error_and_stays_consistent() -> None:
 def test_a_steady_wind_is_learnt_not_read_as_navigation_error() -> None:
     """A 3.2 m/s wind the UAVs' model does not have (they drift with it: nothing steers them
     here): the wind states find it (within 0.3 m/s after 60 s; measured within 0.07) and the
-    target error stays below the errors-alone filter's (5.4 against 14.7 m RMS)."""
+    target error stays below the errors-alone filter's (5.6 against 14.7 m RMS)."""
     coupled, alone = [], []
     for seed in range(4):
         err, _, _, wind = _flown_formation(seed, True, wind_mps=(3.0, -1.0))
@@ -167,3 +168,17 @@ def test_a_steady_wind_is_learnt_not_read_as_navigation_error() -> None:
         err, *_ = _flown_formation(seed, False, wind_mps=(3.0, -1.0))
         alone.append(np.sum(err**2, axis=1))
     assert np.sqrt(np.mean(coupled)) < np.sqrt(np.mean(alone))
+
+
+def test_a_large_swarm_starts_its_track(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """24 UAVs (bench e2e's swarm): 240 fixes in the init window. Widening the start's prior
+    by all of them (heading σ 0.6 rad) made the track diverge (7.1 m RMS, 25 m max over 8 s);
+    capped at ``INIT_WIDEN_MAX`` it starts like the 3-UAV swarm (measured 1.06 / 1.73 m)."""
+    from api.bench_e2e import swarm_scenario_text
+    from gcs.offline import simulate
+
+    path = tmp_path / "swarm24.toml"
+    path.write_text(swarm_scenario_text(24), encoding="utf-8")
+    metrics, _ = simulate(load_scenario(path), duration_s=8.0)
+    assert metrics["estimation_error_rms_m"] <= 2.0
+    assert metrics["estimation_error_max_m"] <= 4.0
