@@ -219,6 +219,16 @@ class Fusion:
         pose = past[-1] if past else v.poses[0]
         return pose.at(t_s), pose.cov
 
+    def belief_age_s(self, index: int, t_s: float) -> float | None:
+        """How far :meth:`belief` extrapolates UAV ``index``'s latest pose to reach ``t_s``
+        (s), or None without a pose."""
+        v = self.vehicles.get(index)
+        if v is None or not v.poses:
+            return None
+        past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
+        pose = past[-1] if past else v.poses[0]
+        return abs(t_s - pose.t_s)
+
     def speed(self, index: int, t_s: float) -> float | None:
         """UAV ``index``'s speed (m/s) from its latest pose up to ``t_s`` (the navigation
         unit's velocity), or None without one."""

@@ -147,12 +147,15 @@ class TrackingPipeline:
 
     def step(self, t_s: float, observations: list[RadarObservation],
              uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
-             flown_speeds: dict[int, float] | None = None) -> StepOutput:
+             flown_speeds: dict[int, float] | None = None,
+             belief_ages_s: dict[int, float] | None = None) -> StepOutput:
         """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation).
 
         ``flown_speeds``: the speed each UAV flew up to ``t_s`` where its navigation reports
         one; the others are taken to have flown the speed commanded at the last step (the
-        target filter's UAV motion model, :class:`planner.target_ukf.TargetUKF`)."""
+        target filter's UAV motion model, :class:`planner.target_ukf.TargetUKF`).
+        ``belief_ages_s``: how far each belief was extrapolated from its last report (none:
+        all are reports of ``t_s``)."""
         t0 = time.perf_counter()
         if observations:
             self.last_seen_s = t_s
@@ -160,12 +163,12 @@ class TrackingPipeline:
         speeds.update(flown_speeds or {})
         beliefs = {i: b[0] for i, b in uav_beliefs.items()}
         if self.ukf is None:
-            self.initializer.add(t_s, observations, beliefs, speeds)
+            self.initializer.add(t_s, observations, beliefs, speeds, belief_ages_s)
             if self.initializer.ready:
                 self.ukf = self.initializer.start_filter(self.scenario.radar)
         else:
             self.ukf.predict(dt_s, speeds)
-            self.ukf.update(observations, beliefs)
+            self.ukf.update(observations, beliefs, belief_ages_s)
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
         out = StepOutput({}, {}, None, None, None, ukf_time_s=t1 - t0)

@@ -524,6 +524,7 @@ class GroundStation:
         members = self._update_members(t_k)
         beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
         speeds: dict[int, float] = {}
+        ages: dict[int, float] = {}
         for i in members:
             b = self.fusion.belief(i, t_k)
             if b is not None:
@@ -531,10 +532,13 @@ class GroundStation:
             v = self.fusion.speed(i, t_k)
             if v is not None:
                 speeds[i] = v
+            age = self.fusion.belief_age_s(i, t_k)
+            if age is not None:
+                ages[i] = age
         obs, visible = self.fusion.observations(t_k, members, self._target_prediction(dt))
         # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
         # before the mission starts, or in its failsafe) flies its own
-        out = self.pipeline.step(t_k, obs, beliefs, dt, speeds)
+        out = self.pipeline.step(t_k, obs, beliefs, dt, speeds, ages)
         self._last_t = t_k
         t_enc = time.perf_counter()
         sent: dict[int, FloatArray] = {}

@@ -89,6 +89,9 @@ OVERHEAD_HORIZONTAL_M = 5.0
 # variance (m²) of a believed position as a measurement of true position plus navigation error:
 # the belief is known exactly, this only keeps the joint covariance positive definite
 BELIEF_FIX_VAR_M2 = 1e-4
+# error growth (m per s of age) of a believed position extrapolated from an older report
+# along its velocity: the turns and climbs the extrapolation leaves out
+EXTRAPOLATION_ERROR_MPS = 1.0
 NAV_DIM, POS_DIM, WIND_DIM = 5, 3, 2
 # a new track's prior is widened by its fix count up to this many (3 UAVs over the 1 s window);
 # wider, the prior of a large swarm (24 UAVs: 240 fixes, heading σ 0.6 rad) spreads the
@@ -353,11 +356,14 @@ class TargetUKF:
         self._last_speed.pop(sensor_id, None)
 
     def update(self, observations: Sequence[RadarObservation],
-               beliefs: Mapping[int, FloatArray] | None = None) -> UpdateReport:
+               beliefs: Mapping[int, FloatArray] | None = None,
+               belief_ages_s: Mapping[int, float] | None = None) -> UpdateReport:
         """Fuse all measurements of one step; with none, the belief is left as predicted.
 
         ``beliefs`` (UAV id → believed state ``[5]`` now) are, with UAV motion, the
-        measurements ``s̄_xyz = p + e_xyz`` of the sensors already in the state."""
+        measurements ``s̄_xyz = p + e_xyz`` of the sensors already in the state. A belief
+        extrapolated from a report ``belief_ages_s[id]`` old gets that age times
+        ``EXTRAPOLATION_ERROR_MPS`` of standard deviation (a station on a lossy link)."""
         report = UpdateReport()
         blocks = [self._ensure_sensor(o) for o in observations]
         fixes = [(k, np.asarray(beliefs[sid], float)) for k, sid in enumerate(self.sensors)
@@ -404,7 +410,9 @@ class TargetUKF:
             p_idx = e_idx + NAV_DIM
             ph = self.state_cov[:, e_idx] + self.state_cov[:, p_idx]
             s_rf = c[e_idx] + c[p_idx]
-            s_ff = ph[e_idx] + ph[p_idx] + BELIEF_FIX_VAR_M2 * np.eye(len(e_idx))
+            ages = np.array([(belief_ages_s or {}).get(self.sensors[k], 0.0) for k in ks])
+            fix_var = BELIEF_FIX_VAR_M2 + (EXTRAPOLATION_ERROR_MPS * ages) ** 2
+            s_ff = ph[e_idx] + ph[p_idx] + np.diag(np.repeat(fix_var, POS_DIM))
             m_r = len(innov)
             full = np.empty((m_r + len(e_idx), m_r + len(e_idx)))
             full[:m_r, :m_r], full[:m_r, m_r:], full[m_r:, :m_r] = s_cov, s_rf.T, s_rf
@@ -443,6 +451,7 @@ class InitStep:
     observations: list[RadarObservation]
     beliefs: dict[int, FloatArray]
     speeds: dict[int, float]
+    belief_ages_s: dict[int, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -461,12 +470,13 @@ class TrackInitializer:
 
     def add(self, t_s: float, observations: Sequence[RadarObservation],
             beliefs: Mapping[int, FloatArray] | None = None,
-            speeds: Mapping[int, float] | None = None) -> None:
-        """One step's measurements, with the UAVs' beliefs then and the speeds commanded up
-        to it (see :meth:`TargetUKF.predict` and :meth:`TargetUKF.update`)."""
+            speeds: Mapping[int, float] | None = None,
+            belief_ages_s: Mapping[int, float] | None = None) -> None:
+        """One step's measurements, with the UAVs' beliefs then (and their ages) and the
+        speeds flown up to it (see :meth:`TargetUKF.predict` and :meth:`TargetUKF.update`)."""
         if observations or self.steps:
             self.steps.append(InitStep(t_s, list(observations), dict(beliefs or {}),
-                                       dict(speeds or {})))
+                                       dict(speeds or {}), dict(belief_ages_s or {})))
 
     @property
     def ready(self) -> bool:
@@ -519,5 +529,5 @@ class TrackInitializer:
             if st.t_s > t_prev:
                 ukf.predict(st.t_s - t_prev, st.speeds)
                 t_prev = st.t_s
-            ukf.update(st.observations, st.beliefs)
+            ukf.update(st.observations, st.beliefs, st.belief_ages_s)
         return ukf

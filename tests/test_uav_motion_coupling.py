@@ -182,3 +182,22 @@ def test_a_large_swarm_starts_its_track(tmp_path) -> None:  # type: ignore[no-un
     metrics, _ = simulate(load_scenario(path), duration_s=8.0)
     assert metrics["estimation_error_rms_m"] <= 2.0
     assert metrics["estimation_error_max_m"] <= 4.0
+
+
+def test_an_extrapolated_belief_counts_for_less() -> None:
+    """A belief extrapolated 0.5 s from its last report (a lossy link) is a looser fix: the
+    same 1 m offset moves ``p + e_xyz`` less than a fresh report does."""
+    s = _scenario(True)
+    x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    nav_cov = navigation_covariance(s.navigation)
+    uav = np.array([0.0, -100.0, 300.0, 0.0, 0.0])
+    moved = {}
+    for age in (0.0, 0.5):
+        ukf = _filter(s, x0)
+        ukf.update([RadarObservation(radar_measurement(uav, x0[:2]), uav, nav_cov, 0)], {0: uav})
+        ukf.predict(DT, {0: 20.0})
+        before = ukf.state[10:13] + ukf.state[5:8]
+        shifted = uav + np.array([2.0 + 1.0, 0.0, 0.0, 0.0, 0.0])
+        ukf.update([], {0: shifted}, {0: age})
+        moved[age] = float(np.linalg.norm(ukf.state[10:13] + ukf.state[5:8] - before))
+    assert moved[0.5] < 0.9 * moved[0.0], moved
