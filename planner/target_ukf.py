@@ -92,6 +92,10 @@ BELIEF_FIX_VAR_M2 = 1e-4
 # error growth (m per s of age) of a believed position extrapolated from an older report
 # along its velocity: the turns and climbs the extrapolation leaves out
 EXTRAPOLATION_ERROR_MPS = 1.0
+# beliefs extrapolated further than this (s) are no fix at all: on a link losing a fifth of
+# its packets the extrapolated fixes made the estimate worse than none (3.0–4.8 m RMS against
+# 2.3 m, tests/test_faults_loss.py)
+FIX_MAX_AGE_S = 1e-3
 NAV_DIM, POS_DIM, WIND_DIM = 5, 3, 2
 # a new track's prior is widened by its fix count up to this many (3 UAVs over the 1 s window);
 # wider, the prior of a large swarm (24 UAVs: 240 fixes, heading σ 0.6 rad) spreads the
@@ -363,13 +367,17 @@ class TargetUKF:
         ``beliefs`` (UAV id → believed state ``[5]`` now) are, with UAV motion, the
         measurements ``s̄_xyz = p + e_xyz`` of the sensors already in the state. A belief
         extrapolated from a report ``belief_ages_s[id]`` old gets that age times
-        ``EXTRAPOLATION_ERROR_MPS`` of standard deviation (a station on a lossy link)."""
+        ``EXTRAPOLATION_ERROR_MPS`` of standard deviation, and none older than
+        ``FIX_MAX_AGE_S`` is used as a fix (a station on a lossy or asynchronous link)."""
         report = UpdateReport()
         blocks = [self._ensure_sensor(o) for o in observations]
+        ages = belief_ages_s or {}
         fixes = [(k, np.asarray(beliefs[sid], float)) for k, sid in enumerate(self.sensors)
-                 if self._motion and beliefs is not None and sid in beliefs]
-        for k, b in fixes:
-            self._last_belief[self.sensors[k]] = b.copy()
+                 if self._motion and beliefs is not None and sid in beliefs
+                 and ages.get(sid, 0.0) <= FIX_MAX_AGE_S]
+        for sid, b in (beliefs or {}).items() if self._motion else ():
+            if sid in self._last_belief:
+                self._last_belief[sid] = np.asarray(b, float).copy()
         if not observations and not fixes:
             return report
         # sigma points over the states the radar sees: the target and the observers' errors
@@ -410,8 +418,8 @@ class TargetUKF:
             p_idx = e_idx + NAV_DIM
             ph = self.state_cov[:, e_idx] + self.state_cov[:, p_idx]
             s_rf = c[e_idx] + c[p_idx]
-            ages = np.array([(belief_ages_s or {}).get(self.sensors[k], 0.0) for k in ks])
-            fix_var = BELIEF_FIX_VAR_M2 + (EXTRAPOLATION_ERROR_MPS * ages) ** 2
+            age = np.array([ages.get(self.sensors[k], 0.0) for k in ks])
+            fix_var = BELIEF_FIX_VAR_M2 + (EXTRAPOLATION_ERROR_MPS * age) ** 2
             s_ff = ph[e_idx] + ph[p_idx] + np.diag(np.repeat(fix_var, POS_DIM))
             m_r = len(innov)
             full = np.empty((m_r + len(e_idx), m_r + len(e_idx)))

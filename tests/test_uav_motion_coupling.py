@@ -185,8 +185,9 @@ def test_a_large_swarm_starts_its_track(tmp_path) -> None:  # type: ignore[no-un
 
 
 def test_an_extrapolated_belief_counts_for_less() -> None:
-    """A belief extrapolated 0.5 s from its last report (a lossy link) is a looser fix: the
-    same 1 m offset moves ``p + e_xyz`` less than a fresh report does."""
+    """A belief extrapolated 0.5 s from its last report (a lossy link) is no fix: the same
+    offset moves ``p + e_xyz`` less than a fresh report does (not at all past
+    ``FIX_MAX_AGE_S``)."""
     s = _scenario(True)
     x0 = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
     nav_cov = navigation_covariance(s.navigation)
