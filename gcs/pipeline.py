@@ -97,6 +97,13 @@ class TrackingPipeline:
             return IpoptTracker(self.problem)  # type: ignore[return-value]
         raise ValueError(f"unknown controller {name!r} (cilqg or ipopt)")
 
+    def set_uav_motion(self, on: bool) -> None:
+        """Switch the target filter's UAV motion states (``tracker.uav_motion_coupling``) for
+        the tracks started or restored from now on."""
+        tracker = self.scenario.tracker.model_copy(update={"uav_motion_coupling": on})
+        self.scenario = self.scenario.model_copy(update={"tracker": tracker})
+        self.initializer = TrackInitializer(tracker)
+
     def forget_uav(self, index: int) -> None:
         """A UAV left the formation: drop its warm start (its navigation states go with the
         next step's fusion)."""

@@ -240,6 +240,11 @@ class GroundStation:
         try:
             await self.open()
             await self._discover()
+            if self.mode != "lockstep":
+                # real-time beliefs are extrapolated between reports, so they fix no UAV
+                # motion (planner.target_ukf.FIX_MAX_AGE_S; on a lossy link such fixes made
+                # the estimate worse): the errors-alone filter, without the states' cost
+                self.pipeline.set_uav_motion(False)
             self._start_mission()
             if self.mode == "lockstep":
                 await self._lockstep_loop()
