@@ -212,32 +212,28 @@ class Fusion:
 
     def belief(self, index: int, t_s: float) -> tuple[FloatArray, FloatArray] | None:
         """UAV ``index``'s belief at ``t_s``: the latest pose up to ``t_s``, moved to ``t_s``."""
+        pose = self._latest_pose(index, t_s)
+        return None if pose is None else (pose.at(t_s), pose.cov)
+
+    def _latest_pose(self, index: int, t_s: float) -> Pose | None:
+        """UAV ``index``'s latest pose up to ``t_s`` (its first, if all are later)."""
         v = self.vehicles.get(index)
         if v is None or not v.poses:
             return None
         past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
-        pose = past[-1] if past else v.poses[0]
-        return pose.at(t_s), pose.cov
+        return past[-1] if past else v.poses[0]
 
     def belief_age_s(self, index: int, t_s: float) -> float | None:
         """How far :meth:`belief` extrapolates UAV ``index``'s latest pose to reach ``t_s``
         (s), or None without a pose."""
-        v = self.vehicles.get(index)
-        if v is None or not v.poses:
-            return None
-        past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
-        pose = past[-1] if past else v.poses[0]
-        return abs(t_s - pose.t_s)
+        pose = self._latest_pose(index, t_s)
+        return None if pose is None else abs(t_s - pose.t_s)
 
     def speed(self, index: int, t_s: float) -> float | None:
         """UAV ``index``'s speed (m/s) from its latest pose up to ``t_s`` (the navigation
         unit's velocity), or None without one."""
-        v = self.vehicles.get(index)
-        if v is None or not v.poses:
-            return None
-        past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
-        pose = past[-1] if past else v.poses[0]
-        return float(np.linalg.norm(pose.velocity_mps))
+        pose = self._latest_pose(index, t_s)
+        return None if pose is None else float(np.linalg.norm(pose.velocity_mps))
 
     def observations(self, t_s: float, members: list[int],
                      target: tuple[FloatArray, FloatArray] | None = None,
