@@ -14,7 +14,8 @@ dropped silently. A vehicle that falls out of OFFBOARD (its offboard-loss failsa
 reboot) is put back by the same rule.
 
 :func:`perform` sends the command over a :class:`~gcs.links.vehicle.VehicleLink` and turns the
-outcome into an event record.
+outcome into an event record. :func:`request_streams` asks a vehicle's link for the telemetry
+rates the station wants (each outcome an event record too).
 """
 
 from __future__ import annotations
@@ -156,3 +157,27 @@ async def perform(uav: VehicleLink, action: Action) -> tuple[bool, str, dict[str
         return False, "command_timeout", detail
     detail.update(attempts=ack.attempts)
     return True, "command_accepted", detail
+
+
+async def request_streams(uav: VehicleLink, rates_hz: dict[str, float],
+                          ) -> list[tuple[str, dict[str, Any]]]:
+    """MAV_CMD_SET_MESSAGE_INTERVAL for each ``{message name: rate_hz}`` (0 stops it), in turn;
+    returns an ``(event kind, detail)`` per message. A refusal or a timeout is reported and
+    the rest still asked: the vehicle then streams that message at its own rate."""
+    out: list[tuple[str, dict[str, Any]]] = []
+    for name, rate_hz in rates_hz.items():
+        detail: dict[str, Any] = {"system_id": uav.system_id, "message": name,
+                                  "rate_hz": rate_hz}
+        try:
+            ack = await uav.request_message_interval(name, rate_hz)
+        except CommandDenied as err:
+            detail.update(result=err.result, result_name=err.result_name)
+            out.append(("stream_rate_refused", detail))
+            continue
+        except CommandTimeout as err:
+            detail.update(attempts=err.attempts, timeout_s=err.timeout_s)
+            out.append(("stream_rate_timeout", detail))
+            continue
+        detail.update(attempts=ack.attempts)
+        out.append(("stream_rate_set", detail))
+    return out

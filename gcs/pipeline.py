@@ -148,6 +148,16 @@ class TrackingPipeline:
             return None
         return np.array([fit[0], fit[1], fit[2], mean[3], mean[4]])
 
+    def prepare(self, count: int) -> None:
+        """Build what a swarm of ``count`` UAVs (and of ``count − 1``, re-formed after a loss)
+        will need, before the first step rather than in it: the formation's FIM functions and
+        the batched controller's mapped functions (about 0.3 s at 24 UAVs, which the first
+        tracked step would otherwise spend)."""
+        for k in {count, count - 1}:
+            self.formation.prepare(k)
+        if self.batch is not None:
+            self.batch.prepare(count)
+
     def set_obstacles(self, obstacles: list) -> None:  # type: ignore[type-arg]
         self.obstacles = list(obstacles)
         self.formation.obstacles = self.obstacles

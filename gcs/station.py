@@ -20,7 +20,8 @@ Clock modes (chosen from the vehicles' SWARMTRACK_SIM_STEP ``lockstep`` flag):
   to their SWARMTRACK_SIM_STEP of the tick, which follows its radar, if they send one).
 
 Per step: formation members = vehicles heard within the silence timeout (a silent one leaves,
-a returning one rejoins), their beliefs and the step's radar (aligned by timestamp, late ones
+a returning one rejoins, and each joining one is asked to slow the state streams the fusion
+does not read, ``stream_rates_hz``), their beliefs and the step's radar (aligned by timestamp, late ones
 within the window used, stale ones dropped, outliers gated) go to
 :meth:`gcs.pipeline.TrackingPipeline.step`; each command ``[V, φ̇, β̇]`` becomes a velocity +
 yaw-rate setpoint via :func:`gcs.links.boundary.uav_input_to_ned`, at the belief with its pitch
@@ -41,7 +42,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,14 @@ from typing import Any
 import numpy as np
 
 from gcs.fusion import Fusion, FusionConfig
-from gcs.lifecycle import Action, Goal, VehicleLifecycle, VehicleStatus, perform
+from gcs.lifecycle import (
+    Action,
+    Goal,
+    VehicleLifecycle,
+    VehicleStatus,
+    perform,
+    request_streams,
+)
 from gcs.links import GcsLink, SigningConfig, uav_input_to_ned
 from gcs.links.telemetry import Subscription
 from gcs.links.vehicle import VehicleLink
@@ -73,6 +81,10 @@ SIM_CHANNEL_OFFSET = -20
 VEHICLE_MESSAGES = ("ODOMETRY", "SWARMTRACK_RADAR", "SWARMTRACK_SIM_STEP", "HEARTBEAT",
                     "STATUSTEXT")
 TRUTH_MESSAGES = ("SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH")
+#: State streams the fusion never reads (ODOMETRY carries all it takes), asked down to 1 Hz on
+#: each vehicle's link when it joins: at the emulators' 10 Hz they were 3 of the 8 datagrams a
+#: vehicle sends per step, each one decoded and written to the tlog
+QUIET_STREAMS_HZ = {"ATTITUDE": 1.0, "LOCAL_POSITION_NED": 1.0, "GLOBAL_POSITION_INT": 1.0}
 
 
 @dataclass
@@ -91,6 +103,7 @@ class StationConfig:
     lag_timeout_s: float = 0.5  # wall
     realtime_grace_s: float = 0.03  # wall
     pitch_lead_s: float = 0.5
+    stream_rates_hz: dict[str, float] = field(default_factory=lambda: dict(QUIET_STREAMS_HZ))
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     @classmethod
@@ -245,6 +258,7 @@ class GroundStation:
                 # motion (planner.target_ukf.FIX_MAX_AGE_S; on a lossy link such fixes made
                 # the estimate worse): the errors-alone filter, without the states' cost
                 self.pipeline.set_uav_motion(False)
+            self.pipeline.prepare(len(self.links))
             self._start_mission()
             if self.mode == "lockstep":
                 await self._lockstep_loop()
@@ -519,6 +533,7 @@ class GroundStation:
         for i in sorted(set(members) - set(self.members)):
             self._event(t_s, "vehicle_joined_formation",
                         {"system_id": i + 1, "members": [m + 1 for m in members]})
+            self._background(self._set_streams(i))  # a restarted vehicle streams its defaults
         self.members = members
         return members
 
@@ -617,9 +632,19 @@ class GroundStation:
             await asyncio.gather(*jobs)
         else:
             for job in jobs:
-                task = asyncio.create_task(job)
-                self._actions.add(task)
-                task.add_done_callback(self._actions.discard)
+                self._background(job)
+
+    def _background(self, job: Coroutine[Any, Any, None]) -> None:
+        task = asyncio.create_task(job)
+        self._actions.add(task)
+        task.add_done_callback(self._actions.discard)
+
+    async def _set_streams(self, index: int) -> None:
+        uav = self._uav(index)
+        if uav is None or not self.config.stream_rates_hz:
+            return
+        for kind, detail in await request_streams(uav, self.config.stream_rates_hz):
+            self._event(None, kind, detail)
 
     async def _do_action(self, index: int, action: Action) -> None:
         uav = self._uav(index)

@@ -15,6 +15,17 @@ Backward pass (from ``V_x = ℓ^N_b``, ``V_{xx} = ℓ^N_{bb}``):
     V_x = Q_x + K^T Q_{uu} k + K^T Q_u + Q_{ux}^T k,\\
     V_{xx} = Q_{xx} + K^T Q_{uu} K + K^T Q_{ux} + Q_{ux}^T K
 
+Box-kept step (after control-limited DDP, Tassa, Mansard & Todorov 2014): where ``ū + k``
+would pass an input bound by more than ``box_trigger`` barrier scales (``F > 10``: the
+barrier there is ``e^{50}`` times its value at the bound, and the quadratic model is blind to
+it), the passing inputs are clamped to their bounds, the free ones re-solved with the clamped
+fixed (``k_F = −Q_{uu,FF}^{-1}(Q_{u,F} + Q_{uu,FC} k_C)``), and the clamped rows of ``K`` are
+zero. A UAV far off its reference otherwise asks for ten times its turn-rate bound, the cost
+of that step is 10⁹ times too high, and the line search halves it six times, iteration after
+iteration (20 iterations without converging, against 2–7). A smaller overshoot is left to the
+line search, so the soft optimum (a little past the bound) is still reached. The value update
+above holds for any ``k``, ``K``.
+
 Forward pass: ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)`` with backtracking ``λ ∈ {1, ½, …}``
 accepted when the cost falls by at least 10 % of the expected reduction
 ``ΔV(λ) = −(λ Σ k^T Q_u + ½ λ² Σ k^T Q_{uu} k)``. It stops when the expected reduction is
@@ -48,6 +59,35 @@ class ControlResult:
     message: str = ""
 
 
+#: how far (in barrier scales, ``F``) a step may ask an input past its bound before it is
+#: box-kept; ``math.inf``: never
+BOX_TRIGGER = 10.0
+
+
+def keep_in_box(k: FloatArray, gain: FloatArray, quu: FloatArray, qu: FloatArray,
+                qux: FloatArray, u_nom: FloatArray, lo: FloatArray, hi: FloatArray,
+                slack: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The step ``k [M, 3]``, ``K [M, 3, 20]`` of each UAV whose ``u_nom + k`` passes
+    ``[lo − slack, hi + slack]``, replaced by the step kept in ``[lo, hi]`` (module
+    docstring); the others are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``,
+    ``qux [M, 3, 20]``, ``u_nom [M, 3]``."""
+    target = u_nom + k
+    rows = np.flatnonzero(np.any((target > hi + slack) | (target < lo - slack), axis=1))
+    if rows.size == 0:
+        return k, gain
+    k, gain = k.copy(), gain.copy()
+    free = (target[rows] <= hi) & (target[rows] >= lo)
+    un = u_nom[rows]
+    k_c = np.where(free, 0.0, np.clip(target[rows], lo, hi) - un)
+    both = free[:, :, None] & free[:, None, :]
+    h_inv = np.linalg.inv(np.where(both, quu[rows], 0.0) + np.eye(NU) * ~free[:, None, :])
+    r = np.where(free, qu[rows] + np.einsum("mij,mj->mi", quu[rows], k_c), 0.0)
+    step = k_c - np.einsum("mij,mj->mi", h_inv, r)
+    k[rows] = np.clip(un + step, lo, hi) - un
+    gain[rows] = -h_inv @ np.where(free[:, :, None], qux[rows], 0.0)
+    return k, gain
+
+
 def align_reference_yaw(b0: FloatArray, b_ref: FloatArray) -> FloatArray:
     """Copy of ``b_ref [N+1, 20]`` whose yaw is unwrapped next to the current yaw ``b0[4]``."""
     out = b_ref.copy()
@@ -62,10 +102,11 @@ class CILQG:
     """Belief-space iLQG for one UAV's tracking problem."""
 
     def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
-                 tolerance: float = 1e-3) -> None:
+                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER) -> None:
         self.problem = problem
         self.max_iterations = max_iterations or problem.control.max_iterations
         self.tolerance = tolerance
+        self.box_slack = box_trigger * problem.input_scale
         hf = problem.horizon_functions
         self._dyn = BufferedFunction(hf["dynamics"])
         self._lin = BufferedFunction(hf["linearise"])
@@ -135,8 +176,9 @@ class CILQG:
                     ok = False
                     break
                 quu_inv = np.linalg.inv(quu)
-                kk = -quu_inv @ qu
-                kg = -quu_inv @ qux
+                kk, kg = (x[0] for x in keep_in_box(
+                    (-quu_inv @ qu)[None], (-quu_inv @ qux)[None], quu[None], qu[None],
+                    qux[None], u[j][None], lo, hi, self.box_slack))
                 k[j], gain[j] = kk, kg
                 d1 += float(kk @ qu)
                 d2 += 0.5 * float(kk @ quu @ kk)

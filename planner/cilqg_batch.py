@@ -18,7 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.angles import FloatArray
-from planner.cilqg import ControlResult, align_reference_yaw, fallback_result
+from planner.cilqg import (
+    BOX_TRIGGER,
+    ControlResult,
+    align_reference_yaw,
+    fallback_result,
+    keep_in_box,
+)
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU, TrackingProblem
 
@@ -62,11 +68,18 @@ class BatchCILQG:
     """Belief-space iLQG for several UAVs' tracking problems in one vectorised pass."""
 
     def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
-                 tolerance: float = 1e-3) -> None:
+                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER) -> None:
         self.problem = problem
         self.max_iterations = max_iterations or problem.control.max_iterations
         self.tolerance = tolerance
+        self.box_slack = box_trigger * problem.input_scale
         self._mapped: dict[int, _Mapped] = {}
+
+    def prepare(self, count: int) -> None:
+        """Map the stage functions for every batch size up to ``count`` now (2–5 ms each):
+        a pass computes only the UAVs still iterating, so any size may come up in a step."""
+        for m in range(1, count + 1):
+            self._functions(m)
 
     def _functions(self, m: int) -> _Mapped:
         if m not in self._mapped:
@@ -130,16 +143,10 @@ class BatchCILQG:
                 break
             # only the UAVs still iterating are computed: a pass costs what they need (at 24
             # UAVs one UAV at its yaw-rate bound would otherwise keep all 24 iterating)
-            if active.all():
-                s: slice | np.ndarray = slice(None)
-                fs, s_obs_m, s_obs_k = f, obs_m, obs_k
-            else:
-                s = np.flatnonzero(active)
-                fs = self._functions(len(s))
-                s_obs_m, s_obs_k = _obstacle_columns(obs[s], n)
+            s = np.flatnonzero(active)
             iters[s] = iteration
-            it = self._iterate(fs, b0[s], beliefs[s], u[s], cost[s], mu[s], b_ref[s], u_ref[s],
-                               s_obs_k, s_obs_m)
+            it = self._iterate(b0[s], beliefs[s], u[s], cost[s], mu[s], b_ref[s], u_ref[s],
+                               obs[s])
             beliefs[s], u[s], cost[s], mu[s] = it.beliefs, it.inputs, it.cost, it.mu
             converged[s] = it.converged
             active[s] = it.active
@@ -157,12 +164,15 @@ class BatchCILQG:
                                          float(track[i]), int(iters[i]), bool(converged[i])))
         return out
 
-    def _iterate(self, f: _Mapped, b0: FloatArray, beliefs: FloatArray, u: FloatArray,
-                 cost: FloatArray, mu: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
-                 obs_k: FloatArray, obs_m: FloatArray) -> _Iteration:
+    def _iterate(self, b0: FloatArray, beliefs: FloatArray, u: FloatArray, cost: FloatArray,
+                 mu: FloatArray, b_ref: FloatArray, u_ref: FloatArray, obs: FloatArray,
+                 ) -> _Iteration:
         """One pass (linearise, backward pass, line search) for ``M`` UAVs that are all still
         iterating; the arrays are theirs (copies), updated and returned."""
         m, n = u.shape[:2]
+        f = self._functions(m)
+        obs_m, obs_k = _obstacle_columns(obs, n)
+        lo, hi = self.problem.input_bounds
         beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
         active = np.ones(m, bool)
         converged = np.zeros(m, bool)
@@ -192,8 +202,8 @@ class BatchCILQG:
             ok &= _positive_definite(quu)
             quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
             quu_inv = np.linalg.inv(quu)
-            kk = -np.einsum("mij,mj->mi", quu_inv, qu)
-            kg = -quu_inv @ qux
+            kk, kg = keep_in_box(-np.einsum("mij,mj->mi", quu_inv, qu), -quu_inv @ qux, quu,
+                                 qu, qux, u[:, j], lo, hi, self.box_slack)
             k[:, j], gain[:, j] = kk, kg
             kgt = kg.transpose(0, 2, 1)
             d1 += np.einsum("mi,mi->m", kk, qu)
@@ -217,16 +227,26 @@ class BatchCILQG:
         accepted = np.zeros(m, bool)
         improvement = np.zeros(m)
         for _ in range(LINE_SEARCH_STEPS):
-            nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
-                                       obs_k, obs_m)
-            exp_red = -(step * d1 + step * step * d2)
-            take = pending & np.isfinite(nc) & (cost - nc >= 0.1 * exp_red)
-            if take.any():
-                beliefs[take], u[take] = nb[take], nu[take]
-                improvement[take] = cost[take] - nc[take]
-                cost[take] = nc[take]
-                accepted |= take
-                pending &= ~take
+            # each trial rolls out only the UAVs still searching (one UAV halving its step
+            # eight times would otherwise roll all of them out eight times)
+            idx = np.flatnonzero(pending)
+            if idx.size == m:
+                nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
+                                           obs_k, obs_m)
+            else:
+                sub_m, sub_k = _obstacle_columns(obs[idx], n)
+                nb, nu, nc = self._rollout(self._functions(idx.size), b0[idx], u[idx],
+                                           beliefs[idx], k[idx], gain[idx], step[idx],
+                                           b_ref[idx], u_ref[idx], sub_k, sub_m)
+            exp_red = -(step[idx] * d1[idx] + step[idx] * step[idx] * d2[idx])
+            ok_trial = np.isfinite(nc) & (cost[idx] - nc >= 0.1 * exp_red)
+            take = idx[ok_trial]
+            if take.size:
+                beliefs[take], u[take] = nb[ok_trial], nu[ok_trial]
+                improvement[take] = cost[take] - nc[ok_trial]
+                cost[take] = nc[ok_trial]
+                accepted[take] = True
+                pending[take] = False
             if not pending.any():
                 break
             step = np.where(pending, 0.5 * step, step)

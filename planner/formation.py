@@ -312,6 +312,13 @@ class FormationOptimizer:
         self.previous = None
         self.goal = None
 
+    def prepare(self, count: int) -> None:
+        """Build the ``log det`` FIM function of a ``count``-UAV swarm now rather than in the
+        first step that needs it (0.1–0.2 s of CasADi construction at 24 UAVs)."""
+        if count > 0:
+            points = predict_track(np.zeros(5), self.dt_s, self.horizon).shape[0]
+            _fim_function(count, points, self.radar.range_var_m2, self.radar.angle_var_rad2)
+
     def _relevant_obstacles(self, target_mean: FloatArray, altitudes_m: FloatArray) -> list[ObstacleConfig]:
         reach = (abs(float(target_mean[3])) * self.cfg.preview_s + self.cfg.range_max_m
                  + self.cfg.obstacle_margin_m)

@@ -117,6 +117,11 @@ class TrackingProblem:
         return (np.array([a.speed_min_mps, -a.pitch_rate_limit_radps, -a.yaw_rate_limit_radps]),
                 np.array([a.speed_max_mps, a.pitch_rate_limit_radps, a.yaw_rate_limit_radps]))
 
+    @property
+    def input_scale(self) -> FloatArray:
+        """The barrier's unit per input: ``F = (u − u_max) / scale`` (``[3]``)."""
+        return _INPUT_SCALE
+
     def _symbolic_dynamics(self, b: ca.SX, u: ca.SX, dt: ca.SX | float | None = None,
                            input_cov: ca.SX | None = None, nav_cov: ca.SX | None = None) -> ca.SX:
         dt = self.dt_s if dt is None else dt

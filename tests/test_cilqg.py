@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.cilqg import CILQG
+from planner.cilqg import CILQG, keep_in_box
 from planner.config import load_scenario
 from planner.formation import predict_track, reference_inputs, reference_states
 from planner.tracking_problem import TrackingProblem, obstacle_array
@@ -85,6 +85,51 @@ def test_cilqg_reduces_the_cost_and_converges(problem: TrackingProblem) -> None:
     assert np.all(res.inputs >= lo - 1e-6) and np.all(res.inputs <= hi + 1e-6)
     warm = solver.solve(b0, b_ref, u_ref, obs, warm_start=res.inputs)
     assert warm.iterations <= res.iterations and warm.cost <= res.cost + 1e-6
+
+
+def test_keep_in_box_clamps_and_resolves_the_free_inputs() -> None:
+    """Closed form: the leaving input at the box edge, the free ones the model's minimiser
+    with it fixed, the clamped row of ``K`` zero; a step inside the box is left as it came."""
+    rng = np.random.default_rng(4)
+    root = rng.normal(size=(2, 3, 3))
+    quu = root @ root.transpose(0, 2, 1) + np.eye(3)
+    qu = rng.normal(size=(2, 3)) * [[30.0, 1.0, 1.0], [0.1, 0.1, 0.1]]
+    qux = rng.normal(size=(2, 3, 20))
+    k0 = -np.linalg.solve(quu, qu[..., None])[..., 0]
+    g0 = -np.linalg.solve(quu, qux)
+    u_nom = np.zeros((2, 3))
+    lo, hi = -np.full(3, 0.5), np.full(3, 0.5)
+    u_nom[0] = -k0[0]  # UAV 0: inputs 1, 2 step to 0 ...
+    u_nom[0, 0] = 2.5 - k0[0, 0]  # ... and input 0 asks 2 past its bound (slack 1)
+    assert np.all(np.abs(u_nom[1] + k0[1]) < 0.5)  # UAV 1 stays inside
+    k, gain = keep_in_box(k0, g0, quu, qu, qux, u_nom, lo, hi, np.full(3, 1.0))
+    np.testing.assert_array_equal(k[1], k0[1])
+    np.testing.assert_array_equal(gain[1], g0[1])
+    assert u_nom[0, 0] + k[0, 0] == pytest.approx(0.5)
+    h, c = quu[0], k[0, 0]
+    free = -np.linalg.solve(h[1:, 1:], qu[0, 1:] + h[1:, 0] * c)
+    expect = np.clip(u_nom[0, 1:] + free, lo[1:], hi[1:]) - u_nom[0, 1:]
+    np.testing.assert_allclose(k[0, 1:], expect, rtol=1e-12)
+    np.testing.assert_array_equal(gain[0, 0], 0.0)
+    np.testing.assert_allclose(gain[0, 1:], -np.linalg.solve(h[1:, 1:], qux[0, 1:]),
+                               rtol=1e-10)
+
+
+@pytest.mark.parametrize("offset", [[0.0, 15.0, 0.0, 0.0, -0.17], [10.0, -10.0, 0.0, 0.0, 0.17],
+                                    [0.0, 0.0, 0.0, 0.0, 0.3], [5.0, 5.0, 2.0, 0.05, -0.2]])
+def test_saturated_solve_converges_in_few_iterations(problem: TrackingProblem,
+                                                     offset: list[float]) -> None:
+    """Far off its reference a UAV's turn saturates. With the step box-kept the solve
+    converges in a few iterations; without, the full Newton step asks for many times the turn
+    bound, and the solve takes 10–20 iterations (two of these never converge), to a cost at most
+    0.01 % lower."""
+    b0, b_ref, u_ref = _instance(problem, np.array(offset))
+    obs = obstacle_array([], b0[:2])
+    boxed = CILQG(problem).solve(b0, b_ref, u_ref, obs)
+    unboxed = CILQG(problem, box_trigger=np.inf).solve(b0, b_ref, u_ref, obs)
+    assert boxed.converged and boxed.iterations <= 7
+    assert unboxed.iterations >= 10
+    assert boxed.cost <= unboxed.cost * (1 + 1e-4)
 
 
 def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> None:

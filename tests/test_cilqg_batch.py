@@ -44,6 +44,18 @@ def test_batch_equals_the_single_solver(problem: TrackingProblem, count: int, se
     _check(problem, _instances(problem, count, seed))
 
 
+def test_batch_equals_the_single_solver_when_saturated(problem: TrackingProblem) -> None:  # noqa: F811
+    """UAVs far off their references, some turning at their bound: the box-kept steps and
+    the per-UAV line searches (each trial rolls out only the UAVs still searching)."""
+    rng = np.random.default_rng(7)
+    cases = []
+    for i in range(6):
+        offset = rng.normal(0.0, [8.0, 8.0, 2.0, 0.03, 0.2])
+        b0, b_ref, u_ref = _instance(problem, offset)
+        cases.append((b0, b_ref, u_ref, obstacle_array([], b0[:2]), None if i % 2 else u_ref))
+    _check(problem, cases)
+
+
 def test_batch_falls_back_per_uav(problem: TrackingProblem) -> None:  # noqa: F811
     cases = _instances(problem, 3, 4)
     bad = cases[1][0].copy()
