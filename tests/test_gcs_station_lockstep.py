@@ -11,6 +11,7 @@ from pymavlink import mavutil
 
 from gcs.offline import simulate
 from gcs.records import rows, truth_rows
+from gcs.station import QUIET_STREAMS_HZ
 from planner.config import load_scenario, resolve_scenario_path
 from tests.test_gcs_station_support import events, run_station
 from vehicle_sim.launch import free_base_port, launch_sim
@@ -39,6 +40,8 @@ def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-un
     assert {(s, "offboard") for s in (1, 2, 3)} <= accepted
     assert {(s, "loiter") for s in (1, 2, 3)} <= accepted  # hold at the end
     assert not events(station, "command_refused") and not events(station, "vehicle_left_formation")
+    slowed = {(e["system_id"], e["message"]) for e in events(station, "stream_rate_set")}
+    assert slowed == {(s, m) for s in (1, 2, 3) for m in QUIET_STREAMS_HZ}
     a = station.arrays()
     # the first control step (always step 0) may come before the simulator's first truth
     # message (step 0's truth may be sent before the station's sockets open and the world
@@ -100,6 +103,8 @@ def test_tlog_holds_every_vehicle(long_run) -> None:  # type: ignore[no-untyped-
         assert seen[(sysid, "ODOMETRY")] > 100
         assert seen[(sysid, "SWARMTRACK_RADAR")] > 100
         assert seen[(sysid, "COMMAND_ACK")] >= 2
+        # asked down to 1 Hz at the start (10 Hz is the emulators' default)
+        assert 0 < seen[(sysid, "ATTITUDE")] <= 1.2 * LONG_S
     assert seen[(255, "SET_POSITION_TARGET_LOCAL_NED")] > 3 * 1000
     assert seen[(255, "SWARMTRACK_SIM_STEP_ACK")] > 3 * 1000
     assert seen[(250, "SWARMTRACK_TARGET_TRUTH")] > 1000

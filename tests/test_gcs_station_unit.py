@@ -8,7 +8,14 @@ import math
 import numpy as np
 
 from gcs.fusion import Fusion, FusionConfig
-from gcs.lifecycle import Action, Goal, VehicleLifecycle, VehicleStatus, perform
+from gcs.lifecycle import (
+    Action,
+    Goal,
+    VehicleLifecycle,
+    VehicleStatus,
+    perform,
+    request_streams,
+)
 from gcs.links import GcsLink, fake_pair
 from planner.dialect import swarmtrack as M
 
@@ -127,3 +134,35 @@ def test_perform_reports_refusals_over_the_in_memory_transport() -> None:
     assert refused[0] is False and refused[1] == "command_refused"
     assert refused[2]["result_name"] == "MAV_RESULT_DENIED"
     assert accepted[:2] == (True, "command_accepted")
+
+
+def test_stream_rates_are_asked_and_a_refusal_reported() -> None:
+    """Each SET_MESSAGE_INTERVAL goes to the vehicle's own ids with the interval in µs; a
+    refused one is reported and the next still asked."""
+    async def main() -> tuple[list[tuple[str, dict[str, object]]], list[tuple[float, float]]]:
+        gcs_t, uav_t = fake_pair()
+        link = GcsLink(gcs_t, clock=lambda: 0.0, heartbeat_period_s=None)
+        link.start()
+        uav = M.MAVLink(None, 7, 1)
+        await link.handle_datagram(M.MAVLink_heartbeat_message(1, 12, 0, 0, 3, 3).pack(uav),
+                                   ("10.0.0.2", 14580))
+        vehicle = await link.wait_vehicle(7, timeout_s=1)
+        asked: list[tuple[float, float]] = []
+        results = iter([M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_ACCEPTED])
+
+        def answer(d):  # type: ignore[no-untyped-def]
+            for m in M.MAVLink(None).parse_buffer(d.data) or []:
+                if m.get_type() == "COMMAND_LONG" and m.target_system == 7:
+                    assert m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
+                    asked.append((m.param1, m.param2))
+                    ack = M.MAVLink_command_ack_message(m.command, next(results), 0, 0, 255, 190)
+                    gcs_t.inject(ack.pack(uav), ("10.0.0.2", 14580))
+        gcs_t._handler = answer
+        out = await request_streams(vehicle, {"ATTITUDE": 1.0, "GLOBAL_POSITION_INT": 0.0})
+        await link.close()
+        return out, asked
+    out, asked = asyncio.run(main())
+    assert asked == [(M.MAVLINK_MSG_ID_ATTITUDE, 1e6), (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1.0)]
+    assert out[0][0] == "stream_rate_refused"
+    assert out[0][1]["result_name"] == "MAV_RESULT_UNSUPPORTED"
+    assert out[1][0] == "stream_rate_set" and out[1][1]["message"] == "GLOBAL_POSITION_INT"
