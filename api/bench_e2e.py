@@ -2,7 +2,10 @@
 
 - Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
   paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
-  (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each.
+  (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
+  the rate of the control steps, from the first step's setpoints to the last's; the wall time
+  before the first step (sockets, discovery, the functions built for the swarm) is printed
+  apart as ``startup_s`` (``wall_s``: the whole run).
 - The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24-UAV run
   (``step_24_uavs_*``): ``decode`` (the station's handling of the step's messages after the
   link decoded them: frame swap, fusion), ``ukf``, ``formation``, ``cilqg`` (all UAVs),
@@ -93,6 +96,16 @@ def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
     return station, summary, wall
 
 
+def _throughput(station: GroundStation, wall: float, prefix: str) -> dict[str, Any]:
+    t = station.timings
+    if len(t) < 2:
+        return {f"{prefix}_sim_s_per_wall_s": None}
+    rate = (t[-1].t_s - t[0].t_s) / (t[-1].wall_s - t[0].wall_s)
+    return {f"{prefix}_sim_s_per_wall_s": round(rate, 3),
+            f"{prefix}_startup_s": round(t[0].wall_s - station.run_wall_s, 3),
+            f"{prefix}_wall_s": round(wall, 3)}
+
+
 def _split(station: GroundStation, prefix: str = "step") -> dict[str, float]:
     t = station.timings[5:] or station.timings
     def med(name: str) -> float:
@@ -122,8 +135,7 @@ def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
         with _swarm_file(count) as path:
             sc = load_scenario(path)
             station, summary, wall = _run(sc, path, count, sim_s, lockstep=True)
-        steps = max(summary.get("control_steps", 0), 1)
-        out[f"lockstep_{count}_uavs_sim_s_per_wall_s"] = round(steps * sc.control.dt_s / wall, 3)
+        out.update(_throughput(station, wall, f"lockstep_{count}_uavs"))
         out[f"lockstep_{count}_uavs_estimation_error_rms_m"] = summary.get(
             "estimation_error_rms_m")
         if count == sizes[0]:

@@ -125,6 +125,7 @@ class StepTiming:
     formation_s: float
     cilqg_s: float
     encode_s: float
+    wall_s: float = 0.0  # perf_counter when the step's last setpoint left
 
 
 class GroundStation:
@@ -165,6 +166,7 @@ class GroundStation:
         self._lagging: set[int] = set()
         self._acked: dict[int, int] = {}
         self._wall0 = time.perf_counter()
+        self.run_wall_s = self._wall0
         # hooks for the API (api.live): pause state, the latest simulator truth of the target
         self.paused = False
         self.truth_target_latest: tuple[float, FloatArray] | None = None
@@ -250,6 +252,7 @@ class GroundStation:
 
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
+        self.run_wall_s = time.perf_counter()  # a figure for benches, like the timings
         try:
             await self.open()
             await self._discover()
@@ -577,7 +580,7 @@ class GroundStation:
         self._note_latency(t_k, t_sent)
         self.timings.append(StepTiming(t_k, self._decode_s, out.ukf_time_s,
                                        out.formation_time_s, sum(out.solve_time_s.values()),
-                                       t_sent - t_enc))
+                                       t_sent - t_enc, t_sent))
         self._decode_s = 0.0
         self._note_target(t_k, out)
         await self._service_lifecycles(t_k, members, wait_commands)

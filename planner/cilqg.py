@@ -72,9 +72,10 @@ def keep_in_box(k: FloatArray, gain: FloatArray, quu: FloatArray, qu: FloatArray
     docstring); the others are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``,
     ``qux [M, 3, 20]``, ``u_nom [M, 3]``."""
     target = u_nom + k
-    rows = np.flatnonzero(np.any((target > hi + slack) | (target < lo - slack), axis=1))
-    if rows.size == 0:
+    passing = (target > hi + slack) | (target < lo - slack)
+    if not passing.any():
         return k, gain
+    rows = np.flatnonzero(passing.any(axis=1))
     k, gain = k.copy(), gain.copy()
     free = (target[rows] <= hi) & (target[rows] >= lo)
     un = u_nom[rows]
@@ -160,16 +161,13 @@ class CILQG:
             d1 = d2 = 0.0
             ok = True
             for j in range(n - 1, -1, -1):
-                a = a_all[:, j * NB:(j + 1) * NB]
-                bm = b_all[:, j * NU:(j + 1) * NU]
-                g = grads[:, j]
-                h = hess[:, j * (NB + NU):(j + 1) * (NB + NU)]
-                qx = g[:NB] + a.T @ vx
-                qu = g[NB:] + bm.T @ vx
-                vxx_a = vxx @ a
-                qxx = h[:NB, :NB] + a.T @ vxx_a
-                quu = h[NB:, NB:] + bm.T @ vxx @ bm + mu * np.eye(NU)
-                qux = h[NB:, :NB] + bm.T @ vxx_a
+                # Q_x, Q_u and the blocks Q_xx, Q_ux, Q_uu of one [23, 23] product
+                ab = np.hstack([a_all[:, j * NB:(j + 1) * NB], b_all[:, j * NU:(j + 1) * NU]])
+                q = grads[:, j] + ab.T @ vx
+                qq = hess[:, j * (NB + NU):(j + 1) * (NB + NU)] + ab.T @ (vxx @ ab)
+                qx, qu = q[:NB], q[NB:]
+                qxx, qux = qq[:NB, :NB], qq[NB:, :NB]
+                quu = qq[NB:, NB:] + mu * np.eye(NU)
                 try:
                     np.linalg.cholesky(quu)  # positive definite, or regularise more
                 except np.linalg.LinAlgError:
@@ -180,10 +178,11 @@ class CILQG:
                     (-quu_inv @ qu)[None], (-quu_inv @ qux)[None], quu[None], qu[None],
                     qux[None], u[j][None], lo, hi, self.box_slack))
                 k[j], gain[j] = kk, kg
+                quu_k = quu @ kk
                 d1 += float(kk @ qu)
-                d2 += 0.5 * float(kk @ quu @ kk)
-                vx = qx + kg.T @ quu @ kk + kg.T @ qu + qux.T @ kk
-                vxx = qxx + kg.T @ quu @ kg + kg.T @ qux + qux.T @ kg
+                d2 += 0.5 * float(kk @ quu_k)
+                vx = qx + kg.T @ (quu_k + qu) + qux.T @ kk
+                vxx = qxx + kg.T @ (quu @ kg + qux) + qux.T @ kg
                 vxx = 0.5 * (vxx + vxx.T)
             if not ok:
                 mu = max(mu * 10.0, 1e-4)

@@ -189,28 +189,28 @@ class BatchCILQG:
         gain = np.zeros((m, n, NU, NB))
         d1, d2 = np.zeros(m), np.zeros(m)
         ok = np.ones(m, bool)
+        ab_all = np.concatenate([a_all, b_all], axis=3)  # [M, N, 20, 23]: ∂F/∂(b, u)
         for j in range(n - 1, -1, -1):
-            a, bm = a_all[:, j], b_all[:, j]
-            at, bt = a.transpose(0, 2, 1), bm.transpose(0, 2, 1)
-            g, h = grads[:, j], hess[:, j]
-            qx = g[:, :NB] + np.einsum("mij,mi->mj", a, vx)
-            qu = g[:, NB:] + np.einsum("mij,mi->mj", bm, vx)
-            vxx_a = vxx @ a
-            qxx = h[:, :NB, :NB] + at @ vxx_a
-            quu = h[:, NB:, NB:] + bt @ vxx @ bm + mu[:, None, None] * eye
-            qux = h[:, NB:, :NB] + bt @ vxx_a
+            # Q_x, Q_u and the blocks Q_xx, Q_ux, Q_uu of one [23, 23] product
+            ab = ab_all[:, j]
+            q = grads[:, j] + np.einsum("mij,mi->mj", ab, vx)
+            qq = hess[:, j] + ab.transpose(0, 2, 1) @ (vxx @ ab)
+            qx, qu = q[:, :NB], q[:, NB:]
+            qxx, qux = qq[:, :NB, :NB], qq[:, NB:, :NB]
+            quu = qq[:, NB:, NB:] + mu[:, None, None] * eye
             ok &= _positive_definite(quu)
             quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
             quu_inv = np.linalg.inv(quu)
             kk, kg = keep_in_box(-np.einsum("mij,mj->mi", quu_inv, qu), -quu_inv @ qux, quu,
                                  qu, qux, u[:, j], lo, hi, self.box_slack)
             k[:, j], gain[:, j] = kk, kg
-            kgt = kg.transpose(0, 2, 1)
+            quu_k = np.einsum("mij,mj->mi", quu, kk)
             d1 += np.einsum("mi,mi->m", kk, qu)
-            d2 += 0.5 * np.einsum("mi,mij,mj->m", kk, quu, kk)
-            vx = (qx + np.einsum("mij,mj->mi", kgt @ quu, kk) + np.einsum("mij,mj->mi", kgt, qu)
-                  + np.einsum("mji,mj->mi", qux, kk))
-            vxx = qxx + kgt @ quu @ kg + kgt @ qux + qux.transpose(0, 2, 1) @ kg
+            d2 += 0.5 * np.einsum("mi,mi->m", kk, quu_k)
+            # V_x = Q_x + Kᵀ(Q_uu k + Q_u) + Q_uxᵀ k, V_xx = Q_xx + Kᵀ(Q_uu K + Q_ux) + Q_uxᵀ K
+            vx = qx + np.einsum("mij,mi->mj", kg, quu_k + qu) + np.einsum("mij,mi->mj", qux, kk)
+            vxx = (qxx + kg.transpose(0, 2, 1) @ (quu @ kg + qux)
+                   + qux.transpose(0, 2, 1) @ kg)
             vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
         failed = active & ~ok
         mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)

@@ -1,13 +1,15 @@
-"""The swarms of ``swarmtrack bench e2e``: valid scenarios whose formation is feasible."""
+"""The swarms of ``swarmtrack bench e2e``: valid scenarios whose formation is feasible; the
+throughput is the control steps' rate, the wall time before them apart."""
 
 from __future__ import annotations
 
 import tomllib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from api.bench_e2e import SWARM_SIZES, swarm_scenario_text
+from api.bench_e2e import SWARM_SIZES, _throughput, swarm_scenario_text
 from planner.config import Scenario
 from planner.formation import FormationOptimizer
 
@@ -28,3 +30,12 @@ def test_swarm_formation_is_feasible(count: int) -> None:
     assert count == 1 or gap >= sc.formation.separation_min_m - 1e-6
     if count == 3:  # the paper's swarm keeps the paper's separation
         assert sc.formation.separation_min_m == 15.0
+
+
+def test_throughput_counts_from_the_first_step() -> None:
+    steps = [SimpleNamespace(t_s=0.1 * k, wall_s=10.0 + 0.01 * k) for k in range(101)]
+    station = SimpleNamespace(timings=steps, run_wall_s=9.5)
+    out = _throughput(station, 1.6, "x")  # type: ignore[arg-type]
+    assert out == {"x_sim_s_per_wall_s": pytest.approx(10.0), "x_startup_s": 0.5, "x_wall_s": 1.6}
+    assert _throughput(SimpleNamespace(timings=steps[:1], run_wall_s=9.5), 1.0,  # type: ignore[arg-type]
+                       "x") == {"x_sim_s_per_wall_s": None}
