@@ -89,9 +89,6 @@ OVERHEAD_HORIZONTAL_M = 5.0
 # variance (m²) of a believed position as a measurement of true position plus navigation error:
 # the belief is known exactly, this only keeps the joint covariance positive definite
 BELIEF_FIX_VAR_M2 = 1e-4
-# error growth (m per s of age) of a believed position extrapolated from an older report
-# along its velocity: the turns and climbs the extrapolation leaves out
-EXTRAPOLATION_ERROR_MPS = 1.0
 # beliefs extrapolated further than this (s) are no fix at all: on a link losing a fifth of
 # its packets the extrapolated fixes made the estimate worse than none (3.0–4.8 m RMS against
 # 2.3 m, tests/test_faults_loss.py)
@@ -366,9 +363,8 @@ class TargetUKF:
 
         ``beliefs`` (UAV id → believed state ``[5]`` now) are, with UAV motion, the
         measurements ``s̄_xyz = p + e_xyz`` of the sensors already in the state. A belief
-        extrapolated from a report ``belief_ages_s[id]`` old gets that age times
-        ``EXTRAPOLATION_ERROR_MPS`` of standard deviation, and none older than
-        ``FIX_MAX_AGE_S`` is used as a fix (a station on a lossy or asynchronous link)."""
+        extrapolated from a report more than ``FIX_MAX_AGE_S`` old (``belief_ages_s[id]``: a
+        station on a lossy or asynchronous link) is no fix."""
         report = UpdateReport()
         blocks = [self._ensure_sensor(o) for o in observations]
         ages = belief_ages_s or {}
@@ -418,9 +414,7 @@ class TargetUKF:
             p_idx = e_idx + NAV_DIM
             ph = self.state_cov[:, e_idx] + self.state_cov[:, p_idx]
             s_rf = c[e_idx] + c[p_idx]
-            age = np.array([ages.get(self.sensors[k], 0.0) for k in ks])
-            fix_var = BELIEF_FIX_VAR_M2 + (EXTRAPOLATION_ERROR_MPS * age) ** 2
-            s_ff = ph[e_idx] + ph[p_idx] + np.diag(np.repeat(fix_var, POS_DIM))
+            s_ff = ph[e_idx] + ph[p_idx] + BELIEF_FIX_VAR_M2 * np.eye(len(e_idx))
             m_r = len(innov)
             full = np.empty((m_r + len(e_idx), m_r + len(e_idx)))
             full[:m_r, :m_r], full[:m_r, m_r:], full[m_r:, :m_r] = s_cov, s_rf.T, s_rf
