@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from gcs.links.boundary import odometry_to_enu
+from gcs.links.errors import BoundaryError
 from planner.angles import FloatArray, wrap_angle
 from planner.models import world_from_measurement
 from planner.target_ukf import RadarObservation
@@ -77,6 +78,7 @@ class FusionCounters:
     radar_gated: int = 0
     radar_not_member: int = 0
     clock_resets: int = 0
+    odometry_rejected: int = 0  # frames or a quaternion the boundary does not take
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,7 @@ class VehicleStream:
     step: int | None = None
     step_t_s: float | None = None
     lockstep: bool = False
+    odometry_rejected: int = 0
 
     @property
     def system_id(self) -> int:
@@ -136,7 +139,7 @@ class Fusion:
         self.now_s: float | None = None
         self.counters = FusionCounters()
         self.last_step_s: float | None = None
-        self.events: list[tuple[float, str, dict[str, Any]]] = []
+        self.events: list[tuple[float | None, str, dict[str, Any]]] = []
 
     # -- clock ------------------------------------------------------------------------------
     def stream(self, index: int) -> VehicleStream:
@@ -172,7 +175,16 @@ class Fusion:
         """Take one message of UAV ``index``; returns its type if it was used."""
         kind = msg.get_type()
         if kind == "ODOMETRY":
-            pose = odometry_to_enu(msg)
+            try:
+                pose = odometry_to_enu(msg)
+            except BoundaryError as err:
+                self.counters.odometry_rejected += 1
+                v = self.stream(index)
+                if not v.odometry_rejected:  # one event per vehicle: it may send them at 10 Hz
+                    self.events.append((self.now_s, "odometry_rejected",
+                                        {"system_id": v.system_id, "reason": str(err)}))
+                v.odometry_rejected += 1
+                return None
             t = self.to_mission(index, pose.time_s)
             cov = self.default_nav_cov if pose.covariance is None else pose.covariance
             vel = np.zeros(3) if pose.velocity_mps is None else pose.velocity_mps
@@ -281,6 +293,6 @@ class Fusion:
         distance = float(np.hypot(*(fix - np.asarray(xy, dtype=float))))
         return distance <= self.config.gate_floor_m + self.config.gate_sigma * math.sqrt(var)
 
-    def take_events(self) -> list[tuple[float, str, dict[str, Any]]]:
+    def take_events(self) -> list[tuple[float | None, str, dict[str, Any]]]:
         events, self.events = self.events, []
         return events

@@ -702,6 +702,7 @@ class GroundStation:
             "radar_used": c.radar_used, "radar_late_used": c.radar_late_used,
             "radar_stale_dropped": c.radar_stale_dropped, "radar_gated": c.radar_gated,
             "radar_no_pose": c.radar_no_pose, "clock_resets": c.clock_resets,
+            "odometry_rejected": c.odometry_rejected,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),
         })

@@ -15,6 +15,7 @@ from gcs.links.boundary import (
     local_position_ned_to_enu,
     odometry_to_enu,
     pose_covariance_to_enu,
+    quaternion_to_euler_dcm,
     uav_input_to_ned,
     velocity_command_to_ned,
 )
@@ -77,6 +78,22 @@ def test_covariance_maps_with_the_frame_jacobian() -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     with pytest.raises(BoundaryError):
         pose_covariance_to_enu(upper[:20])
+
+
+def test_quaternion_conversion_equals_pymavlink() -> None:
+    """Oracle: pymavlink's QuaternionBase (Euler angles and rotation matrix), gimbal lock
+    included; a quaternion off unit norm is a BoundaryError (pymavlink asserts)."""
+    rng = np.random.default_rng(5)
+    quats = [q / np.linalg.norm(q) for q in rng.normal(size=(200, 4))]
+    quats += [np.array(QuaternionBase([0.2, s * (math.pi / 2 - 1e-4), -0.7]).q) for s in (1, -1)]
+    for q in quats:
+        ref = QuaternionBase(list(q))
+        roll, pitch, yaw, dcm = quaternion_to_euler_dcm(q)
+        np.testing.assert_allclose([roll, pitch, yaw], ref.euler, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(dcm, ref.dcm, rtol=0, atol=1e-15)
+    for bad in ([1.0, 0.1, 0.0, 0.0], [math.nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]):
+        with pytest.raises(BoundaryError):
+            quaternion_to_euler_dcm(bad)
 
 
 def test_odometry_unsupported_frame_raises() -> None:

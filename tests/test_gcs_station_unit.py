@@ -166,3 +166,20 @@ def test_stream_rates_are_asked_and_a_refusal_reported() -> None:
     assert out[0][0] == "stream_rate_refused"
     assert out[0][1]["result_name"] == "MAV_RESULT_UNSUPPORTED"
     assert out[1][0] == "stream_rate_set" and out[1][1]["message"] == "GLOBAL_POSITION_INT"
+
+
+def test_bad_odometry_is_counted_and_reported_once_and_changes_nothing() -> None:
+    f = _fusion()
+    f.on_message(0, odometry(0.0, 0.0, 0.0))
+    bad_q = odometry(0.1, 5.0, 5.0)
+    bad_q.q = [1.0, 0.5, 0.0, 0.0]  # not of unit norm
+    bad_frame = odometry(0.2, 5.0, 5.0)
+    bad_frame.frame_id = M.MAV_FRAME_BODY_FRD
+    assert f.on_message(0, bad_q) is None and f.on_message(0, bad_frame) is None
+    assert f.counters.odometry_rejected == 2
+    events = f.take_events()
+    assert [e[1] for e in events] == ["odometry_rejected"]
+    assert "unit norm" in events[0][2]["reason"] and events[0][2]["system_id"] == 1
+    assert [p.t_s for p in f.vehicles[0].poses] == [0.0]  # nothing else changed
+    assert f.on_message(0, odometry(0.3, 6.0, 0.0)) == "ODOMETRY"
+    assert len(f.vehicles[0].poses) == 2

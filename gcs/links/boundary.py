@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pymavlink.quaternion import QuaternionBase
 
 from gcs.links.errors import BoundaryError
 from gcs.links.vehicle import VehicleLink
@@ -43,6 +42,13 @@ _STATE_JACOBIAN[:3, :3] = _J_POS_NED_TO_ENU
 _STATE_JACOBIAN[3, 3] = 1.0
 _STATE_JACOBIAN[4, 4] = _DYAW_ENU_DYAW_NED
 _POSE_TO_STATE = [0, 1, 2, 4, 5]  # (x, y, z, roll, pitch, yaw) -> (x, y, z, pitch, yaw)
+# where each entry of the [5, 5] block sits among the 21 upper-triangular entries (row-major)
+_UPPER_INDEX = np.zeros((6, 6), int)
+_UPPER_INDEX[np.triu_indices(6)] = np.arange(21)
+_UPPER_INDEX = np.maximum(_UPPER_INDEX, _UPPER_INDEX.T)
+_BLOCK_GATHER = _UPPER_INDEX[np.ix_(_POSE_TO_STATE, _POSE_TO_STATE)]
+# pymavlink's QuaternionBase accepts quaternions this close to unit norm
+_UNIT_NORM_TOL = 1e-5 + 1e-8
 
 
 @dataclass(frozen=True)
@@ -96,24 +102,41 @@ def pose_covariance_to_enu(pose_covariance: ArrayLike) -> FloatArray | None:
         raise BoundaryError(f"pose_covariance needs 21 entries, got shape {upper.shape}")
     if not np.isfinite(upper[0]):
         return None
-    full = np.zeros((6, 6))
-    full[np.triu_indices(6)] = upper
-    full = full + np.triu(full, 1).T
-    block = full[np.ix_(_POSE_TO_STATE, _POSE_TO_STATE)]
-    out: FloatArray = _STATE_JACOBIAN @ block @ _STATE_JACOBIAN.T
+    out: FloatArray = _STATE_JACOBIAN @ upper[_BLOCK_GATHER] @ _STATE_JACOBIAN.T
     return out
+
+
+def quaternion_to_euler_dcm(q: Any) -> tuple[float, float, float, FloatArray]:
+    """A unit quaternion ``[w, x, y, z]`` (body FRD to NED) to Tait–Bryan ZY'X'' ``(roll,
+    pitch, yaw)`` (rad) and its rotation matrix ``[3, 3]``: pymavlink's ``QuaternionBase``
+    formulas, gimbal-lock branches included, without its per-call array machinery."""
+    a, b, c, d = (float(v) for v in q)
+    norm = math.sqrt(a * a + b * b + c * c + d * d)
+    if not abs(norm - 1.0) <= _UNIT_NORM_TOL:
+        raise BoundaryError(f"quaternion {[a, b, c, d]} is not of unit norm ({norm})")
+    a2, b2, c2, d2 = a * a, b * b, c * c, d * d
+    dcm = np.array([[a2 + b2 - c2 - d2, 2 * (b * c - a * d), 2 * (a * c + b * d)],
+                    [2 * (b * c + a * d), a2 - b2 + c2 - d2, 2 * (c * d - a * b)],
+                    [2 * (b * d - a * c), 2 * (a * b + c * d), a2 - b2 - c2 + d2]])
+    theta = math.asin(min(1.0, max(-1.0, -float(dcm[2, 0]))))
+    if abs(theta - math.pi / 2) < 1.0e-3 or abs(theta + math.pi / 2) < 1.0e-3:
+        phi = 0.0
+        psi = math.atan2(float(dcm[1, 2] - dcm[0, 1]), float(dcm[0, 2] + dcm[1, 1]))
+    else:
+        phi = math.atan2(float(dcm[2, 1]), float(dcm[2, 2]))
+        psi = math.atan2(float(dcm[1, 0]), float(dcm[0, 0]))
+    return phi, theta, psi, dcm
 
 
 def odometry_to_enu(msg: Any) -> UavPoseEnu:
     """ODOMETRY (pose in MAV_FRAME_LOCAL_NED; velocity in LOCAL_NED or BODY_FRD) to ENU."""
     if int(msg.frame_id) != MAV_FRAME_LOCAL_NED:
         raise BoundaryError(f"ODOMETRY frame_id {msg.frame_id} is not MAV_FRAME_LOCAL_NED")
-    quat = QuaternionBase([float(c) for c in msg.q])
-    roll, pitch, yaw_ned = (float(a) for a in quat.euler)
+    roll, pitch, yaw_ned, dcm = quaternion_to_euler_dcm(msg.q)
     v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
     child = int(msg.child_frame_id)
     if child == MAV_FRAME_BODY_FRD:
-        v_ned = np.asarray(quat.dcm, dtype=float) @ v
+        v_ned = dcm @ v
     elif child == MAV_FRAME_LOCAL_NED:
         v_ned = v
     else:
