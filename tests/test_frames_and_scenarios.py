@@ -19,6 +19,7 @@ from planner.config import (
     with_overrides,
 )
 from planner.frames import (
+    GeodeticOrigin,
     covariance_enu_to_ned,
     enu_to_geodetic,
     enu_to_ned,
@@ -47,6 +48,20 @@ def test_yaw_conventions() -> None:
     assert float(yaw_enu_to_ned(math.pi / 2)) == pytest.approx(0.0)
     a = np.linspace(-3.1, 3.1, 41)
     np.testing.assert_allclose(wrap_angle(yaw_ned_to_enu(yaw_enu_to_ned(a)) - a), 0.0, atol=1e-12)
+
+
+def test_geodetic_origin_equals_pymap3d() -> None:
+    """The one-point map of the emulators' GLOBAL_POSITION_INT against pymap3d, within
+    200 km of origins from the equator to 80°, below and above the ellipsoid."""
+    rng = np.random.default_rng(11)
+    for lat0, lon0, h0 in ((0.0, 0.0, 0.0), (47.397742, 8.545594, 488.0), (-33.9, 151.2, 40.0),
+                           (80.0, -120.0, 1500.0)):
+        origin = GeodeticOrigin(lat0, lon0, h0)
+        for enu in rng.uniform([-2e5, -2e5, -600.0], [2e5, 2e5, 5000.0], size=(50, 3)):
+            got = origin.to_geodetic(enu)
+            expect = pymap3d.enu2geodetic(*enu, lat0, lon0, h0)
+            np.testing.assert_allclose(got[:2], expect[:2], rtol=0, atol=1e-11)
+            assert got[2] == pytest.approx(float(expect[2]), abs=1e-6)
 
 
 def test_geodetic_round_trip_against_pymap3d() -> None:

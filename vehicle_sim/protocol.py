@@ -86,9 +86,12 @@ class VehicleNode:
         """Send the telemetry due at ``t_s`` on each link and any pending STATUSTEXT."""
         self._t_s = t_s
         self.flush_events()
+        built: dict[int, mavlink.MAVLink_message | None] = {}  # once for all links
         for ep in self.links:
             for msg_id in ep.streams.due(t_s):
-                msg = self.build(msg_id, t_s)
+                if msg_id not in built:
+                    built[msg_id] = self.build(msg_id, t_s)
+                msg = built[msg_id]
                 if msg is not None:
                     ep.send(msg)
 

@@ -17,7 +17,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import Scenario
 from planner.dialect import swarmtrack as mavlink
-from planner.frames import enu_to_geodetic, enu_to_ned, yaw_enu_to_ned
+from planner.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, yaw_enu_to_ned
 from planner.truth import navigation_sigma
 from vehicle_sim import px4_modes as modes
 from vehicle_sim.vehicle import LandedState, Vehicle
@@ -74,6 +74,7 @@ class TelemetryBuilder:
         self.vehicle = vehicle
         o = scenario.origin
         self._origin = (o.lat_deg, o.lon_deg, o.alt_m)
+        self._geodetic = GeodeticOrigin(o.lat_deg, o.lon_deg, o.alt_m)
         sig = navigation_sigma(scenario.navigation)
         a = scenario.airframe
         # [x, y, z, roll, pitch, yaw] in NED; ENU->NED swaps the equal horizontal sigmas
@@ -115,7 +116,7 @@ class TelemetryBuilder:
 
     def global_position_int(self, t_s: float) -> mavlink.MAVLink_message:
         e = self.vehicle.estimate()
-        lat, lon, alt = enu_to_geodetic(e.position_m, *self._origin)
+        lat, lon, alt = self._geodetic.to_geodetic(e.position_m)
         vel = enu_to_ned(e.velocity_mps)
         hdg = math.degrees(float(yaw_enu_to_ned(e.yaw_rad))) % 360.0
         return mavlink.MAVLink_global_position_int_message(
