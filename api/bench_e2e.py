@@ -3,9 +3,11 @@
 - Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
   paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
   (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
-  the rate of the control steps, from the first step's setpoints to the last's; the wall time
-  before the first step (sockets, discovery, the functions built for the swarm) is printed
-  apart as ``startup_s`` (``wall_s``: the whole run).
+  the rate of the control steps, from the first step's setpoints to the last's
+  (``sim_s_per_wall_s``); ``run_sim_s_per_wall_s`` divides the sim time by the whole run's
+  wall time instead (``wall_s``: sockets, discovery, the functions built for the swarm, the
+  end's hold commands; the figure of earlier versions), and ``startup_s`` is the wall time to
+  the first step's setpoints.
 - The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24-UAV run
   (``step_24_uavs_*``): ``decode`` (the station's handling of the step's messages after the
   link decoded them: frame swap, fusion), ``ukf``, ``formation``, ``cilqg`` (all UAVs),
@@ -102,6 +104,7 @@ def _throughput(station: GroundStation, wall: float, prefix: str) -> dict[str, A
         return {f"{prefix}_sim_s_per_wall_s": None}
     rate = (t[-1].t_s - t[0].t_s) / (t[-1].wall_s - t[0].wall_s)
     return {f"{prefix}_sim_s_per_wall_s": round(rate, 3),
+            f"{prefix}_run_sim_s_per_wall_s": round(len(t) * station.dt_s / wall, 3),
             f"{prefix}_startup_s": round(t[0].wall_s - station.run_wall_s, 3),
             f"{prefix}_wall_s": round(wall, 3)}
 

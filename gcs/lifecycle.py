@@ -24,7 +24,7 @@ import enum
 from dataclasses import dataclass
 from typing import Any
 
-from gcs.links.errors import CommandDenied, CommandTimeout
+from gcs.links.errors import CommandDenied, CommandTimeout, LinkError
 from gcs.links.px4 import Px4AutoSubMode, Px4MainMode
 from gcs.links.telemetry import MAV_MODE_FLAG_SAFETY_ARMED
 from gcs.links.vehicle import VehicleLink
@@ -162,8 +162,9 @@ async def perform(uav: VehicleLink, action: Action) -> tuple[bool, str, dict[str
 async def request_streams(uav: VehicleLink, rates_hz: dict[str, float],
                           ) -> list[tuple[str, dict[str, Any]]]:
     """MAV_CMD_SET_MESSAGE_INTERVAL for each ``{message name: rate_hz}`` (0 stops it), in turn;
-    returns an ``(event kind, detail)`` per message. A refusal or a timeout is reported and
-    the rest still asked: the vehicle then streams that message at its own rate."""
+    returns an ``(event kind, detail)`` per message. A refusal, a timeout, a send that failed
+    or a name outside the dialect is reported and the rest still asked: the vehicle then
+    streams that message at its own rate."""
     out: list[tuple[str, dict[str, Any]]] = []
     for name, rate_hz in rates_hz.items():
         detail: dict[str, Any] = {"system_id": uav.system_id, "message": name,
@@ -177,6 +178,10 @@ async def request_streams(uav: VehicleLink, rates_hz: dict[str, float],
         except CommandTimeout as err:
             detail.update(attempts=err.attempts, timeout_s=err.timeout_s)
             out.append(("stream_rate_timeout", detail))
+            continue
+        except (LinkError, AttributeError) as err:  # a send failed; a name unknown
+            detail.update(error=repr(err))
+            out.append(("stream_rate_failed", detail))
             continue
         detail.update(attempts=ack.attempts)
         out.append(("stream_rate_set", detail))

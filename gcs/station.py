@@ -162,6 +162,7 @@ class GroundStation:
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         self._actions: set[asyncio.Task[None]] = set()
+        self._streams_due: set[int] = set()
         self._last_t: float | None = None
         self._lagging: set[int] = set()
         self._acked: dict[int, int] = {}
@@ -295,6 +296,8 @@ class GroundStation:
                     self.mode = "lockstep"
             for t, ev, detail in self.fusion.take_events():
                 self._event(t, ev, detail)
+                if ev == "vehicle_clock_reset":  # rebooted: back to its default streams
+                    self._streams_due.add(index)
             self._decode_s += time.perf_counter() - t0
             self._tick.set()
 
@@ -536,7 +539,7 @@ class GroundStation:
         for i in sorted(set(members) - set(self.members)):
             self._event(t_s, "vehicle_joined_formation",
                         {"system_id": i + 1, "members": [m + 1 for m in members]})
-            self._background(self._set_streams(i))  # a restarted vehicle streams its defaults
+            self._streams_due.add(i)  # a restarted vehicle streams its defaults
         self.members = members
         return members
 
@@ -584,6 +587,7 @@ class GroundStation:
         self._decode_s = 0.0
         self._note_target(t_k, out)
         await self._service_lifecycles(t_k, members, wait_commands)
+        await self._request_streams(wait_commands)
         self.steps += 1
 
         def record() -> None:
@@ -640,14 +644,30 @@ class GroundStation:
     def _background(self, job: Coroutine[Any, Any, None]) -> None:
         task = asyncio.create_task(job)
         self._actions.add(task)
-        task.add_done_callback(self._actions.discard)
+        task.add_done_callback(self._finished_action)
+
+    def _finished_action(self, task: asyncio.Task[None]) -> None:
+        self._actions.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            log.error("station task failed", exc_info=task.exception())
+            self._event(None, "station_task_failed", {"error": repr(task.exception())})
+
+    async def _request_streams(self, wait_commands: bool) -> None:
+        """Ask the vehicles that joined (or whose clock restarted) for ``stream_rates_hz``:
+        awaited in lockstep, so a run's tlog and events do not depend on wall timing."""
+        due, self._streams_due = sorted(self._streams_due), set()
+        jobs = [self._set_streams(i) for i in due if self.config.stream_rates_hz]
+        if wait_commands:
+            await asyncio.gather(*jobs)
+        else:
+            for job in jobs:
+                self._background(job)
 
     async def _set_streams(self, index: int) -> None:
         uav = self._uav(index)
-        if uav is None or not self.config.stream_rates_hz:
-            return
-        for kind, detail in await request_streams(uav, self.config.stream_rates_hz):
-            self._event(None, kind, detail)
+        if uav is not None:
+            for kind, detail in await request_streams(uav, self.config.stream_rates_hz):
+                self._event(None, kind, detail)
 
     async def _do_action(self, index: int, action: Action) -> None:
         uav = self._uav(index)

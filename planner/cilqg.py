@@ -15,16 +15,22 @@ Backward pass (from ``V_x = ℓ^N_b``, ``V_{xx} = ℓ^N_{bb}``):
     V_x = Q_x + K^T Q_{uu} k + K^T Q_u + Q_{ux}^T k,\\
     V_{xx} = Q_{xx} + K^T Q_{uu} K + K^T Q_{ux} + Q_{ux}^T K
 
-Box-kept step (after control-limited DDP, Tassa, Mansard & Todorov 2014): where ``ū + k``
-would pass an input bound by more than ``box_trigger`` barrier scales (``F > 10``: the
-barrier there is ``e^{50}`` times its value at the bound, and the quadratic model is blind to
-it), the passing inputs are clamped to their bounds, the free ones re-solved with the clamped
-fixed (``k_F = −Q_{uu,FF}^{-1}(Q_{u,F} + Q_{uu,FC} k_C)``), and the clamped rows of ``K`` are
-zero. A UAV far off its reference otherwise asks for ten times its turn-rate bound, the cost
-of that step is 10⁹ times too high, and the line search halves it six times, iteration after
-iteration (20 iterations without converging, against 2–7). A smaller overshoot is left to the
-line search, so the soft optimum (a little past the bound) is still reached. The value update
-above holds for any ``k``, ``K``.
+Box-kept step (after control-limited DDP, Tassa, Mansard & Todorov 2014, with one
+active-set pass instead of their projected Newton): where ``ū + k`` would pass an input bound
+by more than ``box_trigger`` barrier scales (``F > 10``: the barrier there is ``e^{10 q_2}``
+times its value at the bound, and the quadratic model is blind to it), those passing inputs
+are clamped to their bounds (one already past its bound stays where it is: a step never
+moves an input against its Newton direction), the others re-solved with them fixed
+(``k_F = −Q_{uu,FF}^{-1}(Q_{u,F} + Q_{uu,FC} k_C)``, kept within the trigger box the same
+way), and the clamped rows of ``K`` are zero. Should that step not lower the stage's model
+``k^T Q_u + ½ k^T Q_{uu} k``, the Newton step scaled uniformly into the trigger box is taken
+instead, so the expected reduction stays positive. A UAV far off its reference otherwise asks
+for ten times its turn-rate bound, the cost of that step is 10⁹ times too high, and the line
+search halves it six times, iteration after iteration (20 iterations without converging,
+against 2–7). The price: an input whose Newton target stays that far past its bound ends at
+the bound, not at the soft optimum slightly beyond it, which is where the flown command is
+clipped anyway (the flown inputs' cost is compared in the tests). Smaller overshoots are left
+to the line search. The value update above holds for any ``k``, ``K``.
 
 Forward pass: ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)`` with backtracking ``λ ∈ {1, ½, …}``
 accepted when the cost falls by at least 10 % of the expected reduction
@@ -68,25 +74,44 @@ def keep_in_box(k: FloatArray, gain: FloatArray, quu: FloatArray, qu: FloatArray
                 qux: FloatArray, u_nom: FloatArray, lo: FloatArray, hi: FloatArray,
                 slack: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The step ``k [M, 3]``, ``K [M, 3, 20]`` of each UAV whose ``u_nom + k`` passes
-    ``[lo − slack, hi + slack]``, replaced by the step kept in ``[lo, hi]`` (module
-    docstring); the others are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``,
-    ``qux [M, 3, 20]``, ``u_nom [M, 3]``."""
+    ``[lo − slack, hi + slack]``, replaced by the box-kept one (module docstring); the others
+    are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``, ``qux [M, 3, 20]``,
+    ``u_nom [M, 3]``."""
+    box_lo, box_hi = lo - slack, hi + slack
     target = u_nom + k
-    passing = (target > hi + slack) | (target < lo - slack)
+    passing = (target > box_hi) | (target < box_lo)
     if not passing.any():
         return k, gain
     rows = np.flatnonzero(passing.any(axis=1))
     k, gain = k.copy(), gain.copy()
-    free = (target[rows] <= hi) & (target[rows] >= lo)
-    un = u_nom[rows]
-    k_c = np.where(free, 0.0, np.clip(target[rows], lo, hi) - un)
+    newton, pas, un, h, q = k[rows], passing[rows], u_nom[rows], quu[rows], qu[rows]
+    free = ~pas
+    k_c = np.where(pas, _towards(un, newton, lo, hi), 0.0)
     both = free[:, :, None] & free[:, None, :]
-    h_inv = np.linalg.inv(np.where(both, quu[rows], 0.0) + np.eye(NU) * ~free[:, None, :])
-    r = np.where(free, qu[rows] + np.einsum("mij,mj->mi", quu[rows], k_c), 0.0)
+    h_inv = np.linalg.inv(np.where(both, h, 0.0) + np.eye(NU) * pas[:, None, :])
+    r = np.where(free, q + np.einsum("mij,mj->mi", h, k_c), 0.0)
     step = k_c - np.einsum("mij,mj->mi", h_inv, r)
-    k[rows] = np.clip(un + step, lo, hi) - un
-    gain[rows] = -h_inv @ np.where(free[:, :, None], qux[rows], 0.0)
+    kept = np.where(free, _towards(un, step, box_lo, box_hi), k_c)
+    model = np.einsum("mi,mi->m", kept, q) + 0.5 * np.einsum(
+        "mi,mij,mj->m", kept, h, kept)
+    rise = model > 0.0
+    if rise.any():  # the Newton step, scaled into the trigger box: a descent of the model
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(newton > 0, (box_hi - un) / newton,
+                            np.where(newton < 0, (box_lo - un) / newton, np.inf))
+        scale = np.clip(np.min(room, axis=1), 0.0, 1.0)[:, None]
+        kept = np.where(rise[:, None], scale * newton, kept)
+    k[rows] = kept
+    gain[rows] = np.where(rise[:, None, None], gain[rows],
+                          -h_inv @ np.where(free[:, :, None], qux[rows], 0.0))
     return k, gain
+
+
+def _towards(u: FloatArray, step: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """``step`` cut so that ``u + step`` stays in ``[lo, hi]``, and never reversed: an input
+    already outside stays where it is rather than move against ``step``."""
+    cut = np.clip(u + step, lo, hi) - u
+    return np.where(cut * step < 0.0, 0.0, cut)
 
 
 def align_reference_yaw(b0: FloatArray, b_ref: FloatArray) -> FloatArray:

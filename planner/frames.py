@@ -100,11 +100,19 @@ class GeodeticOrigin:
         u = math.sqrt(0.5 * (r2 - e**2) + 0.5 * math.hypot(r2 - e**2, 2 * e * z))
         hxy = math.hypot(x, y)
         hue = math.hypot(u, e)
-        beta = math.atan(hue / u * z / hxy)
-        beta += ((b * u - a * hue + e**2) * math.sin(beta)) / (
-            a * hue / math.cos(beta) - e**2 * math.cos(beta))
+        if math.isclose(u, 0.0, abs_tol=1e-8) or math.isclose(hxy, 0.0, abs_tol=1e-8):
+            # on the polar axis (pymap3d's branch)
+            beta = 0.0 if math.isclose(z, 0.0, abs_tol=1e-8) else math.copysign(math.pi / 2, z)
+        else:
+            beta = math.atan(hue / u * z / hxy)
+            beta += ((b * u - a * hue + e**2) * math.sin(beta)) / (
+                a * hue / math.cos(beta) - e**2 * math.cos(beta))
         lat = math.atan(a / b * math.tan(beta))
-        alt = math.hypot(z - b * math.sin(beta), hxy - a * math.cos(beta))
+        lim = math.pi / 2 - np.finfo(float).eps
+        if abs(beta) >= lim:
+            lat = math.copysign(math.pi / 2, beta)
+        cos_beta = 0.0 if abs(beta) >= lim else math.cos(beta)
+        alt = math.hypot(z - b * math.sin(beta), hxy - a * cos_beta)
         if x * x / a**2 + y * y / a**2 + z * z / b**2 < 1:
             alt = -alt
         return math.degrees(lat), math.degrees(math.atan2(y, x)), alt

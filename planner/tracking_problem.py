@@ -120,7 +120,7 @@ class TrackingProblem:
     @property
     def input_scale(self) -> FloatArray:
         """The barrier's unit per input: ``F = (u − u_max) / scale`` (``[3]``)."""
-        return _INPUT_SCALE
+        return _INPUT_SCALE.copy()
 
     def _symbolic_dynamics(self, b: ca.SX, u: ca.SX, dt: ca.SX | float | None = None,
                            input_cov: ca.SX | None = None, nav_cov: ca.SX | None = None) -> ca.SX:

@@ -87,49 +87,108 @@ def test_cilqg_reduces_the_cost_and_converges(problem: TrackingProblem) -> None:
     assert warm.iterations <= res.iterations and warm.cost <= res.cost + 1e-6
 
 
+def _model(k: np.ndarray, quu: np.ndarray, qu: np.ndarray) -> np.ndarray:
+    return np.einsum("mi,mi->m", k, qu) + 0.5 * np.einsum("mi,mij,mj->m", k, quu, k)
+
+
 def test_keep_in_box_clamps_and_resolves_the_free_inputs() -> None:
-    """Closed form: the leaving input at the box edge, the free ones the model's minimiser
-    with it fixed, the clamped row of ``K`` zero; a step inside the box is left as it came."""
+    """Closed form, bounds ±0.5 and slack 1: a passing input goes to its bound, or stays if
+    it is already past it; the free ones are the model's minimiser with it fixed; its row of
+    ``K`` is zero; every kept step lowers the model; a step inside the trigger box is left
+    as it came."""
     rng = np.random.default_rng(4)
-    root = rng.normal(size=(2, 3, 3))
-    quu = root @ root.transpose(0, 2, 1) + np.eye(3)
-    qu = rng.normal(size=(2, 3)) * [[30.0, 1.0, 1.0], [0.1, 0.1, 0.1]]
-    qux = rng.normal(size=(2, 3, 20))
+    root = rng.normal(size=(3, 3, 3))
+    quu = 0.04 * root @ root.transpose(0, 2, 1) + np.eye(3)
+    qu = rng.normal(size=(3, 3)) * 0.1
+    qu[0, 0], qu[2, 1] = -5.0, 5.0  # UAV 0's input 0 asked up by ~5, UAV 2's input 1 down
+    qux = rng.normal(size=(3, 3, 20))
     k0 = -np.linalg.solve(quu, qu[..., None])[..., 0]
     g0 = -np.linalg.solve(quu, qux)
-    u_nom = np.zeros((2, 3))
-    lo, hi = -np.full(3, 0.5), np.full(3, 0.5)
-    u_nom[0] = -k0[0]  # UAV 0: inputs 1, 2 step to 0 ...
-    u_nom[0, 0] = 2.5 - k0[0, 0]  # ... and input 0 asks 2 past its bound (slack 1)
-    assert np.all(np.abs(u_nom[1] + k0[1]) < 0.5)  # UAV 1 stays inside
-    k, gain = keep_in_box(k0, g0, quu, qu, qux, u_nom, lo, hi, np.full(3, 1.0))
+    lo, hi, slack = -np.full(3, 0.5), np.full(3, 0.5), np.full(3, 1.0)
+    u_nom = np.zeros((3, 3))
+    u_nom[2, 1] = -0.7  # already past its bound
+    target = u_nom + k0
+    assert target[0, 0] > 1.5 and target[2, 1] < -1.5
+    assert np.all(np.abs(target[1]) < 1.5)  # UAV 1 stays inside the trigger box
+    k, gain = keep_in_box(k0, g0, quu, qu, qux, u_nom, lo, hi, slack)
     np.testing.assert_array_equal(k[1], k0[1])
     np.testing.assert_array_equal(gain[1], g0[1])
-    assert u_nom[0, 0] + k[0, 0] == pytest.approx(0.5)
-    h, c = quu[0], k[0, 0]
-    free = -np.linalg.solve(h[1:, 1:], qu[0, 1:] + h[1:, 0] * c)
-    expect = np.clip(u_nom[0, 1:] + free, lo[1:], hi[1:]) - u_nom[0, 1:]
-    np.testing.assert_allclose(k[0, 1:], expect, rtol=1e-12)
-    np.testing.assert_array_equal(gain[0, 0], 0.0)
-    np.testing.assert_allclose(gain[0, 1:], -np.linalg.solve(h[1:, 1:], qux[0, 1:]),
-                               rtol=1e-10)
+    assert u_nom[0, 0] + k[0, 0] == pytest.approx(0.5)  # to its bound
+    assert k[2, 1] == 0.0  # past its bound already: stays
+    for m, c in ((0, 0), (2, 1)):
+        f = [i for i in range(3) if i != c]
+        h = quu[m]
+        free = -np.linalg.solve(h[np.ix_(f, f)], qu[m, f] + h[f, c] * k[m, c])
+        np.testing.assert_allclose(k[m, f], free, rtol=1e-10)
+        np.testing.assert_array_equal(gain[m, c], 0.0)
+        np.testing.assert_allclose(gain[m, f], -np.linalg.solve(h[np.ix_(f, f)], qux[m, f]),
+                                   rtol=1e-10)
+    assert np.all(_model(k, quu, qu) <= 0.0)
+
+
+def test_keep_in_box_falls_back_to_a_scaled_newton_step_when_the_kept_one_rises() -> None:
+    """Inputs coupled so that fixing one at its bound makes the best free step raise the
+    model: the Newton step scaled into the trigger box is taken, with its gain."""
+    quu = np.array([[[1.0, 0.9, 0.0], [0.9, 1.0, 0.0], [0.0, 0.0, 1.0]]])
+    qu = np.array([[-1.0, -0.5, 0.0]])  # Newton step [2.89, -2.11, 0]: input 1 uphill alone
+    k0 = -np.linalg.solve(quu, qu[..., None])[..., 0]
+    g0 = np.ones((1, 3, 20))
+    u_nom = np.array([[0.6, 0.0, 0.0]])  # input 0 already past its bound 0.5: it stays
+    kept_alone = np.array([[0.0, -0.5, 0.0]])  # input 1 to its bound: the model rises
+    assert _model(kept_alone, quu, qu)[0] > 0.0
+    k, gain = keep_in_box(k0, g0, quu, qu, np.zeros((1, 3, 20)), u_nom, -np.full(3, 0.5),
+                          np.full(3, 0.5), np.full(3, 1.0))
+    assert _model(k, quu, qu)[0] <= 0.0
+    scale = (1.5 - 0.6) / k0[0, 0]  # input 0 reaches the trigger box first
+    np.testing.assert_allclose(k[0], scale * k0[0], rtol=1e-12)
+    np.testing.assert_array_equal(gain, g0)
+
+
+def test_saturated_solves_converge_and_fly_no_worse() -> None:
+    """40 UAVs 15 m, 3 m and 0.4 rad (σ) off their references. Kept in the box, every solve
+    converges, in 5 iterations on average (without the box: 17, and 17 of 40 stop unconverged
+    at 20). An input whose Newton target stays far past its bound ends at the bound, where the
+    flown command is clipped anyway: the flown (clipped) inputs cost at most 0.6 % more than
+    the unkept solver's, and less on the median (measured: +0.53 % worst, −0.02 % median, up
+    to −29 %)."""
+    s = load_scenario("scenarios/paper.toml")
+    a = s.airframe
+    icov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
+                    a.yaw_rate_noise_radps**2])
+    prob = TrackingProblem(s.control, a, icov, navigation_covariance(s.navigation))
+    lo, hi = prob.input_bounds
+    boxed, unboxed = CILQG(prob), CILQG(prob, box_trigger=np.inf)
+    rng = np.random.default_rng(123)
+    iters, flown = [], []
+    for _ in range(40):
+        b0, b_ref, u_ref = _instance(prob, rng.normal(0.0, [15.0, 15.0, 3.0, 0.05, 0.4]))
+        obs = obstacle_array([], b0[:2])
+        pair = boxed.solve(b0, b_ref, u_ref, obs), unboxed.solve(b0, b_ref, u_ref, obs)
+        assert pair[0].converged
+        iters.append([r.iterations for r in pair])
+        costs = []
+        for r in pair:
+            u = np.clip(r.inputs, lo, hi)
+            costs.append(prob.cost(prob.rollout(b0, u), u, b_ref, u_ref, obs)[0])
+        flown.append(costs[0] / costs[1])
+    mean_iters = np.mean(iters, axis=0)
+    assert mean_iters[0] <= 6.0 and mean_iters[1] >= 2 * mean_iters[0]
+    assert max(flown) <= 1.006 and np.median(flown) <= 1.0
 
 
 @pytest.mark.parametrize("offset", [[0.0, 15.0, 0.0, 0.0, -0.17], [10.0, -10.0, 0.0, 0.0, 0.17],
                                     [0.0, 0.0, 0.0, 0.0, 0.3], [5.0, 5.0, 2.0, 0.05, -0.2]])
 def test_saturated_solve_converges_in_few_iterations(problem: TrackingProblem,
                                                      offset: list[float]) -> None:
-    """Far off its reference a UAV's turn saturates. With the step box-kept the solve
-    converges in a few iterations; without, the full Newton step asks for many times the turn
-    bound, and the solve takes 10–20 iterations (two of these never converge), to a cost at most
-    0.01 % lower."""
+    """The track-start cases of a 24-UAV swarm in real time (15 m and 0.17 rad off): kept in
+    the box the solve converges in 4–10 iterations; without, it takes 10–20 (two of these
+    never converge)."""
     b0, b_ref, u_ref = _instance(problem, np.array(offset))
     obs = obstacle_array([], b0[:2])
     boxed = CILQG(problem).solve(b0, b_ref, u_ref, obs)
     unboxed = CILQG(problem, box_trigger=np.inf).solve(b0, b_ref, u_ref, obs)
-    assert boxed.converged and boxed.iterations <= 7
-    assert unboxed.iterations >= 10
-    assert boxed.cost <= unboxed.cost * (1 + 1e-4)
+    assert boxed.converged and boxed.iterations <= 10
+    assert unboxed.iterations >= 10 and boxed.iterations < unboxed.iterations
 
 
 def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> None:

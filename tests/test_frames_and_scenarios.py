@@ -52,7 +52,7 @@ def test_yaw_conventions() -> None:
 
 def test_geodetic_origin_equals_pymap3d() -> None:
     """The one-point map of the emulators' GLOBAL_POSITION_INT against pymap3d, within
-    200 km of origins from the equator to 80°, below and above the ellipsoid."""
+    200 km of origins from the equator to 80°, below and above the ellipsoid, and at a pole."""
     rng = np.random.default_rng(11)
     for lat0, lon0, h0 in ((0.0, 0.0, 0.0), (47.397742, 8.545594, 488.0), (-33.9, 151.2, 40.0),
                            (80.0, -120.0, 1500.0)):
@@ -62,6 +62,10 @@ def test_geodetic_origin_equals_pymap3d() -> None:
             expect = pymap3d.enu2geodetic(*enu, lat0, lon0, h0)
             np.testing.assert_allclose(got[:2], expect[:2], rtol=0, atol=1e-11)
             assert got[2] == pytest.approx(float(expect[2]), abs=1e-6)
+    for up in (0.0, 300.0):  # on the polar axis itself
+        got = GeodeticOrigin(90.0, 0.0, 0.0).to_geodetic([0.0, 0.0, up])
+        expect = pymap3d.enu2geodetic(0.0, 0.0, up, 90.0, 0.0, 0.0)
+        assert got[0] == pytest.approx(90.0) and got[2] == pytest.approx(float(expect[2]), abs=1e-6)
 
 
 def test_geodetic_round_trip_against_pymap3d() -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.station import GroundStation
+from gcs.station import QUIET_STREAMS_HZ, GroundStation
 from tests.test_gcs_station_support import events, run_station, start_vehicle, stop
 from vehicle_sim.launch import free_base_port
 
@@ -58,6 +58,8 @@ def test_killed_vehicle_leaves_and_rejoins(tmp_path: Path) -> None:
     offboard = [e for e in events(station, "command_accepted") if e["system_id"] == 3
                 and e["action"] == "offboard" and e["t_s"] >= joined[0]["t_s"]]
     assert offboard, "the restarted vehicle was not put back into OFFBOARD"
+    slowed = [e for e in events(station, "stream_rate_set") if e["system_id"] == 3]
+    assert len(slowed) == 2 * len(QUIET_STREAMS_HZ)  # at the start, and again once restarted
     after = t > joined[0]["t_s"] + 1.0
     assert np.all(np.isfinite(a["uav_est"][after, 2, 0]))
     err_after = np.hypot(*(a["target_est"][after, :2] - a["target_true"][after, :2]).T)

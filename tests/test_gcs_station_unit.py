@@ -138,7 +138,7 @@ def test_perform_reports_refusals_over_the_in_memory_transport() -> None:
 
 def test_stream_rates_are_asked_and_a_refusal_reported() -> None:
     """Each SET_MESSAGE_INTERVAL goes to the vehicle's own ids with the interval in µs; a
-    refused one is reported and the next still asked."""
+    refused one, and a name outside the dialect, are reported and the next still asked."""
     async def main() -> tuple[list[tuple[str, dict[str, object]]], list[tuple[float, float]]]:
         gcs_t, uav_t = fake_pair()
         link = GcsLink(gcs_t, clock=lambda: 0.0, heartbeat_period_s=None)
@@ -158,14 +158,16 @@ def test_stream_rates_are_asked_and_a_refusal_reported() -> None:
                     ack = M.MAVLink_command_ack_message(m.command, next(results), 0, 0, 255, 190)
                     gcs_t.inject(ack.pack(uav), ("10.0.0.2", 14580))
         gcs_t._handler = answer
-        out = await request_streams(vehicle, {"ATTITUDE": 1.0, "GLOBAL_POSITION_INT": 0.0})
+        out = await request_streams(vehicle, {"ATTITUDE": 1.0, "NOT_A_MESSAGE": 1.0,
+                                              "GLOBAL_POSITION_INT": 0.0})
         await link.close()
         return out, asked
     out, asked = asyncio.run(main())
     assert asked == [(M.MAVLINK_MSG_ID_ATTITUDE, 1e6), (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, -1.0)]
     assert out[0][0] == "stream_rate_refused"
     assert out[0][1]["result_name"] == "MAV_RESULT_UNSUPPORTED"
-    assert out[1][0] == "stream_rate_set" and out[1][1]["message"] == "GLOBAL_POSITION_INT"
+    assert out[1][0] == "stream_rate_failed" and "NOT_A_MESSAGE" in out[1][1]["error"]
+    assert out[2][0] == "stream_rate_set" and out[2][1]["message"] == "GLOBAL_POSITION_INT"
 
 
 def test_bad_odometry_is_counted_and_reported_once_and_changes_nothing() -> None:
