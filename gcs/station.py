@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import math
 import time
@@ -263,6 +264,9 @@ class GroundStation:
                 # the estimate worse): the errors-alone filter, without the states' cost
                 self.pipeline.set_uav_motion(False)
             self.pipeline.prepare(len(self.links))
+            # what is built so far (modules, CasADi functions, the swarm's) lives as long as
+            # the process: a full collection over it took 34–72 ms, most of a control tick
+            gc.freeze()
             self._start_mission()
             if self.mode == "lockstep":
                 await self._lockstep_loop()
