@@ -92,6 +92,15 @@ class Pose:
     velocity_mps: FloatArray
     yaw_rate_rad_s: float
 
+    @property
+    def speed_mps(self) -> float:
+        """The navigation unit's speed."""
+        return float(np.linalg.norm(self.velocity_mps))
+
+    def age_s(self, t_s: float) -> float:
+        """How far :meth:`at` extrapolates to reach ``t_s``."""
+        return abs(t_s - self.t_s)
+
     def at(self, t_s: float) -> FloatArray:
         """The mean moved to ``t_s`` along the velocity and yaw rate."""
         dt = t_s - self.t_s
@@ -224,28 +233,17 @@ class Fusion:
 
     def belief(self, index: int, t_s: float) -> tuple[FloatArray, FloatArray] | None:
         """UAV ``index``'s belief at ``t_s``: the latest pose up to ``t_s``, moved to ``t_s``."""
-        pose = self._latest_pose(index, t_s)
+        pose = self.latest_pose(index, t_s)
         return None if pose is None else (pose.at(t_s), pose.cov)
 
-    def _latest_pose(self, index: int, t_s: float) -> Pose | None:
-        """UAV ``index``'s latest pose up to ``t_s`` (its first, if all are later)."""
+    def latest_pose(self, index: int, t_s: float) -> Pose | None:
+        """UAV ``index``'s latest pose up to ``t_s`` (its first, if all are later): what
+        :meth:`belief` moves to ``t_s``; its speed and age are the pose's."""
         v = self.vehicles.get(index)
         if v is None or not v.poses:
             return None
         past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
         return past[-1] if past else v.poses[0]
-
-    def belief_age_s(self, index: int, t_s: float) -> float | None:
-        """How far :meth:`belief` extrapolates UAV ``index``'s latest pose to reach ``t_s``
-        (s), or None without a pose."""
-        pose = self._latest_pose(index, t_s)
-        return None if pose is None else abs(t_s - pose.t_s)
-
-    def speed(self, index: int, t_s: float) -> float | None:
-        """UAV ``index``'s speed (m/s) from its latest pose up to ``t_s`` (the navigation
-        unit's velocity), or None without one."""
-        pose = self._latest_pose(index, t_s)
-        return None if pose is None else float(np.linalg.norm(pose.velocity_mps))
 
     def observations(self, t_s: float, members: list[int],
                      target: tuple[FloatArray, FloatArray] | None = None,

@@ -556,15 +556,11 @@ class GroundStation:
         speeds: dict[int, float] = {}
         ages: dict[int, float] = {}
         for i in members:
-            b = self.fusion.belief(i, t_k)
-            if b is not None:
-                beliefs[i] = b
-            v = self.fusion.speed(i, t_k)
-            if v is not None:
-                speeds[i] = v
-            age = self.fusion.belief_age_s(i, t_k)
-            if age is not None:
-                ages[i] = age
+            pose = self.fusion.latest_pose(i, t_k)
+            if pose is not None:
+                beliefs[i] = (pose.at(t_k), pose.cov)
+                speeds[i] = pose.speed_mps
+                ages[i] = pose.age_s(t_k)
         obs, visible = self.fusion.observations(t_k, members, self._target_prediction(dt))
         # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
         # before the mission starts, or in its failsafe) flies its own
@@ -660,7 +656,9 @@ class GroundStation:
         """Ask the vehicles that joined (or whose clock restarted) for ``stream_rates_hz``:
         awaited in lockstep, so a run's tlog and events do not depend on wall timing."""
         due, self._streams_due = sorted(self._streams_due), set()
-        jobs = [self._set_streams(i) for i in due if self.config.stream_rates_hz]
+        if not self.config.stream_rates_hz:
+            return
+        jobs = [self._set_streams(i) for i in due]
         if wait_commands:
             await asyncio.gather(*jobs)
         else:

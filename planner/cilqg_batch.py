@@ -47,8 +47,9 @@ class _Iteration:
 def _obstacle_columns(obs: FloatArray, n: int) -> tuple[FloatArray, FloatArray]:
     """``obstacles [M, P_MAX, 3]`` as the mapped functions take them: per UAV ``[P_MAX, 3M]``
     and per stage ``[P_MAX, 3MN]``."""
-    obs_m = np.concatenate(list(obs), axis=1)
-    obs_k = np.concatenate([np.tile(o, (1, n)) for o in obs], axis=1)
+    m, p, _ = obs.shape
+    obs_m = obs.transpose(1, 0, 2).reshape(p, 3 * m)
+    obs_k = np.broadcast_to(obs[:, None], (m, n, p, 3)).transpose(2, 0, 1, 3).reshape(p, 3 * m * n)
     return obs_m, obs_k
 
 

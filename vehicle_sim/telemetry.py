@@ -17,7 +17,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import Scenario
 from planner.dialect import swarmtrack as mavlink
-from planner.frames import GeodeticOrigin, enu_to_geodetic, enu_to_ned, yaw_enu_to_ned
+from planner.frames import GeodeticOrigin, enu_to_ned, yaw_enu_to_ned
 from planner.truth import navigation_sigma
 from vehicle_sim import px4_modes as modes
 from vehicle_sim.vehicle import LandedState, Vehicle
@@ -73,7 +73,6 @@ class TelemetryBuilder:
         self.scenario = scenario
         self.vehicle = vehicle
         o = scenario.origin
-        self._origin = (o.lat_deg, o.lon_deg, o.alt_m)
         self._geodetic = GeodeticOrigin(o.lat_deg, o.lon_deg, o.alt_m)
         sig = navigation_sigma(scenario.navigation)
         a = scenario.airframe
@@ -85,7 +84,7 @@ class TelemetryBuilder:
         self._pose_cov = _upper_triangle(np.diag(pose_var))
         self._vel_cov = _upper_triangle(np.diag(vel_var))
         home = vehicle.home_m
-        lat, lon, alt = enu_to_geodetic(home, *self._origin)
+        lat, lon, alt = self._geodetic.to_geodetic(home)
         self._home_geo = (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)))
 
     def heartbeat(self) -> mavlink.MAVLink_message:
@@ -181,7 +180,7 @@ class TelemetryBuilder:
         ground = float(np.hypot(e.velocity_mps[0], e.velocity_mps[1]))
         throttle = 0 if not self.vehicle.armed else 50
         return mavlink.MAVLink_vfr_hud_message(
-            e.speed_mps, ground, hdg, throttle, float(e.position_m[2]) + self._origin[2],
+            e.speed_mps, ground, hdg, throttle, float(e.position_m[2]) + self._geodetic.alt_m,
             float(e.velocity_mps[2]))
 
     def radar(self, t_s: float, measurement: FloatArray) -> mavlink.MAVLink_message:
