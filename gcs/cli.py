@@ -19,7 +19,7 @@ from typing import Any
 from gcs.signals import on_stop_signals
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
-from planner.dialect.signing import SigningKeyError, load_key
+from swarmlink.signing import SigningKeyError, load_key
 
 load_signing_key = load_key
 __all__ = ["SigningKeyError", "add_gcs_args", "gcs", "load_signing_key"]

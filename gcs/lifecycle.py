@@ -25,9 +25,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from gcs.links.errors import CommandDenied, CommandTimeout, LinkError
-from gcs.links.px4 import Px4AutoSubMode, Px4MainMode
 from gcs.links.telemetry import MAV_MODE_FLAG_SAFETY_ARMED
 from gcs.links.vehicle import VehicleLink
+from swarmlink.px4 import Px4AutoSubMode, Px4MainMode
 
 MAV_STATE_FLIGHT_TERMINATION = 7
 

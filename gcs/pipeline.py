@@ -2,7 +2,7 @@
 
 No sockets, no clock: the caller passes sim time, the radar observations of the step and each
 UAV's navigation belief (ENU), and gets back an input ``[V, φ̇, β̇]`` per UAV. The offline loop
-(:mod:`gcs.offline`) and the MAVLink ground station both drive this class.
+(:mod:`swarmtrack.offline`) and the MAVLink ground station both drive this class.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import numpy as np
 
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
-from planner.cilqg_batch import BatchCILQG
 from planner.config import Scenario
 from planner.formation import (
     FormationOptimizer,
@@ -25,9 +24,9 @@ from planner.formation import (
     reference_states,
     smooth_frame,
 )
+from planner.models import clip_input, navigation_covariance
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
 from planner.tracking_problem import TrackingProblem, obstacle_array
-from planner.truth import clip_input, navigation_covariance
 from planner.uav_belief import pack_belief, steady_state_covariance
 from planner.unscented import SigmaWeights
 
@@ -67,7 +66,7 @@ class TrackingPipeline:
         self.controller_name = name
         self.solver = self._make_solver(name)
         # CILQG solves every UAV's problem in one vectorised pass (same result per UAV)
-        self.batch = BatchCILQG(self.problem) if name == "cilqg" else None
+        self.batch = self.solver if isinstance(self.solver, CILQG) else None
         self.obstacles = list(scenario.obstacles)
         c = scenario.control
         self.formation = FormationOptimizer(scenario.formation, scenario.radar, c.horizon, c.dt_s,

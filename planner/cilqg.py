@@ -37,6 +37,17 @@ accepted when the cost falls by at least 10 % of the expected reduction
 ``ΔV(λ) = −(λ Σ k^T Q_u + ½ λ² Σ k^T Q_{uu} k)``. It stops when the expected reduction is
 below ``tolerance × max(1, J)`` (relative). ``μ`` (the ``Q_uu`` regularisation) grows when ``Q_uu`` is not positive
 definite or no step is accepted, and shrinks after a success.
+
+Every UAV's problem is solved in one vectorised pass (:class:`CILQG`; one UAV is a batch of
+one). Each UAV keeps its own regularisation ``μ_m``, line-search step ``λ_m``, iteration count
+and stopping decision, so each result equals the one-UAV algorithm's (the reference
+implementation in ``tests/oracles/cilqg_reference.py``; tested to round-off). What is shared is
+the work: one call of each CasADi function per pass for every UAV and stage (dynamics mapped
+over ``M``, Jacobians and stage costs over ``M·N``), and the backward pass as stacked NumPy
+products ``[M, 20, 20]``.
+
+Shapes: ``b0 [M, 20]``, ``b_ref [M, N+1, 20]``, ``u_ref [M, N, 3]``,
+``obstacles [M, P_MAX, 3]``, ``warm_start [M, N, 3]``.
 """
 
 from __future__ import annotations
@@ -124,131 +135,6 @@ def align_reference_yaw(b0: FloatArray, b_ref: FloatArray) -> FloatArray:
     return out
 
 
-class CILQG:
-    """Belief-space iLQG for one UAV's tracking problem."""
-
-    def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
-                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER) -> None:
-        self.problem = problem
-        self.max_iterations = max_iterations or problem.control.max_iterations
-        self.tolerance = tolerance
-        self.box_slack = box_trigger * problem.input_scale
-        hf = problem.horizon_functions
-        self._dyn = BufferedFunction(hf["dynamics"])
-        self._lin = BufferedFunction(hf["linearise"])
-        self._stage = BufferedFunction(hf["stage"])
-        self._term = BufferedFunction(problem.functions["terminal"])
-
-    def _rollout_cost(self, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
-                      k: FloatArray, gain: FloatArray, step: float, b_ref: FloatArray,
-                      u_ref: FloatArray, obs: FloatArray, obs_n: FloatArray,
-                      ) -> tuple[FloatArray, FloatArray, float]:
-        n = len(u_nom)
-        beliefs = np.zeros((n + 1, NB))
-        inputs = np.zeros((n, NU))
-        beliefs[0] = b0
-        for j in range(n):
-            inputs[j] = u_nom[j] + step * k[j] + gain[j] @ (beliefs[j] - b_nom[j])
-            beliefs[j + 1] = self._dyn(beliefs[j], inputs[j])[0].ravel()
-        total = float(np.sum(self._stage(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T, obs_n)[0]))
-        return beliefs, inputs, total + float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0][0, 0])
-
-    def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
-              obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
-        """Minimise the horizon cost from belief ``b0 [20]``.
-
-        ``b_ref [N+1, 20]`` reference beliefs, ``u_ref [N, 3]`` reference inputs,
-        ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]`` (e.g. the shifted previous solution).
-        """
-        p = self.problem
-        n = p.horizon
-        lo, hi = p.input_bounds
-        b_ref = align_reference_yaw(b0, np.asarray(b_ref, float))
-        u_ref = np.asarray(u_ref, float)
-        obs = np.asarray(obstacles, float)
-        obs_n = np.tile(obs, (1, n))
-        u = np.clip(warm_start if warm_start is not None else u_ref, lo, hi).astype(float)
-        zero_k, zero_gain = np.zeros((n, NU)), np.zeros((n, NU, NB))
-        beliefs, u, cost = self._rollout_cost(b0, u, np.zeros((n + 1, NB)), zero_k, zero_gain,
-                                              0.0, b_ref, u_ref, obs, obs_n)
-        mu, converged, it = 1e-6, False, 0
-        if not np.isfinite(cost):
-            return self._fallback(b0, u_ref, "initial rollout is not finite")
-        for iteration in range(1, self.max_iterations + 1):
-            it = iteration
-            _, a_all, b_all = (x.copy() for x in self._lin(beliefs[:n].T, u.T))
-            _, grads, hess, _ = (x.copy() for x in self._stage(beliefs[:n].T, u.T, b_ref[:n].T,
-                                                               u_ref.T, obs_n))
-            _, vx, vxx, _ = (x.copy() for x in self._term(beliefs[n], b_ref[n], u_ref[-1], obs))
-            vx = vx.ravel()
-            k = np.zeros((n, NU))
-            gain = np.zeros((n, NU, NB))
-            d1 = d2 = 0.0
-            ok = True
-            for j in range(n - 1, -1, -1):
-                # Q_x, Q_u and the blocks Q_xx, Q_ux, Q_uu of one [23, 23] product
-                ab = np.hstack([a_all[:, j * NB:(j + 1) * NB], b_all[:, j * NU:(j + 1) * NU]])
-                q = grads[:, j] + ab.T @ vx
-                qq = hess[:, j * (NB + NU):(j + 1) * (NB + NU)] + ab.T @ (vxx @ ab)
-                qx, qu = q[:NB], q[NB:]
-                qxx, qux = qq[:NB, :NB], qq[NB:, :NB]
-                quu = qq[NB:, NB:] + mu * np.eye(NU)
-                try:
-                    np.linalg.cholesky(quu)  # positive definite, or regularise more
-                except np.linalg.LinAlgError:
-                    ok = False
-                    break
-                quu_inv = np.linalg.inv(quu)
-                kk, kg = (x[0] for x in keep_in_box(
-                    (-quu_inv @ qu)[None], (-quu_inv @ qux)[None], quu[None], qu[None],
-                    qux[None], u[j][None], lo, hi, self.box_slack))
-                k[j], gain[j] = kk, kg
-                quu_k = quu @ kk
-                d1 += float(kk @ qu)
-                d2 += 0.5 * float(kk @ quu_k)
-                vx = qx + kg.T @ (quu_k + qu) + qux.T @ kk
-                vxx = qxx + kg.T @ (quu @ kg + qux) + qux.T @ kg
-                vxx = 0.5 * (vxx + vxx.T)
-            if not ok:
-                mu = max(mu * 10.0, 1e-4)
-                if mu > 1e8:
-                    break
-                continue
-            expected = -(d1 + d2)
-            if expected < self.tolerance * max(1.0, cost):
-                converged = True
-                break
-            accepted = False
-            step = 1.0
-            for _ in range(8):
-                nb, nu, nc = self._rollout_cost(b0, u, beliefs, k, gain, step, b_ref, u_ref,
-                                                obs, obs_n)
-                exp_red = -(step * d1 + step * step * d2)
-                if np.isfinite(nc) and cost - nc >= 0.1 * exp_red:
-                    beliefs, u, accepted = nb, nu, True
-                    improvement = cost - nc
-                    cost = nc
-                    break
-                step *= 0.5
-            if not accepted:
-                mu = max(mu * 10.0, 1e-4)
-                if mu > 1e8:
-                    break
-                continue
-            mu = max(mu / 10.0, 1e-9)
-            if improvement < self.tolerance * max(1.0, abs(cost)):
-                converged = True
-                break
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(beliefs))):
-            return self._fallback(b0, u_ref, "solver produced non-finite values")
-        track = float(np.sum(self._stage(beliefs[:n].T, u.T, b_ref[:n].T, u_ref.T, obs_n)[3]))
-        track += float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[3][0, 0])
-        return ControlResult(u, beliefs, cost, track, it, converged)
-
-    def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:
-        return fallback_result(self.problem, b0, u_ref, message)
-
-
 def fallback_result(problem: TrackingProblem, b0: FloatArray, u_ref: FloatArray,
                     message: str) -> ControlResult:
     """A failed solve's result: the clipped reference inputs, finite whatever came in."""
@@ -256,3 +142,261 @@ def fallback_result(problem: TrackingProblem, b0: FloatArray, u_ref: FloatArray,
     u = np.clip(np.nan_to_num(u_ref, nan=0.0), lo, hi)
     beliefs = np.tile(np.nan_to_num(b0), (len(u) + 1, 1))
     return ControlResult(u, beliefs, float("inf"), float("inf"), 0, False, True, message)
+
+
+_NZ = NB + NU
+LINE_SEARCH_STEPS = 8
+
+
+@dataclass
+class _Iteration:
+    """What one pass leaves for the UAVs it computed (arrays over those UAVs)."""
+
+    beliefs: FloatArray
+    inputs: FloatArray
+    cost: FloatArray
+    mu: FloatArray
+    converged: np.ndarray
+    active: np.ndarray
+
+
+def _obstacle_columns(obs: FloatArray, n: int) -> tuple[FloatArray, FloatArray]:
+    """``obstacles [M, P_MAX, 3]`` as the mapped functions take them: per UAV ``[P_MAX, 3M]``
+    and per stage ``[P_MAX, 3MN]``."""
+    m, p, _ = obs.shape
+    obs_m = obs.transpose(1, 0, 2).reshape(p, 3 * m)
+    obs_k = np.broadcast_to(obs[:, None], (m, n, p, 3)).transpose(2, 0, 1, 3).reshape(p, 3 * m * n)
+    return obs_m, obs_k
+
+
+class _Mapped:
+    """The stage functions mapped for ``M`` UAVs (``M·N`` stages)."""
+
+    def __init__(self, problem: TrackingProblem, m: int) -> None:
+        f = problem.stage_functions
+        n = problem.horizon
+        self.dyn = BufferedFunction(f["dynamics"].map(m))
+        self.lin = BufferedFunction(f["linearise"].map(m * n))
+        self.stage = BufferedFunction(f["stage"].map(m * n))
+        self.term = BufferedFunction(f["terminal"].map(m))
+
+
+class CILQG:
+    """Belief-space iLQG for several UAVs' tracking problems in one vectorised pass."""
+
+    def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
+                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER) -> None:
+        self.problem = problem
+        self.max_iterations = max_iterations or problem.control.max_iterations
+        self.tolerance = tolerance
+        self.box_slack = box_trigger * problem.input_scale
+        self._mapped: dict[int, _Mapped] = {}
+
+    def prepare(self, count: int) -> None:
+        """Map the stage functions for every batch size up to ``count`` now (2–5 ms each):
+        a pass computes only the UAVs still iterating, so any size may come up in a step."""
+        for m in range(1, count + 1):
+            self._functions(m)
+
+    def _functions(self, m: int) -> _Mapped:
+        if m not in self._mapped:
+            self._mapped[m] = _Mapped(self.problem, m)
+        return self._mapped[m]
+
+    def _costs(self, f: _Mapped, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
+               u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+               ) -> tuple[list[FloatArray], list[FloatArray]]:
+        """Stage outputs over ``M·N`` stages and terminal outputs over ``M`` UAVs."""
+        m, n = inputs.shape[:2]
+        stage = f.stage(beliefs[:, :n].reshape(m * n, NB).T, inputs.reshape(m * n, NU).T,
+                        b_ref[:, :n].reshape(m * n, NB).T, u_ref.reshape(m * n, NU).T, obs_k)
+        term = f.term(beliefs[:, n].T, b_ref[:, n].T, u_ref[:, -1].T, obs_m)
+        return stage, term
+
+    def _rollout(self, f: _Mapped, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
+                 k: FloatArray, gain: FloatArray, step: FloatArray, b_ref: FloatArray,
+                 u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+                 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)`` for every UAV;
+        returns beliefs ``[M, N+1, 20]``, inputs ``[M, N, 3]`` and costs ``[M]``."""
+        m, n = u_nom.shape[:2]
+        beliefs = np.zeros((m, n + 1, NB))
+        inputs = np.zeros((m, n, NU))
+        beliefs[:, 0] = b0
+        for j in range(n):
+            inputs[:, j] = (u_nom[:, j] + step[:, None] * k[:, j]
+                            + np.einsum("mij,mj->mi", gain[:, j], beliefs[:, j] - b_nom[:, j]))
+            beliefs[:, j + 1] = f.dyn(beliefs[:, j].T, inputs[:, j].T)[0].T
+        stage, term = self._costs(f, beliefs, inputs, b_ref, u_ref, obs_k, obs_m)
+        cost = stage[0].reshape(m, n).sum(axis=1) + term[0].ravel()
+        return beliefs, inputs, cost
+
+    def solve_many(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
+                   obstacles: FloatArray, warm_start: FloatArray | None = None,
+                   ) -> list[ControlResult]:
+        """One :class:`~planner.cilqg.ControlResult` per UAV; shapes in the module docstring."""
+        p = self.problem
+        n = p.horizon
+        lo, hi = p.input_bounds
+        b0 = np.asarray(b0, float)
+        m = b0.shape[0]
+        f = self._functions(m)
+        b_ref = np.stack([align_reference_yaw(b0[i], np.asarray(b_ref[i], float))
+                          for i in range(m)])
+        u_ref = np.asarray(u_ref, float)
+        obs = np.asarray(obstacles, float)
+        obs_m, obs_k = _obstacle_columns(obs, n)
+        start = warm_start if warm_start is not None else u_ref
+        u = np.clip(np.asarray(start, float), lo, hi)
+        zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
+        beliefs, u, cost = self._rollout(f, b0, u, np.zeros((m, n + 1, NB)), zero_k, zero_gain,
+                                         np.zeros(m), b_ref, u_ref, obs_k, obs_m)
+        mu = np.full(m, 1e-6)
+        active = np.isfinite(cost)
+        converged = np.zeros(m, bool)
+        iters = np.zeros(m, int)
+        for iteration in range(1, self.max_iterations + 1):
+            if not active.any():
+                break
+            # only the UAVs still iterating are computed: a pass costs what they need (at 24
+            # UAVs one UAV at its yaw-rate bound would otherwise keep all 24 iterating)
+            s = np.flatnonzero(active)
+            iters[s] = iteration
+            it = self._iterate(b0[s], beliefs[s], u[s], cost[s], mu[s], b_ref[s], u_ref[s],
+                               obs[s])
+            beliefs[s], u[s], cost[s], mu[s] = it.beliefs, it.inputs, it.cost, it.mu
+            converged[s] = it.converged
+            active[s] = it.active
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        track = stage[3].reshape(m, n).sum(axis=1) + term[3].ravel()
+        out = []
+        for i in range(m):
+            if not np.isfinite(cost[i]) and iters[i] == 0:
+                out.append(fallback_result(p, b0[i], u_ref[i], "initial rollout is not finite"))
+            elif not (np.all(np.isfinite(u[i])) and np.all(np.isfinite(beliefs[i]))):
+                out.append(fallback_result(p, b0[i], u_ref[i],
+                                           "solver produced non-finite values"))
+            else:
+                out.append(ControlResult(u[i].copy(), beliefs[i].copy(), float(cost[i]),
+                                         float(track[i]), int(iters[i]), bool(converged[i])))
+        return out
+
+    def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
+              obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
+        """One UAV's problem as a batch of one: ``b0 [20]``, ``b_ref [N+1, 20]``,
+        ``u_ref [N, 3]``, ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]``."""
+        warm = None if warm_start is None else np.asarray(warm_start, float)[None]
+        return self.solve_many(np.asarray(b0, float)[None], np.asarray(b_ref, float)[None],
+                               np.asarray(u_ref, float)[None],
+                               np.asarray(obstacles, float)[None], warm)[0]
+
+    def _iterate(self, b0: FloatArray, beliefs: FloatArray, u: FloatArray, cost: FloatArray,
+                 mu: FloatArray, b_ref: FloatArray, u_ref: FloatArray, obs: FloatArray,
+                 ) -> _Iteration:
+        """One pass (linearise, backward pass, line search) for ``M`` UAVs that are all still
+        iterating; the arrays are theirs (copies), updated and returned."""
+        m, n = u.shape[:2]
+        f = self._functions(m)
+        obs_m, obs_k = _obstacle_columns(obs, n)
+        lo, hi = self.problem.input_bounds
+        beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
+        active = np.ones(m, bool)
+        converged = np.zeros(m, bool)
+        eye = np.eye(NU)
+        lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
+        a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
+        b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        grads = stage[1].T.reshape(m, n, _NZ)
+        hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
+        vx = term[1].T.copy()  # [M, 20]
+        vxx = term[2].reshape(NB, m, NB).transpose(1, 0, 2).copy()
+        k = np.zeros((m, n, NU))
+        gain = np.zeros((m, n, NU, NB))
+        d1, d2 = np.zeros(m), np.zeros(m)
+        ok = np.ones(m, bool)
+        ab_all = np.concatenate([a_all, b_all], axis=3)  # [M, N, 20, 23]: ∂F/∂(b, u)
+        for j in range(n - 1, -1, -1):
+            # Q_x, Q_u and the blocks Q_xx, Q_ux, Q_uu of one [23, 23] product
+            ab = ab_all[:, j]
+            q = grads[:, j] + np.einsum("mij,mi->mj", ab, vx)
+            qq = hess[:, j] + ab.transpose(0, 2, 1) @ (vxx @ ab)
+            qx, qu = q[:, :NB], q[:, NB:]
+            qxx, qux = qq[:, :NB, :NB], qq[:, NB:, :NB]
+            quu = qq[:, NB:, NB:] + mu[:, None, None] * eye
+            ok &= _positive_definite(quu)
+            quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
+            quu_inv = np.linalg.inv(quu)
+            kk, kg = keep_in_box(-np.einsum("mij,mj->mi", quu_inv, qu), -quu_inv @ qux, quu,
+                                 qu, qux, u[:, j], lo, hi, self.box_slack)
+            k[:, j], gain[:, j] = kk, kg
+            quu_k = np.einsum("mij,mj->mi", quu, kk)
+            d1 += np.einsum("mi,mi->m", kk, qu)
+            d2 += 0.5 * np.einsum("mi,mi->m", kk, quu_k)
+            # V_x = Q_x + Kᵀ(Q_uu k + Q_u) + Q_uxᵀ k, V_xx = Q_xx + Kᵀ(Q_uu K + Q_ux) + Q_uxᵀ K
+            vx = qx + np.einsum("mij,mi->mj", kg, quu_k + qu) + np.einsum("mij,mi->mj", qux, kk)
+            vxx = (qxx + kg.transpose(0, 2, 1) @ (quu @ kg + qux)
+                   + qux.transpose(0, 2, 1) @ kg)
+            vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
+        failed = active & ~ok
+        mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)
+        active &= ~(failed & (mu > 1e8))
+        expected = -(d1 + d2)
+        done = active & ok & (expected < self.tolerance * np.maximum(1.0, cost))
+        converged |= done
+        active &= ~done
+        search = active & ok
+        if not search.any():
+            return _Iteration(beliefs, u, cost, mu, converged, active)
+        step = np.where(search, 1.0, 0.0)
+        pending = search.copy()
+        accepted = np.zeros(m, bool)
+        improvement = np.zeros(m)
+        for _ in range(LINE_SEARCH_STEPS):
+            # each trial rolls out only the UAVs still searching (one UAV halving its step
+            # eight times would otherwise roll all of them out eight times)
+            idx = np.flatnonzero(pending)
+            if idx.size == m:
+                nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
+                                           obs_k, obs_m)
+            else:
+                sub_m, sub_k = _obstacle_columns(obs[idx], n)
+                nb, nu, nc = self._rollout(self._functions(idx.size), b0[idx], u[idx],
+                                           beliefs[idx], k[idx], gain[idx], step[idx],
+                                           b_ref[idx], u_ref[idx], sub_k, sub_m)
+            exp_red = -(step[idx] * d1[idx] + step[idx] * step[idx] * d2[idx])
+            ok_trial = np.isfinite(nc) & (cost[idx] - nc >= 0.1 * exp_red)
+            take = idx[ok_trial]
+            if take.size:
+                beliefs[take], u[take] = nb[ok_trial], nu[ok_trial]
+                improvement[take] = cost[take] - nc[ok_trial]
+                cost[take] = nc[ok_trial]
+                accepted[take] = True
+                pending[take] = False
+            if not pending.any():
+                break
+            step = np.where(pending, 0.5 * step, step)
+        rejected = search & ~accepted
+        mu[rejected] = np.maximum(mu[rejected] * 10.0, 1e-4)
+        active &= ~(rejected & (mu > 1e8))
+        mu[accepted] = np.maximum(mu[accepted] / 10.0, 1e-9)
+        small = accepted & (improvement < self.tolerance * np.maximum(1.0, np.abs(cost)))
+        converged |= small
+        active &= ~small
+        return _Iteration(beliefs, u, cost, mu, converged, active)
+
+
+def _positive_definite(a: FloatArray) -> np.ndarray:
+    """Whether each ``a [M, k, k]`` admits a Cholesky factor (the one-UAV solver's test)."""
+    try:
+        np.linalg.cholesky(a)
+        return np.ones(a.shape[0], bool)
+    except np.linalg.LinAlgError:
+        out = np.ones(a.shape[0], bool)
+        for i in range(a.shape[0]):
+            try:
+                np.linalg.cholesky(a[i])
+            except np.linalg.LinAlgError:
+                out[i] = False
+        return out
+

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.angles import FloatArray, wrap_angle
+from planner.config import AirframeConfig, NavigationConfig
 
 UAV_STATE_DIM = 5
 UAV_INPUT_DIM = 3
@@ -178,3 +179,23 @@ def world_from_measurement(uav: ArrayLike, measurement: ArrayLike) -> FloatArray
     r = body_from_world(uav[..., 4], uav[..., 3])  # body ← world; its transpose maps back
     out: FloatArray = uav[..., :3] + np.einsum("...ji,...j->...i", r, d_body)
     return out
+
+
+def navigation_sigma(cfg: NavigationConfig) -> FloatArray:
+    """Per-component standard deviation of the navigation error ``[5]``."""
+    h, v = cfg.sigma_horizontal_m, cfg.sigma_vertical_m
+    return np.array([h, h, v, cfg.sigma_pitch_rad, cfg.sigma_yaw_rad])
+
+
+def navigation_covariance(cfg: NavigationConfig) -> FloatArray:
+    """The navigation unit's reported covariance ``diag(σ²)`` ``[5, 5]``."""
+    return np.diag(navigation_sigma(cfg) ** 2)
+
+
+def clip_input(u: FloatArray, a: AirframeConfig) -> FloatArray:
+    """Clip ``[V, φ̇, β̇]`` to the airframe's envelope; non-finite entries become safe values."""
+    u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+    lo = np.array([a.speed_min_mps, -a.pitch_rate_limit_radps, -a.yaw_rate_limit_radps])
+    hi = np.array([a.speed_max_mps, a.pitch_rate_limit_radps, a.yaw_rate_limit_radps])
+    clipped: FloatArray = np.clip(u, lo, hi)
+    return clipped

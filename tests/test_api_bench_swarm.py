@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from api.bench_e2e import SWARM_SIZES, _throughput, swarm_scenario_text
 from planner.config import Scenario
 from planner.formation import FormationOptimizer
+from swarmtrack.bench_e2e import SWARM_SIZES, _throughput, swarm_scenario_text
 
 
 @pytest.mark.parametrize("count", SWARM_SIZES)

@@ -1,4 +1,4 @@
-"""``swarmtrack run`` end to end (``python -m api.run``): emulators, station and API as child
+"""``swarmtrack run`` end to end (``python -m swarmtrack.run``): emulators, station and API as child
 processes, 10 s lockstep, report written, metrics as one JSON line, no process left behind;
 and Ctrl-C (SIGINT) in the middle of a long mission stops everything and still reports."""
 
@@ -33,7 +33,7 @@ def test_run_flies_reports_and_leaves_nothing(tmp_path: Path) -> None:
     mission = tmp_path / "m"
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "10",
+        [sys.executable, "-m", "swarmtrack.run", "paper", "--lockstep", "--duration", "10",
          "--mission-dir", str(mission), "--api-port", "0", "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=180)
     wall = time.monotonic() - t0
@@ -54,7 +54,7 @@ def test_run_flies_reports_and_leaves_nothing(tmp_path: Path) -> None:
 def test_run_without_the_api_still_reports(tmp_path: Path) -> None:
     mission = tmp_path / "m"
     proc = subprocess.run(
-        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "5",
+        [sys.executable, "-m", "swarmtrack.run", "paper", "--lockstep", "--duration", "5",
          "--mission-dir", str(mission), "--no-api", "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr
@@ -69,7 +69,7 @@ def test_run_without_the_api_still_reports(tmp_path: Path) -> None:
 def test_run_ctrl_c_stops_everything(tmp_path: Path) -> None:
     mission = tmp_path / "m"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "api.run", "paper", "--lockstep", "--duration", "300",
+        [sys.executable, "-m", "swarmtrack.run", "paper", "--lockstep", "--duration", "300",
          "--mission-dir", str(mission), "--api-port", "0", "--json"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -96,7 +96,7 @@ def test_run_ctrl_c_stops_everything(tmp_path: Path) -> None:
 def test_signing_key_file_is_private_and_kept(tmp_path) -> None:  # type: ignore[no-untyped-def]
     import stat
 
-    from api.run import signing_key_file
+    from swarmtrack.run import signing_key_file
 
     path = signing_key_file(tmp_path)
     text = path.read_text().strip()

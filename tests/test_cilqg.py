@@ -9,8 +9,8 @@ import pytest
 from planner.cilqg import CILQG, keep_in_box
 from planner.config import load_scenario
 from planner.formation import predict_track, reference_inputs, reference_states
+from planner.models import navigation_covariance
 from planner.tracking_problem import TrackingProblem, obstacle_array
-from planner.truth import navigation_covariance
 from planner.uav_belief import belief_step, pack_belief, steady_state_covariance
 from planner.unscented import SigmaWeights
 
@@ -212,7 +212,7 @@ def test_failed_solve_falls_back_to_finite_inputs(problem: TrackingProblem) -> N
 
 
 def test_offline_closed_loop_is_deterministic() -> None:
-    from gcs.offline import simulate
+    from swarmtrack.offline import simulate
 
     s = load_scenario("scenarios/paper.toml")
     m1, r1 = simulate(s, duration_s=8.0, seed=3)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from planner.cilqg import CILQG
-from planner.cilqg_batch import BatchCILQG
 from planner.tracking_problem import TrackingProblem, obstacle_array
+from tests.oracles.cilqg_reference import ReferenceCILQG
 from tests.test_cilqg import _instance, problem  # noqa: F401  (the module's fixture)
 
 
@@ -26,10 +26,10 @@ def _instances(prob: TrackingProblem, count: int, seed: int):  # type: ignore[no
 
 
 def _check(prob: TrackingProblem, cases) -> None:  # type: ignore[no-untyped-def]
-    single = CILQG(prob)
+    single = ReferenceCILQG(prob)
     expect = [single.solve(b0, br, ur, ob, w) for b0, br, ur, ob, w in cases]
     warm = np.stack([w if w is not None else ur for _, _, ur, _, w in cases])
-    got = BatchCILQG(prob).solve_many(
+    got = CILQG(prob).solve_many(
         np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
         np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]), warm)
     for e, g in zip(expect, got, strict=True):
@@ -61,7 +61,7 @@ def test_batch_falls_back_per_uav(problem: TrackingProblem) -> None:  # noqa: F8
     bad = cases[1][0].copy()
     bad[0] = np.nan
     cases[1] = (bad, *cases[1][1:])
-    got = BatchCILQG(problem).solve_many(
+    got = CILQG(problem).solve_many(
         np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
         np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]),
         np.stack([c[4] if c[4] is not None else c[2] for c in cases]))
@@ -73,7 +73,7 @@ def test_batch_falls_back_per_uav(problem: TrackingProblem) -> None:  # noqa: F8
 def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # noqa: F811
     """Not a timing test: the batch makes a bounded number of CasADi calls per pass."""
     cases = _instances(problem, 12, 5)
-    solver = BatchCILQG(problem)
+    solver = CILQG(problem)
     calls = {"n": 0}
     make = solver._functions
 

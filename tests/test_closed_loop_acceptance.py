@@ -2,7 +2,7 @@
 
 Issue 3's targets are asserted at the target, on seed 1 of both scenarios and seeds 2 and 3 of
 ``paper.toml`` (README, *Numbers*). Each entity draws from its own stream
-(``planner.truth.rng_for``), so the target's motion and the navigation errors are the same
+(``vehicle_sim.truth.rng_for``), so the target's motion and the navigation errors are the same
 whatever the loop decides.
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.offline import simulate
 from planner.config import load_scenario
+from swarmtrack.offline import simulate
 
 pytestmark = pytest.mark.slow
 

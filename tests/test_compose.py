@@ -47,7 +47,7 @@ def compose() -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def parser() -> argparse.ArgumentParser:
-    from api.cli import build_parser
+    from swarmtrack.cli import build_parser
 
     return build_parser()
 
@@ -193,7 +193,7 @@ def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str
     procs = []
     try:
         for svc in emulators.values():
-            cmd = [sys.executable, "-m", "api.cli", *svc["command"][1:], "--duration", "30"]
+            cmd = [sys.executable, "-m", "swarmtrack.cli", *svc["command"][1:], "--duration", "30"]
             procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
         for p in procs:
@@ -231,9 +231,9 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
     assert "--lockstep" not in command
     if "gcs" not in _subcommands(parser):
         if importlib.util.find_spec("gcs.cli") is None:
-            pytest.skip("the `gcs` subcommand is not registered in api/cli.py and gcs/cli.py "
+            pytest.skip("the `gcs` subcommand is not registered in swarmtrack/cli.py and gcs/cli.py "
                         "does not exist yet")
-        from api import cli  # not registered yet: parse with gcs/cli.py's own arguments
+        from swarmtrack import cli  # not registered yet: parse with gcs/cli.py's own arguments
 
         parser = cli.build_parser({**cli._available(), "gcs": ("gcs.cli", "add_gcs_args", "gcs")})
     args = _parse(parser, command)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gcs.evaluate import TIMING_METRICS, main, target_loss
+from swarmtrack.evaluate import TIMING_METRICS, main, target_loss
 
 CONFIGS = "case4,paper-cilqg"
 ARGS = ["--seeds", "2", "--duration", "20", "--configs", CONFIGS]

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.impair import CLEAN, CUT, Impairment, ImpairmentProxy
 from gcs.station import GroundStation
+from swarmtrack.impair import CLEAN, CUT, Impairment, ImpairmentProxy
 from tests.test_faults_support import (
     launch_proxied_sim,
     proxied_base_port,

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from gcs.impair import CUT, Impairment, ImpairmentError, ProxyLink, main
+from swarmtrack.impair import CUT, Impairment, ImpairmentError, ProxyLink, main
 
 
 def _port() -> int:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.impair import Impairment
+from swarmtrack.impair import Impairment
 from tests.test_faults_support import launch_proxied_sim, proxied_base_port, run_impaired
 from tests.test_gcs_station_support import events
 

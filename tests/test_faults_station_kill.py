@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 
 from gcs.records import read_tlog_records, rows
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.launch import free_base_port, launch_sim
 
 DURATION_S = 30.0

@@ -15,8 +15,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-from gcs.impair import Impairment, ImpairmentProxy
 from gcs.station import GroundStation
+from swarmtrack.impair import Impairment, ImpairmentProxy
 from tests.test_gcs_station_support import run_station
 from vehicle_sim.launch import SimProcess, free_base_port, launch_sim
 

@@ -33,9 +33,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.impair import CLEAN, ImpairmentProxy
 from gcs.station import GroundStation
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
+from swarmtrack.impair import CLEAN, ImpairmentProxy
 from tests.test_faults_support import PROXY_OFFSET, launch_proxied_sim, proxied_base_port
 from tests.test_gcs_station_support import events, run_station
 

@@ -26,7 +26,7 @@ import pytest
 from gcs.links.codec import MavCodec, SigningConfig
 from gcs.records import read_tlog_records, rows
 from gcs.station import GroundStation
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
 from tests.test_gcs_station_support import events, run_station
 from vehicle_sim.launch import free_base_port, launch_sim
 from vehicle_sim.signing import wall_timestamp
@@ -169,7 +169,7 @@ def test_key_in_no_log(attacked: dict[str, Any]) -> None:
 
 def test_forged_timestamp_does_not_poison_the_stream() -> None:
     """pymavlink's own check records a frame's timestamp before it checks the signature;
-    ``planner.dialect.signing`` verifies the HMAC first, for the station and the emulators."""
+    ``swarmlink.signing`` verifies the HMAC first, for the station and the emulators."""
     codec = MavCodec(signing=SigningConfig(KEY, link_id=0))
     vehicle, out = _signed_mav(1, 1, link_id=3)
     peer = ("127.0.0.1", 5000)

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import common as dialect
 
 from gcs.links import GcsLink, MockTransport, SigningConfig, VehicleNotFound, px4_custom_mode
 from gcs.links.health import SequenceTracker, TimesyncRtt
-from planner.dialect import swarmtrack
+from swarmlink import swarmtrack
 from tests.test_gcs_links_support import KEY, FakeClock, FakeVehicle, attach
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from gcs.links import GcsLink, odometry_to_enu, send_velocity_enu
 from planner.config import load_scenario, resolve_scenario_path
-from planner.dialect import swarmtrack
+from swarmlink import swarmtrack
 from vehicle_sim.ports import PortLayout
 from vehicle_sim.server import SimOptions, SimServer
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.offline import simulate
 from gcs.records import rows, truth_rows
 from gcs.station import QUIET_STREAMS_HZ
 from planner.config import load_scenario, resolve_scenario_path
+from swarmtrack.offline import simulate
 from tests.test_gcs_station_support import events, run_station
 from vehicle_sim.launch import free_base_port, launch_sim
 
@@ -73,7 +73,7 @@ def test_lockstep_estimation_maximum(long_run) -> None:  # type: ignore[no-untyp
 @pytest.mark.slow
 def test_lockstep_metrics_match_the_offline_loop(long_run) -> None:  # type: ignore[no-untyped-def]
     """Same scenario, seed and pipeline, and the same target motion and navigation errors
-    (both draw them from planner.truth.rng_for's streams); the emulators put 50 Hz physics and
+    (both draw them from vehicle_sim.truth.rng_for's streams); the emulators put 50 Hz physics and
     an autopilot between setpoint and airframe, so the runs agree closely, not step for step
     (measured: 0.02 m, 0.02 m and 0.010 apart)."""
     _, summary, _ = long_run
@@ -90,7 +90,7 @@ def test_tlog_holds_every_vehicle(long_run) -> None:  # type: ignore[no-untyped-
     log = mavutil.mavlink_connection(str(out / "mission.tlog"), dialect="common",
                                      robust_parsing=True)
     # pymavlink looks dialects up by name; point it at the project's generated module
-    from planner.dialect import swarmtrack
+    from swarmlink import swarmtrack
 
     log.mav = swarmtrack.MAVLink(log, srcSystem=255, srcComponent=0)
     log.mav.robust_parsing = True

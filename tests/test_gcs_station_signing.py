@@ -21,8 +21,8 @@ import pytest
 
 from gcs.records import rows, truth_rows
 from gcs.station import GroundStation
-from planner.dialect import SIM_SYSTEM_ID
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import SIM_SYSTEM_ID
+from swarmlink import swarmtrack as mavlink
 from tests.test_gcs_station_support import run_station
 from vehicle_sim.launch import free_base_port, launch_sim
 from vehicle_sim.signing import wall_timestamp

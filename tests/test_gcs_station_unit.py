@@ -17,7 +17,7 @@ from gcs.lifecycle import (
     request_streams,
 )
 from gcs.links import GcsLink, fake_pair
-from planner.dialect import swarmtrack as M
+from swarmlink import swarmtrack as M
 
 NAV = np.diag([1.0, 1.0, 2.25, 7.6e-5, 7.6e-5])
 

@@ -1,6 +1,6 @@
 """``swarmtrack report``: mission directories, figures built from the mission's own data, HTML.
 
-One real closed-loop run (``gcs.offline.simulate`` on ``paper_obstacles`` for 20 s) feeds every
+One real closed-loop run (``swarmtrack.offline.simulate`` on ``paper_obstacles`` for 20 s) feeds every
 test; the plotted data is read back from the Figure objects and compared with the arrays and
 with ``metrics.json``, which ``gcs.metrics`` computed independently from the same run.
 """
@@ -24,8 +24,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
-from api import report as rp
 from planner.config import load_scenario
+from swarmtrack import report as rp
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_obstacles.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -33,7 +33,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def run() -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    from gcs.offline import simulate
+    from swarmtrack.offline import simulate
 
     metrics, rec = simulate(load_scenario(SCENARIO), duration_s=20)
     return metrics, rec.arrays()
@@ -92,7 +92,7 @@ def test_write_mission_dir_round_trip(run: tuple[dict[str, Any], dict[str, np.nd
 
 
 def test_write_mission_dir_accepts_a_recording_and_nulls_nan(tmp_path: Path) -> None:
-    from gcs.offline import Recording
+    from gcs.records.recording import Recording
 
     rec = Recording()
     for k in range(2):
@@ -333,13 +333,13 @@ def test_confidence_ellipse_axes() -> None:
 
 # --------------------------------------------------------------------------- command line
 def _parser() -> argparse.ArgumentParser:
-    from api.cli import build_parser
+    from swarmtrack.cli import build_parser
 
-    return build_parser({"report": ("api.report", "add_report_args", "report")})
+    return build_parser({"report": ("swarmtrack.report", "add_report_args", "report")})
 
 
 def _run_cli(argv: list[str]) -> int:
-    from api import cli
+    from swarmtrack import cli
 
     if "report" in cli._COMMANDS:  # registered: go through the real entry point
         return cli.main(argv)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from api.cli import main
+from swarmtrack.cli import main
 
 
 def test_simulate_prints_metrics_and_applies_overrides(
@@ -33,9 +33,9 @@ def test_simulate_refuses_a_bad_override(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_a_mission_directory_keeps_the_overridden_scenario(tmp_path: Path) -> None:
-    from api.report import write_report
     from gcs.records.mission_dir import SCENARIO
     from planner.config import load_scenario
+    from swarmtrack.report import write_report
 
     out = tmp_path / "mission"
     assert main(["simulate", "paper", "--duration", "2", "--json", "--output",

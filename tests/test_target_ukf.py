@@ -12,11 +12,16 @@ from scipy.stats import chi2
 from planner.angles import wrap_angle
 from planner.config import RadarConfig, TrackerConfig, load_scenario
 from planner.formation import reference_states
-from planner.models import radar_measurement, target_process_noise, target_step
+from planner.models import (
+    navigation_covariance,
+    radar_measurement,
+    target_process_noise,
+    target_step,
+)
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
-from planner.truth import NavigationError, TargetTruth, navigation_covariance, sample_radar
 from planner.uav_belief import belief_step, pack_belief, predict_belief, unpack_belief
 from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
+from vehicle_sim.truth import NavigationError, TargetTruth, sample_radar
 
 UAVS = np.array([[-50.0, -86.6, 300.0, 0.0, 0.0], [50.0, -86.6, 301.0, 0.0, 0.0],
                  [0.0, -100.0, 302.0, 0.0, 0.0]])

@@ -10,14 +10,13 @@ from scipy.stats import chi2
 
 from planner.config import Scenario, load_scenario
 from planner.formation import reference_states
-from planner.models import radar_measurement
+from planner.models import navigation_covariance, radar_measurement
 from planner.target_ukf import RadarObservation, TargetUKF
-from planner.truth import (
+from vehicle_sim.truth import (
     NavigationError,
     TargetTruth,
     UavStreams,
     UavTruth,
-    navigation_covariance,
     sample_radar,
     target_rng,
 )
@@ -174,8 +173,8 @@ def test_a_large_swarm_starts_its_track(tmp_path) -> None:  # type: ignore[no-un
     """24 UAVs (bench e2e's swarm): 240 fixes in the init window. Widening the start's prior
     by all of them (heading σ 0.6 rad) made the track diverge (7.1 m RMS, 25 m max over 8 s);
     capped at ``INIT_WIDEN_MAX`` it starts like the 3-UAV swarm (measured 1.06 / 1.73 m)."""
-    from api.bench_e2e import swarm_scenario_text
-    from gcs.offline import simulate
+    from swarmtrack.bench_e2e import swarm_scenario_text
+    from swarmtrack.offline import simulate
 
     path = tmp_path / "swarm24.toml"
     path.write_text(swarm_scenario_text(24), encoding="utf-8")

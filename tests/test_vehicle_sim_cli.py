@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from vehicle_sim.bench import bench_sim
+from swarmtrack.bench_sim import bench_sim
 from vehicle_sim.launch import MavClient, free_base_port, launch_sim
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from planner.dialect import MESSAGE_ID_FIRST, MESSAGE_ID_LAST
-from planner.dialect import swarmtrack as mavlink
-from planner.dialect.generate import PY_PATH, XML_PATH, generate_source, pymavlink_definitions_dir
+from swarmlink import MESSAGE_ID_FIRST, MESSAGE_ID_LAST
+from swarmlink import swarmtrack as mavlink
+from swarmlink.generate import PY_PATH, XML_PATH, generate_source, pymavlink_definitions_dir
 
 OWN = ("SWARMTRACK_RADAR", "SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH",
        "SWARMTRACK_SIM_STEP", "SWARMTRACK_SIM_STEP_ACK")
@@ -15,7 +15,7 @@ OWN = ("SWARMTRACK_RADAR", "SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH",
 
 def test_generated_module_matches_xml() -> None:
     assert generate_source(XML_PATH) == PY_PATH.read_text(encoding="utf-8"), (
-        "planner/dialect/swarmtrack.py is stale: run python -m planner.dialect.generate")
+        "swarmlink/swarmtrack.py is stale: run python -m swarmlink.generate")
 
 
 def _ids(xml: Path) -> dict[int, str]:

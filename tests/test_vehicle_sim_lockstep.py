@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.launch import MavClient, free_base_port, launch_sim
 
 M = mavlink

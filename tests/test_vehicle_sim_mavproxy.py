@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from vehicle_sim import px4_modes as modes
+from swarmlink import px4 as modes
 from vehicle_sim.launch import MavClient, free_base_port, launch_sim
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")

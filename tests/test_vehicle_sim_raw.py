@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from planner.dialect import swarmtrack as mavlink
-from vehicle_sim import px4_modes as modes
+from swarmlink import px4 as modes
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.launch import MavClient, SimProcess, free_base_port, launch_sim
 from vehicle_sim.signing import wall_timestamp
 

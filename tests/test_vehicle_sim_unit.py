@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from planner.config import load_scenario, resolve_scenario_path
-from planner.dialect import swarmtrack as mavlink
 from planner.frames import ned_to_enu
-from vehicle_sim import px4_modes as modes
+from swarmlink import px4 as modes
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import LinkStats, split_frames
 from vehicle_sim.params import MAV_PARAM_TYPE_INT32, Param, decode_value, encode_value
 from vehicle_sim.vehicle import ACCEPTED, DENIED, Vehicle

@@ -2,7 +2,7 @@
 
 Modules, from domain to transport:
 
-- :mod:`vehicle_sim.px4_modes` — PX4 modes and their custom_mode / DO_SET_MODE encoding.
+- :mod:`swarmlink.px4` — PX4 modes and their custom_mode / DO_SET_MODE encoding.
 - :mod:`vehicle_sim.params` — the vehicle's parameters, PX4 bytewise INT32 encoding.
 - :mod:`vehicle_sim.vehicle` — one UAV: state machine, setpoint validation, inner loop, truth
   motion with process noise, navigation error, crashes (no sockets).
@@ -16,7 +16,7 @@ Modules, from domain to transport:
 - :mod:`vehicle_sim.server` — the selector loop running a world and all its links.
 - :mod:`vehicle_sim.cli` — ``swarmtrack sim`` (``add_sim_args``, ``sim``).
 - :mod:`vehicle_sim.launch` — subprocess launcher and a tiny MAVLink client for tests.
-- :mod:`vehicle_sim.bench` — ``bench_sim()``.
+- :mod:`swarmtrack.bench_sim` — ``bench_sim()``.
 
-This package never imports ``gcs``; the dialect both use lives in :mod:`planner.dialect`.
+This package never imports ``gcs``; the dialect both use lives in :mod:`swarmlink`.
 """

@@ -32,7 +32,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import LinkStats, split_frames
 from vehicle_sim.ports import PortLayout
 

@@ -19,8 +19,8 @@ import math
 import socket
 from dataclasses import dataclass, field
 
-from planner.dialect import swarmtrack as mavlink
-from planner.dialect.signing import harden
+from swarmlink import swarmtrack as mavlink
+from swarmlink.signing import harden
 from vehicle_sim.signing import Signing
 
 Address = tuple[str, int]

@@ -22,9 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from planner.dialect import SIM_COMPONENT_ID
-from planner.dialect import swarmtrack as mavlink
-from vehicle_sim import px4_modes as modes
+from swarmlink import SIM_COMPONENT_ID
+from swarmlink import px4 as modes
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import Endpoint
 from vehicle_sim.params import Param, encode_value
 from vehicle_sim.telemetry import TelemetryBuilder
@@ -208,7 +208,7 @@ class VehicleNode:
         v = self.vehicle
         after: mavlink.MAVLink_message | None = None
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = v.arm(p1 > 0.5, force=_int(p2) == 21196)
+            result = v.arm(p1 > 0.5, force=_int(p2) == modes.ARM_FORCE_MAGIC)
         elif cmd == M.MAV_CMD_DO_SET_MODE:
             mode = modes.mode_from_set_mode(_int(p1), _int(p2), _int(p3))
             result = DENIED if mode is None else v.set_mode(mode)

@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from planner.config import Scenario
-from planner.dialect import SIM_COMPONENT_ID, SIM_SYSTEM_ID
-from planner.dialect import swarmtrack as mavlink
 from planner.frames import enu_to_ned, yaw_enu_to_ned
+from swarmlink import SIM_COMPONENT_ID, SIM_SYSTEM_ID
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import Endpoint
 from vehicle_sim.ports import PortLayout
 from vehicle_sim.protocol import AUTOPILOT_COMPONENT_ID, FAST_STREAMS, VehicleNode

@@ -17,10 +17,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from planner.dialect import swarmtrack as mavlink
-from planner.dialect.signing import SigningKeyError, load_key
-
-SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
+from swarmlink import swarmtrack as mavlink
+from swarmlink.px4 import SIGNING_EPOCH_UNIX_S
+from swarmlink.signing import SigningKeyError, load_key
 
 PROTECTED_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT,

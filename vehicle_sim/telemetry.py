@@ -16,10 +16,10 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.config import Scenario
-from planner.dialect import swarmtrack as mavlink
 from planner.frames import GeodeticOrigin, enu_to_ned, yaw_enu_to_ned
-from planner.truth import navigation_sigma
-from vehicle_sim import px4_modes as modes
+from planner.models import navigation_sigma
+from swarmlink import px4 as modes
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.vehicle import LandedState, Vehicle
 
 MAV_TYPE_FIXED_WING = mavlink.MAV_TYPE_FIXED_WING

@@ -20,7 +20,7 @@ Inner loop (every physics step, gains ``K_φ = 2 /s``, ``K_β = 1 /s``, ``K_h = 
   else ``K_β wrap(χ − β)`` with the course ``χ`` of ``v_h`` (if ``|v_h| ≥ 0.5``), else
   ``K_β wrap(β_yaw − β)`` if yaw is used, else 0. The position part of a setpoint is not
   tracked. Everything is then clipped to the airframe's envelope
-  (:func:`planner.truth.clip_input`).
+  (:func:`vehicle_sim.truth.clip_input`).
 - AUTO.LOITER ("hold"): circle clockwise (PX4's default) at ``V_min`` with radius
   NAV_LOITER_RAD around a centre placed abeam to the right on entry (so the entry is
   tangential), holding the entry altitude. A fixed wing cannot stop; this is PX4's Hold.
@@ -32,7 +32,7 @@ Inner loop (every physics step, gains ``K_φ = 2 /s``, ``K_β = 1 /s``, ``K_h = 
   command's altitude), then AUTO.LOITER.
 
 Truth motion: ``s ← uav_step(s, clip(u) + m, Δt)`` with pitch clipped to ``±φ_lim``, exactly
-:class:`planner.truth.UavTruth`'s step, except that the process noise ``m ~ N(0, Σm)`` is
+:class:`vehicle_sim.truth.UavTruth`'s step, except that the process noise ``m ~ N(0, Σm)`` is
 drawn once per scenario step (0.1 s) and held over its physics sub-steps, so the noise has
 the paper's per-ΔT statistics whatever the physics rate.
 
@@ -57,10 +57,10 @@ import numpy as np
 
 from planner.angles import FloatArray, wrap_angle
 from planner.config import Scenario
-from planner.models import uav_step
-from planner.truth import NavigationError, clip_input
-from vehicle_sim import px4_modes as modes
+from planner.models import clip_input, uav_step
+from swarmlink import px4 as modes
 from vehicle_sim.params import OFFBOARD_LOSS_ACTIONS, ParamStore, vehicle_params
+from vehicle_sim.truth import NavigationError
 
 K_PITCH_PER_S = 2.0
 K_YAW_PER_S = 1.0
@@ -68,7 +68,6 @@ K_ALT_PER_S = 0.2
 MIN_COURSE_SPEED_MPS = 0.5
 MAX_SETPOINT_SPEED_MPS = 200.0
 MAX_SETPOINT_YAW_RATE_RADPS = 10.0
-FORCE_DISARM_MAGIC = 21196
 GRAVITY_MPS2 = 9.80665
 
 # MAV_RESULT

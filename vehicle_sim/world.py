@@ -12,8 +12,8 @@ Per step: the UAVs' process noise is drawn once and held over the sub-steps (the
 per-ΔT noise, see :mod:`vehicle_sim.vehicle`); each sub-step moves every UAV, sends the
 telemetry that is due and takes the radar measurements that are due (every
 ``1 / radar.rate_hz`` s, only inside the field of view and range,
-:func:`planner.truth.sample_radar`); at the end of the step the target
-(:class:`planner.truth.TargetTruth`) and the navigation errors advance by ``dt_s``. Within a
+:func:`vehicle_sim.truth.sample_radar`); at the end of the step the target
+(:class:`vehicle_sim.truth.TargetTruth`) and the navigation errors advance by ``dt_s``. Within a
 step the radar sees the target extrapolated from ``t_k`` along its heading at its speed.
 
 Random streams are independent per entity, drawn from
@@ -65,7 +65,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import Scenario
 from planner.frames import enu_to_ned, yaw_enu_to_ned
-from planner.truth import TargetTruth, UavStreams, sample_radar, target_rng
+from vehicle_sim.truth import TargetTruth, UavStreams, sample_radar, target_rng
 from vehicle_sim.vehicle import Vehicle
 
 PHYSICS_DT_S = 0.02

@@ -6,7 +6,7 @@
 - Protocol (bytes ⇄ messages, signing, rejections): :mod:`~gcs.links.codec`.
 - Domain (vehicles, commands, telemetry, health): :mod:`~gcs.links.link`,
   :mod:`~gcs.links.vehicle`, :mod:`~gcs.links.telemetry`, :mod:`~gcs.links.health`,
-  :mod:`~gcs.links.px4`.
+  :mod:`swarmlink.px4`.
 - The NED ⇄ ENU boundary: :mod:`~gcs.links.boundary` (the only module that speaks ENU).
 
 Typical use by the loop::
@@ -48,11 +48,11 @@ from gcs.links.factory import open_transport
 from gcs.links.fake import MockTransport, fake_pair
 from gcs.links.health import LinkHealth
 from gcs.links.link import Conflict, GcsLink
-from gcs.links.px4 import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_mode_from_custom
 from gcs.links.telemetry import Subscription, Telemetry
 from gcs.links.transport import Datagram, Transport
 from gcs.links.urls import LinkUrl, parse_link_url
 from gcs.links.vehicle import CommandAck, VehicleLink
+from swarmlink.px4 import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_mode_from_custom
 
 __all__ = [
     "BoundaryError", "CommandAck", "CommandDenied", "CommandError", "CommandTimeout",

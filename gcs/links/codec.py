@@ -25,17 +25,17 @@ from typing import Any
 
 from gcs.links.dialect import default_dialect
 from gcs.links.transport import Address
-from planner.dialect.signing import harden
+from swarmlink.px4 import SIGNING_EPOCH_UNIX_S
+from swarmlink.signing import harden
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, the usual GCS component
-_EPOCH_2015_UNIX_S = 1420070400.0
 _MAVLINK_IFLAG_SIGNED = 0x01
 
 
 def signing_clock_10us() -> Callable[[], int]:
     """A signing timestamp source: 10 µs ticks since 2015-01-01, monotonic after its start."""
-    base_ticks = int((time.time() - _EPOCH_2015_UNIX_S) * 1e5)
+    base_ticks = int((time.time() - SIGNING_EPOCH_UNIX_S) * 1e5)
     start_s = time.monotonic()
     return lambda: base_ticks + int((time.monotonic() - start_s) * 1e5)
 

@@ -1,6 +1,6 @@
 """Which generated pymavlink dialect module the links use.
 
-The project's dialect (``planner.dialect.swarmtrack``: common.xml plus the radar and lockstep
+The project's dialect (``swarmlink.swarmtrack``: common.xml plus the radar and lockstep
 messages) when it is importable, else ``pymavlink.dialects.v20.common``. Every link takes the
 module as a parameter, so tests and tools can pass either explicitly.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-PROJECT_DIALECT = "planner.dialect.swarmtrack"
+PROJECT_DIALECT = "swarmlink.swarmtrack"
 FALLBACK_DIALECT = "pymavlink.dialects.v20.common"
 
 

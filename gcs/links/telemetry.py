@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable
 from types import TracebackType
 from typing import Any
 
-from gcs.links.px4 import px4_mode_from_custom
+from swarmlink.px4 import px4_mode_from_custom
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 

@@ -18,9 +18,9 @@ from typing import Any
 from gcs.links.codec import MavCodec
 from gcs.links.errors import CommandDenied, CommandTimeout
 from gcs.links.health import LinkHealth, SequenceTracker, TimesyncRtt
-from gcs.links.px4 import ARM_FORCE_MAGIC, VELOCITY_YAW_RATE_TYPE_MASK
 from gcs.links.telemetry import Subscribers, Subscription, Telemetry
 from gcs.links.transport import Address
+from swarmlink.px4 import ARM_FORCE_MAGIC, VELOCITY_YAW_RATE_TYPE_MASK
 
 SendFn = Callable[[Any, Address], Awaitable[None]]
 
@@ -154,7 +154,7 @@ class VehicleLink:
         return entry.name if entry is not None else f"MAV_RESULT({result})"
 
     async def arm(self, force: bool = False, **kw: Any) -> CommandAck:
-        """MAV_CMD_COMPONENT_ARM_DISARM with param1 = 1 (param2 = 21196 forces)."""
+        """MAV_CMD_COMPONENT_ARM_DISARM with param1 = 1 (param2 = ARM_FORCE_MAGIC forces)."""
         return await self.command_long(
             self._codec.dialect.MAV_CMD_COMPONENT_ARM_DISARM, 1.0,
             ARM_FORCE_MAGIC if force else 0.0, **kw)

@@ -1,9 +1,9 @@
 """The mission directory: what a flown mission leaves for ``swarmtrack report``.
 
 Written by ``swarmtrack simulate --mission-dir``, ``swarmtrack run`` and the API at the end
-of a mission; read by :mod:`api.report`::
+of a mission; read by :mod:`swarmtrack.report`::
 
-    timeseries.npz   arrays of gcs.offline.Recording.arrays(), T steps, I UAVs:
+    timeseries.npz   arrays of gcs.records.recording.Recording.arrays(), T steps, I UAVs:
                      t_s [T], target_true [T,5] (x, y, θ, V, ω ENU), target_est [T,5] (NaN
                      before the track starts), target_cov [T,5,5], uav_true [T,I,5]
                      (x, y, z, pitch, yaw), uav_est [T,I,5], reference [T,I,5], inputs [T,I,3],
@@ -35,7 +35,7 @@ from planner.config import (
 )
 
 if TYPE_CHECKING:
-    from gcs.offline import Recording
+    from gcs.records.recording import Recording
 
 TIMESERIES = "timeseries.npz"
 METRICS = "metrics.json"
@@ -110,10 +110,10 @@ def write_mission_dir(directory: str | Path, scenario_path: str | Path,
         (:func:`planner.config.with_overrides`): ``scenario.toml`` is then the changed
         scenario written out in full, under a comment naming the file and the changes.
     metrics
-        The metrics dict (``gcs.offline.simulate``'s first result); written as strict JSON,
+        The metrics dict (``swarmtrack.offline.simulate``'s first result); written as strict JSON,
         non-finite floats as ``null``.
     recording
-        A :class:`gcs.offline.Recording` or the mapping of its :meth:`arrays`; every name of
+        A :class:`gcs.records.recording.Recording` or the mapping of its :meth:`arrays`; every name of
         :data:`ARRAYS` must be present with the shapes documented there.
 
     Returns the directory. Raises :class:`MissionError` on a bad scenario or recording.

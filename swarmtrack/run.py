@@ -8,7 +8,7 @@ stderr, and at the end (or on Ctrl-C, which aborts the mission) stops both (SIGI
 SIGTERM, then SIGKILL, each bounded), so that no process is left. The station writes
 ``timeseries.npz``, ``metrics.json`` and ``scenario.toml`` into the mission directory (default
 ``missions/<scenario>-<UTC time>``); this command then adds the figures and ``report.html``
-(:func:`api.report.write_report`). ``--json`` prints the final metrics as one JSON line on
+(:func:`swarmtrack.report.write_report`). ``--json`` prints the final metrics as one JSON line on
 stdout. With no scenario it flies ``paper``. The API token is ``SWARMTRACK_API_TOKEN`` or a new
 one, passed to the station in its environment and shown once in the dashboard's address.
 """
@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from api.report import MissionError, write_report
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from swarmtrack.report import MissionError, write_report
 from vehicle_sim.launch import free_base_port
 
 STOP_TIMEOUT_S = 20.0

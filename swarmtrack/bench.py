@@ -33,9 +33,8 @@ def bench_estimation(repeats: int = 2000) -> dict[str, Any]:
     positions, navigation errors and UAV motion appended) and one warm-started formation
     solve, on the paper's scenario."""
     from planner.formation import FormationOptimizer, predict_track, reference_states
-    from planner.models import radar_measurement
+    from planner.models import navigation_covariance, radar_measurement
     from planner.target_ukf import RadarObservation, TargetUKF
-    from planner.truth import navigation_covariance
 
     s = load_scenario(resolve_scenario_path("paper"))
     alt = np.array([u.initial_position_m[2] for u in s.uavs])
@@ -76,11 +75,10 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
     """CILQG and IPOPT on the same 3-UAV control problems, logged from the offline loop on the
     paper's scenario (20 s), each solver warm-started from its own previous solution per UAV;
     then the offline 500 s scenario's wall time with CILQG."""
-    from gcs.offline import simulate
     from gcs.pipeline import TrackingPipeline
     from planner.cilqg import CILQG
-    from planner.cilqg_batch import BatchCILQG
     from planner.ipopt_baseline import IpoptTracker
+    from swarmtrack.offline import simulate
 
     s = load_scenario(resolve_scenario_path("paper"))
     pipeline = TrackingPipeline(s)
@@ -103,7 +101,7 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
 
     def run_batch(items: list[Any]) -> np.ndarray:
         """The step's ``count`` problems in one batched solve; the time per UAV."""
-        solver = BatchCILQG(pipeline.problem)
+        solver = CILQG(pipeline.problem)
         warm: np.ndarray | None = None
         times = []
         for k in range(0, len(items) - count + 1, count):

@@ -1,7 +1,7 @@
 """The offline closed loop: truth, estimation, formation and control in one process.
 
 Seeded and deterministic: truth (target route, UAV dynamics with input noise, navigation
-error, radar with HFOV and range gating) comes from :mod:`planner.truth`, decisions from
+error, radar with HFOV and range gating) comes from :mod:`vehicle_sim.truth`, decisions from
 :class:`gcs.pipeline.TrackingPipeline`. The time series is written as compressed NumPy arrays.
 """
 
@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from gcs.metrics import compute_metrics
 from gcs.pipeline import TrackingPipeline
+from gcs.records.recording import Recording
 from planner.config import Scenario
 from planner.target_ukf import RadarObservation
-from planner.truth import (
+from vehicle_sim.truth import (
     NavigationError,
     TargetTruth,
     UavStreams,
@@ -30,26 +29,6 @@ from planner.truth import (
 )
 
 
-@dataclass
-class Recording:
-    """Per-step arrays of a run (``T`` steps, ``I`` UAVs)."""
-
-    t_s: list[float] = field(default_factory=list)
-    target_true: list[Any] = field(default_factory=list)  # [T, 5]
-    target_est: list[Any] = field(default_factory=list)  # [T, 5] (NaN before the track)
-    target_cov: list[Any] = field(default_factory=list)  # [T, 5, 5]
-    uav_true: list[Any] = field(default_factory=list)  # [T, I, 5]
-    uav_est: list[Any] = field(default_factory=list)  # [T, I, 5]
-    reference: list[Any] = field(default_factory=list)  # [T, I, 5] (NaN before the track)
-    inputs: list[Any] = field(default_factory=list)  # [T, I, 3]
-    visible: list[Any] = field(default_factory=list)  # [T, I] bool
-    solve_ms: list[Any] = field(default_factory=list)  # [T, I]
-    formation: list[Any] = field(default_factory=list)  # [T, 4]: α, R, δ, feasible
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
-
-
 def simulate(scenario: Scenario, controller: str | None = None, duration_s: float | None = None,
              seed: int | None = None, progress: Callable[[float], None] | None = None,
              pipeline: TrackingPipeline | None = None) -> tuple[dict[str, Any], Recording]:
@@ -58,7 +37,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     seed = scenario.scenario.seed if seed is None else seed
     dt = scenario.scenario.dt_s
     steps = int(round((duration_s or scenario.scenario.duration_s) / dt))
-    # one stream per entity (planner.truth.rng_for): a change in the loop's decisions changes
+    # one stream per entity (vehicle_sim.truth.rng_for): a change in the loop's decisions changes
     # no target motion or navigation error, so runs of two versions compare like for like
     target = TargetTruth(scenario.target, target_rng(seed))
     starts = initial_uav_states(scenario)
@@ -111,8 +90,3 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     metrics["controller"] = pipeline.controller_name
     metrics["seed"] = seed
     return metrics, rec
-
-
-def save_recording(rec: Recording, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **rec.arrays())  # type: ignore[arg-type]

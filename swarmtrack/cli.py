@@ -17,15 +17,15 @@ from collections.abc import Callable, Sequence
 # subcommand -> "module:function" taking (argparse.ArgumentParser) to add its arguments, and
 # the handler "module:function" taking the parsed Namespace and returning an exit code.
 _COMMANDS: dict[str, tuple[str, str, str]] = {
-    "configure": ("gcs.commands", "add_configure_args", "configure"),
-    "simulate": ("gcs.commands", "add_simulate_args", "simulate"),
-    "bench": ("gcs.commands", "add_bench_args", "bench"),
+    "configure": ("swarmtrack.commands", "add_configure_args", "configure"),
+    "simulate": ("swarmtrack.commands", "add_simulate_args", "simulate"),
+    "bench": ("swarmtrack.commands", "add_bench_args", "bench"),
     "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
     "gcs": ("api.serve", "add_serve_args", "serve"),
-    "run": ("api.run", "add_run_args", "run"),
-    "evaluate": ("gcs.evaluate", "add_evaluate_args", "evaluate"),
-    "impair": ("gcs.impair", "add_impair_args", "impair"),
-    "report": ("api.report", "add_report_args", "report"),
+    "run": ("swarmtrack.run", "add_run_args", "run"),
+    "evaluate": ("swarmtrack.evaluate", "add_evaluate_args", "evaluate"),
+    "impair": ("swarmtrack.impair", "add_impair_args", "impair"),
+    "report": ("swarmtrack.report", "add_report_args", "report"),
 }
 
 _HELP = {

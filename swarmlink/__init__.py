@@ -1,16 +1,22 @@
-"""The swarmtrack MAVLink dialect: common.xml plus the radar and simulator-channel messages.
+"""The MAVLink layer that the ground station and the emulators share.
 
-Why it lives in ``planner/``: both the ground station (``gcs``) and the vehicle emulators
-(``vehicle_sim``) speak it, and the project's dependency rule forbids imports between
-``gcs`` and ``vehicle_sim``; ``planner`` is the package both may import.
+``gcs`` and ``vehicle_sim`` both speak it and may not import each other, so it is its own
+package; it imports neither of them, nor ``planner``. Every MAVLink constant of the project is
+defined here once, by name:
+
+- ``swarmtrack.xml`` / ``swarmtrack.py``: the dialect (common.xml plus the radar and
+  simulator-channel messages) and its generated pymavlink module.
+- :mod:`swarmlink.px4`: PX4's mode numbers, setpoint masks, the force-arm magic number and the
+  signing epoch.
+- :mod:`swarmlink.signing`: the signature check every parser uses, and key files.
 
 - ``swarmtrack.xml``: the dialect source (it ``<include>``s common.xml). Message ids
   59800-59809, outside every allocated block (see the XML's header comment).
 - ``swarmtrack.py``: Python code generated from it by pymavlink's mavgen (MAVLink 2);
-  regenerate with ``python -m planner.dialect.generate`` after editing the XML (a test checks
+  regenerate with ``python -m swarmlink.generate`` after editing the XML (a test checks
   that the two agree).
 
-Use ``from planner.dialect import swarmtrack as mavlink`` like any pymavlink dialect module,
+Use ``from swarmlink import swarmtrack as mavlink`` like any pymavlink dialect module,
 e.g. ``mavutil.mavlink_connection(url, dialect=...)`` is not needed: pass
 ``mavlink.MAVLink(file, srcSystem, srcComponent)`` or set ``mavutil.mavlink = mavlink``.
 

@@ -3,7 +3,7 @@
 ``swarmtrack evaluate [--seeds N] [--workers W] [--scheduler ADDRESS] [--duration S]
 [--configs NAME,...] [--output DIR]`` runs every configuration of :data:`CONFIGURATIONS`
 (Table 2's Cases 1–4; CILQG against IPOPT with and without obstacles) for seeds
-``1..N`` through :func:`gcs.offline.simulate`, and writes to ``DIR``:
+``1..N`` through :func:`swarmtrack.offline.simulate`, and writes to ``DIR``:
 
 - ``runs.json``: every run's metrics (one object per configuration and seed),
 - ``summary.md`` / ``summary.csv`` / ``summary.json``: per configuration the mean ± standard
@@ -116,8 +116,8 @@ def target_loss(visible: np.ndarray, t_s: np.ndarray, lost_after_s: float) -> di
 
 def run_job(config: dict[str, Any], seed: int, duration_s: float | None) -> dict[str, Any]:
     """One ``(configuration, seed)`` run; plain data only (it crosses process boundaries)."""
-    from gcs.offline import simulate
     from planner.config import load_scenario, resolve_scenario_path
+    from swarmtrack.offline import simulate
 
     scenario = load_scenario(resolve_scenario_path(config["scenario"]))
     metrics, rec = simulate(scenario, config["controller"], duration_s, seed)

@@ -14,7 +14,14 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.config import AirframeConfig, NavigationConfig, RadarConfig, Scenario, TargetConfig
-from planner.models import in_field_of_view, radar_measurement, target_truth_step, uav_step
+from planner.models import (
+    clip_input,
+    in_field_of_view,
+    navigation_sigma,
+    radar_measurement,
+    target_truth_step,
+    uav_step,
+)
 
 
 @dataclass(frozen=True)
@@ -93,17 +100,6 @@ class NavigationError:
         )
 
 
-def navigation_sigma(cfg: NavigationConfig) -> FloatArray:
-    """Per-component standard deviation of the navigation error ``[5]``."""
-    h, v = cfg.sigma_horizontal_m, cfg.sigma_vertical_m
-    return np.array([h, h, v, cfg.sigma_pitch_rad, cfg.sigma_yaw_rad])
-
-
-def navigation_covariance(cfg: NavigationConfig) -> FloatArray:
-    """The navigation unit's reported covariance ``diag(σ²)`` ``[5, 5]``."""
-    return np.diag(navigation_sigma(cfg) ** 2)
-
-
 class UavTruth:
     """One UAV's true state, moved by the paper's model with input noise ``m`` (eq. 3)."""
 
@@ -125,15 +121,6 @@ class UavTruth:
         self.state = uav_step(self.state, u_applied + noise, dt_s)
         self.speed_mps = float(u_applied[0] + noise[0])
         self.state[3] = float(np.clip(self.state[3], -a.pitch_limit_rad, a.pitch_limit_rad))
-
-
-def clip_input(u: FloatArray, a: AirframeConfig) -> FloatArray:
-    """Clip ``[V, φ̇, β̇]`` to the airframe's envelope; non-finite entries become safe values."""
-    u = np.nan_to_num(np.asarray(u, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-    lo = np.array([a.speed_min_mps, -a.pitch_rate_limit_radps, -a.yaw_rate_limit_radps])
-    hi = np.array([a.speed_max_mps, a.pitch_rate_limit_radps, a.yaw_rate_limit_radps])
-    clipped: FloatArray = np.clip(u, lo, hi)
-    return clipped
 
 
 def rng_for(seed: int, *key: int) -> np.random.Generator:

@@ -16,7 +16,7 @@ import time
 from typing import Any
 
 from planner.config import Scenario, UavConfig, load_scenario, resolve_scenario_path
-from planner.dialect import swarmtrack as mavlink
+from swarmlink import swarmtrack as mavlink
 from vehicle_sim.launch import MavClient, free_base_port
 from vehicle_sim.ports import PortLayout
 from vehicle_sim.server import SimOptions, SimServer

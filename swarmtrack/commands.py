@@ -63,13 +63,13 @@ def add_bench_args(p: argparse.ArgumentParser) -> None:
 
 
 def bench(args: argparse.Namespace) -> int:
-    from gcs import bench as benches
+    from swarmtrack import bench as benches
 
     fn = getattr(benches, f"bench_{args.what}", None)
     if fn is None:
         import importlib
 
-        mod = {"sim": "vehicle_sim.bench", "e2e": "api.bench_e2e"}[args.what]
+        mod = {"sim": "swarmtrack.bench_sim", "e2e": "swarmtrack.bench_e2e"}[args.what]
         try:
             fn = getattr(importlib.import_module(mod), f"bench_{args.what}")
         except (ImportError, AttributeError) as err:
@@ -102,8 +102,8 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
 def simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from gcs.offline import save_recording
-    from gcs.offline import simulate as run
+    from gcs.records.recording import save_recording
+    from swarmtrack.offline import simulate as run
 
     s = _load(args.scenario)
     if s is None:

@@ -1,9 +1,14 @@
-"""PX4 flight modes and their MAVLink encoding (HEARTBEAT.custom_mode, DO_SET_MODE).
+"""PX4's mode numbers, setpoint masks and command magic, as MAVLink carries them.
 
-PX4 packs its mode into the 32-bit ``custom_mode`` as ``main << 16 | sub << 24``
-(``px4_custom_mode.h``); ``base_mode`` carries ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and the
-armed flag. ``MAV_CMD_DO_SET_MODE`` takes ``param1 = base_mode``, ``param2 = main``,
-``param3 = sub``. The emulator flies these modes (see :mod:`vehicle_sim.vehicle`):
+Shared by the emulators and the ground station (``px4_custom_mode.h``, PX4 ``commander``):
+
+- HEARTBEAT ``custom_mode`` carries a PX4 mode as ``main << 16 | sub << 24``; ``sub`` is only
+  used inside AUTO. ``base_mode`` carries ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and the armed
+  flag.
+- A mode change is MAV_CMD_DO_SET_MODE with ``param1 = base_mode`` (custom-mode flag),
+  ``param2 = main``, ``param3 = sub``.
+
+The modes the emulator flies (see :mod:`vehicle_sim.vehicle`):
 
 - ``OFFBOARD``: track SET_POSITION_TARGET_LOCAL_NED velocity setpoints.
 - ``AUTO.LOITER`` ("Hold"): circle the point where the mode was entered, at minimum speed.
@@ -15,11 +20,48 @@ armed flag. ``MAV_CMD_DO_SET_MODE`` takes ``param1 = base_mode``, ``param2 = mai
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
-from planner.dialect.px4 import AutoSubMode, MainMode
 
-__all__ = ["AutoSubMode", "MainMode", "Px4Mode"]
+class MainMode(enum.IntEnum):
+    """``PX4_CUSTOM_MAIN_MODE``."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+    RATTITUDE = 8
+
+
+class AutoSubMode(enum.IntEnum):
+    """``PX4_CUSTOM_SUB_MODE_AUTO`` (sub modes of AUTO)."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+Px4MainMode = MainMode
+Px4AutoSubMode = AutoSubMode
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT ``custom_mode`` for a PX4 mode: ``main << 16 | sub << 24``."""
+    if not (0 <= main <= 255 and 0 <= sub <= 255):
+        raise ValueError(f"PX4 main/sub mode must be 0..255, got {main}/{sub}")
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_from_custom(custom_mode: int) -> tuple[int, int]:
+    """``(main, sub)`` from a HEARTBEAT ``custom_mode``."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
 @dataclass(frozen=True)
@@ -32,7 +74,7 @@ class Px4Mode:
     @property
     def custom_mode(self) -> int:
         """HEARTBEAT.custom_mode: ``main << 16 | sub << 24``."""
-        return (self.main << 16) | (self.sub << 24)
+        return px4_custom_mode(self.main, self.sub)
 
     @property
     def name(self) -> str:
@@ -51,7 +93,7 @@ class Px4Mode:
     @classmethod
     def from_custom_mode(cls, custom_mode: int) -> Px4Mode:
         """Decode HEARTBEAT/SET_MODE ``custom_mode``."""
-        return cls((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+        return cls(*px4_mode_from_custom(custom_mode))
 
 
 OFFBOARD = Px4Mode(MainMode.OFFBOARD)
@@ -61,7 +103,7 @@ RTL = Px4Mode(MainMode.AUTO, AutoSubMode.RTL)
 LAND = Px4Mode(MainMode.AUTO, AutoSubMode.LAND)
 TAKEOFF = Px4Mode(MainMode.AUTO, AutoSubMode.TAKEOFF)
 
-#: The modes this emulator can fly; requests for any other mode are denied.
+#: The modes the emulator can fly; requests for any other mode are denied.
 SUPPORTED_MODES: tuple[Px4Mode, ...] = (OFFBOARD, POSCTL, LOITER, RTL, LAND, TAKEOFF)
 
 #: Base-mode flags (MAV_MODE_FLAG).
@@ -90,3 +132,14 @@ def mode_from_set_mode(base: int, main: int, sub: int) -> Px4Mode | None:
     if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return None
     return Px4Mode(main, sub if main == MainMode.AUTO else 0)
+
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use vx, vy, vz and yaw_rate; ignore position,
+#: acceleration and yaw (POSITION_TARGET_TYPEMASK bits 1|2|4, 64|128|256, 1024).
+VELOCITY_YAW_RATE_TYPE_MASK = 1 | 2 | 4 | 64 | 128 | 256 | 1024
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming (PX4 commander).
+ARM_FORCE_MAGIC = 21196
+
+#: MAVLink 2 signing timestamps count 10 µs units from 2015-01-01T00:00:00Z.
+SIGNING_EPOCH_UNIX_S = 1420070400
