@@ -1,4 +1,4 @@
-"""Constrained iterative LQG in belief space (paper §5, Algorithm 1; SPEC §6).
+"""Constrained iterative LQG in belief space (paper §5, Algorithm 1; docs/design.md#cilqg).
 
 Notation: ``b_j [20]`` beliefs for ``j = 0..N``, ``u_j [3]`` inputs for ``j = 0..N−1``,
 ``A_j = ∂F/∂b [20, 20]``, ``B_j = ∂F/∂u [20, 3]``, gains ``k_j [3]`` (``K_C``) and

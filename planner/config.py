@@ -123,7 +123,7 @@ class ObstacleConfig(_Model):
 
 
 class FormationConfig(_Model):
-    """Configuration (α, R, δ) of SPEC §5: optimised each step, or fixed (Table 2)."""
+    """Configuration (α, R, δ) of docs/design.md#configuration-optimisation: optimised each step, or fixed (Table 2)."""
 
     mode: Literal["optimise", "fixed"] = "optimise"
     alpha_rad: Finite = math.pi / 6

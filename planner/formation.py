@@ -1,4 +1,4 @@
-"""Formation geometry (SPEC §4) and the configuration optimiser (SPEC §5, paper eq. 13–18).
+"""Formation geometry (docs/design.md#formation-geometry) and the configuration optimiser (docs/design.md#configuration-optimisation, paper eq. 13–18).
 
 A configuration is ``(α, R, δ)``: UAV ``i`` sits at distance ``R`` from the target at angle
 ``a_i = δ + c_i α``, the offsets ``c_i`` evenly spread over [−1, 1] and ordered outer ones first,
@@ -217,7 +217,7 @@ class Constraint:
 def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
                           radar: RadarConfig, preview: FloatArray, preview_tau_s: FloatArray,
                           obstacles: list[ObstacleConfig], slew_mps: float) -> Constraint:
-    """All constraints of SPEC §5 at ``params = (α, R, δ)`` (``g ≥ 0`` is feasible)."""
+    """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g ≥ 0`` is feasible)."""
     alpha, rng, delta = (float(v) for v in params)
     vals: list[float] = []
     jacs: list[list[float]] = []

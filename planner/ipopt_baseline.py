@@ -1,4 +1,4 @@
-"""The baseline of paper §6.3: the same tracking problem as an NLP solved by IPOPT (SPEC §7).
+"""The baseline of paper §6.3: the same tracking problem as an NLP solved by IPOPT (docs/design.md#ipopt-baseline).
 
 Single shooting over the inputs ``U [N, 3]``: the beliefs are the symbolic rollout of the same
 belief dynamics CILQG uses, the objective is the same cost (tracking plus barriers), input

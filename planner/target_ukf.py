@@ -1,4 +1,4 @@
-"""Unscented Kalman filter for the ground target, fusing radar from several UAVs (SPEC §2–3).
+"""Unscented Kalman filter for the ground target, fusing radar from several UAVs (docs/design.md#models–3).
 
 State ``x = [x, y, θ, V, ω]`` (``θ`` an angle); measurement of UAV ``i``:
 ``z_i = [ρ, a, e]`` in UAV ``i``'s body frame (``a``, ``e`` angles).
@@ -19,7 +19,7 @@ navigation belief, ``s_i = s̄_i − e_i`` with the navigation error ``e_i ∼ N
 error is correlated in time (first-order Gauss–Markov, correlation time ``τ``). Treating it as
 white measurement noise makes the filter several times overconfident, so each UAV with a
 non-zero navigation covariance gets its error ``e_i [5]`` appended to the state, and sigma points
-are drawn jointly over target and navigation errors (SPEC §2):
+are drawn jointly over target and navigation errors (docs/design.md#models):
 
 .. math:: X = [x; e_1; …; e_m],\\quad e_{i,k+1} = φ e_{i,k} + w,\\ φ = e^{−ΔT/τ},\\
           w ∼ N(0, (1 − φ²) P_i),\\quad z_i = h(s̄_i − e_i, x) + n_i

@@ -1,4 +1,4 @@
-"""The trajectory-tracking problem of one UAV, defined once for CILQG and IPOPT (SPEC §6–7).
+"""The trajectory-tracking problem of one UAV, defined once for CILQG and IPOPT (docs/design.md#cilqg–7).
 
 Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, horizon ``N``,
 ``P_max`` obstacle slots (unused slots are far away and have zero radius).
@@ -11,7 +11,7 @@ Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, ho
   obstacle clearance of the belief,
   ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``.
 
-CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (SPEC §6); IPOPT keeps ``c ≤ 0``
+CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (docs/design.md#cilqg); IPOPT keeps ``c ≤ 0``
 as hard constraints and minimises the same cost including the barriers, so the two optimise the
 same objective and their costs can be compared directly.
 """
@@ -191,7 +191,7 @@ class TrackingProblem:
         stage = track + barrier
         z = ca.vertcat(b, u)
         jc = ca.jacobian(cons, z)
-        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (SPEC §6), exact tracking Hessian
+        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (docs/design.md#cilqg), exact tracking Hessian
         hess = ca.diag(ca.vertcat(2 * w, 2 * wu)) + jc.T @ ca.diag(c.barrier_q2**2 * expo) @ jc
         grad = ca.gradient(stage, z)
         term = ca.sum1(wn * db**2)

@@ -9,7 +9,7 @@ Notation: ``n`` state dimension, ``S = 2n + 1`` sigma points.
     W^m_0 = λ/(n+λ),\\quad W^c_0 = W^m_0 + 1 − α² + β,\\quad W^m_i = W^c_i = 1/(2(n+λ))
 
 Angles among the components are averaged on offsets from the central sigma point and their
-residuals wrapped, never averaged arithmetically (SPEC §1, §3). A small α gives a very
+residuals wrapped, never averaged arithmetically (docs/design.md#frames, §3). A small α gives a very
 negative ``W^c_0``; the transformed covariance may then be indefinite, so every covariance
 leaving this module goes through :func:`repair_covariance`.
 """

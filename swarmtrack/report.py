@@ -46,7 +46,7 @@ __all__ = ["ARRAYS", "METRICS", "SCENARIO", "TIMESERIES", "Mission", "MissionErr
 
 CHI2_2DOF_95 = -2.0 * math.log(0.05)  # 5.991: the 95 % quantile of χ²(2), closed form
 
-# Aims of the project's metrics (README "Numbers"; SPEC §8 for the estimation and tracking
+# Aims of the project's metrics (README "Numbers"; docs/design.md#paper-scenario for the estimation and tracking
 # maxima): metric -> ("<=" | ">=", value).
 AIMS: dict[str, tuple[str, float]] = {
     "estimation_error_rms_m": ("<=", 2.0),

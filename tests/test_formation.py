@@ -1,4 +1,4 @@
-"""Formation geometry and the configuration optimiser (SPEC §4–5)."""
+"""Formation geometry and the configuration optimiser (docs/design.md#formation-geometry–5)."""
 
 from __future__ import annotations
 
