@@ -14,13 +14,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     SWARMTRACK_CACHE=/opt/swarmtrack/cache
 
-# the package: metadata first, then the four packages pyproject.toml lists
+# the package: metadata first, then the six packages pyproject.toml lists
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY planner ./planner
 COPY vehicle_sim ./vehicle_sim
 COPY gcs ./gcs
 COPY api ./api
+COPY swarmlink ./swarmlink
+COPY swarmtrack ./swarmtrack
 RUN pip install . && rm -rf /src/build
 
 # scenario files are read by path (pip install . does not ship scenarios/); commands run here

@@ -2,8 +2,9 @@
 
 :func:`create_app` builds it over a :class:`api.service.MissionService` (by default one with
 no station: missions can be created but not started). Routes are ``async`` so that they run
-on the ground station's event loop between control steps (:mod:`api.serve` starts uvicorn as
-a task beside ``GroundStation.run()``). Errors are JSON ``{"detail": ...}``: a string, or for
+on the ground station's event loop between control steps (:func:`api.serve.serve_api` starts
+uvicorn as a task beside ``GroundStation.run()``). Errors are JSON ``{"detail": ...}``: a
+string, or for
 422 FastAPI's list of ``{loc, msg, type}`` naming the field and the reason. The access log
 never carries query strings (the dashboard's ``?token=``) or headers.
 """

@@ -37,7 +37,8 @@ async def require_token(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> None:
-    """(Also declares the scheme in the OpenAPI; the app's middleware checks first.) 401 unless ``Authorization: Bearer <token>`` carries this station's token."""
+    """(Also declares the scheme in the OpenAPI; the app's middleware checks first.) 401 unless
+    ``Authorization: Bearer <token>`` carries this station's token."""
     given = None if credentials is None else f"Bearer {credentials.credentials}"
     if not token_ok(given, request.app.state.token):
         raise HTTPException(401, "missing or invalid bearer token",

@@ -9,7 +9,8 @@ the formation optimiser's frozen config is replaced by a validated copy, obstacl
 :class:`StationLauncher` implements :class:`api.service.Launcher`: each started mission is one
 ``GroundStation.run()`` task on the links of one :class:`gcs.station.StationConfig`; at its
 end the mission directory gets ``timeseries.npz``, ``metrics.json`` and ``scenario.toml``
-(:func:`swarmtrack.report.write_mission_dir`; the first mission in ``mission_dir``, later ones in
+(:func:`gcs.records.mission_dir.write_mission_dir`; the first mission in ``mission_dir``, later
+ones in
 ``mission_dir/mission-<id>``).
 """
 
@@ -41,12 +42,12 @@ from api.schemas import (
 )
 from api.service import Mission, StationPort
 from gcs.metrics import compute_metrics
+from gcs.records.mission_dir import MissionError, write_mission_dir
 from gcs.station import GroundStation, StationConfig
 from planner.config import FormationConfig, ObstacleConfig, Scenario, scenario_to_toml
 from planner.formation import fim_logdet, predict_track
 from planner.frames import enu_to_geodetic
 from swarmlink.px4 import Px4AutoSubMode, Px4MainMode
-from swarmtrack.report import MissionError, write_mission_dir
 
 log = logging.getLogger(__name__)
 

@@ -31,7 +31,8 @@ Gating
 
 Formation membership
     UAV ``i`` is a member at ``t_k`` while it has a pose and was heard (a timestamped message)
-    less than ``silence_timeout_s`` of sim time ago; one silent that long leaves, and rejoins when heard again.
+    less than ``silence_timeout_s`` of sim time ago; one silent that long leaves, and rejoins when
+    heard again.
 """
 
 from __future__ import annotations

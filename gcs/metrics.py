@@ -85,7 +85,8 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
     clearance = float("inf")
     collisions = 0
     for ob in scenario.obstacles:
-        d = np.hypot(pos[:, :, 0] - ob.center_xy_m[0], pos[:, :, 1] - ob.center_xy_m[1]) - ob.radius_m
+        dx_m, dy_m = pos[:, :, 0] - ob.center_xy_m[0], pos[:, :, 1] - ob.center_xy_m[1]
+        d = np.hypot(dx_m, dy_m) - ob.radius_m
         inside = (d < 0) & (pos[:, :, 2] < ob.height_m)
         collisions += int(np.sum(np.any(inside, axis=0)))
         if np.any(np.isfinite(d)):

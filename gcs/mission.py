@@ -2,7 +2,8 @@
 
 :class:`MissionRecorder` writes every control step to the :class:`~gcs.records.MissionStore`
 (target and UAV estimates, formation, references, commands, solve times), events and link
-figures, and keeps the same step in arrays shaped like :meth:`gcs.records.recording.Recording.arrays`
+figures, and keeps the same step in arrays shaped like
+:meth:`gcs.records.recording.Recording.arrays`
 so :func:`gcs.metrics.compute_metrics` gives the figures ``swarmtrack simulate`` prints.
 
 Truth (the simulator channel's SWARMTRACK_TARGET_TRUTH / SWARMTRACK_UAV_TRUTH) goes only to

@@ -191,7 +191,8 @@ class TrackingPipeline:
         if self.ukf is None:
             # no track yet: keep flying as initialised (straight and level at the start speed)
             for i in ids:
-                u0 = self.scenario.uavs[i].initial_speed_mps if i < len(self.scenario.uavs) else 20.0
+                uavs = self.scenario.uavs
+                u0 = uavs[i].initial_speed_mps if i < len(uavs) else 20.0
                 out.commands[i] = clip_input(np.array([u0, 0.0, 0.0]), self.scenario.airframe)
             self.last_commands.update(out.commands)
             return out

@@ -21,7 +21,8 @@ Clock modes (chosen from the vehicles' SWARMTRACK_SIM_STEP ``lockstep`` flag):
 
 Per step: formation members = vehicles heard within the silence timeout (a silent one leaves,
 a returning one rejoins, and each joining one is asked to slow the state streams the fusion
-does not read, ``stream_rates_hz``), their beliefs and the step's radar (aligned by timestamp, late ones
+does not read, ``stream_rates_hz``), their beliefs and the step's radar (aligned by timestamp, late
+ones
 within the window used, stale ones dropped, outliers gated) go to
 :meth:`gcs.pipeline.TrackingPipeline.step`; each command ``[V, φ̇, β̇]`` becomes a velocity +
 yaw-rate setpoint via :func:`gcs.links.boundary.uav_input_to_ned`, at the belief with its pitch

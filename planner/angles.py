@@ -21,7 +21,8 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
 
 
-def circular_weighted_mean(angles_rad: ArrayLike, weights: ArrayLike, reference_rad: float) -> float:
+def circular_weighted_mean(angles_rad: ArrayLike, weights: ArrayLike,
+                           reference_rad: float) -> float:
     """Weighted mean of angles taken on offsets from ``reference_rad``.
 
     .. math:: \\bar a = r + \\sum_i w_i \\operatorname{wrap}(a_i - r)

@@ -35,7 +35,8 @@ to the line search. The value update above holds for any ``k``, ``K``.
 Forward pass: ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)`` with backtracking ``λ ∈ {1, ½, …}``
 accepted when the cost falls by at least 10 % of the expected reduction
 ``ΔV(λ) = −(λ Σ k^T Q_u + ½ λ² Σ k^T Q_{uu} k)``. It stops when the expected reduction is
-below ``tolerance × max(1, J)`` (relative). ``μ`` (the ``Q_uu`` regularisation) grows when ``Q_uu`` is not positive
+below ``tolerance × max(1, J)`` (relative). ``μ`` (the ``Q_uu`` regularisation) grows when ``Q_uu``
+is not positive
 definite or no step is accepted, and shrinks after a success.
 
 Every UAV's problem is solved in one vectorised pass (:class:`CILQG`; one UAV is a batch of

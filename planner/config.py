@@ -123,7 +123,8 @@ class ObstacleConfig(_Model):
 
 
 class FormationConfig(_Model):
-    """Configuration (α, R, δ) of docs/design.md#configuration-optimisation: optimised each step, or fixed (Table 2)."""
+    """Configuration (α, R, δ) of docs/design.md#configuration-optimisation: optimised each step,
+    or fixed (Table 2)."""
 
     mode: Literal["optimise", "fixed"] = "optimise"
     alpha_rad: Finite = math.pi / 6
@@ -312,7 +313,8 @@ def scenario_to_toml(scenario: Scenario) -> str:
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or the name of a shipped scenario (``paper`` -> ``scenarios/paper.toml``)."""
+    """A path as given, or the name of a shipped scenario (``paper`` ->
+    ``scenarios/paper.toml``)."""
     p = Path(name_or_path)
     if p.exists():
         return p

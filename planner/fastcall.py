@@ -32,9 +32,9 @@ class BufferedFunction:
         self._args = [np.zeros((fn.size2_in(i), fn.size1_in(i))) for i in range(fn.n_in())]
         self._res = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
         for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
+            self._buf.set_arg(i, a.data)
         for i, r in enumerate(self._res):
-            self._buf.set_res(i, memoryview(r))
+            self._buf.set_res(i, r.data)
 
     def __call__(self, *args: Any) -> list[FloatArray]:
         for buf, a in zip(self._args, args, strict=True):

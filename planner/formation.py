@@ -1,4 +1,5 @@
-"""Formation geometry (docs/design.md#formation-geometry) and the configuration optimiser (docs/design.md#configuration-optimisation, paper eq. 13–18).
+"""Formation geometry (docs/design.md#formation-geometry) and the configuration optimiser
+(docs/design.md#configuration-optimisation, paper eq. 13–18).
 
 A configuration is ``(α, R, δ)``: UAV ``i`` sits at distance ``R`` from the target at angle
 ``a_i = δ + c_i α``, the offsets ``c_i`` evenly spread over [−1, 1] and ordered outer ones first,
@@ -217,7 +218,8 @@ class Constraint:
 def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
                           radar: RadarConfig, preview: FloatArray, preview_tau_s: FloatArray,
                           obstacles: list[ObstacleConfig], slew_mps: float) -> Constraint:
-    """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g ≥ 0`` is feasible)."""
+    """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g
+    ≥ 0`` is feasible)."""
     alpha, rng, delta = (float(v) for v in params)
     vals: list[float] = []
     jacs: list[list[float]] = []
@@ -249,7 +251,8 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
         uy = preview[:, 1][:, None] + s * bx + c * by
         # derivatives of the reference position w.r.t. R and the slot angle a
         dux_dr, duy_dr = c * np.sin(a) + s * np.cos(a), s * np.sin(a) - c * np.cos(a)
-        dux_da, duy_da = c * rng * np.cos(a) - s * rng * np.sin(a), s * rng * np.cos(a) + c * rng * np.sin(a)
+        dux_da = c * rng * np.cos(a) - s * rng * np.sin(a)
+        duy_da = s * rng * np.cos(a) + c * rng * np.sin(a)
         for k, ob in enumerate(obstacles):
             ex, ey = ux - ob.center_xy_m[0], uy - ob.center_xy_m[1]
             dist = np.maximum(np.hypot(ex, ey), 1e-9)
@@ -319,7 +322,8 @@ class FormationOptimizer:
             points = predict_track(np.zeros(5), self.dt_s, self.horizon).shape[0]
             _fim_function(count, points, self.radar.range_var_m2, self.radar.angle_var_rad2)
 
-    def _relevant_obstacles(self, target_mean: FloatArray, altitudes_m: FloatArray) -> list[ObstacleConfig]:
+    def _relevant_obstacles(self, target_mean: FloatArray,
+                            altitudes_m: FloatArray) -> list[ObstacleConfig]:
         reach = (abs(float(target_mean[3])) * self.cfg.preview_s + self.cfg.range_max_m
                  + self.cfg.obstacle_margin_m)
         low = float(np.min(altitudes_m))
@@ -377,13 +381,15 @@ class FormationOptimizer:
                                val, not bad, bad, 0)
 
     def _slew_mps(self) -> float:
-        return min(self.cfg.range_rate_max_mps, self.cfg.range_max_m * self.cfg.angle_rate_max_radps)
+        cfg = self.cfg
+        return min(cfg.range_rate_max_mps, cfg.range_max_m * cfg.angle_rate_max_radps)
 
     def fixed(self, target_mean: FloatArray, altitudes_m: FloatArray) -> FormationResult:
         """The scenario's fixed configuration (Table 2), with its constraints reported."""
         p = np.array([self.cfg.alpha_rad, self.cfg.range_m, self.cfg.rotation_rad])
         val, cons = self.evaluate(p, target_mean, altitudes_m)
-        bad = tuple(sorted({n for n, v in zip(cons.names, cons.values, strict=True) if v < -FEASIBILITY_TOL}))
+        bad = tuple(sorted({n for n, v in zip(cons.names, cons.values, strict=True)
+                            if v < -FEASIBILITY_TOL}))
         return FormationResult(p[0], p[1], p[2], formation_angles(p[0], p[2], len(altitudes_m)),
                                val, not bad, bad, 0, "fixed")
 
@@ -424,7 +430,8 @@ class FormationOptimizer:
                                          "jac": lambda p: constraints(p).jacobian}],
                            options={"maxiter": 40, "ftol": 1e-10})
             x = np.clip(np.asarray(res.x, float), lo, hi)
-            return x, float(np.min(constraints(x).values, initial=0.0)), -float(res.fun), int(res.nit)
+            worst = float(np.min(constraints(x).values, initial=0.0))
+            return x, worst, -float(res.fun), int(res.nit)
 
         default = np.array([alpha_hi, cfg.range_max_m, 0.0])
         starts = [self.goal] if self.goal is not None else []
@@ -485,8 +492,10 @@ class FormationOptimizer:
                                   -FEASIBILITY_TOL,
                                   np.minimum(-FEASIBILITY_TOL, prev_near.values))
 
+            start = self.previous
+
             def ok(frac: float) -> bool:
-                cand = self.previous + frac * delta
+                cand = start + frac * delta
                 return bool(np.all(constraints(cand).values >= floor - 1e-9)
                             and np.all(near_constraints(cand).values >= floor_near - 1e-9))
 

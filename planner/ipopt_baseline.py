@@ -1,4 +1,5 @@
-"""The baseline of paper §6.3: the same tracking problem as an NLP solved by IPOPT (docs/design.md#ipopt-baseline).
+"""The baseline of paper §6.3: the same tracking problem as an NLP solved by IPOPT
+(docs/design.md#ipopt-baseline).
 
 Single shooting over the inputs ``U [N, 3]``: the beliefs are the symbolic rollout of the same
 belief dynamics CILQG uses, the objective is the same cost (tracking plus barriers), input
@@ -36,7 +37,8 @@ class IpoptTracker:
         cons = []
         for j in range(n):
             uj = u[NU * j:NU * (j + 1)]
-            cost += f["stage"](b, uj, bref[NB * j:NB * (j + 1)], uref[NU * j:NU * (j + 1)], obs_m)[0]
+            b_ref_j, u_ref_j = bref[NB * j:NB * (j + 1)], uref[NU * j:NU * (j + 1)]
+            cost += f["stage"](b, uj, b_ref_j, u_ref_j, obs_m)[0]
             b = f["dynamics"](b, uj)
             # pitch and obstacle rows of the constraints on the predicted belief
             cons.append(f["constraints"](b, uj, obs_m)[6:])

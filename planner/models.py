@@ -1,4 +1,5 @@
-"""Kinematics of the UAV and the ground target, and the radar measurement model (docs/design.md#models).
+"""Kinematics of the UAV and the ground target, and the radar measurement model
+(docs/design.md#models).
 
 Shapes: functions broadcast over leading axes, so ``s: [..., 5]`` may be one state or a
 stack of sigma points.
@@ -11,7 +12,8 @@ UAV (paper eq. 3–4), ``s = [x, y, z, φ, β]``, ``u = [V, φ̇, β̇]``:
            \\sin φ & 0 & 0\\\\ 0 & 1 & 0\\\\ 0 & 0 & 1 \\end{bmatrix}
 
 Target truth (paper eq. 8–9), ``sᵗ = [x, y, θ]``, ``uᵗ = [V, θ̇]``; the tracker's model is the
-same with ``V`` and ``ω = θ̇`` carried in the state as random walks (docs/design.md#models, reading taken).
+same with ``V`` and ``ω = θ̇`` carried in the state as random walks (docs/design.md#models, reading
+taken).
 
 Radar: the line of sight ``d = pᵗ − pᵛ`` (target on the ground, ``zᵗ = 0``) rotated into the
 UAV body frame (x forward, y left, z up): ``d_b = R_y(φ) R_z(−β) d``; then

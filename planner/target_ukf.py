@@ -1,4 +1,6 @@
-"""Unscented Kalman filter for the ground target, fusing radar from several UAVs (docs/design.md#models–3).
+"""Unscented Kalman filter for the ground target, fusing radar from several UAVs
+(docs/design.md#models,
+#beliefs).
 
 State ``x = [x, y, θ, V, ω]`` (``θ`` an angle); measurement of UAV ``i``:
 ``z_i = [ρ, a, e]`` in UAV ``i``'s body frame (``a``, ``e`` angles).
@@ -19,7 +21,7 @@ navigation belief, ``s_i = s̄_i − e_i`` with the navigation error ``e_i ∼ N
 error is correlated in time (first-order Gauss–Markov, correlation time ``τ``). Treating it as
 white measurement noise makes the filter several times overconfident, so each UAV with a
 non-zero navigation covariance gets its error ``e_i [5]`` appended to the state, and sigma points
-are drawn jointly over target and navigation errors (docs/design.md#models):
+are drawn jointly over target and navigation errors (docs/design.md#navigation-uncertainty):
 
 .. math:: X = [x; e_1; …; e_m],\\quad e_{i,k+1} = φ e_{i,k} + w,\\ φ = e^{−ΔT/τ},\\
           w ∼ N(0, (1 − φ²) P_i),\\quad z_i = h(s̄_i − e_i, x) + n_i
@@ -514,7 +516,8 @@ class TrackInitializer:
 
         It starts at the window's first step from the fit, its covariance widened by the
         number of fixes up to ``INIT_WIDEN_MAX`` (the prior then holds about one fix's worth
-        of the same data, so the replay counts it nearly once), and fuses each step's measurements in turn. The fixes
+        of the same data, so the replay counts it nearly once), and fuses each step's measurements
+        in turn. The fixes
         invert each measurement through its elevation, 0.017 rad of noise or about 6 m on the
         ground at 300 m; the filter uses the 0.1 m range and models the navigation errors, so
         the track starts metres closer than the fit alone would put it.

@@ -1,4 +1,5 @@
-"""The trajectory-tracking problem of one UAV, defined once for CILQG and IPOPT (docs/design.md#cilqg–7).
+"""The trajectory-tracking problem of one UAV, defined once for CILQG and IPOPT
+(docs/design.md#cilqg).
 
 Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, horizon ``N``,
 ``P_max`` obstacle slots (unused slots are far away and have zero radius).
@@ -11,7 +12,8 @@ Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, ho
   obstacle clearance of the belief,
   ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``.
 
-CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (docs/design.md#cilqg); IPOPT keeps ``c ≤ 0``
+CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (docs/design.md#cilqg); IPOPT keeps
+``c ≤ 0``
 as hard constraints and minimises the same cost including the barriers, so the two optimise the
 same objective and their costs can be compared directly.
 """
@@ -125,8 +127,8 @@ class TrackingProblem:
     def _symbolic_dynamics(self, b: ca.SX, u: ca.SX, dt: ca.SX | float | None = None,
                            input_cov: ca.SX | None = None, nav_cov: ca.SX | None = None) -> ca.SX:
         dt = self.dt_s if dt is None else dt
-        input_cov = ca.DM(self.input_cov) if input_cov is None else input_cov
-        nav_cov = ca.DM(self.nav_cov) if nav_cov is None else nav_cov
+        q_in: ca.SX | ca.DM = ca.DM(self.input_cov) if input_cov is None else input_cov
+        r_nav: ca.SX | ca.DM = ca.DM(self.nav_cov) if nav_cov is None else nav_cov
         n = 5
         lam = self.ukf_alpha**2 * (n + self.ukf_kappa) - n
         wm = [lam / (n + lam)] + [0.5 / (n + lam)] * (2 * n)
@@ -147,8 +149,8 @@ class TrackingProblem:
         g[2, 0] = ca.sin(phi)
         g[3, 1] = 1.0
         g[4, 2] = 1.0
-        p = p + dt**2 * (g @ input_cov @ g.T)
-        s = p + nav_cov
+        p = p + dt**2 * (g @ q_in @ g.T)
+        s = p + r_nav
         p_post = p - p @ ca.solve(s, p)
         p_post = 0.5 * (p_post + p_post.T)
         return _pack(m, p_post)
@@ -191,7 +193,8 @@ class TrackingProblem:
         stage = track + barrier
         z = ca.vertcat(b, u)
         jc = ca.jacobian(cons, z)
-        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (docs/design.md#cilqg), exact tracking Hessian
+        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (docs/design.md#cilqg), exact
+        # tracking Hessian
         hess = ca.diag(ca.vertcat(2 * w, 2 * wu)) + jc.T @ ca.diag(c.barrier_q2**2 * expo) @ jc
         grad = ca.gradient(stage, z)
         term = ca.sum1(wn * db**2)
@@ -238,10 +241,12 @@ class TrackingProblem:
         uu = ca.SX.sym("u", NU)
         bound = ca.Function("linearise_bound", [bb, uu],
                             lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov)))
-        dyn_generic = ca.Function("swarmtrack_belief_dynamics_v1", [b, u, dt, qm, rn], [ca.cse(nxt)])
+        dyn_generic = ca.Function("swarmtrack_belief_dynamics_v1", [b, u, dt, qm, rn],
+                                  [ca.cse(nxt)])
         dyn = _compiled_generic(dyn_generic)
         dyn_bound = ca.Function("dynamics_bound", [bb, uu],
-                                [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))])
+                                [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov),
+                                     ca.DM(self.nav_cov))])
         return {"linearise": bound, "dynamics": dyn_bound, "stage": self.functions["stage"],
                 "terminal": self.functions["terminal"]}
 

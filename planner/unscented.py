@@ -34,7 +34,8 @@ class SigmaWeights:
     wc: FloatArray
 
     @classmethod
-    def merwe(cls, n: int, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> SigmaWeights:
+    def merwe(cls, n: int, alpha: float = 1.0, beta: float = 2.0,
+              kappa: float = 0.0) -> SigmaWeights:
         lam = alpha**2 * (n + kappa) - n
         if n + lam <= 0:
             raise ValueError(f"sigma-point scaling n + λ = {n + lam} must be positive")

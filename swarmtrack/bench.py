@@ -21,11 +21,13 @@ def _timed(fn: Callable[[], object], repeats: int) -> dict[str, float]:
         t0 = time.perf_counter()
         fn()
         times[k] = time.perf_counter() - t0
-    return {"median_ms": float(np.median(times) * 1e3), "p99_ms": float(np.percentile(times, 99) * 1e3)}
+    return {"median_ms": float(np.median(times) * 1e3),
+            "p99_ms": float(np.percentile(times, 99) * 1e3)}
 
 
 def machine() -> dict[str, Any]:
-    return {"machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"}
+    cores = os.cpu_count()
+    return {"machine": f"{platform.machine()} {cores} cores, Python {platform.python_version()}"}
 
 
 def bench_estimation(repeats: int = 2000) -> dict[str, Any]:

@@ -84,7 +84,7 @@ def _swarm_file(count: int) -> Iterator[Path]:
 
 def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
          lockstep: bool) -> tuple[GroundStation, dict[str, Any], float]:
-    from vehicle_sim.launch import free_base_port, launch_sim
+    from swarmtrack.launch import free_base_port, launch_sim
 
     base = free_base_port(count)
     extra = ["--duration", str(sim_s + 5), "--gcs-port", str(base + 200)]

@@ -17,7 +17,8 @@ from typing import Any
 
 from planner.config import Scenario, UavConfig, load_scenario, resolve_scenario_path
 from swarmlink import swarmtrack as mavlink
-from vehicle_sim.launch import MavClient, free_base_port
+from swarmtrack import output
+from swarmtrack.launch import MavClient, free_base_port
 from vehicle_sim.ports import PortLayout
 from vehicle_sim.server import SimOptions, SimServer
 
@@ -94,6 +95,4 @@ def bench_sim(scenario: str = "paper", n_vehicles: int = 20, sim_s: float = 5.0)
 
 
 if __name__ == "__main__":
-    import json
-
-    print(json.dumps(bench_sim(), indent=1))  # noqa: T201
+    output.json_line(bench_sim())

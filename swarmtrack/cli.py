@@ -1,16 +1,19 @@
 """The ``swarmtrack`` command: one entry point, a subcommand per job.
 
 This module is the composition root: it only parses arguments and hands each subcommand to
-the package that owns it (``vehicle_sim`` for emulators, ``gcs`` for the ground station and the
-offline loop, ``api`` for the service); imports are lazy so that ``swarmtrack configure`` does
-not load FastAPI or pymavlink.
+a module of this package (``sim_command`` runs ``vehicle_sim``'s emulators, ``station_command``
+the ground station with or without its REST API, ``commands`` the offline loop and the
+benchmarks, and one module per tool). Every subcommand writes to the terminal through
+:mod:`swarmtrack.output`.
+Each subcommand's module is imported only when the parser is built or the command runs, so
+that ``swarmtrack configure`` does not load FastAPI or pymavlink; the layering test reads
+these module paths as imports.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import sys
 from collections.abc import Callable, Sequence
 
@@ -20,8 +23,8 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "configure": ("swarmtrack.commands", "add_configure_args", "configure"),
     "simulate": ("swarmtrack.commands", "add_simulate_args", "simulate"),
     "bench": ("swarmtrack.commands", "add_bench_args", "bench"),
-    "sim": ("vehicle_sim.cli", "add_sim_args", "sim"),
-    "gcs": ("api.serve", "add_serve_args", "serve"),
+    "sim": ("swarmtrack.sim_command", "add_sim_args", "sim"),
+    "gcs": ("swarmtrack.station_command", "add_gcs_args", "gcs"),
     "run": ("swarmtrack.run", "add_run_args", "run"),
     "evaluate": ("swarmtrack.evaluate", "add_evaluate_args", "evaluate"),
     "impair": ("swarmtrack.impair", "add_impair_args", "impair"),
@@ -46,28 +49,19 @@ def _resolve(module: str, name: str) -> Callable[..., object]:
     return fn
 
 
-def build_parser(available: dict[str, tuple[str, str, str]] | None = None) -> argparse.ArgumentParser:
+def build_parser(
+        commands: dict[str, tuple[str, str, str]] | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarmtrack", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (module, add_args, _handler) in (available or _available()).items():
+    for name, (module, add_args, _handler) in (commands or _COMMANDS).items():
         p = sub.add_parser(name, help=_HELP.get(name, ""))
         _resolve(module, add_args)(p)
     return parser
 
 
-def _available() -> dict[str, tuple[str, str, str]]:
-    """Subcommands whose modules exist in this checkout."""
-    out = {}
-    for name, spec in _COMMANDS.items():
-        if importlib.util.find_spec(spec[0]) is not None:
-            out[name] = spec
-    return out
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    available = _available()
-    args = build_parser(available).parse_args(argv)
-    module, _add, handler = available[args.command]
+    args = build_parser().parse_args(argv)
+    module, _add, handler = _COMMANDS[args.command]
     code = _resolve(module, handler)(args)
     return int(code) if isinstance(code, int) else 0
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from typing import Any
 
 import numpy as np
 
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path, with_overrides
+from swarmtrack import output
 
 
 def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -24,7 +23,7 @@ def _load(name: str) -> Any:
     try:
         return load_scenario(resolve_scenario_path(name))
     except ScenarioError as err:
-        print(f"swarmtrack: {err}", file=sys.stderr)
+        output.error("", str(err))
         return None
 
 
@@ -49,10 +48,9 @@ def configure(args: argparse.Namespace) -> int:
     out = (first if not first.feasible or s.formation.mode == "fixed"
            else opt.goal_result(mean, alt)).as_dict()
     if args.json:
-        print(json.dumps(out))
+        output.json_line(out)
     else:
-        for key, value in out.items():
-            print(f"{key:>14}: {value}")
+        output.table(out, width=14)
     return 0 if out["feasible"] else 1
 
 
@@ -73,14 +71,13 @@ def bench(args: argparse.Namespace) -> int:
         try:
             fn = getattr(importlib.import_module(mod), f"bench_{args.what}")
         except (ImportError, AttributeError) as err:
-            print(f"swarmtrack: bench {args.what} is not available: {err}", file=sys.stderr)
+            output.error("bench", f"{args.what} is not available: {err}")
             return 2
     result = fn(repeats=args.repeats) if args.what in ("estimation", "control") else fn()
     if args.json:
-        print(json.dumps(result))
+        output.json_line(result)
     else:
-        for key, value in result.items():
-            print(f"{key:>28}: {value}")
+        output.table(result)
     return 0
 
 
@@ -112,15 +109,13 @@ def simulate(args: argparse.Namespace) -> int:
         try:
             s = with_overrides(s, args.set)
         except ScenarioError as err:
-            print(f"swarmtrack: {err}", file=sys.stderr)
+            output.error("simulate", str(err))
             return 2
     duration = args.duration or s.scenario.duration_s
     bar = None
     progress = None
-    if not args.json and sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(duration, 1), unit="sim s", file=sys.stderr)
+    if not args.json and output.interactive():
+        bar = output.progress_bar(round(duration, 1), "sim s")
         last = {"t": 0.0}
 
         def progress(t: float) -> None:
@@ -140,8 +135,7 @@ def simulate(args: argparse.Namespace) -> int:
         write_mission_dir(Path(args.mission_dir), resolve_scenario_path(args.scenario), metrics,
                           rec, args.set)
     if args.json:
-        print(json.dumps(metrics))
+        output.json_line(metrics)
     else:
-        for key, value in metrics.items():
-            print(f"{key:>28}: {value}")
+        output.table(metrics)
     return 0

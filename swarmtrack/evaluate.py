@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from swarmtrack import output
+
 
 @dataclass(frozen=True)
 class Configuration:
@@ -322,18 +324,17 @@ def add_evaluate_args(parser: argparse.ArgumentParser) -> None:
 
 def evaluate(args: argparse.Namespace) -> int:
     """Run ``swarmtrack evaluate``; returns the exit status."""
-    err = sys.stderr
     if args.seeds < 1 or (args.workers is not None and args.workers < 1):
-        err.write("swarmtrack evaluate: --seeds and --workers must be at least 1\n")
+        output.error("evaluate", "--seeds and --workers must be at least 1")
         return 2
     if args.duration is not None and not args.duration > 0:
-        err.write("swarmtrack evaluate: --duration must be positive\n")
+        output.error("evaluate", "--duration must be positive")
         return 2
     try:
         configs = configurations(None if args.configs is None else
                                  [n.strip() for n in args.configs.split(",") if n.strip()])
     except ValueError as exc:
-        err.write(f"swarmtrack evaluate: {exc}\n")
+        output.error("evaluate", str(exc))
         return 2
     seeds = list(range(1, args.seeds + 1))
     wall0 = time.perf_counter()
@@ -341,12 +342,12 @@ def evaluate(args: argparse.Namespace) -> int:
         with executor(args.workers, args.scheduler) as pool:
             runs = run_study(configs, seeds, args.duration, pool)
     except OSError as exc:
-        err.write(f"swarmtrack evaluate: cannot reach the workers: {exc}\n")
+        output.error("evaluate", f"cannot reach the workers: {exc}")
         return 1
     write_outputs(configs, runs, args.duration, args.output)
-    sys.stdout.write((args.output / "summary.md").read_text(encoding="utf-8"))
-    sys.stdout.write(f"\n{len(runs)} runs in {time.perf_counter() - wall0:.0f} s; "
-                     f"written to {args.output}/\n")
+    output.text((args.output / "summary.md").read_text(encoding="utf-8"))
+    output.text(f"\n{len(runs)} runs in {time.perf_counter() - wall0:.0f} s; "
+                f"written to {args.output}/")
     return 0
 
 

@@ -32,13 +32,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import json
 import random
 import sys
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from gcs.signals import on_stop_signals
+from swarmtrack import output
 
 Address = tuple[str, int]
 
@@ -312,7 +312,7 @@ def impair(args: argparse.Namespace) -> int:
                          duplicate=args.duplicate, reorder=args.reorder,
                          reorder_delay_s=args.reorder_delay, corrupt=args.corrupt)
     except ImpairmentError as err:
-        sys.stderr.write(f"swarmtrack impair: {err}\n")
+        output.error("impair", str(err))
         return 2
     fwd = imp if args.direction in ("both", "forward") else CLEAN
     back = imp if args.direction in ("both", "back") else CLEAN
@@ -322,15 +322,14 @@ def impair(args: argparse.Namespace) -> int:
     try:
         asyncio.run(_serve(proxy, args.duration))
     except OSError as err:
-        sys.stderr.write(f"swarmtrack impair: cannot open the ports: {err}\n")
+        output.error("impair", f"cannot open the ports: {err}")
         return 1
     summary = proxy.summary()
     if args.json:
-        sys.stdout.write(json.dumps(summary) + "\n")
+        output.json_line(summary)
     else:
-        for name, s in summary.items():
-            sys.stdout.write(f"{name} {s['listen'][1]}->{s['target'][1]}: forward {s['forward']}"
-                             f"; back {s['back']}\n")
+        output.text("\n".join(f"{name} {s['listen'][1]}->{s['target'][1]}: forward "
+                              f"{s['forward']}; back {s['back']}" for name, s in summary.items()))
     return 0
 
 
@@ -338,9 +337,8 @@ async def _serve(proxy: ImpairmentProxy, duration_s: float | None) -> None:
     stop = asyncio.Event()
     with on_stop_signals(stop.set):
         async with proxy:
-            sys.stdout.write(json.dumps({"event": "start", "links": {
-                n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}}) + "\n")
-            sys.stdout.flush()
+            output.json_line({"event": "start", "links": {
+                n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}})
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), duration_s)
 

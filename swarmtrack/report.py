@@ -17,7 +17,6 @@ import argparse
 import html
 import json
 import math
-import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from gcs.records.mission_dir import (
     load_mission,
     write_mission_dir,
 )
+from swarmtrack import output
 
 REPORT = "report.html"
 FIGURE_DIR = "figures"
@@ -46,8 +46,8 @@ __all__ = ["ARRAYS", "METRICS", "SCENARIO", "TIMESERIES", "Mission", "MissionErr
 
 CHI2_2DOF_95 = -2.0 * math.log(0.05)  # 5.991: the 95 % quantile of χ²(2), closed form
 
-# Aims of the project's metrics (README "Numbers"; docs/design.md#paper-scenario for the estimation and tracking
-# maxima): metric -> ("<=" | ">=", value).
+# Aims of the project's metrics (docs/measurements.md; docs/design.md#paper-scenario for the
+# estimation and tracking maxima): metric -> ("<=" | ">=", value).
 AIMS: dict[str, tuple[str, float]] = {
     "estimation_error_rms_m": ("<=", 2.0),
     "estimation_error_max_m": ("<=", 4.0),
@@ -86,7 +86,8 @@ def confidence_ellipse(mean_xy: np.ndarray, cov_xy: np.ndarray, n: int = 121,
     w, v = np.linalg.eigh(0.5 * (cov_xy + cov_xy.T))
     t = np.linspace(0.0, 2.0 * math.pi, n)
     circle = np.stack([np.cos(t), np.sin(t)])
-    return np.asarray(mean_xy[:, None] + v @ (np.sqrt(np.maximum(w, 0.0) * chi2)[:, None] * circle)).T
+    axes = np.sqrt(np.maximum(w, 0.0) * chi2)[:, None]
+    return np.asarray(mean_xy[:, None] + v @ (axes * circle)).T
 
 
 # --------------------------------------------------------------------------- figures
@@ -442,11 +443,10 @@ def report(args: argparse.Namespace) -> int:
     try:
         paths = write_report(args.mission_dir, args.output)
     except MissionError as err:
-        print(f"swarmtrack report: {err}", file=sys.stderr)  # noqa: T201
+        output.error("report", str(err))
         return 2
     if args.json:
-        print(json.dumps({"report": str(paths[-1]), "figures": [str(p) for p in paths[:-1]]}))  # noqa: T201
+        output.json_line({"report": str(paths[-1]), "figures": [str(p) for p in paths[:-1]]})
     else:
-        for p in paths:
-            print(p)  # noqa: T201
+        output.text("\n".join(str(p) for p in paths))
     return 0

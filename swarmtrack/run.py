@@ -1,10 +1,10 @@
 """``swarmtrack run [SCENARIO] [--lockstep | --speed X] [--duration S] [--mission-dir DIR]
 [--no-api] [--api-port P] [--json]``: emulators, ground station and API in one command.
 
-Starts two child processes — the emulators (``python -m vehicle_sim``, i.e. ``swarmtrack
-sim``) and the ground station with its API (``python -m api.serve``, i.e. ``swarmtrack gcs
---api-port``) — on a free port range, shows a progress bar and the dashboard's address on
-stderr, and at the end (or on Ctrl-C, which aborts the mission) stops both (SIGINT, then
+Starts two child processes — the emulators (``python -m swarmtrack sim``) and the ground
+station with its API (``python -m swarmtrack gcs --api-port``) — on a free port range, shows a
+progress bar and the dashboard's address on stderr, and at the end (or on Ctrl-C, which aborts
+the mission) stops both (SIGINT, then
 SIGTERM, then SIGKILL, each bounded), so that no process is left. The station writes
 ``timeseries.npz``, ``metrics.json`` and ``scenario.toml`` into the mission directory (default
 ``missions/<scenario>-<UTC time>``); this command then adds the figures and ``report.html``
@@ -29,8 +29,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from swarmtrack import output
+from swarmtrack.launch import free_base_port
 from swarmtrack.report import MissionError, write_report
-from vehicle_sim.launch import free_base_port
 
 STOP_TIMEOUT_S = 20.0
 
@@ -59,7 +60,7 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
 def _bar(t: float | None, total: float, state: str, width: int = 30) -> str:
     frac = 0.0 if t is None or total <= 0 else min(1.0, t / total)
     fill = int(round(frac * width))
-    return (f"\r[{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}% "
+    return (f"[{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}% "
             f"{0.0 if t is None else t:7.1f}/{total:.0f} s {state:<8}")
 
 
@@ -119,14 +120,14 @@ def run(args: argparse.Namespace) -> int:
         path = resolve_scenario_path(args.scenario)
         scenario = load_scenario(path)
     except ScenarioError as err:
-        print(f"swarmtrack run: {err}", file=sys.stderr)  # noqa: T201
+        output.error("run", str(err))
         return 2
     if not args.lockstep and not args.speed > 0:
-        print("swarmtrack run: --speed must be positive", file=sys.stderr)  # noqa: T201
+        output.error("run", "--speed must be positive")
         return 2
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
     if not duration > 0:
-        print("swarmtrack run: --duration must be positive", file=sys.stderr)  # noqa: T201
+        output.error("run", "--duration must be positive")
         return 2
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     mission_dir = args.mission_dir or Path("missions") / f"{scenario.scenario.name}-{stamp}"
@@ -138,11 +139,11 @@ def run(args: argparse.Namespace) -> int:
     env["SWARMTRACK_API_TOKEN"] = token
     env["PYTHONUNBUFFERED"] = "1"
     py = sys.executable
-    sim_cmd = [py, "-m", "vehicle_sim", str(path), "--base-port", str(base),
+    sim_cmd = [py, "-m", "swarmtrack", "sim", str(path), "--base-port", str(base),
                "--duration", str(duration + 60.0), "--out", str(mission_dir / "sim")]
     sim_cmd += (["--lockstep", "--lockstep-timeout", "30"] if args.lockstep
                 else ["--speed", str(args.speed)])
-    gcs_cmd = [py, "-m", "api.serve", str(path), "--base-port", str(base), "--duration",
+    gcs_cmd = [py, "-m", "swarmtrack", "gcs", str(path), "--base-port", str(base), "--duration",
                str(duration), "--mission-dir", str(mission_dir), "--json", "--progress",
                "--discover-timeout", "30"]
     if not args.no_api:
@@ -157,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] | None = None
     interrupted = False
     exit_signal = int(signal.SIGINT)
-    tty = sys.stderr.isatty()
+    tty = output.interactive()
     previous = _interrupt_on_signals()
     try:
         sim = subprocess.Popen(sim_cmd, stdout=logs["sim"], stderr=subprocess.STDOUT, text=True,
@@ -181,14 +182,13 @@ def run(args: argparse.Namespace) -> int:
             ev = rec.get("event")
             if ev == "api":
                 url = f"{rec['url']}?token={token}"
-                print(f"swarmtrack run: dashboard {url}", file=sys.stderr, flush=True)  # noqa: T201
+                output.note("run", f"dashboard {url}")
             elif ev == "progress":
                 now = time.monotonic()
                 if tty or now - last_draw >= 5.0:
                     last_draw = now
-                    text = _bar(rec.get("mission_time_s"), duration, str(rec.get("state")))
-                    sys.stderr.write(text if tty else text.lstrip("\r") + "\n")
-                    sys.stderr.flush()
+                    output.status(_bar(rec.get("mission_time_s"), duration,
+                                       str(rec.get("state"))), redraw=tty)
             elif ev is None:
                 summary = rec
         gcs.wait()
@@ -197,7 +197,9 @@ def run(args: argparse.Namespace) -> int:
         interrupted = True
         if isinstance(err, _Stopped):
             exit_signal = err.signum
-        print("\nswarmtrack run: interrupted, stopping", file=sys.stderr)  # noqa: T201
+        if tty:
+            output.end_status()
+        output.note("run", "interrupted, stopping")
     finally:
         for proc in reversed(procs):  # the station first (it holds the vehicles), then the sim
             try:
@@ -213,24 +215,22 @@ def run(args: argparse.Namespace) -> int:
             f.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if tty:
-        sys.stderr.write("\n")
+    if tty and not interrupted:
+        output.end_status()
     try:
         paths = write_report(mission_dir)
     except MissionError as err:
-        print(f"swarmtrack run: no report: {err} (logs in {mission_dir})",  # noqa: T201
-              file=sys.stderr)
+        output.error("run", f"no report: {err} (logs in {mission_dir})")
         return 1
-    print(f"swarmtrack run: report {paths[-1]}", file=sys.stderr)  # noqa: T201
+    output.note("run", f"report {paths[-1]}")
     metrics = summary
     if metrics is None:
         metrics = json.loads((mission_dir / "metrics.json").read_text(encoding="utf-8"))
     metrics = {**metrics, "mission_dir": str(mission_dir), "report": str(paths[-1])}
     if args.json:
-        print(json.dumps(metrics), flush=True)  # noqa: T201
+        output.json_line(metrics)
     else:
-        for k, value in metrics.items():
-            print(f"{k:>28}: {value}")  # noqa: T201
+        output.table(metrics)
     if interrupted:
         return 128 + exit_signal
     return 0 if metrics.get("control_steps", 0) else 1

@@ -13,6 +13,8 @@ from planner.config import Scenario
 from planner.formation import FormationOptimizer
 from swarmtrack.bench_e2e import SWARM_SIZES, _throughput, swarm_scenario_text
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("count", SWARM_SIZES)
 def test_swarm_formation_is_feasible(count: int) -> None:

@@ -1,5 +1,5 @@
-"""End to end: real emulators (``vehicle_sim.launch``, lockstep) and a real ground station with
-its API in one process (``python -m api.serve``, i.e. ``swarmtrack gcs --api-port``) over
+"""End to end: real emulators (``swarmtrack.launch``, lockstep) and a real ground station with
+its API in one process (``python -m swarmtrack gcs --api-port``) over
 UDP and HTTP; then the dashboard in headless Chromium (chromedriver's W3C WebDriver REST API
 through httpx), which must draw the vehicles the API reports, and whose Abort button aborts.
 """
@@ -21,7 +21,9 @@ from typing import Any
 import httpx
 import pytest
 
-from vehicle_sim.launch import free_base_port, launch_sim
+from swarmtrack.launch import free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
 
 TOKEN = "e2e-token-not-secret"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -60,7 +62,7 @@ def station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
     with launch_sim("paper", base, ["--lockstep", "--lockstep-timeout", "30",
                                     "--duration", "400"]):
         proc = subprocess.Popen(
-            [sys.executable, "-m", "api.serve", "paper", "--base-port", str(base),
+            [sys.executable, "-m", "swarmtrack", "gcs", "paper", "--base-port", str(base),
              "--duration", "300", "--api-port", "0", "--progress", "--json",
              "--mission-dir", str(mission_dir)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, settings
 from schemathesis.specs.openapi.checks import negative_data_rejection, positive_data_acceptance
 
 from planner.config import SCENARIO_DIR, load_scenario
-from tests.test_api_unit import TOKEN, make_app
+from tests.support.api_memory import TOKEN, make_app
 
 app, service, launcher = make_app()
 # one flying mission so that the live resources answer with data
@@ -50,8 +50,8 @@ def test_with_token(case: Any) -> None:
 @schema.include(path_regex=r"^/api/v1/").parametrize()
 @settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
 def test_without_token_is_401(case: Any) -> None:
-    if case.method.upper() != case.operation.method.upper():
-        return  # an undocumented method: 405 comes before auth and reveals nothing
+    # undocumented methods too (schemathesis also sends e.g. TRACE): auth comes before routing,
+    # so a caller without the token cannot even learn which methods a path has
     response = case.call(headers={"Authorization": "Bearer not-the-token"})
     assert response.status_code == 401, (case.method, case.path, response.text)
     response = case.call()
@@ -68,4 +68,5 @@ def test_schema_declares_bearer_security() -> None:
                 assert "401" in op["responses"], path
 
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning:schemathesis.*")
+pytestmark = [pytest.mark.unit,
+              pytest.mark.filterwarnings("ignore::DeprecationWarning:schemathesis.*")]

@@ -8,21 +8,13 @@ import pytest
 
 from planner.cilqg import CILQG, keep_in_box
 from planner.config import load_scenario
-from planner.formation import predict_track, reference_inputs, reference_states
 from planner.models import navigation_covariance
 from planner.tracking_problem import TrackingProblem, obstacle_array
-from planner.uav_belief import belief_step, pack_belief, steady_state_covariance
+from planner.uav_belief import belief_step, pack_belief
 from planner.unscented import SigmaWeights
+from tests.support.cilqg_cases import tracking_instance
 
-ALT = np.array([300.0, 301.0, 302.0])
-
-
-@pytest.fixture(scope="module")
-def problem() -> TrackingProblem:
-    s = load_scenario("scenarios/paper.toml")
-    a = s.airframe
-    icov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2, a.yaw_rate_noise_radps**2])
-    return TrackingProblem(s.control, a, icov, navigation_covariance(s.navigation))
+pytestmark = pytest.mark.unit
 
 
 def _belief(problem: TrackingProblem) -> np.ndarray:
@@ -31,7 +23,8 @@ def _belief(problem: TrackingProblem) -> np.ndarray:
 
 def test_symbolic_dynamics_equal_the_numpy_unscented_prediction(problem: TrackingProblem) -> None:
     b, u = _belief(problem), np.array([21.0, 0.02, -0.05])
-    expect = belief_step(b, u, problem.dt_s, problem.input_cov, problem.nav_cov, SigmaWeights.merwe(5))
+    expect = belief_step(b, u, problem.dt_s, problem.input_cov, problem.nav_cov,
+                         SigmaWeights.merwe(5))
     got = np.asarray(problem.functions["dynamics"](b, u)).ravel()
     np.testing.assert_allclose(got, expect, atol=1e-12)
 
@@ -59,21 +52,8 @@ def test_jacobians_match_finite_differences(problem: TrackingProblem) -> None:
         np.testing.assert_allclose(bm[:, k], fd, rtol=1e-4, atol=1e-6)
 
 
-def _instance(problem: TrackingProblem, offset: np.ndarray):  # type: ignore[no-untyped-def]
-    pref = steady_state_covariance(np.array([20.0, 0.0, 0.0]), 0.1, problem.input_cov,
-                                   problem.nav_cov, SigmaWeights.merwe(5))
-    track = predict_track(np.array([0.0, 0.0, 0.0, 20.0, 0.02]), 0.1, problem.horizon)
-    b_ref = np.array([pack_belief(reference_states(t, 0.49, 100.0, 0.0, ALT)[0], pref)
-                      for t in track])
-    u_ref = np.array([reference_inputs(t, 0.49, 100.0, 0.0, 3)[0] for t in track[:-1]])
-    b0 = b_ref[0].copy()
-    b0[:5] += offset
-    b0[5:] = pack_belief(np.zeros(5), problem.nav_cov)[5:]
-    return b0, b_ref, u_ref
-
-
 def test_cilqg_reduces_the_cost_and_converges(problem: TrackingProblem) -> None:
-    b0, b_ref, u_ref = _instance(problem, np.array([2.0, -1.0, 0.5, 0.0, 0.05]))
+    b0, b_ref, u_ref = tracking_instance(problem, np.array([2.0, -1.0, 0.5, 0.0, 0.05]))
     obs = obstacle_array([], b0[:2])
     solver = CILQG(problem)
     res = solver.solve(b0, b_ref, u_ref, obs)
@@ -161,7 +141,7 @@ def test_saturated_solves_converge_and_fly_no_worse() -> None:
     rng = np.random.default_rng(123)
     iters, flown = [], []
     for _ in range(40):
-        b0, b_ref, u_ref = _instance(prob, rng.normal(0.0, [15.0, 15.0, 3.0, 0.05, 0.4]))
+        b0, b_ref, u_ref = tracking_instance(prob, rng.normal(0.0, [15.0, 15.0, 3.0, 0.05, 0.4]))
         obs = obstacle_array([], b0[:2])
         pair = boxed.solve(b0, b_ref, u_ref, obs), unboxed.solve(b0, b_ref, u_ref, obs)
         assert pair[0].converged
@@ -183,7 +163,7 @@ def test_saturated_solve_converges_in_few_iterations(problem: TrackingProblem,
     """The track-start cases of a 24-UAV swarm in real time (15 m and 0.17 rad off): kept in
     the box the solve converges in 4–10 iterations; without, it takes 10–20 (two of these
     never converge)."""
-    b0, b_ref, u_ref = _instance(problem, np.array(offset))
+    b0, b_ref, u_ref = tracking_instance(problem, np.array(offset))
     obs = obstacle_array([], b0[:2])
     boxed = CILQG(problem).solve(b0, b_ref, u_ref, obs)
     unboxed = CILQG(problem, box_trigger=np.inf).solve(b0, b_ref, u_ref, obs)
@@ -192,7 +172,7 @@ def test_saturated_solve_converges_in_few_iterations(problem: TrackingProblem,
 
 
 def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> None:
-    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    b0, b_ref, u_ref = tracking_instance(problem, np.zeros(5))
     # an obstacle whose edge is 2 m beyond the UAV's path
     x, y = b0[0] + 6.0, b0[1] + 17.0
     obs = obstacle_array([(x, y, 10.0)], b0[:2])
@@ -204,7 +184,7 @@ def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> No
 
 
 def test_failed_solve_falls_back_to_finite_inputs(problem: TrackingProblem) -> None:
-    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    b0, b_ref, u_ref = tracking_instance(problem, np.zeros(5))
     b0[0] = np.nan
     res = CILQG(problem).solve(b0, b_ref, u_ref, obstacle_array([], np.zeros(2)))
     assert res.fallback and not res.converged and res.message
@@ -234,7 +214,7 @@ def ipopt(problem: TrackingProblem):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("seed", range(6))
 def test_cilqg_reaches_the_ipopt_optimum(problem: TrackingProblem, ipopt, seed: int) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(seed)
-    b0, b_ref, u_ref = _instance(problem, rng.normal(size=5) * [2.0, 2.0, 1.0, 0.02, 0.05])
+    b0, b_ref, u_ref = tracking_instance(problem, rng.normal(size=5) * [2.0, 2.0, 1.0, 0.02, 0.05])
     obs = obstacle_array([], b0[:2])
     ours = CILQG(problem, tolerance=1e-5).solve(b0, b_ref, u_ref, obs)
     ref = ipopt.solve(b0, b_ref, u_ref, obs)
@@ -251,7 +231,7 @@ def test_cilqg_reaches_the_ipopt_optimum(problem: TrackingProblem, ipopt, seed: 
 
 
 def test_ipopt_respects_the_hard_constraints(problem: TrackingProblem, ipopt) -> None:  # type: ignore[no-untyped-def]
-    b0, b_ref, u_ref = _instance(problem, np.zeros(5))
+    b0, b_ref, u_ref = tracking_instance(problem, np.zeros(5))
     x, y = b0[0] + 6.0, b0[1] + 17.0
     obs = obstacle_array([(x, y, 10.0)], b0[:2])
     res = ipopt.solve(b0, b_ref, u_ref, obs)

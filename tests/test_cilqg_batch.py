@@ -8,7 +8,9 @@ import pytest
 from planner.cilqg import CILQG
 from planner.tracking_problem import TrackingProblem, obstacle_array
 from tests.oracles.cilqg_reference import ReferenceCILQG
-from tests.test_cilqg import _instance, problem  # noqa: F401  (the module's fixture)
+from tests.support.cilqg_cases import tracking_instance
+
+pytestmark = pytest.mark.unit
 
 
 def _instances(prob: TrackingProblem, count: int, seed: int):  # type: ignore[no-untyped-def]
@@ -16,7 +18,7 @@ def _instances(prob: TrackingProblem, count: int, seed: int):  # type: ignore[no
     out = []
     for i in range(count):
         offset = rng.normal(0.0, [3.0, 3.0, 1.5, 0.02, 0.08])
-        b0, b_ref, u_ref = _instance(prob, offset)
+        b0, b_ref, u_ref = tracking_instance(prob, offset)
         obs = obstacle_array([], b0[:2])
         if i % 3 == 1:  # an obstacle next to the path: the barriers are active
             obs = obstacle_array([(b0[0] + 6.0, b0[1] + 17.0 + rng.normal(), 10.0)], b0[:2])
@@ -51,7 +53,7 @@ def test_batch_equals_the_single_solver_when_saturated(problem: TrackingProblem)
     cases = []
     for i in range(6):
         offset = rng.normal(0.0, [8.0, 8.0, 2.0, 0.03, 0.2])
-        b0, b_ref, u_ref = _instance(problem, offset)
+        b0, b_ref, u_ref = tracking_instance(problem, offset)
         cases.append((b0, b_ref, u_ref, obstacle_array([], b0[:2]), None if i % 2 else u_ref))
     _check(problem, cases)
 

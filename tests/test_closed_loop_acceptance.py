@@ -1,7 +1,7 @@
 """Full 500 s offline runs of the paper's scenarios with CILQG (seeded; slow, run in CI).
 
 Issue 3's targets are asserted at the target, on seed 1 of both scenarios and seeds 2 and 3 of
-``paper.toml`` (README, *Numbers*). Each entity draws from its own stream
+``paper.toml`` (docs/measurements.md). Each entity draws from its own stream
 (``vehicle_sim.truth.rng_for``), so the target's motion and the navigation errors are the same
 whatever the loop decides.
 """

@@ -12,8 +12,6 @@ from __future__ import annotations
 import argparse
 import ast
 import fnmatch
-import importlib
-import importlib.util
 import re
 import shlex
 import socket
@@ -25,12 +23,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
+from api.app import create_app
 from planner.config import load_scenario
-from vehicle_sim.cli import _ports
+from swarmtrack.sim_command import _ports
 from vehicle_sim.ports import PortLayout
 
-yaml = pytest.importorskip("yaml", reason="PyYAML is needed to read docker-compose.yml")
+pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "docker-compose.yml"
@@ -186,8 +186,8 @@ def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str
     ports = [p for svc in emulators.values()
              for p in map(int, re.findall(r"\d{4,5}", _healthcheck_code(svc)))]
     ports += [14521 + k for k in emulators]
-    if not all(_port_free(p) for p in ports):
-        pytest.skip(f"some of the default emulator ports {sorted(ports)} are in use on this host")
+    busy = sorted(p for p in ports if not _port_free(p))
+    assert not busy, f"the compose emulators' ports {busy} are in use on this host: free them"
     for svc in emulators.values():
         assert _healthy(svc) == 1
     procs = []
@@ -229,13 +229,7 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
     assert command[command.index("--mission-dir") + 1] == "/missions"
     assert any(str(v).endswith(":/missions") for v in svc["volumes"])
     assert "--lockstep" not in command
-    if "gcs" not in _subcommands(parser):
-        if importlib.util.find_spec("gcs.cli") is None:
-            pytest.skip("the `gcs` subcommand is not registered in swarmtrack/cli.py and gcs/cli.py "
-                        "does not exist yet")
-        from swarmtrack import cli  # not registered yet: parse with gcs/cli.py's own arguments
-
-        parser = cli.build_parser({**cli._available(), "gcs": ("gcs.cli", "add_gcs_args", "gcs")})
+    assert "gcs" in _subcommands(parser)
     args = _parse(parser, command)
     assert args.command == "gcs"
     assert args.mission_dir == Path("/missions")
@@ -248,9 +242,7 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
         layout = _ports(_parse(parser, emu["command"]))
         assert config.urls[k] == "udpin://{}:{}".format(*layout.api(k)[0]), f"vehicle {k}"
         assert config.sim_url == "udpin://{}:{}".format(*layout.sim()[0])
-    for name in ("api_port", "http_port", "port"):
-        if isinstance(getattr(args, name, None), int):
-            assert getattr(args, name) == 8000, f"--{name.replace('_', '-')} must be 8000"
+    assert args.api_port == 8000
 
 
 def test_gcs_healthcheck_hits_health(compose: dict[str, Any]) -> None:
@@ -259,14 +251,7 @@ def test_gcs_healthcheck_hits_health(compose: dict[str, Any]) -> None:
     urls = re.findall(r"https?://[^'\"\s]+", code)
     assert urls == ["http://localhost:8000/health"]
     assert (8000, 8000, "tcp") in _published(compose["services"]["gcs"])
-    if importlib.util.find_spec("api.app") is None:
-        pytest.skip("api.app (the FastAPI app) does not exist yet; cannot check its routes")
-    module = importlib.import_module("api.app")
-    app = getattr(module, "app", None)
-    if app is None and callable(getattr(module, "create_app", None)):
-        app = module.create_app()
-    assert app is not None, "api.app has neither `app` nor `create_app()`"
-    paths = {getattr(r, "path", None) for r in app.routes}
+    paths = {getattr(r, "path", None) for r in create_app(token="compose-test").routes}
     assert "/health" in paths, sorted(p for p in paths if p)
 
 
@@ -336,7 +321,8 @@ def test_dockerfile_runs_real_commands(parser: argparse.ArgumentParser) -> None:
     """The warm-up RUN (it fills the compiled-CasADi cache) is a real ``swarmtrack`` call,
     run where the scenario files are; the cache variable is the one planner.compiled reads."""
     _copies_, final, runs = _copies()
-    calls = [(shlex.split(cmd.split("&&")[0]), w) for cmd, w in runs if cmd.startswith("swarmtrack")]
+    calls = [(shlex.split(cmd.split("&&")[0]), w) for cmd, w in runs
+             if cmd.startswith("swarmtrack")]
     assert calls
     for argv, workdir in calls:
         args = _parse(parser, argv)

@@ -29,6 +29,7 @@ def _deterministic(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
             for s in summary]
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_pool_and_dask_give_the_same_table(tmp_path: Path) -> None:
     from distributed import LocalCluster
@@ -72,6 +73,7 @@ def test_pool_and_dask_give_the_same_table(tmp_path: Path) -> None:
         assert (pool_out / fig).stat().st_size > 5000
 
 
+@pytest.mark.unit
 def test_target_loss() -> None:
     t = np.arange(1, 101) * 0.1
     vis = np.ones((100, 3), dtype=bool)
@@ -84,6 +86,7 @@ def test_target_loss() -> None:
     assert out["target_unseen_fraction"] == pytest.approx(0.7)
 
 
+@pytest.mark.unit
 def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--configs", "nope"]) == 2
     assert "unknown configuration" in capsys.readouterr().err

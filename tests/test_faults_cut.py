@@ -13,13 +13,15 @@ import pytest
 
 from gcs.station import GroundStation
 from swarmtrack.impair import CLEAN, CUT, Impairment, ImpairmentProxy
-from tests.test_faults_support import (
+from tests.support.faults import (
     launch_proxied_sim,
     proxied_base_port,
     run_impaired,
     statustexts,
 )
-from tests.test_gcs_station_support import events
+from tests.support.station import events
+
+pytestmark = pytest.mark.integration
 
 CUT_AT_S, CUT_FOR_S, END_S = 12.0, 5.0, 30.0
 

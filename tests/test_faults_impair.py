@@ -11,6 +11,8 @@ import pytest
 
 from swarmtrack.impair import CUT, Impairment, ImpairmentError, ProxyLink, main
 
+pytestmark = pytest.mark.integration
+
 
 def _port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

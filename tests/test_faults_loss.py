@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from swarmtrack.impair import Impairment
-from tests.test_faults_support import launch_proxied_sim, proxied_base_port, run_impaired
-from tests.test_gcs_station_support import events
+from tests.support.faults import launch_proxied_sim, proxied_base_port, run_impaired
+from tests.support.station import events
+
+pytestmark = pytest.mark.integration
 
 DURATION_S = 60.0
 LOSSY = Impairment(loss=0.2, delay_s=0.05, jitter_s=0.05)

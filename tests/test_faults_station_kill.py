@@ -21,7 +21,9 @@ import pytest
 
 from gcs.records import read_tlog_records, rows
 from swarmlink import swarmtrack as mavlink
-from vehicle_sim.launch import free_base_port, launch_sim
+from swarmtrack.launch import free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
 
 DURATION_S = 30.0
 KILL_AFTER_S = 10.0  # of mission time
@@ -29,8 +31,8 @@ WALL_LIMIT_S = 120.0
 
 
 def _station(base: int, mission_dir: Path) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "gcs.cli", "paper", "--base-port", str(base), "--duration",
-           str(DURATION_S), "--mission-dir", str(mission_dir), "--json",
+    cmd = [sys.executable, "-m", "swarmtrack", "gcs", "paper", "--base-port", str(base),
+           "--duration", str(DURATION_S), "--mission-dir", str(mission_dir), "--json",
            "--discover-timeout", "20"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -1,4 +1,5 @@
-"""Formation geometry and the configuration optimiser (docs/design.md#formation-geometry–5)."""
+"""Formation geometry and the configuration optimiser (docs/design.md#formation-geometry,
+#configuration-optimisation)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from planner.formation import (
     reference_states,
     slot_offsets,
 )
+
+pytestmark = pytest.mark.unit
 
 ALT = np.array([300.0, 301.0, 302.0])
 

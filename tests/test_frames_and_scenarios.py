@@ -32,6 +32,8 @@ from planner.models import radar_measurement
 from planner.target_ukf import MEAS_ANGLE_IDX
 from planner.unscented import residuals
 
+pytestmark = pytest.mark.unit
+
 
 def test_enu_ned_round_trip_and_axes() -> None:
     rng = np.random.default_rng(0)
@@ -129,7 +131,8 @@ def _paper_dict() -> dict[str, object]:
         (lambda d: d["formation"].update(range_min_m=200.0), "range_min_m"),
         (lambda d: d["radar"].update(rnage_var_m2=1.0), "radar.rnage_var_m2"),
         (lambda d: d.update(uavs=[]), "uavs"),
-        (lambda d: d["uavs"][0].update(initial_position_m=[0.0, "x", 1.0]), "uavs.0.initial_position_m"),
+        (lambda d: d["uavs"][0].update(initial_position_m=[0.0, "x", 1.0]),
+         "uavs.0.initial_position_m"),
         (lambda d: d["radar"].update(max_range_m=float("nan")), "radar.max_range_m"),
     ],
     ids=["negative-hfov", "speed-range", "bad-mode", "range-bounds", "typo", "no-uavs",
@@ -176,5 +179,6 @@ def test_scenario_written_as_toml_reads_back_equal(path: Path) -> None:
 
     s = load_scenario(path)
     assert parse_scenario(tomllib.loads(scenario_to_toml(s))) == s
-    changed = with_overrides(s, ["scenario.name=\"a \\\"quoted\\\" name\"", "radar.max_range_m=750.5"])
+    changed = with_overrides(s, ["scenario.name=\"a \\\"quoted\\\" name\"",
+                                 "radar.max_range_m=750.5"])
     assert parse_scenario(tomllib.loads(scenario_to_toml(changed))) == changed

@@ -1,6 +1,7 @@
 """Hostile datagrams on every UDP port the ground station and the emulators listen on.
 
-A signed, real-time session (emulators → impairment proxy → station) runs in a thread while hypothesis sends random and mutated MAVLink frames — bytes flipped,
+A signed, real-time session (emulators → impairment proxy → station) runs in a thread while
+hypothesis sends random and mutated MAVLink frames — bytes flipped,
 truncated, wrong CRC, other system/component/message ids with the CRC recomputed, absurd field
 values (NaN, ±inf, 1e38, huge integers), v1 frames, random bytes, several frames glued — to
 the station's vehicle ports ``B+k`` and simulator port ``B−20`` and to the emulators' API
@@ -36,8 +37,10 @@ from hypothesis import strategies as st
 from gcs.station import GroundStation
 from swarmlink import swarmtrack as mavlink
 from swarmtrack.impair import CLEAN, ImpairmentProxy
-from tests.test_faults_support import PROXY_OFFSET, launch_proxied_sim, proxied_base_port
-from tests.test_gcs_station_support import events, run_station
+from tests.support.faults import PROXY_OFFSET, launch_proxied_sim, proxied_base_port
+from tests.support.station import events, run_station
+
+pytestmark = pytest.mark.integration
 
 KEY = bytes(range(100, 132))
 DURATION_S = 24.0

@@ -27,9 +27,11 @@ from gcs.links.codec import MavCodec, SigningConfig
 from gcs.records import read_tlog_records, rows
 from gcs.station import GroundStation
 from swarmlink import swarmtrack as mavlink
-from tests.test_gcs_station_support import events, run_station
-from vehicle_sim.launch import free_base_port, launch_sim
+from swarmtrack.launch import free_base_port, launch_sim
+from tests.support.station import events, run_station
 from vehicle_sim.signing import wall_timestamp
+
+pytestmark = pytest.mark.integration
 
 KEY = bytes.fromhex("c0ffee00" * 4 + "0badf00d" * 4)
 DURATION_S = 10.0

@@ -21,6 +21,8 @@ from gcs.links.boundary import (
 )
 from planner.frames import covariance_ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 
+pytestmark = pytest.mark.unit
+
 F = MavCodec(dialect).factory
 NAN21 = [float("nan")] * 21
 

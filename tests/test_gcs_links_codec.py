@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
 from pymavlink.dialects.v20 import common as dialect
 
 from gcs.links.codec import MavCodec, SigningConfig
-from tests.test_gcs_links_support import KEY
+from tests.support.links import KEY
+
+pytestmark = pytest.mark.unit
 
 PEER = ("10.0.0.2", 14580)
 

@@ -8,7 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import common as dialect
 
 from gcs.links import CommandDenied, CommandTimeout, GcsLink, Px4MainMode, VehicleLink
-from tests.test_gcs_links_support import FakeClock, FakeVehicle, attach
+from tests.support.links import FakeClock, FakeVehicle, attach
+
+pytestmark = pytest.mark.unit
 
 TIMEOUT_S = 0.05
 
@@ -121,7 +123,8 @@ def test_message_interval_and_setpoint_encoding() -> None:
         assert (sp.target_system, sp.target_component) == (1, 1)
         assert (sp.vx, sp.vy, sp.vz) == pytest.approx((1.5, -2.0, 0.25))
         assert sp.yaw_rate == pytest.approx(0.1)
-        used = {dialect.POSITION_TARGET_TYPEMASK_VX_IGNORE, dialect.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+        used = {dialect.POSITION_TARGET_TYPEMASK_VX_IGNORE,
+                dialect.POSITION_TARGET_TYPEMASK_VY_IGNORE,
                 dialect.POSITION_TARGET_TYPEMASK_VZ_IGNORE,
                 dialect.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE}
         ignored = {1, 2, 4, 64, 128, 256, 1024}

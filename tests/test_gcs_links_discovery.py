@@ -10,7 +10,9 @@ from pymavlink.dialects.v20 import common as dialect
 from gcs.links import GcsLink, MockTransport, SigningConfig, VehicleNotFound, px4_custom_mode
 from gcs.links.health import SequenceTracker, TimesyncRtt
 from swarmlink import swarmtrack
-from tests.test_gcs_links_support import KEY, FakeClock, FakeVehicle, attach
+from tests.support.links import KEY, FakeClock, FakeVehicle, attach
+
+pytestmark = pytest.mark.unit
 
 
 def _link(transport: MockTransport, clock: FakeClock | None = None, **kw: object) -> GcsLink:

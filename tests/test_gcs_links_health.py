@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 from gcs.links.health import SequenceTracker
+
+pytestmark = pytest.mark.unit
 
 
 def test_reordered_packets_are_not_lost() -> None:

@@ -5,10 +5,13 @@ from __future__ import annotations
 import asyncio
 import time
 
+import pytest
 from pymavlink.dialects.v20 import common as dialect
 
 from gcs.links import GcsLink, MavCodec, open_transport
 from gcs.links.transport import Transport
+
+pytestmark = pytest.mark.integration
 
 
 async def _vehicle_loop(transport: Transport, codec: MavCodec) -> None:

@@ -6,6 +6,8 @@ import pytest
 
 from gcs.links import LinkUrl, LinkUrlError, parse_link_url
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize(
     ("url", "expected"),

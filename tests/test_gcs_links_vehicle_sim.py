@@ -15,6 +15,8 @@ from swarmlink import swarmtrack
 from vehicle_sim.ports import PortLayout
 from vehicle_sim.server import SimOptions, SimServer
 
+pytestmark = pytest.mark.integration
+
 
 def test_discovers_and_reads_the_emulated_swarm() -> None:
     scenario = load_scenario(resolve_scenario_path("paper"))

@@ -1,13 +1,9 @@
-"""The mission store: WAL, append-only, resume from the latest state, survives SIGKILL."""
+"""The mission store: WAL, append-only, resume from the latest state (SIGKILL:
+test_gcs_records_crash)."""
 
 from __future__ import annotations
 
-import os
-import signal
 import sqlite3
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +12,8 @@ import pytest
 from gcs.links.health import LinkHealth
 from gcs.records import MissionStore, latest_state, list_missions, rows, truth_rows
 from gcs.records.schema import TABLES
+
+pytestmark = pytest.mark.unit
 
 
 def _fill(store: MissionStore) -> int:
@@ -75,42 +73,6 @@ def test_tables_are_append_only(tmp_path: Path) -> None:
             conn.execute("UPDATE mission_states SET state = 'done'")
     finally:
         conn.close()
-
-
-def test_rows_survive_sigkill_of_the_writer(tmp_path: Path) -> None:
-    path = tmp_path / "killed.sqlite"
-    script = textwrap.dedent(f"""
-        import time
-        from gcs.records import MissionStore
-        store = MissionStore({str(path)!r}, commit_every_rows=100, commit_interval_s=10.0)
-        mid = store.create_mission("paper", {{"uavs": 3}})
-        for k in range(1000):
-            store.insert_command(mid, 0.1 * k, 1, [20.0, 0.0, 0.0])
-        print("committed", flush=True)  # 1000 rows = 10 full batches, all committed
-        for k in range(1000, 1050):
-            store.insert_command(mid, 0.1 * k, 1, [20.0, 0.0, 0.0])  # an open batch
-        print("pending", flush=True)
-        time.sleep(60)
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
-    try:
-        assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == b"committed"
-        assert proc.stdout.readline().strip() == b"pending"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        if proc.stdout is not None:
-            proc.stdout.close()
-    assert proc.returncode == -signal.SIGKILL
-    got = rows(path, "commands", 1)
-    assert len(got) == 1000  # every committed batch; the open one is lost, nothing torn
-    snap = latest_state(path, 1)
-    assert snap.commands[1][0] == pytest.approx(99.9)
-    with MissionStore(path) as store:  # a restarted GCS appends on
-        store.insert_command(1, 200.0, 1, [1.0, 0.0, 0.0])
-    assert latest_state(path, 1).commands[1][0] == 200.0
 
 
 def test_latest_state_errors(tmp_path: Path) -> None:

@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import os
-import signal
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -15,7 +10,9 @@ from pymavlink.dialects.v20 import common as dialect
 
 from gcs.links import GcsLink, MavCodec
 from gcs.records import TlogWriter, read_tlog_records
-from tests.test_gcs_links_support import FakeClock, FakeVehicle, attach
+from tests.support.links import FakeClock, FakeVehicle, attach
+
+pytestmark = pytest.mark.unit
 
 
 def _read_with_mavutil(path: Path, monkeypatch: pytest.MonkeyPatch) -> list:  # type: ignore[type-arg]
@@ -70,33 +67,3 @@ def test_link_records_both_directions(tmp_path: Path, monkeypatch: pytest.Monkey
     asyncio.run(run(path))
     types = [(m.get_type(), m.get_srcSystem()) for m in _read_with_mavutil(path, monkeypatch)]
     assert types == [("HEARTBEAT", 1), ("COMMAND_LONG", 255), ("COMMAND_ACK", 1)]
-
-
-def test_sigkill_loses_at_most_the_last_moments(tmp_path: Path) -> None:
-    path = tmp_path / "killed.tlog"
-    script = textwrap.dedent(f"""
-        import sys, time
-        from pymavlink.dialects.v20 import common as dialect
-        from gcs.links import MavCodec
-        from gcs.records import TlogWriter
-        codec = MavCodec(dialect, system_id=1, component_id=1)
-        tlog = TlogWriter({str(path)!r}, flush_interval_s=0.05)
-        for i in range(1000):
-            tlog.write(codec.pack(codec.factory.attitude_encode(i, 0, 0, 0, 0, 0, 0)))
-        time.sleep(0.06)
-        tlog.write(codec.pack(codec.factory.attitude_encode(1000, 0, 0, 0, 0, 0, 0)))
-        print("written", flush=True)
-        time.sleep(60)
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
-    try:
-        assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == b"written"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        if proc.stdout is not None:
-            proc.stdout.close()
-    records = list(read_tlog_records(path))
-    assert len(records) == 1001

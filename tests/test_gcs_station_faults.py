@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from gcs.station import QUIET_STREAMS_HZ, GroundStation
-from tests.test_gcs_station_support import events, run_station, start_vehicle, stop
-from vehicle_sim.launch import free_base_port
+from swarmtrack.launch import free_base_port
+from tests.support.station import events, run_station, start_vehicle, stop
+
+pytestmark = pytest.mark.integration
 
 KILL_S, RESTART_S, END_S = 20.0, 32.0, 45.0
 

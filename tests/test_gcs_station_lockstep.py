@@ -12,9 +12,11 @@ from pymavlink import mavutil
 from gcs.records import rows, truth_rows
 from gcs.station import QUIET_STREAMS_HZ
 from planner.config import load_scenario, resolve_scenario_path
+from swarmtrack.launch import free_base_port, launch_sim
 from swarmtrack.offline import simulate
-from tests.test_gcs_station_support import events, run_station
-from vehicle_sim.launch import free_base_port, launch_sim
+from tests.support.station import events, run_station
+
+pytestmark = pytest.mark.integration
 
 LONG_S = 120.0
 

@@ -23,9 +23,11 @@ from gcs.records import rows, truth_rows
 from gcs.station import GroundStation
 from swarmlink import SIM_SYSTEM_ID
 from swarmlink import swarmtrack as mavlink
-from tests.test_gcs_station_support import run_station
-from vehicle_sim.launch import free_base_port, launch_sim
+from swarmtrack.launch import free_base_port, launch_sim
+from tests.support.station import run_station
 from vehicle_sim.signing import wall_timestamp
+
+pytestmark = pytest.mark.integration
 
 DURATION_S = 8.0
 KEY_HEX = "5a" * 32

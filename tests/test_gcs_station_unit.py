@@ -6,6 +6,7 @@ import asyncio
 import math
 
 import numpy as np
+import pytest
 
 from gcs.fusion import Fusion, FusionConfig
 from gcs.lifecycle import (
@@ -18,6 +19,8 @@ from gcs.lifecycle import (
 )
 from gcs.links import GcsLink, fake_pair
 from swarmlink import swarmtrack as M
+
+pytestmark = pytest.mark.unit
 
 NAV = np.diag([1.0, 1.0, 2.25, 7.6e-5, 7.6e-5])
 

@@ -66,8 +66,8 @@ def test_package_imports_follow_the_layout(package: str) -> None:
 def test_a_lazy_import_by_module_path_counts() -> None:
     source = 'import importlib\nfn = importlib.import_module("vehicle_sim.world")\n'
     assert imported_packages(source) == {"vehicle_sim"}
-    table = '_COMMANDS = {"sim": ("vehicle_sim.cli", "add", "run")}\n'
-    assert imported_packages(table) == {"vehicle_sim"}
+    table = '_COMMANDS = {"sim": ("swarmtrack.sim_command", "add", "run")}\n'
+    assert imported_packages(table) == {"swarmtrack"}
     assert imported_packages('x = "gcs.no_such_module"\n') == set()
 
 

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gcs.metrics import shared_fix_shift
+
+pytestmark = pytest.mark.unit
 
 # three UAVs 300 m up, 100 m to the right of a target heading east (the paper's geometry)
 UAVS = np.array([[[-50.0, -86.6, 300.0, 0.0, 0.0], [50.0, -86.6, 301.0, 0.0, 0.0],

@@ -1,6 +1,7 @@
 """``swarmtrack report``: mission directories, figures built from the mission's own data, HTML.
 
-One real closed-loop run (``swarmtrack.offline.simulate`` on ``paper_obstacles`` for 20 s) feeds every
+One real closed-loop run (``swarmtrack.offline.simulate`` on ``paper_obstacles`` for 20 s) feeds
+every
 test; the plotted data is read back from the Figure objects and compared with the arrays and
 with ``metrics.json``, which ``gcs.metrics`` computed independently from the same run.
 """
@@ -26,6 +27,8 @@ from matplotlib.patches import Circle
 
 from planner.config import load_scenario
 from swarmtrack import report as rp
+
+pytestmark = pytest.mark.unit
 
 SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "paper_obstacles.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -10,6 +10,8 @@ import pytest
 
 from swarmtrack.cli import main
 
+pytestmark = pytest.mark.unit
+
 
 def test_simulate_prints_metrics_and_applies_overrides(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -40,7 +42,8 @@ def test_a_mission_directory_keeps_the_overridden_scenario(tmp_path: Path) -> No
     out = tmp_path / "mission"
     assert main(["simulate", "paper", "--duration", "2", "--json", "--output",
                  str(tmp_path / "r.npz"), "--mission-dir", str(out),
-                 "--set", "navigation.sigma_pitch_rad=0.001", "--set", "radar.max_range_m=900"]) == 0
+                 "--set", "navigation.sigma_pitch_rad=0.001",
+                 "--set", "radar.max_range_m=900"]) == 0
     text = (out / SCENARIO).read_text(encoding="utf-8")
     assert text.startswith("# paper.toml with --set navigation.sigma_pitch_rad=0.001")
     flown = load_scenario(out / SCENARIO)

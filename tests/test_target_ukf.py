@@ -23,6 +23,8 @@ from planner.uav_belief import belief_step, pack_belief, predict_belief, unpack_
 from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
 from vehicle_sim.truth import NavigationError, TargetTruth, sample_radar
 
+pytestmark = pytest.mark.unit
+
 UAVS = np.array([[-50.0, -86.6, 300.0, 0.0, 0.0], [50.0, -86.6, 301.0, 0.0, 0.0],
                  [0.0, -100.0, 302.0, 0.0, 0.0]])
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.stats import chi2
 
 from planner.config import Scenario, load_scenario
@@ -20,6 +21,8 @@ from vehicle_sim.truth import (
     sample_radar,
     target_rng,
 )
+
+pytestmark = pytest.mark.unit
 
 DT = 0.1
 

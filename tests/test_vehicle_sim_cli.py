@@ -1,12 +1,16 @@
-"""``swarmtrack sim`` command line (via ``python -m vehicle_sim``) and the bench."""
+"""``swarmtrack sim`` command line (via ``python -m swarmtrack sim``) and the bench."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
+import pytest
+
 from swarmtrack.bench_sim import bench_sim
-from vehicle_sim.launch import MavClient, free_base_port, launch_sim
+from swarmtrack.launch import MavClient, free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
 
 
 def test_single_vehicle_process_uses_its_ports() -> None:
@@ -21,16 +25,16 @@ def test_single_vehicle_process_uses_its_ports() -> None:
 
 def test_start_line_and_errors() -> None:
     base = free_base_port(3)
-    out = subprocess.run([sys.executable, "-m", "vehicle_sim", "paper", "--base-port", str(base),
-                          "--duration", "0.5", "--speed", "5"], capture_output=True, text=True,
-                         timeout=30)
+    out = subprocess.run([sys.executable, "-m", "swarmtrack", "sim", "paper",
+                          "--base-port", str(base), "--duration", "0.5", "--speed", "5"],
+                         capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     assert len(lines) == 1 and f"api udp 127.0.0.1:{base}-{base + 2}" in lines[0]
-    bad = subprocess.run([sys.executable, "-m", "vehicle_sim", "no_such_scenario"],
+    bad = subprocess.run([sys.executable, "-m", "swarmtrack", "sim", "no_such_scenario"],
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "no scenario" in bad.stderr
-    bad = subprocess.run([sys.executable, "-m", "vehicle_sim", "paper", "--vehicle", "7"],
+    bad = subprocess.run([sys.executable, "-m", "swarmtrack", "sim", "paper", "--vehicle", "7"],
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--vehicle 7" in bad.stderr
 

@@ -5,9 +5,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from swarmlink import MESSAGE_ID_FIRST, MESSAGE_ID_LAST
 from swarmlink import swarmtrack as mavlink
 from swarmlink.generate import PY_PATH, XML_PATH, generate_source, pymavlink_definitions_dir
+
+pytestmark = pytest.mark.unit
 
 OWN = ("SWARMTRACK_RADAR", "SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH",
        "SWARMTRACK_SIM_STEP", "SWARMTRACK_SIM_STEP_ACK")

@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 
 from swarmlink import swarmtrack as mavlink
-from vehicle_sim.launch import MavClient, free_base_port, launch_sim
+from swarmtrack.launch import MavClient, free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
 
 M = mavlink
 N_STEPS = 40

@@ -17,7 +17,9 @@ from pathlib import Path
 import pytest
 
 from swarmlink import px4 as modes
-from vehicle_sim.launch import MavClient, free_base_port, launch_sim
+from swarmtrack.launch import MavClient, free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
 

@@ -10,6 +10,8 @@ from typing import Any
 
 import pytest
 
+pytestmark = pytest.mark.integration
+
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -18,7 +20,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import OffboardError, VelocityNedYaw  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
 
-from vehicle_sim.launch import MavClient, SimProcess, free_base_port, launch_sim  # noqa: E402
+from swarmtrack.launch import MavClient, SimProcess, free_base_port, launch_sim  # noqa: E402
 
 
 @pytest.fixture

@@ -13,8 +13,10 @@ import pytest
 
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
-from vehicle_sim.launch import MavClient, SimProcess, free_base_port, launch_sim
+from swarmtrack.launch import MavClient, SimProcess, free_base_port, launch_sim
 from vehicle_sim.signing import wall_timestamp
+
+pytestmark = pytest.mark.integration
 
 M = mavlink
 IGNORE_POS_ACC_YAWRATE = 1 | 2 | 4 | 64 | 128 | 256 | 2048
@@ -87,7 +89,8 @@ def test_reported_state_is_the_estimate_not_the_truth(sim: SimProcess, api: MavC
     with MavClient(sim.ports.sim_port) as truth_rx:
         diffs = []
         for _ in range(10):
-            tr = truth_rx.recv_match("SWARMTRACK_UAV_TRUTH", 2.0, lambda m: m.vehicle_system_id == 1)
+            tr = truth_rx.recv_match("SWARMTRACK_UAV_TRUTH", 2.0,
+                                     lambda m: m.vehicle_system_id == 1)
             est = api.recv_match("LOCAL_POSITION_NED", 2.0,
                                  lambda m, t=tr: m.time_boot_ms == t.time_usec // 1000)
             if est is not None:

@@ -16,6 +16,8 @@ from vehicle_sim.params import MAV_PARAM_TYPE_INT32, Param, decode_value, encode
 from vehicle_sim.vehicle import ACCEPTED, DENIED, Vehicle
 from vehicle_sim.world import World
 
+pytestmark = pytest.mark.unit
+
 IGNORE_POS_ACC = 1 | 2 | 4 | 64 | 128 | 256
 
 

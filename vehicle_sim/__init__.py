@@ -2,7 +2,6 @@
 
 Modules, from domain to transport:
 
-- :mod:`swarmlink.px4` — PX4 modes and their custom_mode / DO_SET_MODE encoding.
 - :mod:`vehicle_sim.params` — the vehicle's parameters, PX4 bytewise INT32 encoding.
 - :mod:`vehicle_sim.vehicle` — one UAV: state machine, setpoint validation, inner loop, truth
   motion with process noise, navigation error, crashes (no sockets).
@@ -14,9 +13,9 @@ Modules, from domain to transport:
 - :mod:`vehicle_sim.signing` — optional MAVLink 2 signing from a key file.
 - :mod:`vehicle_sim.ports` — the PX4 SITL port layout.
 - :mod:`vehicle_sim.server` — the selector loop running a world and all its links.
-- :mod:`vehicle_sim.cli` — ``swarmtrack sim`` (``add_sim_args``, ``sim``).
-- :mod:`vehicle_sim.launch` — subprocess launcher and a tiny MAVLink client for tests.
-- :mod:`swarmtrack.bench_sim` — ``bench_sim()``.
 
-This package never imports ``gcs``; the dialect both use lives in :mod:`swarmlink`.
+This package never imports ``gcs``; the dialect and the PX4 mode numbers both use live in
+:mod:`swarmlink`; its command is
+:mod:`swarmtrack.sim_command` (``swarmtrack sim``), its launcher for tests and benches
+:mod:`swarmtrack.launch`, its benchmark :mod:`swarmtrack.bench_sim`.
 """

@@ -2,7 +2,8 @@
 
 Notation: ENU state ``s = [x, y, z, φ, β]`` (m, m, m, rad, rad; φ flight-path pitch, β yaw
 counter-clockwise from east), input ``u = [V, φ̇, β̇]`` (m/s, rad/s, rad/s), the paper's
-model (docs/design.md#models, :func:`planner.models.uav_step`). NED appears only in setpoints and in what
+model (docs/design.md#models, :func:`planner.models.uav_step`). NED appears only in setpoints and
+in what
 :mod:`vehicle_sim.telemetry` puts on the wire.
 
 Vehicle type: the model has a minimum speed and no hover, i.e. it is a fixed wing, so the

@@ -5,7 +5,8 @@ ODOMETRY / LOCAL_POSITION_NED / ATTITUDE into ENU position, velocity, yaw, pitch
 and ENU velocity / yaw-rate commands into NED setpoints. The frame swap itself is
 :mod:`planner.frames` (``ned_to_enu``, ``yaw_ned_to_enu``, ...); this module only applies it.
 
-Conventions (docs/design.md#frames): ENU yaw β is counter-clockwise from east, NED yaw ψ clockwise from
+Conventions (docs/design.md#frames): ENU yaw β is counter-clockwise from east, NED yaw ψ clockwise
+from
 north, ``β = π/2 − ψ``; hence yaw *rates* and yaw covariance terms change sign
 (``dβ/dψ = −1``). Pitch φ is nose-up positive in both the planner (``ż = V sin φ``) and MAVLink
 (FRD body in NED), so it passes unchanged.

@@ -113,7 +113,8 @@ def write_mission_dir(directory: str | Path, scenario_path: str | Path,
         The metrics dict (``swarmtrack.offline.simulate``'s first result); written as strict JSON,
         non-finite floats as ``null``.
     recording
-        A :class:`gcs.records.recording.Recording` or the mapping of its :meth:`arrays`; every name of
+        A :class:`gcs.records.recording.Recording` or the mapping of its :meth:`arrays`; every name
+        of
         :data:`ARRAYS` must be present with the shapes documented there.
 
     Returns the directory. Raises :class:`MissionError` on a bad scenario or recording.

@@ -47,7 +47,8 @@ class ReferenceCILQG:
             inputs[j] = u_nom[j] + step * k[j] + gain[j] @ (beliefs[j] - b_nom[j])
             beliefs[j + 1] = self._dyn(beliefs[j], inputs[j])[0].ravel()
         total = float(np.sum(self._stage(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T, obs_n)[0]))
-        return beliefs, inputs, total + float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0][0, 0])
+        terminal = float(self._term(beliefs[n], b_ref[n], u_ref[-1], obs)[0][0, 0])
+        return beliefs, inputs, total + terminal
 
     def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
               obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:

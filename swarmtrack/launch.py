@@ -1,8 +1,8 @@
 """Start emulators from Python (tests, benches, the ground station's end-to-end runs).
 
 - :func:`free_base_port` finds a base port whose whole layout is free on the host.
-- :func:`launch_sim` is a context manager that runs ``python -m vehicle_sim`` (the same code
-  as ``swarmtrack sim``) in a subprocess with ``--json``, waits for its start line and
+- :func:`launch_sim` is a context manager that runs ``python -m swarmtrack sim``
+  in a subprocess with ``--json``, waits for its start line and
   yields a :class:`SimProcess` (ports, start info, the process); on exit it stops the
   process (SIGTERM, then SIGKILL after a timeout).
 - :class:`MavClient` is a minimal MAVLink 2 UDP client with the swarmtrack dialect (binds
@@ -101,7 +101,7 @@ def _pump(stream: IO[str], out: queue.Queue[dict[str, Any]]) -> None:
 def launch_sim(scenario: str, base_port: int, extra: list[str] | None = None,
                host: str = "127.0.0.1", start_timeout_s: float = 20.0) -> Iterator[SimProcess]:
     """Run the scenario's emulators in a subprocess for the duration of the ``with`` block."""
-    cmd = [sys.executable, "-m", "vehicle_sim", scenario, "--json", "--base-port",
+    cmd = [sys.executable, "-m", "swarmtrack", "sim", scenario, "--json", "--base-port",
            str(base_port), "--host", host, *(extra or [])]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -120,16 +120,21 @@ def launch_sim(scenario: str, base_port: int, extra: list[str] | None = None,
         threading.Thread(target=_pump, args=(proc.stdout, sim.events), daemon=True).start()
         yield sim
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-        for s in (proc.stdout, proc.stderr):
-            if s is not None:
-                s.close()
+        stop_process(proc)
+
+
+def stop_process(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL if it has not ended in ``timeout_s``; its pipes closed."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    for s in (proc.stdin, proc.stdout, proc.stderr):
+        if s is not None:
+            s.close()
 
 
 class MavClient:

@@ -1,6 +1,6 @@
 """Helpers of the fault tests: emulators ⇄ impairment proxy ⇄ ground station, over real UDP.
 
-Layout for base port ``B`` (:func:`vehicle_sim.launch.free_base_port`): the emulators run in
+Layout for base port ``B`` (:func:`swarmtrack.launch.free_base_port`): the emulators run in
 real time with their API send ports moved to ``B + 20 + k`` (the proxy's listen ports); the
 proxy forwards to the station's ``udpin`` ports ``B + k``; the station's replies go back
 through the proxy to the emulators' listen ports ``B + 40 + k``. The simulator channel (truth,
@@ -17,8 +17,8 @@ from typing import Any
 
 from gcs.station import GroundStation
 from swarmtrack.impair import Impairment, ImpairmentProxy
-from tests.test_gcs_station_support import run_station
-from vehicle_sim.launch import SimProcess, free_base_port, launch_sim
+from swarmtrack.launch import SimProcess, free_base_port, launch_sim
+from tests.support.station import run_station
 
 PROXY_OFFSET = 20
 N_VEHICLES = 3

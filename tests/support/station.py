@@ -11,6 +11,7 @@ from typing import Any
 
 from gcs.station import GroundStation, StationConfig
 from planner.config import load_scenario, resolve_scenario_path
+from swarmtrack.launch import stop_process
 
 STATION_TIMEOUT_S = 240.0
 
@@ -20,7 +21,7 @@ def scenario(name: str = "paper") -> Any:
 
 
 def sim_command(base: int, extra: list[str]) -> list[str]:
-    return [sys.executable, "-m", "vehicle_sim", "paper", "--json", "--base-port", str(base),
+    return [sys.executable, "-m", "swarmtrack", "sim", "paper", "--json", "--base-port", str(base),
             *extra]
 
 
@@ -31,16 +32,7 @@ def start_vehicle(base: int, k: int, extra: list[str]) -> subprocess.Popen[str]:
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    if proc.stderr is not None:
-        proc.stderr.close()
+stop = stop_process
 
 
 def run_station(base: int, duration_s: float, mission_dir: Path | None = None,

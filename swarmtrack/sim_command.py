@@ -9,14 +9,13 @@ STATUSTEXT event, ``end``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import signal
-import sys
 from pathlib import Path
 from typing import Any
 
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
+from swarmtrack import output
 from vehicle_sim.ports import DEFAULT_BASE_PORT, PortLayout
 from vehicle_sim.server import SimOptions, SimServer
 from vehicle_sim.signing import Signing, SigningKeyError, load_key
@@ -86,22 +85,21 @@ def sim(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(resolve_scenario_path(args.scenario))
     except ScenarioError as err:
-        print(f"swarmtrack sim: {err}", file=sys.stderr)
+        output.error("sim", str(err))
         return 2
     n = len(scenario.uavs)
     if args.vehicle is not None and not 0 <= args.vehicle < n:
-        print(f"swarmtrack sim: --vehicle {args.vehicle}: the scenario has {n} UAVs (0..{n - 1})",
-              file=sys.stderr)
+        output.error("sim", f"--vehicle {args.vehicle}: the scenario has {n} UAVs (0..{n - 1})")
         return 2
     if not args.lockstep and not args.speed > 0:
-        print("swarmtrack sim: --speed must be positive", file=sys.stderr)
+        output.error("sim", "--speed must be positive")
         return 2
     signing = None
     if args.signing_key is not None:
         try:
             key = load_key(args.signing_key)
         except SigningKeyError as err:
-            print(f"swarmtrack sim: {err}", file=sys.stderr)
+            output.error("sim", str(err))
             return 2
         signing = Signing(key, args.signing_key.with_name(args.signing_key.name + ".timestamp"))
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
@@ -116,15 +114,18 @@ def sim(args: argparse.Namespace) -> int:
 
     def emit(record: dict[str, Any]) -> None:
         if args.json:
-            print(json.dumps(record), flush=True)
+            output.json_line(record)
 
     try:
         server = SimServer(scenario, options, on_event=emit)
     except OSError as err:
-        print(f"swarmtrack sim: cannot open the links: {err}", file=sys.stderr)
+        output.error("sim", f"cannot open the links: {err}")
         return 1
     info = server.start_info()
-    print(json.dumps(info) if args.json else _start_line(info), flush=True)
+    if args.json:
+        output.json_line(info)
+    else:
+        output.text(_start_line(info))
 
     def _on_signal(_signum: int, _frame: object) -> None:
         server.stop()
@@ -137,13 +138,8 @@ def sim(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         server.close()
     if args.json:
-        print(json.dumps({"event": "end", "steps": stats.steps, "wall_s": stats.wall_s,
+        output.json_line({"event": "end", "steps": stats.steps, "wall_s": stats.wall_s,
                           "lockstep_timeouts": stats.lockstep_timeouts,
-                          "radar_measurements": stats.radar_measurements}), flush=True)
+                          "radar_measurements": stats.radar_measurements})
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="swarmtrack sim", description=__doc__.splitlines()[0])
-    add_sim_args(parser)
-    return sim(parser.parse_args(argv))

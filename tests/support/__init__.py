@@ -1,0 +1,1 @@
+"""Helpers several test modules share (imported as modules; no tests of their own)."""
