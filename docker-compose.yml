@@ -1,8 +1,17 @@
 # swarmtrack in containers: the ground station with its REST API, and one PX4-like emulator per
 # UAV of scenarios/paper.toml (3 vehicles, MAVLink systems 1-3), flying in real time.
 #
+#   mkdir -p keys && python3 -c "import secrets; print(secrets.token_hex(32))" > keys/mavlink.key
+#   export SWARMTRACK_API_TOKEN=$(python3 -c "import secrets; print(secrets.token_urlsafe(32))")
 #   docker compose up --build          # then http://localhost:8000/health, missions in ./missions
 #   swarmtrack report missions         # figures and report.html of the finished mission
+#
+# Safe by default, like `swarmtrack run`: every MAVLink link is signed with keys/mavlink.key
+# (SWARMTRACK_KEY_DIR to use another directory; the emulators keep their signing timestamps
+# beside the key, so the directory is writable), the API needs SWARMTRACK_API_TOKEN (compose
+# refuses to start without it), and every port is published on 127.0.0.1 only
+# (SWARMTRACK_PUBLISH_HOST=0.0.0.0 to reach it from other hosts; the token then crosses the
+# network as plain HTTP unless a TLS proxy sits in front).
 #
 # Network layout. `swarmtrack sim --host H` both sends to H and binds its own sockets on H
 # (vehicle_sim/ports.py), so an emulator cannot bind the ground station's address from a
@@ -23,6 +32,9 @@ x-swarmtrack: &swarmtrack
   image: swarmtrack:0.1.0
   init: true
 
+x-signing-key: &signing-key
+  - ${SWARMTRACK_KEY_DIR:-./keys}:/keys
+
 x-emulator-health: &emulator-health
   interval: 10s
   timeout: 5s
@@ -33,15 +45,18 @@ services:
   gcs:
     <<: *swarmtrack
     # listens on udpin://127.0.0.1:14540+K (vehicle K) and :14520 (simulator truth channel)
-    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions", "--host", "127.0.0.1", "--base-port", "14540", "--discover-timeout", "60", "--api-port", "8000", "--api-host", "0.0.0.0"]
+    command: ["swarmtrack", "gcs", "scenarios/paper.toml", "--mission-dir", "/missions", "--host", "127.0.0.1", "--base-port", "14540", "--discover-timeout", "60", "--api-port", "8000", "--api-host", "0.0.0.0", "--signing-key", "/keys/mavlink.key"]
     networks: [swarm]
+    environment:
+      SWARMTRACK_API_TOKEN: ${SWARMTRACK_API_TOKEN:?set SWARMTRACK_API_TOKEN, the API's bearer token}
     ports:
-      - "8000:8000/tcp"       # REST API
-      - "18570:18570/udp"     # vehicle 0's GCS link (QGroundControl: UDP to localhost:18570)
-      - "18571:18571/udp"     # vehicle 1
-      - "18572:18572/udp"     # vehicle 2
+      - "${SWARMTRACK_PUBLISH_HOST:-127.0.0.1}:8000:8000/tcp"     # REST API
+      - "${SWARMTRACK_PUBLISH_HOST:-127.0.0.1}:18570:18570/udp"   # vehicle 0's GCS link (QGC)
+      - "${SWARMTRACK_PUBLISH_HOST:-127.0.0.1}:18571:18571/udp"   # vehicle 1
+      - "${SWARMTRACK_PUBLISH_HOST:-127.0.0.1}:18572:18572/udp"   # vehicle 2
     volumes:
       - ./missions:/missions
+      - ${SWARMTRACK_KEY_DIR:-./keys}:/keys
     stop_signal: SIGINT
     stop_grace_period: 20s
     # one mission per `up`: a restarted gcs container gets a new network namespace, which the
@@ -58,8 +73,9 @@ services:
   # /proc/net/udp of the shared namespace, without sending the vehicle anything).
   vehicle0:
     <<: *swarmtrack
-    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "0", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14521"]
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "0", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14521", "--signing-key", "/keys/mavlink.key"]
     network_mode: "service:gcs"
+    volumes: *signing-key
     depends_on:
       gcs:
         condition: service_started
@@ -70,8 +86,9 @@ services:
 
   vehicle1:
     <<: *swarmtrack
-    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "1", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14522"]
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "1", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14522", "--signing-key", "/keys/mavlink.key"]
     network_mode: "service:gcs"
+    volumes: *signing-key
     depends_on:
       gcs:
         condition: service_started
@@ -82,8 +99,9 @@ services:
 
   vehicle2:
     <<: *swarmtrack
-    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "2", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14523"]
+    command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "2", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14523", "--signing-key", "/keys/mavlink.key"]
     network_mode: "service:gcs"
+    volumes: *signing-key
     depends_on:
       gcs:
         condition: service_started

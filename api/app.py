@@ -4,9 +4,10 @@
 no station: missions can be created but not started). Routes are ``async`` so that they run
 on the ground station's event loop between control steps (:func:`api.serve.serve_api` starts
 uvicorn as a task beside ``GroundStation.run()``). Errors are JSON ``{"detail": ...}``: a
-string, or for
-422 FastAPI's list of ``{loc, msg, type}`` naming the field and the reason. The access log
-never carries query strings (the dashboard's ``?token=``) or headers.
+string, or for 422 a list of ``{loc, msg, type}`` naming the field and the reason, never the
+input. Bodies over ``settings.max_body_bytes`` get 413 before they are read
+(:mod:`api.limits`), live streams past ``settings.max_streams`` 503. The access log never
+carries query strings (the dashboard's ``?token=``) or headers.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI, Request, Response
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
@@ -24,6 +26,13 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Route
 
 from api.deps import require_token, token_ok
+from api.limits import (
+    BodyLimit,
+    RefusalCount,
+    StreamSlots,
+    http_method_label,
+    validation_details,
+)
 from api.routes import formation, missions, obstacles, stream, system, target, vehicles
 from api.schemas import ErrorPublic
 from api.service import ApiError, MissionService
@@ -49,10 +58,17 @@ def create_app(service: MissionService | None = None, token: str | None = None,
     app.state.settings = settings
     app.state.token = token
     app.state.requests = {}
+    app.state.streams = StreamSlots(settings.max_streams)
+    app.state.bodies_refused = RefusalCount()
 
     @app.exception_handler(ApiError)
     async def _api_error(_request: Request, err: ApiError) -> JSONResponse:
-        return JSONResponse({"detail": err.detail}, status_code=err.status)
+        return JSONResponse({"detail": err.detail}, status_code=err.status, headers=err.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_request: Request, err: RequestValidationError) -> JSONResponse:
+        # never the input itself: it may be huge, or a NaN that JSON cannot carry
+        return JSONResponse({"detail": validation_details(err.errors())}, status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, err: StarletteHTTPException) -> Response:
@@ -67,6 +83,11 @@ def create_app(service: MissionService | None = None, token: str | None = None,
         return JSONResponse({"detail": err.detail}, status_code=err.status_code,
                             headers=headers)
 
+    # added before the token check, so inside it (Starlette: the last added is outermost):
+    # a request without the token is answered 401 before a byte of its body is read
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes,
+                       refused=app.state.bodies_refused)
+
     @app.middleware("http")
     async def _count(request: Request,
                      call_next: Callable[[Request], Awaitable[Response]]) -> Response:
@@ -80,7 +101,7 @@ def create_app(service: MissionService | None = None, token: str | None = None,
                                               headers={"WWW-Authenticate": "Bearer"})
         else:
             response = await call_next(request)
-        key = (request.method, response.status_code)
+        key = (http_method_label(request.method), response.status_code)
         app.state.requests[key] = app.state.requests.get(key, 0) + 1
         access_log.info("%s %s %d %.1f ms", request.method, request.url.path,
                         response.status_code, 1e3 * (time.perf_counter() - t0))

@@ -146,7 +146,9 @@ class LiveStation(StationPort):
                                     packets_received=h.packets_received,
                                     packets_lost=h.packets_lost,
                                     loss_fraction=float(h.loss_fraction), rtt_s=h.rtt_s,
-                                    rtt_smoothed_s=h.rtt_smoothed_s)
+                                    rtt_smoothed_s=h.rtt_smoothed_s,
+                                    rejected_frames=h.rejected_frames,
+                                    rejected_by_reason=dict(h.rejected_by_reason))
             out.append(VehiclePublic(
                 system_id=i + 1, mode="unknown" if status is None else mode_name(status.mode),
                 armed=None if status is None else status.armed, in_formation=i in members,

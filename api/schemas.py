@@ -9,11 +9,19 @@ from __future__ import annotations
 import enum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+from planner.config import Angle_rad, AngleMargin_rad, Distance_m, Margin_m
+
 Coordinate = Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)]
 Matrix = list[list[float | None]]
+
+
+def _not_a_boolean(value: Any) -> Any:
+    """JSON ``true`` is not the number 1 (pydantic's lax mode would take it as 1)."""
+    if isinstance(value, bool):
+        raise ValueError("a number is needed, not a boolean")
+    return value
 
 
 class _Body(BaseModel):
@@ -32,6 +40,10 @@ class LinkPublic(BaseModel):
     loss_fraction: float
     rtt_s: float | None
     rtt_smoothed_s: float | None
+    rejected_frames: int = Field(default=0, description="frames refused on this link, any sender")
+    rejected_by_reason: dict[str, int] = Field(
+        default_factory=dict, description="garbage, bad_crc, truncated, malformed, unsigned, "
+        "bad_signature, unknown_message, conflict (another address claiming the vehicle)")
 
 
 class PositionPublic(BaseModel):
@@ -137,19 +149,21 @@ class FormationUpdate(_Body):
     """A live change: ``case`` (Table 2, fixed) or any of the config fields; the result is
     validated by :class:`planner.config.FormationConfig` as a whole."""
 
-    case: Literal[1, 2, 3, 4] | None = Field(
+    case: Annotated[Literal[1, 2, 3, 4], BeforeValidator(_not_a_boolean)] | None = Field(
         default=None, description="Table 2 case: the formation of scenarios/case<N>.toml, fixed "
         "±α, 0 at R (1: π/6, 100 m; 2: π/36, 100 m; 3: π/2, 100 m; 4: π/6, 50 m)")
     mode: Literal["optimise", "fixed"] | None = None
-    alpha_rad: Finite | None = None
-    range_m: Finite | None = None
-    rotation_rad: Finite | None = None
-    range_min_m: Finite | None = None
-    range_max_m: Finite | None = None
-    comm_margin_m: Finite | None = None
-    hfov_margin_rad: Finite | None = None
-    separation_min_m: Finite | None = None
-    obstacle_margin_m: Finite | None = None
+    # the ranges of planner.config.FormationConfig, so that a bad value is refused here,
+    # field by field, before the configuration is merged
+    alpha_rad: AngleMargin_rad | None = None
+    range_m: Distance_m | None = None
+    rotation_rad: Angle_rad | None = None
+    range_min_m: Distance_m | None = None
+    range_max_m: Distance_m | None = None
+    comm_margin_m: Margin_m | None = None
+    hfov_margin_rad: AngleMargin_rad | None = None
+    separation_min_m: Margin_m | None = None
+    obstacle_margin_m: Margin_m | None = None
 
     def changes(self) -> dict[str, Any]:
         out = {k: v for k, v in self.model_dump().items() if v is not None and k != "case"}

@@ -66,10 +66,12 @@ class ApiError(Exception):
     """An HTTP error with its status and detail (a string, or FastAPI's list of
     ``{loc, msg, type}`` for 422)."""
 
-    def __init__(self, status: int, detail: str | list[dict[str, Any]]) -> None:
+    def __init__(self, status: int, detail: str | list[dict[str, Any]],
+                 headers: dict[str, str] | None = None) -> None:
         super().__init__(detail)
         self.status = status
         self.detail = detail
+        self.headers = headers or {}
 
 
 def field_error(loc: list[str | int], msg: str, kind: str = "value_error") -> ApiError:

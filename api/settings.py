@@ -27,6 +27,10 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=0, le=65535)
     stream_rate_hz: float = Field(default=10.0, ge=5.0, le=50.0)
     max_missions: int = Field(default=200, ge=1)
+    # a request body (the largest inline scenario is a few kB) and live streams at once (the
+    # dashboard opens one; each costs a snapshot per event on the station's loop)
+    max_body_bytes: int = Field(default=1 << 20, ge=1024, le=64 << 20)
+    max_streams: int = Field(default=8, ge=1, le=256)
 
 
 def resolve_token(settings: Settings, mission_dir: Path | None) -> tuple[str, bool]:

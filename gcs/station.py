@@ -75,6 +75,7 @@ from gcs.pipeline import StepOutput, TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
 from planner.angles import FloatArray
 from planner.config import Scenario
+from swarmlink.signing import secret
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ class StationConfig:
     sim_url: str | None = None
     duration_s: float | None = None
     mission_dir: Path | None = None
-    signing_key: bytes | None = None
+    signing_key: bytes | None = None  # SecretBytes once made: repr never shows it
     controller: str | None = None
     resume: bool = True
     end_goal: Goal = Goal.HOLD
@@ -107,6 +108,9 @@ class StationConfig:
     pitch_lead_s: float = 0.5
     stream_rates_hz: dict[str, float] = field(default_factory=lambda: dict(QUIET_STREAMS_HZ))
     fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self) -> None:
+        self.signing_key = secret(self.signing_key)
 
     @classmethod
     def local(cls, n_vehicles: int, base_port: int = DEFAULT_BASE_PORT,

@@ -16,9 +16,47 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Every number has a physical range: a value outside it is a typo or an attack, never a
+# setting (``1e308`` m of range, a 1 ns step, a seed of 2²⁰⁰). Booleans are not numbers.
+TWO_PI = 2.0 * math.pi
+# ranges, radii, heights: ≤ 100 km
+Distance_m = Annotated[float, Field(gt=0.0, le=1e5, allow_inf_nan=False, strict=True)]
+Margin_m = Annotated[float, Field(ge=0.0, le=1e4, allow_inf_nan=False, strict=True)]
+# ENU about the origin: ≤ 10,000 km
+Coordinate_m = Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False, strict=True)]
+Altitude_m = Annotated[float, Field(ge=-1e3, le=1e5, allow_inf_nan=False, strict=True)]
+Angle_rad = Annotated[float, Field(ge=-TWO_PI, le=TWO_PI, allow_inf_nan=False, strict=True)]
+AngleMargin_rad = Annotated[float, Field(ge=0.0, le=math.pi, allow_inf_nan=False, strict=True)]
+Speed_mps = Annotated[float, Field(ge=0.0, le=300.0, allow_inf_nan=False, strict=True)]
+PositiveSpeed_mps = Annotated[float, Field(gt=0.0, le=300.0, allow_inf_nan=False, strict=True)]
+TurnRate_radps = Annotated[float, Field(ge=-10.0, le=10.0, allow_inf_nan=False, strict=True)]
+RateLimit_radps = Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False, strict=True)]
+RateMargin_radps = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False, strict=True)]
+Accel_mps2 = Annotated[float, Field(ge=-100.0, le=100.0, allow_inf_nan=False, strict=True)]
+# ≤ 11.6 days
+Duration_s = Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False, strict=True)]
+TimeConstant_s = Annotated[float, Field(ge=0.0, le=1e5, allow_inf_nan=False, strict=True)]
+# integration and control steps
+Step_s = Annotated[float, Field(ge=1e-3, le=10.0, allow_inf_nan=False, strict=True)]
+# standard deviations, per unit
+Noise = Annotated[float, Field(ge=0.0, le=1e3, allow_inf_nan=False, strict=True)]
+Variance = Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False, strict=True)]
+Weight = Annotated[float, Field(gt=0.0, le=1e9, allow_inf_nan=False, strict=True)]
+NonNegativeWeight = Annotated[float, Field(ge=0.0, le=1e9, allow_inf_nan=False, strict=True)]
+# dimensionless (UKF α, barrier q)
+Positive = Annotated[float, Field(gt=0.0, le=1e6, allow_inf_nan=False, strict=True)]
+NonNegative = Annotated[float, Field(ge=0.0, le=1e6, allow_inf_nan=False, strict=True)]
+Finite = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False, strict=True)]
+FieldOfView_rad = Annotated[float, Field(gt=0.0, le=TWO_PI, allow_inf_nan=False, strict=True)]
+PitchLimit_rad = Annotated[float, Field(gt=0.0, le=math.pi / 2, allow_inf_nan=False, strict=True)]
+Rate_hz = Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False, strict=True)]
+SigmaCount = Annotated[float, Field(ge=0.0, le=100.0, allow_inf_nan=False, strict=True)]
+Latitude_deg = Annotated[float, Field(ge=-90.0, le=90.0, allow_inf_nan=False, strict=True)]
+Longitude_deg = Annotated[float, Field(ge=-180.0, le=180.0, allow_inf_nan=False, strict=True)]
+OriginAltitude_m = Annotated[float, Field(ge=-1e3, le=1e4, allow_inf_nan=False, strict=True)]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, strict=True)]
+# a scenario's name names its mission directory: letters, digits and ``_ . -``, no separators
+Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
 
 
 class _Model(BaseModel):
@@ -28,79 +66,79 @@ class _Model(BaseModel):
 class RouteSegment(_Model):
     """A piece of the target's route: constant acceleration and turn rate for a duration."""
 
-    duration_s: Positive
-    accel_mps2: Finite = 0.0
-    turn_rate_radps: Finite = 0.0
+    duration_s: Duration_s
+    accel_mps2: Accel_mps2 = 0.0
+    turn_rate_radps: TurnRate_radps = 0.0
 
 
 class TargetConfig(_Model):
-    initial_xy_m: tuple[Finite, Finite] = (0.0, 0.0)
-    initial_heading_rad: Finite = 0.0
-    initial_speed_mps: NonNegative = 20.0
+    initial_xy_m: tuple[Coordinate_m, Coordinate_m] = (0.0, 0.0)
+    initial_heading_rad: Angle_rad = 0.0
+    initial_speed_mps: Speed_mps = 20.0
     route: list[RouteSegment] = Field(default_factory=list)
     # truth noise on the target's inputs (white, per step): the paper's m_k in eq. 8
-    speed_noise_mps: NonNegative = 0.1
-    turn_noise_radps: NonNegative = 0.001
-    speed_min_mps: NonNegative = 0.0
-    speed_max_mps: Positive = 40.0
+    speed_noise_mps: Noise = 0.1
+    turn_noise_radps: Noise = 0.001
+    speed_min_mps: Speed_mps = 0.0
+    speed_max_mps: PositiveSpeed_mps = 40.0
     # first-order lag of the actual turn rate behind the route's (steering is not instant)
-    steering_time_constant_s: NonNegative = 0.0
+    steering_time_constant_s: TimeConstant_s = 0.0
 
 
 class TrackerConfig(_Model):
     """The target UKF: random-walk strengths of V and ω and sigma-point parameters."""
 
-    accel_std_mps2: Positive = 0.3
-    turn_accel_std_radps2: Positive = 0.01
+    accel_std_mps2: Variance = 0.3
+    turn_accel_std_radps2: Variance = 0.01
     ukf_alpha: Positive = 1.0
     ukf_beta: NonNegative = 2.0
     ukf_kappa: Finite = 0.0
-    init_window_s: Positive = 1.0
-    lost_after_s: Positive = 5.0
+    init_window_s: Duration_s = 1.0
+    lost_after_s: Duration_s = 5.0
     # correlation time the fusion assumes for each UAV's navigation error (its Gauss–Markov
     # model); matches [navigation] in the shipped scenarios
-    nav_correlation_time_s: Positive = 10.0
+    nav_correlation_time_s: Duration_s = 10.0
     # each UAV's true position and wind are states, the position flown by the UAV model
     # (planner.target_ukf): the error of the flown speed it is given (the navigation unit's,
     # else the commanded one), a slack for motion the model lacks, the wind's prior σ and its
     # random walk (m/s per √s)
     uav_motion_coupling: bool = True
-    uav_speed_std_mps: NonNegative = 0.1
-    uav_motion_slack_mps: Positive = 0.05
-    uav_wind_std_mps: NonNegative = 5.0
-    uav_wind_walk_mps: NonNegative = 0.005
+    uav_speed_std_mps: Noise = 0.1
+    uav_motion_slack_mps: PositiveSpeed_mps = 0.05
+    uav_wind_std_mps: Speed_mps = 5.0
+    uav_wind_walk_mps: Noise = 0.005
 
 
 class RadarConfig(_Model):
-    hfov_rad: Annotated[float, Field(gt=0.0, le=2 * math.pi)] = math.pi / 3
-    mount_yaw_rad: Finite = math.pi / 2
-    max_range_m: Positive = 1000.0
-    rate_hz: Positive = 10.0
-    range_var_m2: Positive = 0.01
-    angle_var_rad2: Positive = 0.0003
+    hfov_rad: FieldOfView_rad = math.pi / 3
+    mount_yaw_rad: Angle_rad = math.pi / 2
+    max_range_m: Distance_m = 1000.0
+    rate_hz: Rate_hz = 10.0
+    range_var_m2: Variance = 0.01
+    angle_var_rad2: Variance = 0.0003
 
 
 class NavigationConfig(_Model):
     """First-order Gauss–Markov navigation error (the paper gives no values)."""
 
-    correlation_time_s: Positive = 10.0
-    sigma_horizontal_m: NonNegative = 1.0
-    sigma_vertical_m: NonNegative = 1.5
-    sigma_pitch_rad: NonNegative = math.radians(0.5)
-    sigma_yaw_rad: NonNegative = math.radians(0.5)
+    correlation_time_s: Duration_s = 10.0
+    sigma_horizontal_m: Noise = 1.0
+    sigma_vertical_m: Noise = 1.5
+    sigma_pitch_rad: AngleMargin_rad = math.radians(0.5)
+    sigma_yaw_rad: AngleMargin_rad = math.radians(0.5)
 
 
 class AirframeConfig(_Model):
-    speed_min_mps: Positive = 10.0
-    speed_max_mps: Positive = 35.0
-    pitch_limit_rad: Positive = math.pi / 20
-    pitch_rate_limit_radps: Positive = 0.2
-    yaw_rate_limit_radps: Positive = 0.4
+    speed_min_mps: PositiveSpeed_mps = 10.0
+    speed_max_mps: PositiveSpeed_mps = 35.0
+    pitch_limit_rad: PitchLimit_rad = math.pi / 20
+    pitch_rate_limit_radps: RateLimit_radps = 0.2
+    yaw_rate_limit_radps: RateLimit_radps = 0.4
     # process noise on the inputs (the paper's m_k in eq. 3)
-    speed_noise_mps: NonNegative = 0.5
-    pitch_rate_noise_radps: NonNegative = 0.01
-    yaw_rate_noise_radps: NonNegative = 0.01
-    offboard_loss_timeout_s: Positive = 1.0
+    speed_noise_mps: Noise = 0.5
+    pitch_rate_noise_radps: Noise = 0.01
+    yaw_rate_noise_radps: Noise = 0.01
+    offboard_loss_timeout_s: Duration_s = 1.0
 
     @model_validator(mode="after")
     def _speed_range(self) -> AirframeConfig:
@@ -110,16 +148,16 @@ class AirframeConfig(_Model):
 
 
 class UavConfig(_Model):
-    initial_position_m: tuple[Finite, Finite, Finite]
-    initial_speed_mps: Positive = 20.0
-    initial_yaw_rad: Finite = 0.0
-    initial_pitch_rad: Finite = 0.0
+    initial_position_m: tuple[Coordinate_m, Coordinate_m, Altitude_m]
+    initial_speed_mps: PositiveSpeed_mps = 20.0
+    initial_yaw_rad: Angle_rad = 0.0
+    initial_pitch_rad: Angle_rad = 0.0
 
 
 class ObstacleConfig(_Model):
-    center_xy_m: tuple[Finite, Finite]
-    height_m: Positive
-    radius_m: Positive
+    center_xy_m: tuple[Coordinate_m, Coordinate_m]
+    height_m: Distance_m
+    radius_m: Distance_m
 
 
 class FormationConfig(_Model):
@@ -127,27 +165,27 @@ class FormationConfig(_Model):
     or fixed (Table 2)."""
 
     mode: Literal["optimise", "fixed"] = "optimise"
-    alpha_rad: Finite = math.pi / 6
-    range_m: Positive = 100.0
-    rotation_rad: Finite = 0.0
-    range_min_m: Positive = 30.0
-    range_max_m: Positive = 100.0
-    comm_radius_m: Positive = 100.0
-    comm_margin_m: NonNegative = 0.0
-    hfov_margin_rad: NonNegative = 0.0
-    separation_min_m: NonNegative = 20.0
-    obstacle_margin_m: NonNegative = 20.0
-    preview_s: Positive = 30.0
-    range_rate_max_mps: Positive = 3.0
-    angle_rate_max_radps: Positive = 0.04
+    alpha_rad: AngleMargin_rad = math.pi / 6
+    range_m: Distance_m = 100.0
+    rotation_rad: Angle_rad = 0.0
+    range_min_m: Distance_m = 30.0
+    range_max_m: Distance_m = 100.0
+    comm_radius_m: Distance_m = 100.0
+    comm_margin_m: Margin_m = 0.0
+    hfov_margin_rad: AngleMargin_rad = 0.0
+    separation_min_m: Margin_m = 20.0
+    obstacle_margin_m: Margin_m = 20.0
+    preview_s: Duration_s = 30.0
+    range_rate_max_mps: PositiveSpeed_mps = 3.0
+    angle_rate_max_radps: RateLimit_radps = 0.04
     # time constant of the formation frame's complementary filter (0: use the estimate as is)
-    reference_smoothing_s: NonNegative = 2.0
+    reference_smoothing_s: TimeConstant_s = 2.0
     # heading standard deviation above which the frame's heading follows the estimate less
     # (weight (σ_ref/σ_θ)²; 0: never); the steady-state σ_θ of the paper's track is ≈ 0.027
-    reference_heading_sigma_rad: NonNegative = 0.03
+    reference_heading_sigma_rad: AngleMargin_rad = 0.03
     # largest rate of the frame heading's correction towards the estimate, beyond the
     # estimate's own turn rate (0: unbounded)
-    reference_heading_rate_max_radps: NonNegative = 0.03
+    reference_heading_rate_max_radps: RateMargin_radps = 0.03
 
     @model_validator(mode="after")
     def _range_bounds(self) -> FormationConfig:
@@ -162,41 +200,41 @@ class ControlConfig(_Model):
     target out of the outer UAVs' HFOV: pitch and pitch rate are weighted far above position."""
 
     controller: Literal["cilqg", "ipopt"] = "cilqg"
-    horizon: Annotated[int, Field(ge=1, le=50)] = 4
-    dt_s: Positive = 0.1
-    max_iterations: Annotated[int, Field(ge=1, le=200)] = 20
+    horizon: Annotated[int, Field(ge=1, le=50, strict=True)] = 4
+    dt_s: Step_s = 0.1
+    max_iterations: Annotated[int, Field(ge=1, le=200, strict=True)] = 20
     # position 20, yaw 30, terminal ×30 (chosen by 500 s runs of both paper scenarios, seeds
     # 1–3): over a 0.4 s horizon a UAV can only close a sideways error by turning, which the
     # yaw weight resists; the heavier terminal term stands in for the rest of the approach
-    weight_position: Positive = 20.0
+    weight_position: Weight = 20.0
     # altitude 5: the belief's altitude carries the navigation unit's vertical error (σ 1.5 m,
     # 10 s), which a weaker weight leaves uncorrected for seconds (chosen by 500 s runs)
-    weight_altitude: Positive = 5.0
-    weight_pitch: Positive = 500.0
-    weight_yaw: Positive = 30.0
-    weight_covariance: NonNegative = 0.1
-    weight_terminal: Positive = 30.0
-    weight_speed: Positive = 0.5
-    weight_pitch_rate: Positive = 1000.0
-    weight_yaw_rate: Positive = 50.0
-    barrier_q1: Positive = 1.0
-    barrier_q2: Positive = 5.0
-    obstacle_sigma_margin: NonNegative = 3.0
-    obstacle_clearance_m: NonNegative = 5.0
+    weight_altitude: Weight = 5.0
+    weight_pitch: Weight = 500.0
+    weight_yaw: Weight = 30.0
+    weight_covariance: NonNegativeWeight = 0.1
+    weight_terminal: Weight = 30.0
+    weight_speed: Weight = 0.5
+    weight_pitch_rate: Weight = 1000.0
+    weight_yaw_rate: Weight = 50.0
+    barrier_q1: Weight = 1.0
+    barrier_q2: Weight = 5.0
+    obstacle_sigma_margin: SigmaCount = 3.0
+    obstacle_clearance_m: Margin_m = 5.0
 
 
 class GeodeticOrigin(_Model):
-    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] = 47.397742
-    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 8.545594
-    alt_m: Finite = 488.0
+    lat_deg: Latitude_deg = 47.397742
+    lon_deg: Longitude_deg = 8.545594
+    alt_m: OriginAltitude_m = 488.0
 
 
 class RunConfig(_Model):
-    name: str = "unnamed"
-    description: str = ""
-    duration_s: Positive = 500.0
-    dt_s: Positive = 0.1
-    seed: int = 0
+    name: Name = "unnamed"
+    description: Annotated[str, Field(max_length=2000)] = ""
+    duration_s: Duration_s = 500.0
+    dt_s: Step_s = 0.1
+    seed: Seed = 0
 
 
 class Scenario(_Model):
@@ -209,8 +247,8 @@ class Scenario(_Model):
     formation: FormationConfig = Field(default_factory=FormationConfig)
     control: ControlConfig = Field(default_factory=ControlConfig)
     origin: GeodeticOrigin = Field(default_factory=GeodeticOrigin)
-    uavs: list[UavConfig] = Field(min_length=1)
-    obstacles: list[ObstacleConfig] = Field(default_factory=list)
+    uavs: list[UavConfig] = Field(min_length=1, max_length=64)
+    obstacles: list[ObstacleConfig] = Field(default_factory=list, max_length=256)
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:

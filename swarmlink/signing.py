@@ -48,11 +48,33 @@ def harden(mav: Any) -> Any:
     return mav
 
 
+class SecretBytes(bytes):
+    """Key bytes that do not show themselves: ``repr``, ``str`` and formatting give
+    ``<secret: N bytes>``, so that a config's repr, a log line, an event or an error message
+    cannot carry the key. Everything else is ``bytes`` (HMAC, pymavlink's signing);
+    ``bytes(secret)`` is the deliberate way to the raw value."""
+
+    def __repr__(self) -> str:
+        return f"<secret: {len(self)} bytes>"
+
+    __str__ = __repr__
+
+    def __format__(self, _spec: str) -> str:
+        return repr(self)
+
+
+def secret(key: bytes | None) -> SecretBytes | None:
+    """``key`` as :class:`SecretBytes` (``None`` stays ``None``)."""
+    if key is None or isinstance(key, SecretBytes):
+        return key
+    return SecretBytes(key)
+
+
 class SigningKeyError(ValueError):
     """A signing key file that cannot be used."""
 
 
-def load_key(path: Path) -> bytes:
+def load_key(path: Path) -> SecretBytes:
     """The 32-byte MAVLink 2 key from a file: 64 hex characters, or any other text whose
     SHA-256 is the key (MAVProxy's ``signing setup <passphrase>`` convention). The station and
     the emulators read key files through this one function."""
@@ -64,7 +86,7 @@ def load_key(path: Path) -> bytes:
         raise SigningKeyError(f"signing key file {path} is empty")
     if len(text) == 64:
         try:
-            return bytes.fromhex(text)
+            return SecretBytes(bytes.fromhex(text))
         except ValueError:
             pass
-    return hashlib.sha256(text.encode()).digest()
+    return SecretBytes(hashlib.sha256(text.encode()).digest())

@@ -60,7 +60,12 @@ def build_parser(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # the subcommand's own module only: `swarmtrack sim` starts in half a second, not after
+    # importing the station, FastAPI and matplotlib for the other subcommands' arguments
+    named = next((a for a in argv if not a.startswith("-")), None)
+    commands = {named: _COMMANDS[named]} if named in _COMMANDS else _COMMANDS
+    args = build_parser(commands).parse_args(argv)
     module, _add, handler = _COMMANDS[args.command]
     code = _resolve(module, handler)(args)
     return int(code) if isinstance(code, int) else 0

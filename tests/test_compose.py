@@ -83,13 +83,44 @@ def _scenario_of(compose: dict[str, Any]) -> Any:
     return load_scenario(ROOT / paths.pop())
 
 
-def _published(svc: dict[str, Any]) -> set[tuple[int, int, str]]:
+def _interpolated(text: str) -> str:
+    """``${VAR:-default}`` as compose reads it with VAR unset; ``${VAR:?msg}`` must be set."""
+    assert "${" not in re.sub(r"\$\{\w+:[-?][^}]*\}", "", text), text
+    return re.sub(r"\$\{\w+:-([^}]*)\}", r"\1", text)
+
+
+def _published_on(svc: dict[str, Any]) -> set[tuple[str, int, int, str]]:
+    """(host address, host port, container port, protocol) of each published port."""
     out = set()
     for spec in svc.get("ports", []):
-        m = re.fullmatch(r"(\d+):(\d+)(?:/(tcp|udp))?", str(spec))
-        assert m, f"port spec {spec!r}: expected HOST:CONTAINER[/proto]"
-        out.add((int(m.group(1)), int(m.group(2)), m.group(3) or "tcp"))
+        m = re.fullmatch(r"(?:([\d.]+):)?(\d+):(\d+)(?:/(tcp|udp))?", _interpolated(str(spec)))
+        assert m, f"port spec {spec!r}: expected [IP:]HOST:CONTAINER[/proto]"
+        out.add((m.group(1) or "0.0.0.0", int(m.group(2)), int(m.group(3)), m.group(4) or "tcp"))
     return out
+
+
+def _published(svc: dict[str, Any]) -> set[tuple[int, int, str]]:
+    return {(h, c, proto) for _ip, h, c, proto in _published_on(svc)}
+
+
+KEY_IN_CONTAINER = "/keys/mavlink.key"
+
+
+def test_safe_by_default_loopback_token_and_signing(compose: dict[str, Any],
+                                                    parser: argparse.ArgumentParser) -> None:
+    """Issue 14, "What broke" 12: the API on 0.0.0.0 with no token and unsigned links."""
+    gcs = compose["services"]["gcs"]
+    assert {ip for ip, *_ in _published_on(gcs)} == {"127.0.0.1"}
+    token = gcs["environment"]["SWARMTRACK_API_TOKEN"]
+    assert re.fullmatch(r"\$\{SWARMTRACK_API_TOKEN:\?[^}]+\}", token), token
+    for name, svc in compose["services"].items():
+        args = _parse(parser, svc["command"])
+        assert args.signing_key == Path(KEY_IN_CONTAINER), name
+        mounts = {_interpolated(v).rsplit(":", 1)[1]: _interpolated(v).rsplit(":", 1)[0]
+                  for v in svc["volumes"]}
+        assert mounts.get("/keys") == "./keys", name  # writable: the emulators' timestamps
+    ignored = [line.strip() for line in DOCKERIGNORE.read_text().splitlines()]
+    assert "keys" in ignored, "the key must never be baked into the image"
 
 
 # --------------------------------------------------------------------------- services
@@ -108,7 +139,7 @@ def test_emulator_commands_parse(compose: dict[str, Any], parser: argparse.Argum
         assert args.command == "sim" and args.vehicle == k
         assert not args.lockstep, "lockstep needs loopback-only timing; compose runs real time"
         assert args.speed == 1.0
-        assert args.signing_key is None and args.out is None
+        assert args.out is None
         # relative: resolved in the image's WORKDIR, where the Dockerfile copies scenarios/
         assert not Path(args.scenario).is_absolute() and (ROOT / args.scenario).is_file()
 
@@ -179,7 +210,8 @@ def _healthy(svc: dict[str, Any]) -> int:
                           timeout=20, check=False).returncode
 
 
-def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str, Any]) -> None:
+def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str, Any],
+                                                              tmp_path: Path) -> None:
     """The three emulator commands, as compose runs them in one namespace, plus ``--duration``:
     they all open their links (no port clash) and each healthcheck turns from 1 to 0."""
     emulators = _emulators(compose)
@@ -190,10 +222,13 @@ def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str
     assert not busy, f"the compose emulators' ports {busy} are in use on this host: free them"
     for svc in emulators.values():
         assert _healthy(svc) == 1
+    key = tmp_path / "mavlink.key"  # the mounted key directory
+    key.write_text("ab" * 32)
     procs = []
     try:
         for svc in emulators.values():
-            cmd = [sys.executable, "-m", "swarmtrack.cli", *svc["command"][1:], "--duration", "30"]
+            argv = [str(key) if a == KEY_IN_CONTAINER else a for a in svc["command"][1:]]
+            cmd = [sys.executable, "-m", "swarmtrack", *argv, "--duration", "30"]
             procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE,
                                           stderr=subprocess.PIPE, text=True))
         for p in procs:
@@ -233,7 +268,7 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
     args = _parse(parser, command)
     assert args.command == "gcs"
     assert args.mission_dir == Path("/missions")
-    assert args.signing_key is None and not args.no_sim_channel
+    assert not args.no_sim_channel
     # it listens where every emulator sends: API links and the simulator channel
     from gcs.station import StationConfig
 

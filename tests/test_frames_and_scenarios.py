@@ -179,6 +179,7 @@ def test_scenario_written_as_toml_reads_back_equal(path: Path) -> None:
 
     s = load_scenario(path)
     assert parse_scenario(tomllib.loads(scenario_to_toml(s))) == s
-    changed = with_overrides(s, ["scenario.name=\"a \\\"quoted\\\" name\"",
+    # the description is free text (a name is an identifier): quotes must survive the TOML
+    changed = with_overrides(s, ["scenario.description=\"a \\\"quoted\\\" text\"",
                                  "radar.max_range_m=750.5"])
     assert parse_scenario(tomllib.loads(scenario_to_toml(changed))) == changed

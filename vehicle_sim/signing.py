@@ -14,12 +14,12 @@ start at ``max(wall clock, persisted + 1)`` and the highest value used is writte
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from swarmlink import swarmtrack as mavlink
 from swarmlink.px4 import SIGNING_EPOCH_UNIX_S
-from swarmlink.signing import SigningKeyError, load_key
+from swarmlink.signing import SecretBytes, SigningKeyError, load_key
 
 PROTECTED_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT,
@@ -44,6 +44,13 @@ class Signing:
 
     key: bytes
     timestamp_path: Path | None = None
+    # last timestamp per (link id, system, component), one table for every endpoint: a signed
+    # frame accepted on a vehicle's API link is a replay on its GCS link
+    stream_timestamps: dict[tuple[int, int, int], int] = field(default_factory=dict,
+                                                               repr=False)
+
+    def __post_init__(self) -> None:
+        self.key = SecretBytes(self.key)
 
     def initial_timestamp(self) -> int:
         persisted = 0
@@ -61,6 +68,7 @@ class Signing:
         mav.signing.link_id = link_id & 0xFF
         mav.signing.timestamp = initial_timestamp
         mav.signing.allow_unsigned_callback = _allow_unsigned
+        mav.signing.stream_timestamps = self.stream_timestamps
 
     def persist(self, timestamp: int) -> None:
         if self.timestamp_path is not None:

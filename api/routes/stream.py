@@ -10,12 +10,15 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import StreamingResponse
+from starlette.types import Receive, Scope, Send
 
 from api.deps import ServiceDep
+from api.limits import StreamSlots
 from api.live import json_safe
-from api.service import MissionService
+from api.service import ApiError, MissionService
 
 router = APIRouter(prefix="/stream", tags=["stream"])
+RETRY_AFTER_S = 5
 
 
 def snapshot(service: MissionService) -> dict[str, Any]:
@@ -55,14 +58,33 @@ async def _events(request: Request, service: MissionService, period_s: float,
         await asyncio.sleep(max(0.0, next_t - loop.time()))
 
 
+class _SlotStream(StreamingResponse):
+    """A stream that gives its slot back however it ends (also if it never started)."""
+
+    def __init__(self, content: AsyncIterator[str], slots: StreamSlots) -> None:
+        super().__init__(content, media_type="text/event-stream",
+                         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+        self.slots = slots
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self.slots.release()
+
+
 @router.get("", response_class=StreamingResponse,
             responses={200: {"content": {"text/event-stream": {}},
-                             "description": "server-sent events named `state`"}})
+                             "description": "server-sent events named `state`"},
+                       503: {"description": "too many live streams open (Retry-After)"}})
 async def stream(request: Request, service: ServiceDep,
                  rate_hz: Annotated[float, Query(ge=5.0, le=50.0)] = 10.0,
                  max_events: Annotated[int | None, Query(ge=1, le=10**6)] = None,
                  ) -> StreamingResponse:
-    """Send ``max_events`` events (default: until the client disconnects)."""
-    return StreamingResponse(_events(request, service, 1.0 / rate_hz, max_events),
-                             media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    """Send ``max_events`` events (default: until the client disconnects). 503 with
+    ``Retry-After`` while ``max_streams`` streams are open."""
+    slots: StreamSlots = request.app.state.streams
+    if not slots.acquire():
+        raise ApiError(503, f"{slots.capacity} live streams are open; retry later",
+                       headers={"Retry-After": str(RETRY_AFTER_S)})
+    return _SlotStream(_events(request, service, 1.0 / rate_hz, max_events), slots)

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import PlainTextResponse
 
 from api.deps import ServiceDep, require_token
+from api.limits import limit_figures
 from api.schemas import ErrorPublic, HealthPublic, MissionState
 from api.service import MissionService
 
@@ -34,8 +35,10 @@ def _line(name: str, value: float, labels: dict[str, str] | None = None) -> str:
     return f"{name} {text}"
 
 
-def exposition(service: MissionService, requests: dict[tuple[str, int], int]) -> str:
-    """The Prometheus text of the station's figures."""
+def exposition(service: MissionService, requests: dict[tuple[str, int], int],
+               limits: dict[str, float] | None = None) -> str:
+    """The Prometheus text of the station's figures; ``limits``: the API's refusals
+    (:mod:`api.limits`) and open streams."""
     out: list[str] = []
 
     def metric(name: str, kind: str, help_text: str,
@@ -72,9 +75,12 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
                [(None, math.nan if t is None else t)])
         vehicles = flight.vehicles()
         hb, loss, rtt = [], [], []
+        rejected: list[tuple[dict[str, str] | None, float]] = []
         for v in vehicles:
             lab = {"system_id": str(v.system_id)}
             if v.link is not None:
+                rejected.extend(({**lab, "reason": reason}, float(n))
+                                for reason, n in sorted(v.link.rejected_by_reason.items()))
                 hb.append((lab, math.nan if v.link.heartbeat_age_s is None
                            else v.link.heartbeat_age_s))
                 loss.append((lab, v.link.loss_fraction))
@@ -84,6 +90,8 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
                "Seconds since the vehicle's last HEARTBEAT.", hb)
         metric("swarmtrack_vehicle_link_loss_ratio", "gauge", "Packet loss fraction.", loss)
         metric("swarmtrack_vehicle_rtt_seconds", "gauge", "Smoothed TIMESYNC round trip.", rtt)
+        metric("swarmtrack_link_rejected_frames_total", "counter",
+               "Frames refused on a vehicle's link, by reason.", rejected)
         target = flight.target()
         if target.covariance is not None:
             cov = target.covariance
@@ -92,6 +100,13 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
                    "Trace of the target position covariance.", [(None, var)])
     metric("swarmtrack_http_requests_total", "counter", "HTTP requests by method and status.",
            [({"method": k[0], "status": str(k[1])}, float(n)) for k, n in sorted(requests.items())])
+    if limits is not None:
+        metric("swarmtrack_http_refused_total", "counter",
+               "Requests refused by a limit (body too large, too many streams).",
+               [({"limit": "body_bytes"}, limits["bodies_refused"]),
+                ({"limit": "streams"}, limits["streams_refused"])])
+        metric("swarmtrack_http_streams_open", "gauge", "Live streams open.",
+               [(None, limits["streams_open"])])
     return "\n".join(out) + "\n"
 
 
@@ -101,5 +116,6 @@ def exposition(service: MissionService, requests: dict[tuple[str, int], int]) ->
                 "description": "no or wrong token",
                 "content": {"application/json": {"schema": ErrorPublic.model_json_schema()}}}})
 async def metrics(service: ServiceDep, request: Request) -> PlainTextResponse:
-    return PlainTextResponse(exposition(service, request.app.state.requests),
+    return PlainTextResponse(exposition(service, request.app.state.requests,
+                                        limit_figures(request.app)),
                              media_type="text/plain; version=0.0.4; charset=utf-8")

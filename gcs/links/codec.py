@@ -18,6 +18,7 @@ afterwards (and by pymavlink by one per signed packet), so it never goes backwar
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from types import ModuleType
@@ -26,7 +27,7 @@ from typing import Any
 from gcs.links.dialect import default_dialect
 from gcs.links.transport import Address
 from swarmlink.px4 import SIGNING_EPOCH_UNIX_S
-from swarmlink.signing import harden
+from swarmlink.signing import harden, secret
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, the usual GCS component
@@ -50,6 +51,7 @@ class SigningConfig:
     timestamp_10us: Callable[[], int] = field(default_factory=signing_clock_10us)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "secret_key", secret(self.secret_key))
         if len(self.secret_key) != 32:
             raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(self.secret_key)}")
         if not 0 <= self.link_id <= 255:
@@ -78,6 +80,16 @@ class Rejections:
         for f in fields(self):
             setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
+    def by_reason(self) -> dict[str, int]:
+        """``{reason: count}`` for every reason (zeros included: the label set is fixed)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+# Parsers (and their per-peer counts) are kept for this many source addresses, the least
+# recently heard evicted first: one datagram from each of 60,000 addresses must not grow the
+# station. A vehicle's own address is heard every few ms, so it is never the one evicted.
+MAX_PEERS = 256
+
 
 class MavCodec:
     """Packs outgoing and parses incoming MAVLink 2 for one link (one sequence counter)."""
@@ -98,11 +110,15 @@ class MavCodec:
         self.stream = stream
         self.packets_sent = 0
         self.packets_accepted = 0
+        # signing timestamps per (link id, system, component) across every peer's parser: a
+        # signed frame replayed from another address is as old as from the first one
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
         self._encoder = self._new_mav()
         if signing is not None:
             self._encoder.signing.sign_outgoing = True
-        self._parsers: dict[Address, Any] = {}
-        self._rejections: dict[Address, Rejections] = {}
+        self._parsers: OrderedDict[Address, Any] = OrderedDict()
+        self._rejections: OrderedDict[Address, Rejections] = OrderedDict()
+        self._totals = Rejections()  # every peer's, evicted ones included
 
     @property
     def factory(self) -> Any:
@@ -116,6 +132,7 @@ class MavCodec:
         if self.signing is not None:
             mav.signing.secret_key = self.signing.secret_key
             mav.signing.link_id = self.signing.link_id
+            mav.signing.stream_timestamps = self._stream_timestamps
             mav.signing.timestamp = self.signing.timestamp_10us()
             if not self.signing.require_signed:
                 mav.signing.allow_unsigned_callback = lambda _mav, _msgid: True
@@ -136,7 +153,14 @@ class MavCodec:
         parser = self._parsers.get(peer)
         if parser is None:
             parser = self._parsers[peer] = self._new_mav()
-        counts = self._rejections.setdefault(peer, Rejections())
+            self._rejections[peer] = Rejections()
+            if len(self._parsers) > MAX_PEERS:
+                self._parsers.popitem(last=False)
+                self._rejections.popitem(last=False)
+        else:
+            self._parsers.move_to_end(peer)
+            self._rejections.move_to_end(peer)
+        counts = Rejections()
         out: list[Any] = []
         for msg in parser.parse_buffer(data) or ():
             if isinstance(msg, self.dialect.MAVLink_bad_data):
@@ -150,6 +174,9 @@ class MavCodec:
             parser.buf = bytearray()
             parser.buf_index = 0
             parser.expected_length = self.dialect.HEADER_LEN_V1 + 2
+        if counts.total:
+            self._rejections[peer].add(counts)
+            self._totals.add(counts)
         self.packets_accepted += len(out)
         return out
 
@@ -171,10 +198,13 @@ class MavCodec:
             counts.malformed += 1
 
     def rejections(self, peer: Address | None = None) -> Rejections:
-        """Rejections from one ``peer`` address, or summed over all peers."""
-        if peer is not None:
-            return self._rejections.get(peer, Rejections())
-        total = Rejections()
-        for counts in self._rejections.values():
-            total.add(counts)
-        return total
+        """Rejections from one ``peer`` address (while it is among the :data:`MAX_PEERS`
+        last heard), or from every peer this link ever heard (a copy)."""
+        out = Rejections()
+        out.add(self._totals if peer is None else self._rejections.get(peer, Rejections()))
+        return out
+
+    @property
+    def peers_tracked(self) -> int:
+        """Source addresses whose parser is kept now (at most :data:`MAX_PEERS`)."""
+        return len(self._parsers)

@@ -121,5 +121,7 @@ class LinkHealth:
     duplicates: int
     rtt_s: float | None
     rtt_smoothed_s: float | None
-    rejected_frames: int
+    rejected_frames: int  # everything refused on this vehicle's link, from any sender
     conflicts: int
+    # rejected_frames by reason (garbage, bad_crc, …, see gcs.links.codec.Rejections)
+    rejected_by_reason: tuple[tuple[str, int], ...] = ()

@@ -236,11 +236,12 @@ class VehicleLink:
     def health(self) -> LinkHealth:
         """This vehicle's link figures now."""
         seq = self.sequences.totals(self.system_id)
+        rejected = self._codec.rejections()
         return LinkHealth(
             t_s=self._clock(), heartbeat_age_s=self.heartbeat_age_s,
             packets_received=seq.received, packets_lost=seq.lost,
             loss_fraction=seq.loss_fraction, duplicates=seq.duplicates,
             rtt_s=self.timesync.rtt_s, rtt_smoothed_s=self.timesync.rtt_smoothed_s,
-            rejected_frames=self._codec.rejections(self.address).total,
-            conflicts=self.conflicts,
+            rejected_frames=rejected.total + self.conflicts, conflicts=self.conflicts,
+            rejected_by_reason=(*rejected.by_reason().items(), ("conflict", self.conflicts)),
         )

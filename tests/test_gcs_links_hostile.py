@@ -1,0 +1,101 @@
+"""Hostile senders on a vehicle's link (issue 14, "What broke" 3, 5, 8): what anyone can
+send is bounded in memory, counted per reason and reported in the vehicle's health, and a
+signed frame replayed from another address is still a replay."""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import tracemalloc
+
+import pytest
+from pymavlink.dialects.v20 import common as dialect
+
+from gcs.links import GcsLink
+from gcs.links.codec import MAX_PEERS, MavCodec, SigningConfig
+from gcs.links.fake import MockTransport
+from tests.support.links import KEY, FakeClock, FakeVehicle
+
+pytestmark = pytest.mark.unit
+
+
+def _hb(codec: MavCodec) -> bytes:
+    return codec.pack(codec.factory.heartbeat_encode(2, 12, 0, 0, 4))
+
+
+def test_a_signed_frame_replayed_from_another_address_is_rejected() -> None:
+    rx = MavCodec(dialect, signing=SigningConfig(KEY))
+    tx = MavCodec(dialect, system_id=1, component_id=1, signing=SigningConfig(KEY, link_id=1))
+    frame = _hb(tx)
+    assert len(rx.unpack(frame, ("10.0.0.2", 14580))) == 1
+    assert rx.unpack(frame, ("10.9.9.9", 18570)) == []  # the same frame, another port
+    assert rx.rejections().bad_signature == 1
+    assert len(rx.unpack(_hb(tx), ("10.9.9.9", 18570))) == 1  # a fresh frame is fine
+
+
+def test_sixty_thousand_senders_keep_the_codec_bounded() -> None:
+    codec = MavCodec(dialect)
+    vehicle = MavCodec(dialect, system_id=1, component_id=1)
+    for k in range(2000):  # warm up: the allocator's first growth is not the codec's
+        codec.unpack(b"garbage", ("10.1.0.0", k))
+    gc.collect()
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for k in range(60_000):
+        codec.unpack(b"garbage", (f"10.{k // 65536 + 2}.{k // 256 % 256}.{k % 256}", 9999))
+        if k % 100 == 0:
+            assert len(codec.unpack(_hb(vehicle), ("10.0.0.2", 14580))) == 1
+    gc.collect()
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    # what the codec and its pymavlink parsers hold (other tests' threads may allocate too)
+    mine = [tracemalloc.Filter(True, "*pymavlink*"), tracemalloc.Filter(True, "*gcs/links*")]
+    grown = sum(s.size_diff for s in after.filter_traces(mine).compare_to(
+        before.filter_traces(mine), "filename"))
+    assert codec.peers_tracked <= MAX_PEERS
+    assert codec.rejections().garbage == 62_000  # every one counted, evicted senders too
+    assert grown < 10 * 2**20, f"{grown / 2**20:.1f} MiB"
+
+
+def test_rejections_from_any_sender_are_in_the_vehicles_health() -> None:
+    async def run() -> None:
+        transport = MockTransport()
+        link = GcsLink(transport, clock=FakeClock(), dialect=dialect, heartbeat_period_s=None,
+                       signing=SigningConfig(KEY))
+        link.start()
+        signed = FakeVehicle(1, address=("10.0.0.1", 1), signing=SigningConfig(KEY, link_id=1))
+        transport.inject(signed.heartbeat(), signed.address)
+        uav = await link.wait_vehicle(1, timeout_s=1.0)
+        attacker = ("10.6.6.6", 6)
+        for _ in range(5):
+            transport.inject(b"\x00garbage", attacker)
+        transport.inject(FakeVehicle(1).heartbeat(), attacker)  # unsigned
+        forged = FakeVehicle(1, signing=SigningConfig(bytes(32), link_id=1))
+        transport.inject(forged.heartbeat(), attacker)
+        for _ in range(10):
+            await asyncio.sleep(0)
+        health = uav.health()
+        reasons = dict(health.rejected_by_reason)
+        assert reasons["garbage"] == 5 and reasons["unsigned"] == 1
+        assert reasons["bad_signature"] == 1
+        assert health.rejected_frames == sum(reasons.values()) == 7
+        await link.close()
+
+    asyncio.run(run())
+
+
+def test_an_emulators_links_share_their_signing_timestamps() -> None:
+    from swarmlink import swarmtrack as mavlink
+    from swarmlink.signing import harden
+    from vehicle_sim.signing import Signing
+
+    signing = Signing(KEY)
+    api, gcs_link = (harden(mavlink.MAVLink(None, 1, 1)) for _ in range(2))
+    for link_id, mav in enumerate((api, gcs_link)):
+        signing.setup(mav, link_id, signing.initial_timestamp())
+        mav.robust_parsing = True
+    station = MavCodec(mavlink, signing=SigningConfig(KEY, link_id=0))
+    frame = station.pack(station.factory.command_long_encode(1, 1, 176, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert [m.get_type() for m in api.parse_buffer(frame) or []] == ["COMMAND_LONG"]
+    replayed = gcs_link.parse_buffer(frame) or []
+    assert [m.get_type() for m in replayed] == ["BAD_DATA"]  # DO_SET_MODE again: refused
