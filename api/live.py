@@ -1,13 +1,17 @@
-"""The API's view of a real :class:`gcs.station.GroundStation`, on the station's event loop.
+"""The API's side of a real :class:`gcs.station.GroundStation`, which flies on its own thread.
 
-:class:`LiveStation` implements :class:`api.service.StationPort` by reading the station's
-fusion, pipeline and recorder between control steps (every route is ``async`` and nothing in
-a step awaits, so a request never sees half a step) and applies live changes the same way:
-the formation optimiser's frozen config is replaced by a validated copy, obstacles go through
-:meth:`gcs.pipeline.TrackingPipeline.set_obstacles` (optimiser and controller).
+:class:`LiveStation` implements :class:`api.service.StationPort` from the station's published
+:class:`gcs.view.StationView` only (a request never touches the station's internals and never
+waits for, or delays, a control step) and posts every live change to the station's loop
+(:meth:`GroundStation.post`): the formation optimiser's frozen config is replaced by a
+validated copy, obstacles go through :meth:`gcs.pipeline.TrackingPipeline.set_obstacles`
+(optimiser and controller). Derived figures are computed here, on the API's thread, once per
+published step however many clients ask: the Fisher information of the applied formation,
+the metrics so far.
 
 :class:`StationLauncher` implements :class:`api.service.Launcher`: each started mission is one
-``GroundStation.run()`` task on the links of one :class:`gcs.station.StationConfig`; at its
+``GroundStation.run()`` on a thread and event loop of its own, on the links of one
+:class:`gcs.station.StationConfig`; at its
 end the mission directory gets ``timeseries.npz``, ``metrics.json`` and ``scenario.toml``
 (:func:`gcs.records.mission_dir.write_mission_dir`; the first mission in ``mission_dir``, later
 ones in
@@ -17,9 +21,12 @@ ones in
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import tempfile
+import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -44,6 +51,7 @@ from api.service import Mission, StationPort
 from gcs.metrics import compute_metrics
 from gcs.records.mission_dir import MissionError, write_mission_dir
 from gcs.station import GroundStation, StationConfig
+from gcs.view import StationView
 from planner.config import FormationConfig, ObstacleConfig, Scenario, scenario_to_toml
 from planner.formation import fim_logdet, predict_track
 from planner.frames import enu_to_geodetic
@@ -52,6 +60,7 @@ from swarmlink.px4 import Px4AutoSubMode, Px4MainMode
 log = logging.getLogger(__name__)
 
 CHI2_2DOF_95 = -2.0 * math.log(0.05)
+METRICS_PERIOD_S = 1.0  # wall seconds between recomputations of the metrics so far
 
 
 def json_safe(value: Any) -> Any:
@@ -106,42 +115,47 @@ def geodetic(scenario: Scenario, enu: np.ndarray) -> PositionPublic:
 
 
 class LiveStation(StationPort):
-    """The :class:`~api.service.StationPort` of one running :class:`GroundStation`."""
+    """The :class:`~api.service.StationPort` of one :class:`GroundStation` flying on its own
+    thread: every read is of the station's last published :class:`gcs.view.StationView`,
+    every change is posted to the station's loop (:meth:`GroundStation.post`)."""
 
     def __init__(self, station: GroundStation) -> None:
         self.station = station
         self.scenario = station.scenario
-        self._obstacles = dict(enumerate(station.pipeline.obstacles, start=1))
+        self._obstacles = dict(enumerate(station.scenario.obstacles, start=1))
         self._next_obstacle = len(self._obstacles) + 1
+        self._cfg = station.scenario.formation
+        self._fim: tuple[int, list[list[float | None]] | None] = (-1, None)
+        self._metrics: tuple[int, dict[str, Any]] = (-1, {})
+        self._metrics_wall_s = -math.inf
+        self._built: dict[str, tuple[StationView, Any]] = {}
+
+    def _once_per_view(self, kind: str, build: Callable[[StationView], Any]) -> Any:
+        """``build(view)`` once per published view, however many clients ask for it."""
+        view = self.view
+        hit = self._built.get(kind)
+        if hit is None or hit[0] is not view:
+            hit = self._built[kind] = (view, build(view))
+        return hit[1]
+
+    @property
+    def view(self) -> StationView:
+        return self.station.view
 
     # -- reads ------------------------------------------------------------------------------
     def mission_time_s(self) -> float | None:
-        st = self.station
-        now = st.fusion.now_s
-        if st.start_t_s is None or now is None:
-            return None
-        return max(0.0, now - st.start_t_s)
-
-    def _last_reference(self, index: int) -> list[float] | None:
-        rec = self.station.recorder
-        if rec is None or not rec.steps["reference"]:
-            return None
-        ref = np.asarray(rec.steps["reference"][-1][index], float)
-        return None if not np.all(np.isfinite(ref[:3])) else [float(x) for x in ref[:3]]
+        return self.view.mission_time_s
 
     def vehicles(self) -> list[VehiclePublic]:
-        st = self.station
-        now = st.fusion.now_s
-        members = set(st.members)
+        out: list[VehiclePublic] = self._once_per_view("vehicles", self._vehicles)
+        return out
+
+    def _vehicles(self, view: StationView) -> list[VehiclePublic]:
         out = []
-        for i in range(len(st.config.urls)):
-            status = st.status.get(i)
-            link = st.links.get(i)
-            uav = None if link is None else link.vehicles.get(i + 1)
-            belief = None if now is None else st.fusion.belief(i, now)
+        for v in view.vehicles:
             health = None
-            if uav is not None:
-                h = uav.health()
+            if v.health is not None:
+                h = v.health
                 health = LinkPublic(heartbeat_age_s=h.heartbeat_age_s,
                                     packets_received=h.packets_received,
                                     packets_lost=h.packets_lost,
@@ -149,143 +163,155 @@ class LiveStation(StationPort):
                                     rtt_smoothed_s=h.rtt_smoothed_s,
                                     rejected_frames=h.rejected_frames,
                                     rejected_by_reason=dict(h.rejected_by_reason))
+            has = v.mean is not None and v.cov is not None
             out.append(VehiclePublic(
-                system_id=i + 1, mode="unknown" if status is None else mode_name(status.mode),
-                armed=None if status is None else status.armed, in_formation=i in members,
-                t_s=now if belief is not None else None,
-                position=None if belief is None else geodetic(self.scenario, belief[0][:3]),
-                pitch_rad=None if belief is None else float(belief[0][3]),
-                yaw_rad=None if belief is None else float(belief[0][4]),
-                covariance=None if belief is None else matrix(belief[1]),
-                reference_enu_m=self._last_reference(i), link=health))
+                system_id=v.system_id, mode="unknown" if v.mode is None else mode_name(v.mode),
+                armed=v.armed, in_formation=v.in_formation, t_s=v.belief_t_s if has else None,
+                position=None if v.mean is None else geodetic(self.scenario, v.mean[:3]),
+                pitch_rad=None if v.mean is None else float(v.mean[3]),
+                yaw_rad=None if v.mean is None else float(v.mean[4]),
+                covariance=None if v.cov is None else matrix(v.cov),
+                reference_enu_m=None if v.reference_enu_m is None else list(v.reference_enu_m),
+                link=health))
         return out
 
     def target(self) -> TargetPublic:
-        st = self.station
+        out: TargetPublic = self._once_per_view("target", self._target)
+        return out
+
+    def _target(self, view: StationView) -> TargetPublic:
+        t = view.target
         truth = None
-        if st.truth_target_latest is not None:
-            t, s = st.truth_target_latest
-            truth = TruthPublic(t_s=t, x_m=float(s[0]), y_m=float(s[1]), heading_rad=float(s[2]))
-        ukf = st.pipeline.ukf
-        if ukf is None:
+        if t.truth is not None:
+            ts, s = t.truth
+            truth = TruthPublic(t_s=ts, x_m=float(s[0]), y_m=float(s[1]), heading_rad=float(s[2]))
+        if t.mean is None or t.cov is None:
             return TargetPublic(tracking=False, lost=True, t_s=None, state=None, covariance=None,
                                 position=None, ellipse95=None, truth=truth)
-        m, c = np.asarray(ukf.mean, float), np.asarray(ukf.cov, float)
+        m, c = t.mean, t.cov
         return TargetPublic(
-            tracking=True, lost=st.target_lost, t_s=st._last_t,
+            tracking=True, lost=t.lost, t_s=t.t_s,
             state=TargetState(x_m=float(m[0]), y_m=float(m[1]), heading_rad=float(m[2]),
                               speed_mps=float(m[3]), turn_rate_radps=float(m[4])),
             covariance=matrix(c), position=geodetic(self.scenario, np.array([m[0], m[1], 0.0])),
             ellipse95=ellipse95(c[:2, :2]), truth=truth)
 
     def track(self, offset: int, limit: int) -> TrackPage:
-        rec = self.station.recorder
-        if rec is None:
-            return TrackPage(total=0, offset=offset, limit=limit, items=[])
-        s = rec.steps
-        idx = [k for k, e in enumerate(s["target_est"]) if np.isfinite(e[0])]
-        items = []
-        for k in idx[offset:offset + limit]:
-            e, c = s["target_est"][k], np.asarray(s["target_cov"][k], float)
-            items.append(TrackPoint(t_s=float(s["t_s"][k]), x_m=float(e[0]), y_m=float(e[1]),
-                                    heading_rad=float(e[2]), speed_mps=float(e[3]),
-                                    turn_rate_radps=float(e[4]), covariance_xy=matrix(c[:2, :2])))
-        return TrackPage(total=len(idx), offset=offset, limit=limit, items=items)
+        log_ = self.view.track
+        items = [TrackPoint(t_s=float(t), x_m=float(e[0]), y_m=float(e[1]),
+                            heading_rad=float(e[2]), speed_mps=float(e[3]),
+                            turn_rate_radps=float(e[4]), covariance_xy=matrix(c))
+                 for t, e, c in log_.page(offset, limit)]
+        return TrackPage(total=len(log_), offset=offset, limit=limit, items=items)
+
+    def _fim_matrix(self, view: StationView) -> list[list[float | None]] | None:
+        if self._fim[0] == view.steps:  # once per published step, however many readers
+            return self._fim[1]
+        f = view.formation
+        fim = None
+        r = f.result
+        if r is not None and f.frame is not None and f.altitudes_m is not None \
+                and len(f.altitudes_m) == len(r.angles_rad):
+            track = predict_track(f.frame, f.dt_s, f.horizon)
+            _, _, fim_m = fim_logdet(np.array([r.alpha_rad, r.range_m, r.rotation_rad]),
+                                     track, f.altitudes_m, self.scenario.radar)
+            fim = matrix(fim_m)
+        self._fim = (view.steps, fim)
+        return fim
 
     def formation(self) -> FormationPublic:
-        st = self.station
-        p = st.pipeline
-        f = p.last_formation
-        cfg = p.formation.cfg
-        members = [i + 1 for i in st.members]
-        base: dict[str, Any] = dict(mode=cfg.mode, members=members,
-                                    config=cfg.model_dump(mode="json"))
-        if f is None:
+        out: FormationPublic = self._once_per_view("formation", self._formation)
+        return out
+
+    def _formation(self, view: StationView) -> FormationPublic:
+        f = view.formation
+        base: dict[str, Any] = dict(mode=f.cfg.mode, members=list(f.members),
+                                    config=f.cfg.model_dump(mode="json"))
+        r = f.result
+        if r is None:
             return FormationPublic(alpha_rad=None, angles_rad=None, range_m=None,
                                    rotation_rad=None, fim_logdet=None, fim=None, feasible=None,
                                    violations=[], **base)
-        fim = None
-        if p.frame is not None and st.members:
-            alt = np.array([p.altitudes.get(i, 300.0 + i) for i in st.members])
-            track = predict_track(p.frame, p.problem.dt_s, p.problem.horizon)
-            if len(alt) == len(f.angles_rad):
-                _, _, fim_m = fim_logdet(np.array([f.alpha_rad, f.range_m, f.rotation_rad]),
-                                         track, alt, self.scenario.radar)
-                fim = matrix(fim_m)
-        base["mode"] = f.mode
+        base["mode"] = r.mode
         return FormationPublic(
-            alpha_rad=float(f.alpha_rad), angles_rad=[float(a) for a in f.angles_rad],
-            range_m=float(f.range_m), rotation_rad=float(f.rotation_rad),
-            fim_logdet=json_safe(float(f.fim_logdet)), fim=fim, feasible=bool(f.feasible),
-            violations=list(f.violations), **base)
+            alpha_rad=float(r.alpha_rad), angles_rad=[float(a) for a in r.angles_rad],
+            range_m=float(r.range_m), rotation_rad=float(r.rotation_rad),
+            fim_logdet=json_safe(float(r.fim_logdet)), fim=self._fim_matrix(view),
+            feasible=bool(r.feasible), violations=list(r.violations), **base)
 
     def obstacles(self) -> list[ObstaclePublic]:
         return [ObstaclePublic(id=k, center_xy_m=o.center_xy_m, height_m=o.height_m,
                                radius_m=o.radius_m) for k, o in self._obstacles.items()]
 
     def metrics(self) -> dict[str, Any]:
-        rec = self.station.recorder
-        out: dict[str, Any] = {}
-        if rec is not None and rec.steps["t_s"]:
-            out.update(compute_metrics(rec.arrays(), self.scenario))
+        view = self.view
+        wall = time.monotonic()
+        # over the whole recording: at most once a second, whatever the request rate
+        if self._metrics[0] != view.steps_recorded and (
+                wall - self._metrics_wall_s >= METRICS_PERIOD_S or view.ended
+                or self._metrics[0] < 0):
+            self._metrics_wall_s = wall
+            arrays = view.arrays()
+            computed = {} if arrays is None or not len(arrays["t_s"]) \
+                else compute_metrics(arrays, self.scenario)
+            self._metrics = (view.steps_recorded, computed)
+        out: dict[str, Any] = dict(self._metrics[1])
         out.update(self.counters())
-        out["mission_time_s"] = self.mission_time_s()
-        out["mode"] = self.station.mode
-        out["paused"] = self.station.paused
+        out["mission_time_s"] = view.mission_time_s
+        out["mode"] = view.mode
+        out["paused"] = view.paused
         return json_safe(out)  # type: ignore[no-any-return]
 
     def counters(self) -> dict[str, float]:
-        st = self.station
-        c = st.fusion.counters
-        lat = st.latencies_s[-200:]
-        return {
-            "control_steps": float(st.steps), "skipped_ticks": float(st.skipped_ticks),
-            "radar_received": float(c.radar_received), "radar_used": float(c.radar_used),
-            "radar_gated": float(c.radar_gated), "radar_stale_dropped":
-            float(c.radar_stale_dropped), "clock_resets": float(c.clock_resets),
-            "command_refusals": float(sum(lc.refusals for lc in st.lifecycles.values())),
-            "formation_members": float(len(st.members)),
-            "target_lost": float(st.target_lost),
-            "latency_median_s": float(np.median(lat)) if lat else math.nan,
-        }
+        return dict(self.view.counters)
 
     # -- controls ---------------------------------------------------------------------------
     def formation_config(self) -> FormationConfig:
-        return self.station.pipeline.formation.cfg
+        return self._cfg
 
     def set_formation_config(self, cfg: FormationConfig) -> None:
+        self._cfg = cfg
         pipeline = self.station.pipeline
-        opt = pipeline.formation
-        if cfg.mode != opt.cfg.mode:
-            opt.reset()  # the last optimised goal means nothing for the new mode
-        if cfg.mode == "fixed":
-            # the pipeline keeps its last feasible formation when a solve is infeasible; a
-            # fixed configuration asked for is flown as asked (its violations are reported)
-            pipeline.last_formation = None
-        opt.cfg = cfg
+
+        def apply() -> None:
+            opt = pipeline.formation
+            if cfg.mode != opt.cfg.mode:
+                opt.reset()  # the last optimised goal means nothing for the new mode
+            if cfg.mode == "fixed":
+                # the pipeline keeps its last feasible formation when a solve is infeasible; a
+                # fixed configuration asked for is flown as asked (its violations are reported)
+                pipeline.last_formation = None
+            opt.cfg = cfg
+
+        self.station.post(apply)
+
+    def _post_obstacles(self) -> None:
+        obstacles = list(self._obstacles.values())
+        pipeline = self.station.pipeline
+        self.station.post(lambda: pipeline.set_obstacles(obstacles))
 
     def add_obstacle(self, obstacle: ObstacleConfig) -> ObstaclePublic:
         k = self._next_obstacle
         self._next_obstacle += 1
         self._obstacles[k] = obstacle
-        self.station.pipeline.set_obstacles(list(self._obstacles.values()))
+        self._post_obstacles()
         return ObstaclePublic(id=k, center_xy_m=obstacle.center_xy_m,
                               height_m=obstacle.height_m, radius_m=obstacle.radius_m)
 
     def remove_obstacle(self, obstacle_id: int) -> bool:
         if self._obstacles.pop(obstacle_id, None) is None:
             return False
-        self.station.pipeline.set_obstacles(list(self._obstacles.values()))
+        self._post_obstacles()
         return True
 
     def pause(self) -> None:
-        self.station.pause()
+        self.station.post(self.station.pause)
 
     def resume(self) -> None:
-        self.station.resume()
+        self.station.post(self.station.resume)
 
     def stop(self) -> None:
-        self.station.stop()
+        self.station.post(self.station.stop)
 
 
 # ------------------------------------------------------------------------------ scenario TOML
@@ -317,10 +343,10 @@ class StationLauncher:
         self.config = config
         self.vehicle_count = len(config.urls)
         self.stations: list[GroundStation] = []
-        self._task: asyncio.Task[None] | None = None
+        self._thread: threading.Thread | None = None
 
     def busy(self) -> bool:
-        return self._task is not None and not self._task.done()
+        return self._thread is not None and self._thread.is_alive()
 
     def mission_dir(self, mission: Mission) -> Path | None:
         root = self.config.mission_dir
@@ -335,16 +361,21 @@ class StationLauncher:
         station = GroundStation(mission.scenario, cfg)
         self.stations.append(station)
 
-        async def fly() -> None:
+        api_loop = asyncio.get_running_loop()
+
+        def fly() -> None:
+            # the control loop's own thread and event loop: no request handler ever runs here
             summary: dict[str, Any]
             try:
-                summary = await station.run()
+                summary = asyncio.run(station.run())
                 if directory is not None:
                     write_mission_files(directory, mission, station, summary)
             except Exception as err:  # the mission fails; the API stays up and says why
                 log.exception("mission %d failed", mission.id)
                 summary = {"error": f"{type(err).__name__}: {err}"}
-            on_end(json_safe(summary))
+            with contextlib.suppress(RuntimeError):  # the API's loop closed first: nobody to tell
+                api_loop.call_soon_threadsafe(on_end, json_safe(summary))
 
-        self._task = asyncio.create_task(fly(), name=f"mission-{mission.id}")
+        self._thread = threading.Thread(target=fly, name=f"mission-{mission.id}", daemon=True)
+        self._thread.start()
         return LiveStation(station)

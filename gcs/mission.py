@@ -181,17 +181,21 @@ class MissionRecorder:
         if self.store is not None and self.mission_id is not None:
             self.store.insert_truth_uav(self.mission_id, t_s, index + 1, state)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The run's arrays (``T`` steps, ``I`` UAVs) with truth joined by step (NaN: none)."""
-        out = {k: np.asarray(v, dtype=float) for k, v in self.steps.items()}
-        if not self.steps["t_s"]:
+    def arrays(self, upto: int | None = None) -> dict[str, np.ndarray]:
+        """The run's arrays (``T`` steps, ``I`` UAVs) with truth joined by step (NaN: none);
+        ``upto``: the first ``upto`` steps only (a reader on another thread, while steps are
+        appended, takes the count it was shown)."""
+        n_steps = len(self.steps["t_s"]) if upto is None else upto
+        steps = {k: v[:n_steps] for k, v in self.steps.items()}
+        out = {k: np.asarray(v, dtype=float) for k, v in steps.items()}
+        if not steps["t_s"]:
             n = self.count
             out.update(target_est=np.zeros((0, 5)), target_cov=np.zeros((0, 5, 5)),
                        uav_est=np.zeros((0, n, 5)), reference=np.zeros((0, n, 5)),
                        inputs=np.zeros((0, n, 3)), visible=np.zeros((0, n)),
                        solve_ms=np.zeros((0, n)), formation=np.zeros((0, 4)))
         nan5 = np.full(5, np.nan)
-        keys = [self._key(t) for t in self.steps["t_s"]]
+        keys = [self._key(t) for t in steps["t_s"]]
         out["target_true"] = np.asarray([self._truth_target.get(k, nan5) for k in keys],
                                         dtype=float).reshape(len(keys), 5)
         out["uav_true"] = np.asarray(

@@ -43,6 +43,7 @@ import contextlib
 import gc
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field, replace
@@ -73,6 +74,7 @@ from gcs.mission import (
 )
 from gcs.pipeline import StepOutput, TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
+from gcs.view import StationView, TrackLog, view_of
 from planner.angles import FloatArray
 from planner.config import Scenario
 from swarmlink.signing import secret
@@ -174,9 +176,15 @@ class GroundStation:
         self._acked: dict[int, int] = {}
         self._wall0 = time.perf_counter()
         self.run_wall_s = self._wall0
-        # hooks for the API (api.live): pause state, the latest simulator truth of the target
         self.paused = False
         self.truth_target_latest: tuple[float, FloatArray] | None = None
+        # what an observer on another thread may read (gcs.view), and its way in (post)
+        self.track = TrackLog()
+        self.ended = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._posted: list[Callable[[], None]] = []
+        self._posted_lock = threading.Lock()
+        self.view: StationView = view_of(self)
 
     # -- lifecycle of the process -----------------------------------------------------------
     def _clock(self) -> float:
@@ -234,6 +242,26 @@ class GroundStation:
         if self.tlog is not None:
             self.tlog.close()
 
+    @property
+    def last_step_t_s(self) -> float | None:
+        """Mission clock of the last control step."""
+        return self._last_t
+
+    def post(self, action: Callable[[], None]) -> None:
+        """Run ``action`` on the station's loop between two steps; callable from any thread
+        (the API's way to pause, resume, stop, change the formation or the obstacles)."""
+        with self._posted_lock:
+            loop = self._loop
+            if loop is None or loop.is_closed():
+                self._posted.append(action)  # run when the station starts
+                return
+        loop.call_soon_threadsafe(self._run_posted, action)
+
+    def _run_posted(self, action: Callable[[], None]) -> None:
+        action()
+        self.view = view_of(self)
+        self._tick.set()
+
     def stop(self) -> None:
         """Abort the mission: the run loop switches every vehicle to the end goal and returns."""
         self._stop.set()
@@ -260,6 +288,11 @@ class GroundStation:
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
         self.run_wall_s = time.perf_counter()  # a figure for benches, like the timings
+        with self._posted_lock:
+            self._loop = asyncio.get_running_loop()
+            early, self._posted = self._posted, []
+        for action in early:
+            action()
         try:
             await self.open()
             await self._discover()
@@ -280,6 +313,8 @@ class GroundStation:
             await self._finish()
         finally:
             await self.close()
+            self.ended = True
+            self.view = view_of(self)
         return self.summary()
 
     # -- incoming ---------------------------------------------------------------------------
@@ -598,6 +633,10 @@ class GroundStation:
         def record() -> None:
             assert self.recorder is not None
             self.recorder.step(t_k, out, beliefs, visible, sent)
+            ukf = self.pipeline.ukf
+            if ukf is not None and np.all(np.isfinite(ukf.mean)):
+                self.track.append(t_k, ukf.mean, ukf.cov[:2, :2])
+            self.view = view_of(self)
             if self.recorder.link_figures_due(t_k):
                 for i in members:
                     uav = self._uav(i)
@@ -732,5 +771,12 @@ class GroundStation:
             "odometry_rejected": c.odometry_rejected,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),
+            # wall seconds from a radar message's arrival to the step's last setpoint leaving
+            "latency_p50_s": _percentile(self.latencies_s, 50),
+            "latency_p99_s": _percentile(self.latencies_s, 99),
         })
         return out
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 6) if values else None

@@ -55,7 +55,7 @@ def configure(args: argparse.Namespace) -> int:
 
 
 def add_bench_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["estimation", "control", "sim", "e2e"])
+    p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "api-load"])
     p.add_argument("--json", action="store_true")
     p.add_argument("--repeats", type=int, default=2000, help="timed repetitions")
 
@@ -63,13 +63,15 @@ def add_bench_args(p: argparse.ArgumentParser) -> None:
 def bench(args: argparse.Namespace) -> int:
     from swarmtrack import bench as benches
 
-    fn = getattr(benches, f"bench_{args.what}", None)
+    name = args.what.replace("-", "_")
+    fn = getattr(benches, f"bench_{name}", None)
     if fn is None:
         import importlib
 
-        mod = {"sim": "swarmtrack.bench_sim", "e2e": "swarmtrack.bench_e2e"}[args.what]
+        mod = {"sim": "swarmtrack.bench_sim", "e2e": "swarmtrack.bench_e2e",
+               "api_load": "swarmtrack.bench_api_load"}[name]
         try:
-            fn = getattr(importlib.import_module(mod), f"bench_{args.what}")
+            fn = getattr(importlib.import_module(mod), f"bench_{name}")
         except (ImportError, AttributeError) as err:
             output.error("bench", f"{args.what} is not available: {err}")
             return 2

@@ -14,7 +14,7 @@ from starlette.types import Receive, Scope, Send
 
 from api.deps import ServiceDep
 from api.limits import StreamSlots
-from api.live import json_safe
+from api.live import LiveStation, json_safe
 from api.service import ApiError, MissionService
 
 router = APIRouter(prefix="/stream", tags=["stream"])
@@ -43,6 +43,26 @@ def snapshot(service: MissionService) -> dict[str, Any]:
     return out
 
 
+_shared: dict[int, tuple[tuple[Any, ...], str]] = {}
+
+
+def snapshot_json(service: MissionService) -> str:
+    """:func:`snapshot` as JSON, built once per published station step and mission state for
+    every stream client (a flight without published views, as in the tests, each time)."""
+    flight = service.flight
+    view = flight.view if isinstance(flight, LiveStation) else None
+    key = (id(view), tuple((m.id, m.state) for m in service.missions.values()))
+    hit = _shared.get(id(service))
+    if view is not None and hit is not None and hit[0] == key:
+        return hit[1]
+    data = json.dumps(json_safe(snapshot(service)), allow_nan=False)
+    if view is not None:
+        if len(_shared) > 16:  # services of earlier processes' lives (tests): forget them
+            _shared.clear()
+        _shared[id(service)] = (key, data)
+    return data
+
+
 async def _events(request: Request, service: MissionService, period_s: float,
                   max_events: int | None) -> AsyncIterator[str]:
     sent = 0
@@ -51,7 +71,7 @@ async def _events(request: Request, service: MissionService, period_s: float,
     while max_events is None or sent < max_events:
         if await request.is_disconnected():
             return
-        data = json.dumps(json_safe(snapshot(service)), allow_nan=False)
+        data = snapshot_json(service)
         yield f"event: state\nid: {sent}\ndata: {data}\n\n"
         sent += 1
         next_t = max(next_t + period_s, loop.time() - period_s)

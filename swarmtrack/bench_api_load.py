@@ -1,0 +1,203 @@
+"""``swarmtrack bench api-load``: does API traffic reach the control loop?
+
+The ground station with its API (``swarmtrack gcs --api-port``, one process, the station on
+its own thread) flies the paper's scenario in real time against three emulators, twice for
+``duration_s``: unloaded, then while this process loads the API with
+
+- 50 live-stream clients at 10 Hz (the dashboard's rate; past the stream cap they are refused
+  503 and retry every second),
+- 20 concurrent bodies of 1 MB and 10 of 10 MB (refused 413 / 422: what matters is that
+  refusing them costs the station nothing),
+- 200 requests per second of mixed GETs (vehicles, target, track pages, formation, metrics).
+
+For each run it prints the control steps per second, the radar-to-setpoint latency p50/p99,
+the skipped ticks, the emulators' offboard-loss failsafes and the station's RSS (the largest
+seen, sampled each second), then the loaded run's ratios to the unloaded one. Aims: steps/s
+ratio ≥ 0.99, p99 ratio ≤ 1.10, no failsafe, RSS within 50 MB. Wall-clock figures; compare
+them only within one run of the bench.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import secrets
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from swarmtrack.launch import free_base_port, launch_sim
+
+SCENARIO = "paper"
+GETS = ("/api/v1/vehicles", "/api/v1/target", "/api/v1/target/track?offset=0&limit=100",
+        "/api/v1/formation", "/api/v1/missions/1/metrics", "/api/v1/obstacles", "/metrics")
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+async def _stream_client(client: httpx.AsyncClient, stop: asyncio.Event,
+                         counts: dict[str, int]) -> None:
+    while not stop.is_set():
+        try:
+            async with client.stream("GET", "/api/v1/stream?rate_hz=10") as r:
+                if r.status_code != 200:
+                    counts[f"stream_{r.status_code}"] = counts.get(f"stream_{r.status_code}", 0) + 1
+                    await asyncio.sleep(1.0)
+                    continue
+                async for _line in r.aiter_lines():
+                    counts["stream_lines"] = counts.get("stream_lines", 0) + 1
+                    if stop.is_set():
+                        return
+        except httpx.HTTPError:
+            await asyncio.sleep(0.5)
+
+
+async def _post_bodies(client: httpx.AsyncClient, size: int, count: int,
+                       counts: dict[str, int]) -> None:
+    body = b'{"scenario_name": "paper", "padding": "' + b"x" * size + b'"}'
+
+    async def one() -> None:
+        with contextlib.suppress(httpx.HTTPError):
+            r = await client.post("/api/v1/missions", content=body,
+                                  headers={"content-type": "application/json"})
+            counts[f"body_{r.status_code}"] = counts.get(f"body_{r.status_code}", 0) + 1
+
+    await asyncio.gather(*(one() for _ in range(count)))
+
+
+async def _gets(client: httpx.AsyncClient, rate_hz: float, stop: asyncio.Event,
+                counts: dict[str, int]) -> None:
+    k = 0
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    pending: set[asyncio.Task[Any]] = set()
+
+    async def one(path: str) -> None:
+        with contextlib.suppress(httpx.HTTPError):
+            r = await client.get(path)
+            counts[f"get_{r.status_code}"] = counts.get(f"get_{r.status_code}", 0) + 1
+
+    while not stop.is_set():
+        task = asyncio.create_task(one(GETS[k % len(GETS)]))
+        pending.add(task)
+        task.add_done_callback(pending.discard)
+        k += 1
+        await asyncio.sleep(max(0.0, t0 + k / rate_hz - loop.time()))
+    for task in list(pending):
+        task.cancel()
+
+
+async def _load(url: str, token: str, stop: asyncio.Event) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    limits = httpx.Limits(max_connections=400, max_keepalive_connections=100)
+    async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"},
+                                 timeout=30.0, limits=limits) as client:
+        tasks = [asyncio.create_task(_stream_client(client, stop, counts)) for _ in range(50)]
+        tasks.append(asyncio.create_task(_gets(client, 200.0, stop, counts)))
+        await asyncio.sleep(5.0)
+        await _post_bodies(client, 1_000_000, 20, counts)
+        await _post_bodies(client, 10_000_000, 10, counts)
+        await stop.wait()
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    return counts
+
+
+def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
+    base = free_base_port(3)
+    token = secrets.token_urlsafe(24)
+    sim_extra = ["--speed", "1", "--duration", str(duration_s + 30)]
+    failsafes = 0
+    with launch_sim(SCENARIO, base, sim_extra) as sim:
+        cmd = [sys.executable, "-m", "swarmtrack", "gcs", SCENARIO, "--base-port", str(base),
+               "--duration", str(duration_s), "--api-port", "0", "--progress", "--json"]
+        env = {**os.environ, "SWARMTRACK_API_TOKEN": token}
+        gcs = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                               text=True, env=env)
+        assert gcs.stdout is not None
+        url, summary, rss = None, None, []
+        counts: dict[str, int] = {}
+
+        async def watch() -> None:
+            nonlocal url, summary, counts
+            loop = asyncio.get_running_loop()
+            stop = asyncio.Event()
+            load_task: asyncio.Task[dict[str, int]] | None = None
+            reader = asyncio.StreamReader()
+            await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), gcs.stdout)
+            while True:
+                line = (await reader.readline()).decode()
+                if not line:
+                    break
+                rec = json.loads(line)
+                if rec.get("event") == "api":
+                    url = rec["url"]
+                    if loaded:
+                        load_task = asyncio.create_task(_load(url, token, stop))
+                elif rec.get("event") == "progress":
+                    value = _rss_mb(gcs.pid)
+                    if value is not None:
+                        rss.append(value)
+                    if rec.get("state") in ("done", "aborted", "failed"):
+                        stop.set()
+                elif rec.get("event") is None:
+                    summary = rec
+            stop.set()
+            if load_task is not None:
+                counts = await load_task
+
+        asyncio.run(watch())
+        gcs.wait(timeout=60)
+        while not sim.events.empty():
+            ev = sim.events.get()
+            if "Failsafe" in str(ev.get("text", "")):
+                failsafes += 1
+    s = summary or {}
+    steps = s.get("control_steps") or 0
+    return {"control_steps_per_s": round(steps / duration_s, 3),
+            "latency_p50_ms": None if s.get("latency_p50_s") is None
+            else round(1e3 * s["latency_p50_s"], 2),
+            "latency_p99_ms": None if s.get("latency_p99_s") is None
+            else round(1e3 * s["latency_p99_s"], 2),
+            "skipped_ticks": s.get("skipped_ticks"), "failsafes": failsafes,
+            "rss_max_mb": round(max(rss), 1) if rss else None,
+            "mission_state": s.get("mission_state"), "requests": counts}
+
+
+def bench_api_load(duration_s: float = 60.0) -> dict[str, Any]:
+    """The two runs and the loaded one's ratios (see the module docstring)."""
+    t0 = time.perf_counter()
+    quiet = _fly(duration_s, loaded=False)
+    loaded = _fly(duration_s, loaded=True)
+
+    def ratio(key: str) -> float | None:
+        a, b = quiet.get(key), loaded.get(key)
+        return None if not a or b is None else round(b / a, 3)
+
+    rss = (None if quiet["rss_max_mb"] is None or loaded["rss_max_mb"] is None
+           else round(loaded["rss_max_mb"] - quiet["rss_max_mb"], 1))
+    out: dict[str, Any] = {"duration_s": duration_s}
+    out.update({f"unloaded_{k}": v for k, v in quiet.items() if k != "requests"})
+    out.update({f"loaded_{k}": v for k, v in loaded.items()})
+    out.update({"steps_ratio": ratio("control_steps_per_s"),
+                "p99_ratio": ratio("latency_p99_ms"), "rss_delta_mb": rss,
+                "wall_s": round(time.perf_counter() - t0, 1)})
+    out["aims_met"] = bool(out["steps_ratio"] is not None and out["steps_ratio"] >= 0.99
+                           and out["p99_ratio"] is not None and out["p99_ratio"] <= 1.10
+                           and loaded["failsafes"] == 0 and rss is not None and rss <= 50.0)
+    return out

@@ -1,0 +1,51 @@
+"""The control loop owns its time (issue 14, "What broke" 1, 2): the station flies on its own
+thread and event loop, so the API's loop can be blocked outright — as a huge body or a
+flood of stream clients once blocked it — and the control steps go on; the API reads only
+what the station publishes, and its changes reach the station between steps."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from api.live import StationLauncher
+from api.service import MissionService
+from gcs.station import StationConfig
+from planner.config import load_scenario, resolve_scenario_path
+from swarmtrack.launch import free_base_port, launch_sim
+
+pytestmark = pytest.mark.integration
+
+
+def test_a_blocked_api_loop_does_not_stop_the_control_steps() -> None:
+    base = free_base_port(3)
+    path = resolve_scenario_path("paper")
+    with launch_sim("paper", base, ["--speed", "1", "--duration", "90"]):
+        config = StationConfig.local(3, base, duration_s=60.0, discover_timeout_s=20.0)
+        service = MissionService(StationLauncher(config))
+        mission = service.add(load_scenario(path), f"file:{path}", path, duration_s=60.0)
+
+        async def main() -> tuple[int, int, bool, bool]:
+            service.act(mission.id, "start")
+            flight = mission.flight
+            assert flight is not None
+            while flight.view.steps < 20:  # type: ignore[attr-defined]
+                await asyncio.sleep(0.05)
+            before = flight.view.steps  # type: ignore[attr-defined]
+            time.sleep(3.0)  # the API's loop does nothing at all for 3 s
+            after = flight.view.steps  # type: ignore[attr-defined]
+            service.act(mission.id, "pause")  # reaches the station between two steps
+            deadline = time.monotonic() + 5.0
+            while not flight.view.paused and time.monotonic() < deadline:  # type: ignore[attr-defined]
+                await asyncio.sleep(0.05)
+            paused = flight.view.paused  # type: ignore[attr-defined]
+            service.act(mission.id, "abort")
+            await asyncio.wait_for(mission.finished.wait(), 30.0)
+            return before, after, paused, flight.view.ended  # type: ignore[attr-defined]
+
+        before, after, paused, ended = asyncio.run(main())
+    assert after - before >= 15, (before, after)  # ~30 steps of 0.1 s in 3 s of real time
+    assert paused and ended
+    assert mission.state.value == "aborted"

@@ -1,0 +1,62 @@
+"""The station's published view (``gcs/view.py``): what the API reads, and nothing else; the
+station's way in for other threads (``GroundStation.post``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import numpy as np
+import pytest
+
+from api.live import LiveStation
+from gcs.station import GroundStation, StationConfig
+from gcs.view import TrackLog
+from planner.config import load_scenario
+
+pytestmark = pytest.mark.unit
+
+
+@pytest.fixture(scope="module")
+def station() -> GroundStation:
+    return GroundStation(load_scenario("scenarios/paper.toml"), StationConfig.local(3))
+
+
+def test_the_api_reads_the_published_view_only(station: GroundStation) -> None:
+    live = LiveStation(station)
+    assert live.mission_time_s() is None and len(live.vehicles()) == 3
+    station.view = dataclasses.replace(station.view, mission_time_s=42.0, steps=7,
+                                       counters={**station.view.counters, "control_steps": 7.0})
+    station.steps = 99  # internals move on; the API shows what was published
+    assert live.mission_time_s() == 42.0 and live.counters()["control_steps"] == 7.0
+
+
+def test_posted_changes_wait_for_the_station_loop(station: GroundStation) -> None:
+    live = LiveStation(station)
+    live.pause()
+    assert not station.paused  # not run on the caller's thread
+    assert len(station._posted) == 1  # queued until run() starts the station's loop
+    station._posted.clear()
+
+
+def test_track_pages_cost_the_page_and_are_consistent_across_threads() -> None:
+    log = TrackLog()
+    stop = threading.Event()
+
+    def writer() -> None:
+        k = 0
+        while not stop.is_set() and k < 200_000:
+            log.append(0.1 * k, np.full(5, float(k)), np.eye(2))
+            k += 1
+
+    t = threading.Thread(target=writer)
+    t.start()
+    try:
+        for _ in range(2000):
+            n = len(log)
+            page = log.page(max(0, n - 50), 50)
+            assert all(p[1][0] == round(p[0] / 0.1) for p in page)
+    finally:
+        stop.set()
+        t.join()
+    assert log.page(len(log) + 10, 5) == [] and len(log.page(0, 3)) == 3
