@@ -172,7 +172,7 @@ class LiveStation(StationPort):
                 yaw_rad=None if v.mean is None else float(v.mean[4]),
                 covariance=None if v.cov is None else matrix(v.cov),
                 reference_enu_m=None if v.reference_enu_m is None else list(v.reference_enu_m),
-                link=health))
+                link=health, silent_s=v.silent_s, stale=v.stale))
         return out
 
     def target(self) -> TargetPublic:

@@ -65,6 +65,9 @@ class VehiclePublic(BaseModel):
     covariance: Matrix | None = Field(description="belief covariance [5, 5] of x, y, z, φ, β")
     reference_enu_m: list[float] | None
     link: LinkPublic | None
+    silent_s: float | None = Field(default=None,
+                                   description="wall seconds since anything was heard from it")
+    stale: bool = Field(default=False, description="silent for over 3 s: out of the formation")
 
 
 class VehicleList(BaseModel):

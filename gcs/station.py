@@ -181,6 +181,8 @@ class GroundStation:
         # what an observer on another thread may read (gcs.view), and its way in (post)
         self.track = TrackLog()
         self.ended = False
+        self._rebinds_seen: dict[int, int] = {}
+        self._last_watch_s = -math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._posted: list[Callable[[], None]] = []
         self._posted_lock = threading.Lock()
@@ -463,6 +465,35 @@ class GroundStation:
         self._tick.clear()
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._tick.wait(), timeout_s)
+        self._watch_silence()
+
+    def _watch_silence(self) -> None:
+        """Between steps (no data drives the mission clock): members silent for longer than
+        ``STALE_AFTER_S`` wall seconds leave the formation, and the view says so."""
+        loop_now = time.monotonic()
+        since = loop_now - self._last_watch_s
+        if since < 0.5:
+            return
+        self._last_watch_s = loop_now
+        view = view_of(self)
+        # only in real time (in lockstep the vehicles wait for us), and not right after this
+        # loop itself stalled: their datagrams may still be queued, unread
+        if self.mode != "lockstep" and since < 1.5:
+            stale = [v.system_id - 1 for v in view.vehicles
+                     if v.stale and v.system_id - 1 in self.members]
+            if stale:
+                self.members = [i for i in self.members if i not in stale]
+                for i in stale:
+                    self._leave(i, self.fusion.now_s, {"silent_wall_s": view.vehicles[i].silent_s})
+                view = view_of(self)
+        self.view = view
+
+    def _leave(self, i: int, t_s: float | None, detail: dict[str, Any]) -> None:
+        """Vehicle ``i`` is out of the formation (already removed from :attr:`members`)."""
+        self.pipeline.forget_uav(i)
+        self.lifecycles[i].reset_stream()
+        self._event(t_s, "vehicle_left_formation", {
+            "system_id": i + 1, **detail, "members": [m + 1 for m in self.members]})
 
     async def _lockstep_loop(self) -> None:
         half = self.dt_s / 2
@@ -573,13 +604,12 @@ class GroundStation:
 
     def _update_members(self, t_s: float) -> list[int]:
         members = [i for i in self.fusion.members(t_s) if i in self.links]
-        for i in sorted(set(self.members) - set(members)):
-            self.pipeline.forget_uav(i)
-            self.lifecycles[i].reset_stream()
+        left = sorted(set(self.members) - set(members))
+        self.members = [i for i in self.members if i in members]
+        for i in left:
             v = self.fusion.vehicles[i]
-            self._event(t_s, "vehicle_left_formation", {
-                "system_id": i + 1, "silent_s": None if v.last_t_s is None
-                else round(t_s - v.last_t_s, 3), "members": [m + 1 for m in members]})
+            self._leave(i, t_s, {"silent_s": None if v.last_t_s is None
+                                 else round(t_s - v.last_t_s, 3)})
         for i in sorted(set(members) - set(self.members)):
             self._event(t_s, "vehicle_joined_formation",
                         {"system_id": i + 1, "members": [m + 1 for m in members]})
@@ -587,10 +617,21 @@ class GroundStation:
         self.members = members
         return members
 
+    def _report_rebinds(self) -> None:
+        """A ``vehicle_rebound`` event per link re-binding (gcs.links.link.Rebind)."""
+        for k, link in self.links.items():
+            seen = self._rebinds_seen.get(k, 0)
+            for r in link.rebinds[seen:]:
+                self._event(self.fusion.now_s, "vehicle_rebound", {
+                    "system_id": r.system_id, "reason": r.reason,
+                    "old_address": list(r.old_address), "new_address": list(r.new_address)})
+            self._rebinds_seen[k] = len(link.rebinds)
+
     async def _control_step(self, t_k: float, wait_commands: bool) -> Callable[[], None]:
         """Decide and send the step's setpoints and commands; returns the step's recording
         (run it next: it touches nothing the vehicles see)."""
         dt = self.dt_s if self._last_t is None else max(t_k - self._last_t, 1e-6)
+        self._report_rebinds()
         members = self._update_members(t_k)
         beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
         speeds: dict[int, float] = {}

@@ -31,6 +31,9 @@ if TYPE_CHECKING:
     from gcs.station import GroundStation
 
 FloatArray = np.ndarray
+# wall seconds of silence after which a vehicle reads as stale and leaves the formation, even
+# when the mission clock (which its data drive) has stopped
+STALE_AFTER_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,8 @@ class VehicleView:
     cov: FloatArray | None
     reference_enu_m: tuple[float, float, float] | None
     health: LinkHealth | None
+    silent_s: float | None = None  # wall seconds since anything was heard from it
+    stale: bool = False  # silent for more than STALE_AFTER_S: not a member, whatever it said
 
 
 @dataclass(frozen=True)
@@ -128,17 +133,21 @@ def view_of(station: GroundStation) -> StationView:
         link = st.links.get(i)
         uav = None if link is None else link.vehicles.get(i + 1)
         belief = None if now is None else st.fusion.belief(i, now)
+        silent = None if uav is None or link is None else link.wall_clock() - uav.last_heard_wall_s
+        stale = silent is not None and silent > STALE_AFTER_S
         ref = None
         if last_ref is not None:
             r = np.asarray(last_ref[i], float)[:3]
             ref = (float(r[0]), float(r[1]), float(r[2])) if np.all(np.isfinite(r)) else None
         vehicles.append(VehicleView(
             system_id=i + 1, mode=None if status is None else status.mode,
-            armed=None if status is None else status.armed, in_formation=i in members,
+            armed=None if status is None else status.armed,
+            in_formation=i in members and not stale,
             belief_t_s=now if belief is not None else None,
             mean=None if belief is None else np.array(belief[0], float),
             cov=None if belief is None else np.array(belief[1], float),
-            reference_enu_m=ref, health=None if uav is None else uav.health()))
+            reference_enu_m=ref, health=None if uav is None else uav.health(),
+            silent_s=None if silent is None else round(silent, 3), stale=stale))
     ukf = st.pipeline.ukf
     target = TargetView(
         tracking=ukf is not None, lost=ukf is None or st.target_lost,

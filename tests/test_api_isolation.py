@@ -49,3 +49,44 @@ def test_a_blocked_api_loop_does_not_stop_the_control_steps() -> None:
     assert after - before >= 15, (before, after)  # ~30 steps of 0.1 s in 3 s of real time
     assert paused and ended
     assert mission.state.value == "aborted"
+
+
+def test_silent_vehicles_read_stale_and_leave_the_formation() -> None:
+    """Issue 14, "What broke" 4: with every vehicle silent the mission clock stops, and the
+    API used to show three healthy members for minutes."""
+    import os
+    import signal
+
+    base = free_base_port(3)
+    path = resolve_scenario_path("paper")
+    with launch_sim("paper", base, ["--speed", "1", "--duration", "90"]) as sim:
+        config = StationConfig.local(3, base, duration_s=60.0, discover_timeout_s=20.0)
+        service = MissionService(StationLauncher(config))
+        mission = service.add(load_scenario(path), f"file:{path}", path, duration_s=60.0)
+
+        async def main() -> tuple[list[bool], list[bool], float]:
+            service.act(mission.id, "start")
+            flight = mission.flight
+            assert flight is not None
+            while flight.view.steps < 20:  # type: ignore[attr-defined]
+                await asyncio.sleep(0.05)
+            assert all(v.in_formation for v in flight.vehicles())
+            os.kill(sim.proc.pid, signal.SIGSTOP)  # every vehicle falls silent at once
+            t0 = time.monotonic()
+            try:
+                while time.monotonic() - t0 < 8.0:
+                    vehicles = flight.vehicles()
+                    if all(v.stale for v in vehicles):
+                        break
+                    await asyncio.sleep(0.1)
+                waited = time.monotonic() - t0
+                vehicles = flight.vehicles()
+            finally:
+                os.kill(sim.proc.pid, signal.SIGCONT)
+            service.act(mission.id, "abort")
+            await asyncio.wait_for(mission.finished.wait(), 30.0)
+            return [v.stale for v in vehicles], [v.in_formation for v in vehicles], waited
+
+        stale, members, waited = asyncio.run(main())
+    assert stale == [True] * 3 and members == [False] * 3
+    assert 3.0 <= waited < 6.0

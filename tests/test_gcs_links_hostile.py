@@ -99,3 +99,77 @@ def test_an_emulators_links_share_their_signing_timestamps() -> None:
     assert [m.get_type() for m in api.parse_buffer(frame) or []] == ["COMMAND_LONG"]
     replayed = gcs_link.parse_buffer(frame) or []
     assert [m.get_type() for m in replayed] == ["BAD_DATA"]  # DO_SET_MODE again: refused
+
+
+class WallClock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _linked(signing: SigningConfig | None) -> tuple[GcsLink, MockTransport, WallClock]:
+    transport = MockTransport()
+    wall = WallClock()
+    link = GcsLink(transport, clock=FakeClock(), dialect=dialect, heartbeat_period_s=None,
+                   signing=signing, wall_clock=wall)
+    link.start()
+    return link, transport, wall
+
+
+def test_a_signed_vehicle_is_rebound_to_its_new_address_at_once() -> None:
+    async def run() -> None:
+        link, transport, _wall = _linked(SigningConfig(KEY))
+        v = FakeVehicle(1, address=("10.0.0.1", 1000), signing=SigningConfig(KEY, link_id=1))
+        transport.inject(v.heartbeat(), v.address)
+        uav = await link.wait_vehicle(1, timeout_s=1.0)
+        moved = ("10.0.0.1", 2000)  # the proxy in between restarted on a new port
+        transport.inject(v.heartbeat(), moved)
+        for _ in range(5):
+            await asyncio.sleep(0)
+        assert uav.address == moved and [r.reason for r in link.rebinds] == ["signed"]
+        await uav.send_velocity_ned(1, 0, 0, 0)
+        assert transport.sent[-1].peer == moved
+        await link.close()
+
+    asyncio.run(run())
+
+
+def test_an_unsigned_vehicle_is_rebound_only_after_its_address_fell_silent() -> None:
+    async def run() -> None:
+        link, transport, wall = _linked(None)
+        v = FakeVehicle(1, address=("10.0.0.1", 1000))
+        transport.inject(v.heartbeat(), v.address)
+        uav = await link.wait_vehicle(1, timeout_s=1.0)
+        other = ("10.6.6.6", 6666)
+        wall.t += 1.0
+        transport.inject(FakeVehicle(1).heartbeat(), other)  # the old address spoke 1 s ago
+        for _ in range(5):
+            await asyncio.sleep(0)
+        assert uav.address == v.address and link.conflict_count("address") == 1
+        wall.t += 3.0  # silent for 4 s: the heartbeat timeout has passed
+        transport.inject(FakeVehicle(1).heartbeat(), other)
+        for _ in range(5):
+            await asyncio.sleep(0)
+        assert uav.address == other and [r.reason for r in link.rebinds] == ["silent"]
+        await link.close()
+
+    asyncio.run(run())
+
+
+def test_the_station_reports_each_rebinding_once() -> None:
+    from gcs.links.link import Rebind
+    from gcs.station import GroundStation, StationConfig
+    from planner.config import load_scenario
+
+    station = GroundStation(load_scenario("scenarios/paper.toml"), StationConfig.local(3))
+
+    class Link:
+        rebinds = [Rebind(2, ("a", 1), ("a", 2), 5.0, "signed")]
+
+    station.links = {1: Link()}  # type: ignore[dict-item]
+    station._report_rebinds()
+    station._report_rebinds()
+    events = [e for e in station._pending_events if e[1] == "vehicle_rebound"]
+    assert len(events) == 1 and events[0][2]["system_id"] == 2

@@ -180,7 +180,7 @@
       const l = v.link || {};
       const sxy = v.covariance ? Math.sqrt(Math.max(0, v.covariance[0][0] + v.covariance[1][1])) : null;
       return "<tr data-system-id='" + v.system_id + "'><td>" + v.system_id + "</td><td>" + v.mode + "</td><td>" + fmt(v.armed) +
-        "</td><td>" + (v.in_formation ? "yes" : "no") + "</td><td>" + fmt(l.heartbeat_age_s, 2) + "</td><td>" + fmt(l.loss_fraction, 3) +
+        "</td><td>" + (v.stale ? "stale (" + fmt(v.silent_s, 1) + " s)" : (v.in_formation ? "yes" : "no")) + "</td><td>" + fmt(l.heartbeat_age_s, 2) + "</td><td>" + fmt(l.loss_fraction, 3) +
         "</td><td>" + (l.rtt_smoothed_s === null || l.rtt_smoothed_s === undefined ? "–" : (1e3 * l.rtt_smoothed_s).toFixed(1)) + "</td><td>" + fmt(sxy, 2) + "</td></tr>";
     }).join("");
     const f = state.formation;

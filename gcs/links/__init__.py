@@ -47,7 +47,7 @@ from gcs.links.errors import (
 from gcs.links.factory import open_transport
 from gcs.links.fake import MockTransport, fake_pair
 from gcs.links.health import LinkHealth
-from gcs.links.link import Conflict, GcsLink
+from gcs.links.link import Conflict, GcsLink, Rebind
 from gcs.links.telemetry import Subscription, Telemetry
 from gcs.links.transport import Datagram, Transport
 from gcs.links.urls import LinkUrl, parse_link_url
@@ -55,10 +55,10 @@ from gcs.links.vehicle import CommandAck, VehicleLink
 from swarmlink.px4 import Px4AutoSubMode, Px4MainMode, px4_custom_mode, px4_mode_from_custom
 
 __all__ = [
-    "BoundaryError", "CommandAck", "CommandDenied", "CommandError", "CommandTimeout",
-    "Conflict", "Datagram", "GcsLink", "LinkError", "LinkHealth", "LinkUrl", "LinkUrlError",
-    "MavCodec", "MockTransport", "NedVelocitySetpoint", "NoPeerError", "Px4AutoSubMode",
-    "Px4MainMode", "Rejections", "SigningConfig", "Subscription", "Telemetry", "Transport",
+    "BoundaryError", "CommandAck", "CommandDenied", "CommandError", "CommandTimeout", "Conflict",
+    "Datagram", "GcsLink", "LinkError", "LinkHealth", "LinkUrl", "LinkUrlError", "MavCodec",
+    "MockTransport", "NedVelocitySetpoint", "NoPeerError", "Px4AutoSubMode", "Px4MainMode",
+    "Rebind", "Rejections", "SigningConfig", "Subscription", "Telemetry", "Transport",
     "TransportClosed", "TransportError", "UavPoseEnu", "VehicleLink", "VehicleNotFound",
     "attitude_to_enu", "fake_pair", "local_position_ned_to_enu", "odometry_to_enu",
     "open_transport", "parse_link_url", "px4_custom_mode", "px4_mode_from_custom",

@@ -11,6 +11,11 @@ when a message claims a known system id from another address (``address``), when
 outside ``expected_systems`` announces itself (``unexpected_system``), or when someone uses the
 GCS's own system id (``own_system_id``). Messages from systems not yet discovered are counted in
 ``undiscovered_messages`` and dropped.
+
+Re-binding: a known vehicle heard from a new address moves there (a :class:`Rebind` in
+:attr:`rebinds`) when the message is signed with the mission key — the codec verified it —
+or, on an unsigned link, when its old address has been silent for ``rebind_silence_s`` (a
+proxy or NAT that restarted on a new port). Anything else from the new address is a conflict.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from types import ModuleType, TracebackType
@@ -39,6 +45,17 @@ PacketSink = Callable[[bytes, bool], None]
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
+
+
+@dataclass(frozen=True)
+class Rebind:
+    """A vehicle's link moved to a new source address (``reason``: "signed" | "silent")."""
+
+    system_id: int
+    old_address: Address
+    new_address: Address
+    t_s: float
+    reason: str
 
 
 @dataclass
@@ -63,9 +80,15 @@ class GcsLink:
         component_id: int = GCS_COMPONENT_ID, signing: SigningConfig | None = None,
         expected_systems: Iterable[int] | None = None, heartbeat_period_s: float | None = 1.0,
         timesync_period_s: float | None = None, command_timeout_s: float = 0.5,
-        command_retries: int = 3,
+        command_retries: int = 3, rebind_silence_s: float = 3.0,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.transport = transport
+        # silence is measured in wall seconds: the link's clock (the mission's) stops when
+        # every vehicle is silent, which is when re-binding matters
+        self.rebind_silence_s = rebind_silence_s
+        self.wall_clock = wall_clock
+        self.rebinds: list[Rebind] = []  # every re-binding, in order (the station reports them)
         self.codec = MavCodec(dialect, system_id=system_id, component_id=component_id,
                               signing=signing, stream=transport.is_stream)
         self.clock = clock
@@ -210,10 +233,11 @@ class GcsLink:
         sysid = int(msg.get_srcSystem())
         vehicle = self.vehicles.get(sysid)
         if vehicle is not None:
-            if peer != vehicle.address:
+            if peer != vehicle.address and not self._rebind(vehicle, msg, peer, t_s):
                 vehicle.conflicts += 1
                 self._conflict("address", sysid, peer, vehicle.address, t_s)
                 return None
+            vehicle.last_heard_wall_s = self.wall_clock()
             return vehicle
         if sysid == self.codec.system_id:
             self._conflict("own_system_id", sysid, peer, None, t_s)
@@ -228,9 +252,26 @@ class GcsLink:
             system_id=sysid, component_id=int(msg.get_srcComponent()), address=peer,
             codec=self.codec, send=self.send_message, clock=self.clock,
             command_timeout_s=self.command_timeout_s, command_retries=self.command_retries)
+        vehicle.last_heard_wall_s = self.wall_clock()
         self.vehicles[sysid] = vehicle
         log.info("discovered system %d component %d at %s", sysid, vehicle.component_id, peer)
         return vehicle
+
+    def _rebind(self, vehicle: VehicleLink, msg: Any, peer: Address, t_s: float) -> bool:
+        """Move ``vehicle`` to ``peer`` when the message proves it (signed with the mission
+        key: the codec accepted it) or its old address has been silent for
+        ``rebind_silence_s`` (unsigned links: a proxy or NAT restarted on a new port)."""
+        signed = self.codec.signing is not None and bool(msg.get_signed())
+        silent_s = self.wall_clock() - vehicle.last_heard_wall_s
+        if not signed and silent_s < self.rebind_silence_s:
+            return False
+        old = vehicle.address
+        vehicle.address = peer
+        reason = "signed" if signed else "silent"
+        self.rebinds.append(Rebind(vehicle.system_id, old, peer, t_s, reason))
+        log.warning("system %d re-bound from %s to %s (%s)", vehicle.system_id, old, peer,
+                    reason)
+        return True
 
     def _wake_discovery_waiters(self) -> None:
         waiters, self._discovery_waiters = self._discovery_waiters, []

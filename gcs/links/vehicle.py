@@ -61,6 +61,7 @@ class VehicleLink:
         self._clock = clock
         self._t0_s = clock()
         self._last_heartbeat_s: float | None = None
+        self.last_heard_wall_s = 0.0  # any accepted message, by the link's wall clock
         self._subscribers = Subscribers()
         self._pending: dict[int, asyncio.Queue[Any]] = {}
         self._command_locks: dict[int, asyncio.Lock] = {}
