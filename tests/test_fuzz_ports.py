@@ -220,8 +220,14 @@ def test_fuzz_every_port(tmp_path: Path) -> None:
         assert r.total >= EXAMPLES * 0.9, r
         assert r.unsigned > EXAMPLES * 0.2 and r.bad_crc > 0 and r.garbage > 0, r
     for i in range(3):
-        health = station._uav(i).health()  # type: ignore[union-attr]
-        assert health.conflicts == 0 and health.rejected_frames == 0, health
+        uav = station._uav(i)
+        assert uav is not None
+        health = uav.health()
+        # nothing of the vehicle's own was refused; the fuzzer's frames are in its link's
+        # figures, whoever sent them (they used to be left out)
+        assert station.links[i].codec.rejections(uav.address).total == 0
+        assert health.conflicts == 0, health
+        assert health.rejected_frames == station.links[i].rejections().total > 0, health
     # every emulator port counted its rejections too (signature: unsigned protected messages)
     links = json.loads((sim_out / "summary.json").read_text())["links"]
     for name in ["api1", "api2", "api3", "gcs1", "gcs2", "gcs3", "sim"]:
