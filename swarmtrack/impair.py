@@ -24,7 +24,13 @@ e.g. to cut one vehicle's link for 5 s.
 
 ``swarmtrack impair --link LISTEN:TARGET [--link ...] [--loss P] [--delay S] [--jitter S]
 [--duplicate P] [--reorder P] [--corrupt P] [--direction both|forward|back] [--seed N]
-[--duration S] [--json]`` runs the proxy from the command line (ports on ``--host``).
+[--settings FILE] [--duration S] [--json]`` runs the proxy from the command line (ports on
+``--host``). With ``--settings FILE`` (JSON: the same names as the options, ``loss``,
+``delay``, …, ``direction``, and optionally ``"links": {"link0": {...}}`` per link) the
+impairment is read from the file at start and again on every SIGHUP, while every socket
+stays where it is: the station and the vehicles see the same addresses throughout. A
+``{"event": "settings"}`` line on stdout reports each change; a file that does not read or
+validate is reported (``{"event": "settings_error"}``) and changes nothing.
 """
 
 from __future__ import annotations
@@ -32,9 +38,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import random
+import signal
 import sys
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from gcs.signals import on_stop_signals
@@ -300,6 +309,8 @@ def add_impair_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--direction", choices=["both", "forward", "back"], default="both",
                         help="impair vehicle→target (forward), target→vehicle (back) or both")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--settings", type=Path, default=None, metavar="FILE",
+                        help="JSON impairment settings, re-read on SIGHUP (sockets kept)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="wall seconds to run (default: until SIGINT/SIGTERM)")
     parser.add_argument("--json", action="store_true", help="print the counts as one JSON line")
@@ -319,8 +330,14 @@ def impair(args: argparse.Namespace) -> int:
     links = [ProxyLink(f"link{k}", (args.host, lp), (args.host, tp), fwd, back, args.seed)
              for k, (lp, tp) in enumerate(args.link)]
     proxy = ImpairmentProxy(links)
+    if args.settings is not None:
+        try:
+            apply_settings(proxy, read_settings(args.settings))
+        except ImpairmentError as err:
+            output.error("impair", str(err))
+            return 2
     try:
-        asyncio.run(_serve(proxy, args.duration))
+        asyncio.run(_serve(proxy, args.duration, args.settings))
     except OSError as err:
         output.error("impair", f"cannot open the ports: {err}")
         return 1
@@ -333,14 +350,88 @@ def impair(args: argparse.Namespace) -> int:
     return 0
 
 
-async def _serve(proxy: ImpairmentProxy, duration_s: float | None) -> None:
+SETTING_NAMES = {"loss": "loss", "delay": "delay_s", "jitter": "jitter_s",
+                 "duplicate": "duplicate", "reorder": "reorder",
+                 "reorder_delay": "reorder_delay_s", "corrupt": "corrupt"}
+
+
+def _impairments(values: dict[str, Any], where: str) -> tuple[Impairment, Impairment]:
+    unknown = set(values) - set(SETTING_NAMES) - {"direction", "links"}
+    if unknown:
+        raise ImpairmentError(f"{where}: unknown settings {sorted(unknown)}")
+    direction = values.get("direction", "both")
+    if direction not in ("both", "forward", "back"):
+        raise ImpairmentError(f"{where}: direction must be both, forward or back")
+    kw: dict[str, Any] = {}
+    for name, field_name in SETTING_NAMES.items():
+        if name in values:
+            v = values[name]
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ImpairmentError(f"{where}: {name} must be a number")
+            kw[field_name] = float(v)
+    imp = Impairment(**kw)
+    return (imp if direction in ("both", "forward") else CLEAN,
+            imp if direction in ("both", "back") else CLEAN)
+
+
+def read_settings(path: Path) -> dict[str, tuple[Impairment, Impairment]]:
+    """The file's settings as ``{link name or "*": (forward, back)}`` (validated whole)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ImpairmentError(f"cannot read settings {path}: {err}") from err
+    if not isinstance(data, dict):
+        raise ImpairmentError(f"settings {path}: expected a JSON object")
+    out = {"*": _impairments(data, str(path))}
+    per_link = data.get("links", {})
+    if not isinstance(per_link, dict):
+        raise ImpairmentError(f"settings {path}: links must be an object")
+    for name, values in per_link.items():
+        if not isinstance(values, dict):
+            raise ImpairmentError(f"settings {path}: links.{name} must be an object")
+        out[str(name)] = _impairments({k: v for k, v in data.items() if k != "links"}
+                                      | values, f"{path}: links.{name}")
+    return out
+
+
+def apply_settings(proxy: ImpairmentProxy,
+                   settings: dict[str, tuple[Impairment, Impairment]]) -> None:
+    unknown = set(settings) - set(proxy.links) - {"*"}
+    if unknown:
+        raise ImpairmentError(f"settings name links this proxy has not: {sorted(unknown)}")
+    for name, link in proxy.links.items():
+        forward, back = settings.get(name, settings["*"])
+        link.set(forward, back)
+
+
+async def _serve(proxy: ImpairmentProxy, duration_s: float | None,
+                 settings_path: Path | None = None) -> None:
     stop = asyncio.Event()
+
+    def reload() -> None:
+        assert settings_path is not None
+        try:
+            apply_settings(proxy, read_settings(settings_path))
+        except ImpairmentError as err:
+            output.json_line({"event": "settings_error", "error": str(err)})
+            return
+        output.json_line({"event": "settings", "links": {
+            n: {"forward": asdict(link.forward), "back": asdict(link.back)}
+            for n, link in proxy.links.items()}})
+
+    loop = asyncio.get_running_loop()
     with on_stop_signals(stop.set):
         async with proxy:
+            if settings_path is not None:
+                loop.add_signal_handler(signal.SIGHUP, reload)
             output.json_line({"event": "start", "links": {
                 n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}})
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), duration_s)
+            try:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), duration_s)
+            finally:
+                if settings_path is not None:
+                    loop.remove_signal_handler(signal.SIGHUP)
 
 
 def main(argv: list[str] | None = None) -> int:

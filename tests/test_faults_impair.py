@@ -96,3 +96,62 @@ def test_bad_values_and_cli() -> None:
     assert main(["--link", f"{_port()}:{_port()}", "--loss", "2"]) == 2
     assert main(["--link", f"{_port()}:{_port()}", "--loss", "0.1", "--duration", "0.2",
                  "--json"]) == 0
+
+
+def test_settings_change_on_sighup_and_the_sockets_stay(tmp_path: Any) -> None:
+    """Issue 14, "What broke" 4: a proxy restarted to change its settings came back on new
+    ports, and every vehicle was dropped as a link conflict."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    listen, target = _port(), _port()
+    settings = tmp_path / "impair.json"
+    settings.write_text(json.dumps({"loss": 0.0}))
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    station.bind(("127.0.0.1", target))
+    station.settimeout(0.3)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    proc = subprocess.Popen([sys.executable, "-m", "swarmtrack", "impair", "--link",
+                             f"{listen}:{target}", "--settings", str(settings), "--json"],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+
+    def through(n: int) -> tuple[int, set[Any]]:
+        got, sources = 0, set()
+        for k in range(n):
+            vehicle.sendto(b"hb%d" % k, ("127.0.0.1", listen))
+        for _ in range(n):
+            try:
+                _data, addr = station.recvfrom(100)
+            except TimeoutError:
+                break
+            got += 1
+            sources.add(addr)
+        return got, sources
+
+    try:
+        assert json.loads(proc.stdout.readline())["event"] == "start"
+        got, before = through(20)
+        assert got == 20 and len(before) == 1
+        settings.write_text(json.dumps({"loss": 1.0, "links": {"link0": {"delay": 0.01}}}))
+        proc.send_signal(signal.SIGHUP)
+        event = json.loads(proc.stdout.readline())
+        assert event["event"] == "settings"
+        assert event["links"]["link0"]["forward"]["loss"] == 1.0
+        assert through(20)[0] == 0
+        settings.write_text('{"loss": 2.0}')  # invalid: reported, nothing changes
+        proc.send_signal(signal.SIGHUP)
+        assert json.loads(proc.stdout.readline())["event"] == "settings_error"
+        settings.write_text(json.dumps({"loss": 0.0}))
+        proc.send_signal(signal.SIGHUP)
+        assert json.loads(proc.stdout.readline())["event"] == "settings"
+        got, after = through(20)
+        assert got == 20 and after == before  # the station sees the same address throughout
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        proc.stdout.close()
+        station.close()
+        vehicle.close()
