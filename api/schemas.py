@@ -229,6 +229,9 @@ class MissionPublic(BaseModel):
     mission_time_s: float | None
     duration_s: float
     end_reason: str | None
+    outcome: str | None = Field(
+        default=None, description="completed | completed_with_losses | target_not_acquired | "
+        "aborted | failed (gcs.outcome), once the mission has ended")
     actions: list[str] = Field(description="transitions allowed now")
 
 
@@ -243,5 +246,6 @@ class MissionMetrics(BaseModel):
 
 
 class HealthPublic(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(
+        description="degraded while a flying mission is not tracking its target")
     mission_state: MissionState | None

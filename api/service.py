@@ -129,6 +129,7 @@ class Mission:
     started_at: str | None = None
     ended_at: str | None = None
     end_reason: str | None = None
+    outcome: str | None = None
     metrics: dict[str, Any] = field(default_factory=dict)
     flight: StationPort | None = None
     finished: asyncio.Event = field(default_factory=asyncio.Event)
@@ -139,6 +140,7 @@ class Mission:
             id=self.id, name=self.name, source=self.source, state=self.state,
             created_at=self.created_at, started_at=self.started_at, ended_at=self.ended_at,
             mission_time_s=t, duration_s=self.duration_s, end_reason=self.end_reason,
+            outcome=self.outcome,
             actions=[a for a, moves in ACTIONS.items() if self.state in moves])
 
 
@@ -245,6 +247,7 @@ class MissionService:
             if m.flight is not None:
                 m.flight.stop()  # its final metrics arrive through on_end
             else:
+                m.outcome = "aborted"
                 m.finished.set()
         return m
 
@@ -275,6 +278,9 @@ class MissionService:
                 m.state, m.end_reason = MissionState.ABORTED, str(
                     summary.get("end_reason") or "aborted")
             m.ended_at = _now()
+        m.outcome = "failed" if summary.get("error") else str(
+            summary.get("outcome") or ("aborted" if m.state is MissionState.ABORTED else
+                                       "completed"))
         m.finished.set()
 
     def metrics(self, mission_id: int) -> dict[str, Any]:

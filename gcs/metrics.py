@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.outcome import tracking_figures
 from planner.config import Scenario
 from planner.models import radar_measurement, world_from_measurement
 
@@ -113,4 +114,5 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "solve_time_median_ms": round(float(np.median(solve)), 4) if solve.size else None,
         "solve_time_p99_ms": round(float(np.percentile(solve, 99)), 4) if solve.size else None,
         "steps": int(len(a["t_s"])),
+        **tracking_figures(a, scenario),
     }

@@ -72,6 +72,7 @@ from gcs.mission import (
     truth_target_enu,
     truth_uav_enu,
 )
+from gcs.outcome import mission_outcome
 from gcs.pipeline import StepOutput, TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
 from gcs.view import StationView, TrackLog, view_of
@@ -783,9 +784,13 @@ class GroundStation:
         if self.mode == "lockstep":
             await self._ack_steps()
         assert self.recorder is not None
-        self.recorder.event(t, "mission_end", {"reason": reason,
+        metrics = compute_metrics(self.recorder.arrays(), self.scenario) \
+            if self.recorder.steps["t_s"] else {}
+        outcome = mission_outcome(metrics, self.end_reason, self.scenario)
+        self.recorder.event(t, "mission_end", {"reason": reason, "outcome": outcome,
                                                "goal": self.config.end_goal.value})
-        self.recorder.set_state(t, "done" if reason == "duration" else "aborted")
+        self.recorder.set_state(t, "done" if reason == "duration" else "aborted",
+                                {"outcome": outcome})
 
     # -- results ----------------------------------------------------------------------------
     def arrays(self) -> dict[str, np.ndarray]:
@@ -806,6 +811,7 @@ class GroundStation:
             "control_steps": self.steps,
             "skipped_ticks": self.skipped_ticks,
             "end_reason": self.end_reason or "aborted",
+            "outcome": mission_outcome(out, self.end_reason, self.scenario),
             "radar_used": c.radar_used, "radar_late_used": c.radar_late_used,
             "radar_stale_dropped": c.radar_stale_dropped, "radar_gated": c.radar_gated,
             "radar_no_pose": c.radar_no_pose, "clock_resets": c.clock_resets,

@@ -235,6 +235,8 @@ class RunConfig(_Model):
     duration_s: Duration_s = 500.0
     dt_s: Step_s = 0.1
     seed: Seed = 0
+    # below this share of tracking steps after acquisition a run exits non-zero (gcs.outcome)
+    min_tracked_fraction: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.9
 
 
 class Scenario(_Model):

@@ -101,6 +101,7 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
 def simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from gcs.outcome import exit_code
     from gcs.records.recording import save_recording
     from swarmtrack.offline import simulate as run
 
@@ -140,4 +141,4 @@ def simulate(args: argparse.Namespace) -> int:
         output.json_line(metrics)
     else:
         output.table(metrics)
-    return 0
+    return exit_code(metrics["outcome"], metrics, s)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from gcs.metrics import compute_metrics
+from gcs.outcome import mission_outcome
 from gcs.pipeline import TrackingPipeline
 from gcs.records.recording import Recording
 from planner.config import Scenario
@@ -86,6 +87,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
         if progress is not None:
             progress(t)
     metrics = compute_metrics(rec.arrays(), scenario)
+    metrics["outcome"] = mission_outcome(metrics, "duration", scenario)
     metrics["wall_time_s"] = round(time.perf_counter() - wall0, 3)
     metrics["controller"] = pipeline.controller_name
     metrics["seed"] = seed

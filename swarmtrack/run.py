@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
+from gcs.outcome import exit_code_of
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 from swarmtrack import output
 from swarmtrack.launch import free_base_port
@@ -115,7 +116,9 @@ def _interrupt_on_signals() -> dict[int, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``swarmtrack run``; 0 when the mission flew and the report was written."""
+    """Run ``swarmtrack run``: the exit status of the mission's outcome (``gcs.outcome``: 0
+    completed, 3 target not acquired, 4 tracked below the minimum, 5 aborted, 1 failed or no
+    report), 2 for bad arguments, 128 + N when stopped by signal N."""
     try:
         path = resolve_scenario_path(args.scenario)
         scenario = load_scenario(path)
@@ -233,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
         output.table(metrics)
     if interrupted:
         return 128 + exit_signal
-    return 0 if metrics.get("control_steps", 0) else 1
+    return exit_code_of(metrics, scenario)
 
 
 def main(argv: list[str] | None = None) -> int:

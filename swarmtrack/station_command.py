@@ -23,6 +23,7 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+from gcs.outcome import exit_code_of
 from gcs.signals import on_stop_signals
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
 from planner.config import Scenario, ScenarioError, load_scenario, resolve_scenario_path
@@ -93,7 +94,7 @@ def gcs(args: argparse.Namespace) -> int:
         output.json_line(summary)
     else:
         output.table(summary)
-    return 0 if summary.get("control_steps", 0) > 0 else 1
+    return exit_code_of(summary, scenario)
 
 
 def _station_only(args: argparse.Namespace, scenario: Scenario, path: Path,

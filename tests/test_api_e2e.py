@@ -21,6 +21,7 @@ from typing import Any
 import httpx
 import pytest
 
+from gcs.outcome import EXIT_ABORTED
 from swarmtrack.launch import free_base_port, launch_sim
 
 pytestmark = pytest.mark.integration
@@ -88,9 +89,11 @@ def test_api_over_a_real_station(station: Station) -> None:
     st = station
     r = httpx.get(st.url + "api/v1/vehicles")
     assert r.status_code == 401
-    assert httpx.get(st.url + "health").json()["status"] == "ok"
+    # open, and "degraded" until the target is tracked (issue 15: honest health)
+    assert httpx.get(st.url + "health").json()["status"] in ("ok", "degraded")
     st.wait(lambda: (st.get("/api/v1/missions/1")["mission_time_s"] or 0) > 5.0, 60,
             "5 s of mission")
+    assert httpx.get(st.url + "health").json() == {"status": "ok", "mission_state": "running"}
     vehicles = st.wait(lambda: [v for v in st.get("/api/v1/vehicles")["items"]
                                 if v["in_formation"] and v["mode"] == "OFFBOARD"
                                 and v["armed"]], 30, "three tracking vehicles")
@@ -211,7 +214,9 @@ def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
         # the attribute carries the same state
         attr = json.loads(js("return document.getElementById('top').dataset.drawn"))
         assert len(attr["vehicles"]) == 3
-        assert js("return document.getElementById('mission-state').textContent") == "running"
+        # "running", or "running (target not tracked)" before the track is confirmed
+        assert js("return document.getElementById('mission-state').textContent").startswith(
+            "running")
         rows = js("return document.querySelectorAll('#vehicles tbody tr').length")
         assert rows == 3
         r = wd.post(f"/session/{session}/element",
@@ -232,4 +237,5 @@ def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
     out, _ = st.proc.communicate(timeout=60)
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["mission_state"] == "aborted" and summary["end_reason"] == "aborted"
-    assert st.proc.returncode == 0
+    assert summary["outcome"] == "aborted"
+    assert st.proc.returncode == EXIT_ABORTED  # an aborted mission did not complete (exit 5)

@@ -19,7 +19,13 @@ router = APIRouter(tags=["system"])
 async def health(service: ServiceDep) -> HealthPublic:
     missions = list(service.missions.values())
     active = service.active or (missions[-1] if missions else None)
-    return HealthPublic(status="ok", mission_state=None if active is None else active.state)
+    degraded = False
+    if service.active is not None and service.active.state is MissionState.RUNNING:
+        flight = service.active.flight
+        target = None if flight is None else flight.target()
+        degraded = target is None or not target.tracking or target.lost
+    return HealthPublic(status="degraded" if degraded else "ok",
+                        mission_state=None if active is None else active.state)
 
 
 # on the app itself (api.app), so that it is listed in ``app.routes``

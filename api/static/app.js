@@ -166,8 +166,12 @@
     const m = state.mission;
     $("mission-id").textContent = m ? m.id : "–";
     $("mission-name").textContent = m ? m.name : "";
-    $("mission-state").textContent = m ? m.state : "–";
-    $("mission-state").dataset.state = m ? m.state : "";
+    // a running mission that is not tracking, and an ended one that did not complete, say so
+    const tracking = state.target && state.target.tracking && !state.target.lost;
+    const shown = !m ? "" : m.outcome ? m.outcome : (m.state === "running" && !tracking ? "degraded" : m.state);
+    $("mission-state").textContent = !m ? "–" : m.outcome && m.outcome !== m.state ? m.state + " (" + m.outcome + ")" :
+      shown === "degraded" ? "running (target not tracked)" : m.state;
+    $("mission-state").dataset.state = shown;
     $("mission-time").textContent = m && m.mission_time_s !== null ? fmt(m.mission_time_s, 1) + " / " + fmt(m.duration_s, 0) + " s" : "";
     const acts = m ? m.actions : [];
     const created = state.missions.filter((x) => x.state === "created");
