@@ -114,5 +114,19 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "solve_time_median_ms": round(float(np.median(solve)), 4) if solve.size else None,
         "solve_time_p99_ms": round(float(np.percentile(solve, 99)), 4) if solve.size else None,
         "steps": int(len(a["t_s"])),
+        "min_altitude_m": _round_or_none(_min(pos[:, :, 2])),
+        "max_altitude_m": _round_or_none(_max(pos[:, :, 2])),
+        # UAVs that reached the ground (true altitude ≤ 0 m about the origin): crashed
+        "ground_collisions": int(np.sum(np.any(pos[:, :, 2] <= 0.0, axis=0))),
+        "formation_infeasible_s": round(float(np.sum(a["formation"][:, 3] == 0.0)) * dt, 2),
         **tracking_figures(a, scenario),
     }
+
+
+def _min(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.min(x)) if x.size else float("nan")
+
+
+def _round_or_none(x: float, digits: int = 3) -> float | None:
+    return round(x, digits) if np.isfinite(x) else None

@@ -14,7 +14,8 @@ Outcomes, first that applies:
 =========================  ===================================================  ====
 outcome                    when                                                 exit
 =========================  ===================================================  ====
-``failed``                 the station raised                                   1
+``failed``                 the station raised, or a UAV hit an obstacle or the  1
+                           ground (``collisions``, ``ground_collisions``)
 ``aborted``                stopped before its duration (operator, signal)       5
 ``target_not_acquired``    the duration passed without a confirmed track        3
 ``completed_with_losses``  lost at least once, or tracked below                 0 / 4
@@ -69,7 +70,7 @@ def tracking_figures(a: Mapping[str, np.ndarray], scenario: Scenario) -> dict[st
 def mission_outcome(metrics: Mapping[str, Any], end_reason: str | None,
                     scenario: Scenario, error: str | None = None) -> str:
     """The outcome of a run whose metrics (with :func:`tracking_figures`) are ``metrics``."""
-    if error is not None:
+    if error is not None or metrics.get("collisions", 0) or metrics.get("ground_collisions", 0):
         return "failed"
     if end_reason != "duration":
         return "aborted"

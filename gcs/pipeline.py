@@ -15,6 +15,7 @@ import numpy as np
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
+from planner.envelope import altitude_band, guard_pitch_rate
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
@@ -48,6 +49,7 @@ class StepOutput:
     ukf_time_s: float = 0.0
     formation_time_s: float = 0.0
     target_lost: bool = False
+    guarded: list[int] = field(default_factory=list)  # UAVs whose pitch rate the envelope set
 
 
 class TrackingPipeline:
@@ -55,6 +57,8 @@ class TrackingPipeline:
 
     def __init__(self, scenario: Scenario, controller: str | None = None) -> None:
         self.scenario = scenario
+        self.altitude_band = altitude_band(scenario)
+        self.envelope_interventions = 0
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -165,6 +169,29 @@ class TrackingPipeline:
              uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
              flown_speeds: dict[int, float] | None = None,
              belief_ages_s: dict[int, float] | None = None) -> StepOutput:
+        """:meth:`decide`, then every command through the altitude envelope
+        (:func:`planner.envelope.guard_pitch_rate`): whatever the estimate and the solver do,
+        no UAV is commanded out of the band."""
+        out = self.decide(t_s, observations, uav_beliefs, dt_s, flown_speeds, belief_ages_s)
+        for i, u in out.commands.items():
+            if i not in uav_beliefs:
+                continue
+            mean = uav_beliefs[i][0]
+            q = guard_pitch_rate(float(mean[2]), float(mean[3]), float(u[0]), float(u[1]),
+                                 self.altitude_band, self.scenario.airframe)
+            if q != float(u[1]):
+                u = np.array(u, dtype=float)
+                u[1] = q
+                out.commands[i] = u
+                out.guarded.append(i)
+        self.last_commands.update(out.commands)
+        self.envelope_interventions += len(out.guarded)
+        return out
+
+    def decide(self, t_s: float, observations: list[RadarObservation],
+               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
+               flown_speeds: dict[int, float] | None = None,
+               belief_ages_s: dict[int, float] | None = None) -> StepOutput:
         """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation).
 
         ``flown_speeds``: the speed each UAV flew up to ``t_s`` where its navigation reports

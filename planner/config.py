@@ -223,6 +223,24 @@ class ControlConfig(_Model):
     obstacle_clearance_m: Margin_m = 5.0
 
 
+class EnvelopeConfig(_Model):
+    """Where every UAV must stay, whatever the estimate does (planner.envelope). Unset
+    altitudes: ``default_band_m`` below the lowest and above the highest initial altitude."""
+
+    altitude_min_m: Altitude_m | None = None
+    altitude_max_m: Altitude_m | None = None
+    default_band_m: Margin_m = 60.0
+    # the guard starts this far inside the limits, so that its own overshoot stays inside
+    margin_m: Margin_m = 10.0
+
+    @model_validator(mode="after")
+    def _ordered(self) -> EnvelopeConfig:
+        if self.altitude_min_m is not None and self.altitude_max_m is not None and \
+                self.altitude_max_m - self.altitude_min_m <= 2 * self.margin_m:
+            raise ValueError("altitude_max_m must exceed altitude_min_m by more than 2 margin_m")
+        return self
+
+
 class GeodeticOrigin(_Model):
     lat_deg: Latitude_deg = 47.397742
     lon_deg: Longitude_deg = 8.545594
@@ -249,6 +267,7 @@ class Scenario(_Model):
     formation: FormationConfig = Field(default_factory=FormationConfig)
     control: ControlConfig = Field(default_factory=ControlConfig)
     origin: GeodeticOrigin = Field(default_factory=GeodeticOrigin)
+    envelope: EnvelopeConfig = Field(default_factory=EnvelopeConfig)
     uavs: list[UavConfig] = Field(min_length=1, max_length=64)
     obstacles: list[ObstacleConfig] = Field(default_factory=list, max_length=256)
 

@@ -118,13 +118,18 @@ def _linked(signing: SigningConfig | None) -> tuple[GcsLink, MockTransport, Wall
     return link, transport, wall
 
 
-def test_a_signed_vehicle_is_rebound_to_its_new_address_at_once() -> None:
+def test_a_signed_vehicle_is_rebound_once_its_old_address_is_silent() -> None:
     async def run() -> None:
         link, transport, _wall = _linked(SigningConfig(KEY))
         v = FakeVehicle(1, address=("10.0.0.1", 1000), signing=SigningConfig(KEY, link_id=1))
         transport.inject(v.heartbeat(), v.address)
         uav = await link.wait_vehicle(1, timeout_s=1.0)
         moved = ("10.0.0.1", 2000)  # the proxy in between restarted on a new port
+        transport.inject(v.heartbeat(), moved)  # the old address spoke just now: a duplicate
+        for _ in range(5):
+            await asyncio.sleep(0)
+        assert uav.address == v.address and link.conflict_count("address") == 1
+        _wall.t += 1.6  # the old address fell silent; signed frames need only 1.5 s of it
         transport.inject(v.heartbeat(), moved)
         for _ in range(5):
             await asyncio.sleep(0)

@@ -13,9 +13,10 @@ GCS's own system id (``own_system_id``). Messages from systems not yet discovere
 ``undiscovered_messages`` and dropped.
 
 Re-binding: a known vehicle heard from a new address moves there (a :class:`Rebind` in
-:attr:`rebinds`) when the message is signed with the mission key — the codec verified it —
-or, on an unsigned link, when its old address has been silent for ``rebind_silence_s`` (a
-proxy or NAT that restarted on a new port). Anything else from the new address is a conflict.
+:attr:`rebinds`) once its old address has fallen silent — for ``rebind_signed_silence_s``
+(1.5 s) when the message is signed with the mission key (the codec verified it), for
+``rebind_silence_s`` (3 s) on an unsigned link: a proxy or NAT that restarted on a new port.
+While the old address still speaks, the new one is a conflict (a duplicate system id).
 """
 
 from __future__ import annotations
@@ -81,12 +82,14 @@ class GcsLink:
         expected_systems: Iterable[int] | None = None, heartbeat_period_s: float | None = 1.0,
         timesync_period_s: float | None = None, command_timeout_s: float = 0.5,
         command_retries: int = 3, rebind_silence_s: float = 3.0,
+        rebind_signed_silence_s: float = 1.5,
         wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.transport = transport
         # silence is measured in wall seconds: the link's clock (the mission's) stops when
         # every vehicle is silent, which is when re-binding matters
         self.rebind_silence_s = rebind_silence_s
+        self.rebind_signed_silence_s = rebind_signed_silence_s
         self.wall_clock = wall_clock
         self.rebinds: list[Rebind] = []  # every re-binding, in order (the station reports them)
         self.codec = MavCodec(dialect, system_id=system_id, component_id=component_id,
@@ -258,12 +261,14 @@ class GcsLink:
         return vehicle
 
     def _rebind(self, vehicle: VehicleLink, msg: Any, peer: Address, t_s: float) -> bool:
-        """Move ``vehicle`` to ``peer`` when the message proves it (signed with the mission
-        key: the codec accepted it) or its old address has been silent for
-        ``rebind_silence_s`` (unsigned links: a proxy or NAT restarted on a new port)."""
+        """Move ``vehicle`` to ``peer`` once its old address has fallen silent: for
+        ``rebind_signed_silence_s`` when the message is signed with the mission key (the codec
+        verified it), for ``rebind_silence_s`` on an unsigned link (a proxy or NAT restarted
+        on a new port). Both addresses alive is a duplicate system id, not a move."""
         signed = self.codec.signing is not None and bool(msg.get_signed())
         silent_s = self.wall_clock() - vehicle.last_heard_wall_s
-        if not signed and silent_s < self.rebind_silence_s:
+        needed = self.rebind_signed_silence_s if signed else self.rebind_silence_s
+        if silent_s < needed:
             return False
         old = vehicle.address
         vehicle.address = peer

@@ -1,0 +1,53 @@
+"""The altitude envelope: a last check on every commanded input, whatever the estimate does.
+
+Band ``[lo, hi]`` = the scenario's ``[envelope]`` limits, each ``margin_m`` inside. With the
+belief's altitude ``z``, pitch ``φ``, the flown speed ``V`` and the commanded pitch rate
+``q``, the altitude after ``T`` = ``horizon_s`` if the command were kept is
+
+    φ_T = clip(φ + q T, ±φ_max),    z_T = z + V T sin((φ + φ_T) / 2)
+
+If ``z`` and ``z_T`` are both in the band the command stands. Otherwise the pitch rate is the
+one that turns ``φ`` towards
+
+    φ* = asin(clip((z_b − z) / (τ_z V), ±sin φ_max)),    z_b = clip(z, lo, hi)
+
+in ``τ_φ``, within the airframe's pitch-rate limit: inside the band it levels off
+(``z_b = z``), outside it flies back in. The speed and the yaw rate are never changed.
+"""
+
+from __future__ import annotations
+
+import math
+
+from planner.config import AirframeConfig, Scenario
+
+HORIZON_S = 3.0
+TAU_ALTITUDE_S = 4.0
+TAU_PITCH_S = 0.5
+
+
+def altitude_band(scenario: Scenario) -> tuple[float, float]:
+    """``(lo, hi)`` in metres: the envelope's limits, each ``margin_m`` inside."""
+    env = scenario.envelope
+    alts = [u.initial_position_m[2] for u in scenario.uavs]
+    lo = env.altitude_min_m if env.altitude_min_m is not None else min(alts) - env.default_band_m
+    hi = env.altitude_max_m if env.altitude_max_m is not None else max(alts) + env.default_band_m
+    return lo + env.margin_m, hi - env.margin_m
+
+
+def guard_pitch_rate(z_m: float, pitch_rad: float, speed_mps: float, pitch_rate_radps: float,
+                     band: tuple[float, float], airframe: AirframeConfig) -> float:
+    """The commanded pitch rate, or the one that keeps the altitude in ``band`` (see above)."""
+    lo, hi = band
+    lim = airframe.pitch_limit_rad
+    v = max(speed_mps, 1e-3)
+    pitch_t = min(max(pitch_rad + pitch_rate_radps * HORIZON_S, -lim), lim)
+    z_t = z_m + v * HORIZON_S * math.sin(0.5 * (pitch_rad + pitch_t))
+    if lo <= z_m <= hi and lo <= z_t <= hi:
+        return pitch_rate_radps
+    z_b = min(max(z_m, lo), hi)
+    s = (z_b - z_m) / (TAU_ALTITUDE_S * v)
+    target = math.asin(min(max(s, -math.sin(lim)), math.sin(lim)))
+    rate = (target - pitch_rad) / TAU_PITCH_S
+    q_max = airframe.pitch_rate_limit_radps
+    return min(max(rate, -q_max), q_max)

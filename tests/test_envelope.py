@@ -1,0 +1,84 @@
+"""The altitude envelope (issue 16, "An altitude envelope"): the last check on every command
+keeps each UAV inside the band, whatever the estimate and the solver ask for."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.outcome import EXIT_FAILED, exit_code_of, mission_outcome
+from planner.config import load_scenario, with_overrides
+from planner.envelope import HORIZON_S, altitude_band, guard_pitch_rate
+from swarmtrack.offline import simulate
+
+pytestmark = pytest.mark.unit
+
+PAPER = load_scenario("scenarios/paper.toml")
+STRESS = load_scenario("scenarios/stress/stop_and_go.toml")
+AIR = PAPER.airframe
+BAND = (250.0, 352.0)
+
+
+def test_the_band_is_the_envelope_inside_its_margin() -> None:
+    assert altitude_band(PAPER) == (300.0 - 60.0 + 10.0, 302.0 + 60.0 - 10.0)
+    set_ = with_overrides(PAPER, ["envelope.altitude_min_m=100.0",
+                                  "envelope.altitude_max_m=500.0"])
+    assert altitude_band(set_) == (110.0, 490.0)
+
+
+def test_a_command_that_stays_in_the_band_stands() -> None:
+    for q in (-0.05, 0.0, 0.05):
+        assert guard_pitch_rate(300.0, 0.0, 20.0, q, BAND, AIR) == q
+
+
+def test_a_climb_that_would_leave_the_band_levels_off() -> None:
+    z, pitch, v = 348.0, 0.1, 20.0  # 2 m/s up, 4 m below the band's top
+    assert z + v * HORIZON_S * math.sin(pitch) > BAND[1]
+    q = guard_pitch_rate(z, pitch, v, 0.05, BAND, AIR)
+    assert q == pytest.approx(-AIR.pitch_rate_limit_radps)  # nose down as fast as allowed
+
+
+@pytest.mark.parametrize("z, sign", [(400.0, -1.0), (200.0, 1.0)])
+def test_outside_the_band_it_flies_back_within_the_limits(z: float, sign: float) -> None:
+    q = guard_pitch_rate(z, 0.0, 20.0, -sign * 0.1, BAND, AIR)
+    assert sign * q > 0 and abs(q) <= AIR.pitch_rate_limit_radps + 1e-12
+    # the pitch it aims for is within the airframe's pitch limit
+    assert guard_pitch_rate(z, sign * AIR.pitch_limit_rad, 20.0, 0.0, BAND, AIR) == \
+        pytest.approx(0.0, abs=1e-9)
+
+
+def test_integrated_the_guard_holds_the_band_from_anywhere() -> None:
+    """A closed loop of the UAV's vertical motion, the solver asking for a climb or a dive."""
+    dt = 0.1
+    for z0, asked in ((300.0, 0.2), (300.0, -0.2), (420.0, 0.2), (180.0, -0.2)):
+        z, pitch = z0, 0.0
+        zs = []
+        for _ in range(1200):
+            q = guard_pitch_rate(z, pitch, 25.0, asked, BAND, AIR)
+            pitch = float(np.clip(pitch + q * dt, -AIR.pitch_limit_rad, AIR.pitch_limit_rad))
+            z += 25.0 * math.sin(pitch) * dt
+            zs.append(z)
+        settled = np.array(zs[400:])
+        assert np.all(settled >= BAND[0] - 10.0) and np.all(settled <= BAND[1] + 10.0), z0
+        if BAND[0] <= z0 <= BAND[1]:
+            assert min(zs) >= BAND[0] - 10.0 and max(zs) <= BAND[1] + 10.0
+
+
+def test_a_slow_stopping_target_no_longer_takes_the_swarm_out_of_its_envelope() -> None:
+    """Seed 5 of the stop-and-go stress scenario flew from −18 m to 466 m before the guard."""
+    metrics, _ = simulate(STRESS, duration_s=120.0, seed=5)
+    lo, hi = altitude_band(STRESS)
+    margin = STRESS.envelope.margin_m
+    assert lo - margin <= metrics["min_altitude_m"] and metrics["max_altitude_m"] <= hi + margin
+    assert metrics["ground_collisions"] == 0
+
+
+def test_a_crash_is_a_failed_mission() -> None:
+    crashed = {"acquisition_s": 1.0, "tracked_fraction": 1.0, "lost_events": 0,
+               "collisions": 1, "control_steps": 10}
+    assert mission_outcome(crashed, "duration", PAPER) == "failed"
+    assert exit_code_of({**crashed, "ground_collisions": 0}, PAPER) == EXIT_FAILED
+    ground = {**crashed, "collisions": 0, "ground_collisions": 1}
+    assert mission_outcome(ground, "duration", PAPER) == "failed"
