@@ -345,7 +345,7 @@ def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
 
 def scenario_to_toml(scenario: Scenario) -> str:
     """The scenario as TOML text that :func:`load_scenario` reads back to an equal scenario
-    (every field written, comments not kept): tables for the sections, arrays of tables for
+    (every field written but unset optionals, comments not kept): tables for the sections, arrays of tables for
     ``uavs`` and ``obstacles``, inline tables for the route's segments."""
 
     def value(v: Any) -> str:
@@ -363,8 +363,9 @@ def scenario_to_toml(scenario: Scenario) -> str:
 
     lines: list[str] = []
     for section, body in scenario.model_dump().items():
-        if isinstance(body, dict):
-            lines += [f"[{section}]", *(f"{k} = {value(v)}" for k, v in body.items()), ""]
+        if isinstance(body, dict):  # an unset optional (None) is left out: TOML has no null
+            lines += [f"[{section}]", *(f"{k} = {value(v)}" for k, v in body.items()
+                                        if v is not None), ""]
         else:
             for item in body:
                 lines += [f"[[{section}]]", *(f"{k} = {value(v)}" for k, v in item.items()), ""]
