@@ -345,8 +345,8 @@ def with_overrides(scenario: Scenario, assignments: list[str]) -> Scenario:
 
 def scenario_to_toml(scenario: Scenario) -> str:
     """The scenario as TOML text that :func:`load_scenario` reads back to an equal scenario
-    (every field written but unset optionals, comments not kept): tables for the sections, arrays of tables for
-    ``uavs`` and ``obstacles``, inline tables for the route's segments."""
+    (every field written but unset optionals, comments not kept): tables for the sections,
+    arrays of tables for ``uavs`` and ``obstacles``, inline tables for the route's segments."""
 
     def value(v: Any) -> str:
         if isinstance(v, bool):
