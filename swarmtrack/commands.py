@@ -27,15 +27,33 @@ def _load(name: str) -> Any:
         return None
 
 
+def _set_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a scenario value, e.g. navigation.sigma_pitch_rad=0.0044 "
+                        "(repeatable)")
+
+
+def _load_with(args: argparse.Namespace, command: str) -> Any:
+    s = _load(args.scenario)
+    if s is None or not args.set:
+        return s
+    try:
+        return with_overrides(s, args.set)
+    except ScenarioError as err:
+        output.error(command, str(err))
+        return None
+
+
 def add_configure_args(p: argparse.ArgumentParser) -> None:
     _scenario_arg(p)
+    _set_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def configure(args: argparse.Namespace) -> int:
     from planner.formation import FormationOptimizer
 
-    s = _load(args.scenario)
+    s = _load_with(args, "configure")
     if s is None:
         return 2
     t = s.target
@@ -89,12 +107,11 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
                    help="tracking controller (default: the scenario's, cilqg)")
     p.add_argument("--duration", type=float, default=None, help="seconds of sim time")
     p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--output", default=None, help="where to write the time series (.npz)")
+    p.add_argument("--output", default=None,
+                   help="write the time series here (.npz; default: none, or into --mission-dir)")
     p.add_argument("--mission-dir", default=None,
                    help="also write a mission directory (timeseries, metrics, scenario) for report")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a scenario value, e.g. navigation.sigma_pitch_rad=0.0044 "
-                        "(repeatable)")
+    _set_arg(p)
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
 
 
@@ -105,16 +122,14 @@ def simulate(args: argparse.Namespace) -> int:
     from gcs.records.recording import save_recording
     from swarmtrack.offline import simulate as run
 
-    s = _load(args.scenario)
+    s = _load_with(args, "simulate")
     if s is None:
         return 2
-    if args.set:
-        try:
-            s = with_overrides(s, args.set)
-        except ScenarioError as err:
-            output.error("simulate", str(err))
-            return 2
-    duration = args.duration or s.scenario.duration_s
+    duration = s.scenario.duration_s if args.duration is None else args.duration
+    if not duration >= s.control.dt_s:
+        output.error("simulate", f"--duration {args.duration}: must be at least one control "
+                     f"step ({s.control.dt_s} s)")
+        return 2
     bar = None
     progress = None
     if not args.json and output.interactive():
@@ -129,9 +144,9 @@ def simulate(args: argparse.Namespace) -> int:
     metrics, rec = run(s, args.controller, duration, args.seed, progress)
     if bar is not None:
         bar.close()
-    out = Path(args.output or f"runs/{s.scenario.name}_seed{metrics['seed']}.npz")
-    save_recording(rec, out)
-    metrics["recording"] = str(out)
+    if args.output is not None:  # never a file the user did not ask for
+        save_recording(rec, Path(args.output))
+        metrics["recording"] = str(args.output)
     if args.mission_dir:
         from gcs.records.mission_dir import write_mission_dir
 

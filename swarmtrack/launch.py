@@ -52,18 +52,36 @@ def _udp_free(host: str, port: int) -> bool:
         s.close()
 
 
+def busy_ports(base_port: int, n_vehicles: int, host: str = "127.0.0.1") -> list[int]:
+    """The UDP ports of the layout at ``base_port`` (:meth:`PortLayout.from_base`) for
+    ``n_vehicles`` that something else holds now."""
+    lay = PortLayout.from_base(base_port, host)
+    ports = [lay.gcs_port, lay.sim_port, lay.sim_listen_port]
+    for k in range(n_vehicles):
+        ports += [lay.api_port + k, lay.api_listen_port + k, lay.gcs_listen_port + k]
+    return [p for p in ports if not _udp_free(host, p)]
+
+
 def free_base_port(n_vehicles: int, host: str = "127.0.0.1", tries: int = 200) -> int:
     """A base port ``B`` whose layout (:meth:`PortLayout.from_base`) is free for ``n_vehicles``."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(tries):
         b = rng.randrange(20000, 55000, 50)
-        lay = PortLayout.from_base(b, host)
-        ports = [lay.gcs_port, lay.sim_port, lay.sim_listen_port]
-        for k in range(n_vehicles):
-            ports += [lay.api_port + k, lay.api_listen_port + k, lay.gcs_listen_port + k]
-        if all(_udp_free(host, p) for p in ports):
+        if not busy_ports(b, n_vehicles, host):
             return b
     raise SimLaunchError("no free port range found")
+
+
+def tcp_port_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a TCP server could listen on ``host:port`` now."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind((host, port))
+    except OSError:
+        return False
+    finally:
+        s.close()
+    return True
 
 
 @dataclass

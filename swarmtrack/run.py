@@ -31,7 +31,7 @@ from typing import IO, Any
 from gcs.outcome import exit_code_of
 from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 from swarmtrack import output
-from swarmtrack.launch import free_base_port
+from swarmtrack.launch import busy_ports, free_base_port, tcp_port_free
 from swarmtrack.report import MissionError, write_report
 
 STOP_TIMEOUT_S = 20.0
@@ -55,6 +55,8 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
                              "directory and every link is signed)")
     parser.add_argument("--api-port", type=int, default=8000, metavar="P",
                         help="API and dashboard port on 127.0.0.1 (default 8000; 0: any)")
+    parser.add_argument("--base-port", type=int, default=None, metavar="B",
+                        help="the PX4 SITL port layout's base (default: a free range)")
     parser.add_argument("--json", action="store_true", help="print the final metrics as JSON")
 
 
@@ -129,16 +131,42 @@ def run(args: argparse.Namespace) -> int:
         output.error("run", "--speed must be positive")
         return 2
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
-    if not duration > 0:
-        output.error("run", "--duration must be positive")
+    if not duration >= scenario.control.dt_s:
+        output.error("run", f"--duration must be at least one control step "
+                     f"({scenario.control.dt_s} s)")
         return 2
+    n = len(scenario.uavs)
+    # every port checked before anything is started or written
+    if not args.no_api and not 0 <= args.api_port <= 65535:
+        output.error("run", f"--api-port {args.api_port}: not a port")
+        return 2
+    if not args.no_api and args.api_port and not tcp_port_free(args.api_port):
+        output.error("run", f"--api-port {args.api_port} is in use on 127.0.0.1 (another "
+                     "station?); give another, or --api-port 0 for any free one")
+        return 2
+    if args.base_port is None:
+        base = free_base_port(n)
+    elif not 1024 <= args.base_port <= 65535 - 200:
+        output.error("run", f"--base-port {args.base_port}: must be within 1024..65335")
+        return 2
+    else:
+        base = args.base_port
+        busy = busy_ports(base, n)
+        if busy:
+            output.error("run", f"--base-port {base}: ports {busy} are in use")
+            return 2
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     mission_dir = args.mission_dir or Path("missions") / f"{scenario.scenario.name}-{stamp}"
     mission_dir.mkdir(parents=True, exist_ok=True)
-    n = len(scenario.uavs)
-    base = free_base_port(n)
     env = dict(os.environ)
-    token = env.get("SWARMTRACK_API_TOKEN") or secrets.token_urlsafe(32)
+    token = env.get("SWARMTRACK_API_TOKEN") or ""
+    if not token:
+        token = secrets.token_urlsafe(32)
+    if not env.get("SWARMTRACK_API_TOKEN") and not args.no_api:
+        # generated: kept beside the mission, readable by its owner only
+        fd = os.open(mission_dir / "api_token", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(token + "\n")
     env["SWARMTRACK_API_TOKEN"] = token
     env["PYTHONUNBUFFERED"] = "1"
     py = sys.executable

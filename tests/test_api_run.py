@@ -47,8 +47,10 @@ def test_run_flies_reports_and_leaves_nothing(tmp_path: Path) -> None:
     assert metrics["control_steps"] >= 95
     assert metrics["estimation_error_rms_m"] is not None
     for name in ("timeseries.npz", "metrics.json", "scenario.toml", "report.html",
-                 "mission.sqlite", "gcs.log", "sim.log"):
+                 "mission.sqlite", "gcs.log", "sim.log", "api_token"):
         assert (mission / name).is_file(), name
+    assert (mission / "api_token").stat().st_mode & 0o077 == 0  # the owner's only
+    assert metrics["outcome"] == "completed"
     assert list((mission / "figures").glob("*.png"))
     assert "dashboard http://127.0.0.1:" in proc.stderr
     assert not _processes_mentioning(str(mission))
@@ -107,3 +109,35 @@ def test_signing_key_file_is_private_and_kept(tmp_path) -> None:  # type: ignore
     assert len(text) == 64 and bytes.fromhex(text)
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert signing_key_file(tmp_path).read_text().strip() == text  # kept across runs
+
+
+def test_run_refuses_busy_ports_at_once_and_leaves_no_directory(tmp_path: Path) -> None:
+    """Issue 18: with port 8000 taken the Quick start failed after 103 s with only "no
+    report", and left a half-made mission directory."""
+    import socket
+
+    from swarmtrack.launch import free_base_port
+
+    api = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    api.bind(("127.0.0.1", 0))
+    api.listen()
+    busy = api.getsockname()[1]
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    base = free_base_port(3)
+    udp.bind(("127.0.0.1", base))
+    try:
+        for extra, message in ((["--api-port", str(busy)], f"--api-port {busy} is in use"),
+                               (["--api-port", "0", "--base-port", str(base)],
+                                f"--base-port {base}: ports [{base}] are in use")):
+            mission = tmp_path / "m"
+            t0 = time.monotonic()
+            proc = subprocess.run([sys.executable, "-m", "swarmtrack", "run", "paper",
+                                   "--lockstep", "--duration", "5", "--mission-dir",
+                                   str(mission), *extra], cwd=ROOT, capture_output=True,
+                                  text=True, timeout=60)
+            assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+            assert time.monotonic() - t0 < 10 and not mission.exists()
+    finally:
+        api.close()
+        udp.close()
+

@@ -51,3 +51,28 @@ def test_a_mission_directory_keeps_the_overridden_scenario(tmp_path: Path) -> No
     paper = load_scenario("scenarios/paper.toml")
     assert flown.model_copy(update={"navigation": paper.navigation, "radar": paper.radar}) == paper
     assert write_report(out)  # the report reads the directory, changed scenario and all
+
+
+@pytest.mark.parametrize("duration", ["0", "-5", "0.05", "nan"])
+def test_simulate_refuses_a_duration_shorter_than_a_step(
+        duration: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 18: 0 silently ran 500 s; −5 and 0.05 crashed with an IndexError."""
+    assert main(["simulate", "paper", "--duration", duration]) == 2
+    assert "at least one control step" in capsys.readouterr().err
+
+
+def test_simulate_writes_no_file_it_was_not_asked_for(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "paper", "--duration", "2", "--json"]) == 0
+    assert list(tmp_path.iterdir()) == []
+    assert "recording" not in json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_configure_takes_overrides(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["configure", "paper", "--json", "--set", "formation.mode=\"fixed\"",
+                 "--set", "formation.alpha_rad=0.3"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["spread_rad"] == pytest.approx(0.3) and out["mode"] == "fixed"
+    assert main(["configure", "paper", "--set", "formation.nope=1"]) == 2
