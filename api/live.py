@@ -282,13 +282,21 @@ class LiveStation(StationPort):
                 # fixed configuration asked for is flown as asked (its violations are reported)
                 pipeline.last_formation = None
             opt.cfg = cfg
+            station.note("formation_changed", {"config": cfg.model_dump(mode="json")})
 
-        self.station.post(apply)
+        station = self.station
+        station.post(apply)
 
     def _post_obstacles(self) -> None:
         obstacles = list(self._obstacles.values())
-        pipeline = self.station.pipeline
-        self.station.post(lambda: pipeline.set_obstacles(obstacles))
+        listed = [{"id": k, **o.model_dump(mode="json")} for k, o in self._obstacles.items()]
+        station = self.station
+
+        def apply() -> None:
+            station.pipeline.set_obstacles(obstacles)
+            station.note("obstacles_changed", {"obstacles": listed})
+
+        station.post(apply)
 
     def add_obstacle(self, obstacle: ObstacleConfig) -> ObstaclePublic:
         k = self._next_obstacle

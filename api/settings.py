@@ -25,7 +25,7 @@ class Settings(BaseSettings):
     token: SecretStr | None = None
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
-    stream_rate_hz: float = Field(default=10.0, ge=5.0, le=50.0)
+    stream_rate_hz: float = Field(default=10.0, ge=0.1, le=50.0)
     max_missions: int = Field(default=200, ge=1)
     # a request body (the largest inline scenario is a few kB) and live streams at once (the
     # dashboard opens one; each costs a snapshot per event on the station's loop)

@@ -260,6 +260,11 @@ class GroundStation:
                 return
         loop.call_soon_threadsafe(self._run_posted, action)
 
+    def note(self, kind: str, detail: dict[str, Any]) -> None:
+        """An event of this mission (the store's events table, the summary's count) raised
+        from outside the control step: an operator's change through the API."""
+        self._event(self.fusion.now_s, kind, detail)
+
     def _run_posted(self, action: Callable[[], None]) -> None:
         action()
         self.view = view_of(self)

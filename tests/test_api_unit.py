@@ -179,7 +179,10 @@ def test_stream_sends_state_events_at_the_rate() -> None:
     assert 0.4 <= wall < 1.5  # 5 periods of 0.1 s
     assert [v["system_id"] for v in events[0]["vehicles"]] == [1, 2, 3]
     assert events[0]["mission"]["state"] == "running"
-    assert call(app, "GET", "/api/v1/stream?rate_hz=1", headers=AUTH).status_code == 422
+    # a slow client may ask for one event in 10 s (issue 18: 5 Hz was a minimum); not slower
+    assert call(app, "GET", "/api/v1/stream?rate_hz=0.01", headers=AUTH).status_code == 422
+    slow = call(app, "GET", "/api/v1/stream?rate_hz=1&max_events=1", headers=AUTH)
+    assert slow.status_code == 200 and slow.text.count("event: state") == 1
 
 
 def test_token_from_the_environment_or_generated_once(tmp_path: Any,

@@ -60,3 +60,21 @@ def test_track_pages_cost_the_page_and_are_consistent_across_threads() -> None:
         stop.set()
         t.join()
     assert log.page(len(log) + 10, 5) == [] and len(log.page(0, 3)) == 3
+
+
+def test_operator_changes_are_mission_events(station: GroundStation) -> None:
+    """Issue 18: formation and obstacle changes were not in the mission store."""
+    from planner.config import ObstacleConfig
+
+    live = LiveStation(station)
+    station._posted.clear()
+    station._pending_events.clear()
+    live.set_formation_config(station.scenario.formation.model_copy(update={"mode": "fixed"}))
+    live.add_obstacle(ObstacleConfig(center_xy_m=(10.0, 20.0), height_m=50.0, radius_m=5.0))
+    for action in station._posted:  # what the station's loop runs between two steps
+        action()
+    station._posted.clear()
+    kinds = [e[1] for e in station._pending_events]
+    assert kinds == ["formation_changed", "obstacles_changed"]
+    assert station._pending_events[1][2]["obstacles"][-1]["center_xy_m"] == [10.0, 20.0]
+    assert station.pipeline.formation.cfg.mode == "fixed"

@@ -98,7 +98,7 @@ class _SlotStream(StreamingResponse):
                              "description": "server-sent events named `state`"},
                        503: {"description": "too many live streams open (Retry-After)"}})
 async def stream(request: Request, service: ServiceDep,
-                 rate_hz: Annotated[float, Query(ge=5.0, le=50.0)] = 10.0,
+                 rate_hz: Annotated[float, Query(ge=0.1, le=50.0)] = 10.0,
                  max_events: Annotated[int | None, Query(ge=1, le=10**6)] = None,
                  ) -> StreamingResponse:
     """Send ``max_events`` events (default: until the client disconnects). 503 with
