@@ -50,7 +50,9 @@ def create_app(service: MissionService | None = None, token: str | None = None,
     settings = settings or Settings()
     if token is None:
         token, _ = resolve_token(settings, None)
-    app = FastAPI(title="swarmtrack ground station", version="0.1.0",
+    # /docs is our own page (api/static/docs.html): Swagger UI would load from a CDN
+    app = FastAPI(title="swarmtrack ground station", version="0.1.0", docs_url=None,
+                  redoc_url=None,
                   description="Multi-UAV target tracking: vehicles, missions, target, "
                   "formation, obstacles, live stream. Every /api/v1 route and /metrics need "
                   "`Authorization: Bearer <token>`.")
@@ -119,6 +121,10 @@ def create_app(service: MissionService | None = None, token: str | None = None,
     @app.get("/", include_in_schema=False)
     async def dashboard() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> FileResponse:
+        return FileResponse(STATIC_DIR / "docs.html", media_type="text/html")
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

@@ -216,3 +216,18 @@ def test_hostile_values_in_any_field_never_give_a_5xx(route: tuple[str, str],
     assert r.status_code < 500, (route, body, r.text[:300])
     if r.status_code == 422:
         assert len(r.content) < 2000
+
+
+def test_docs_load_offline() -> None:
+    """Issue 18: /docs was a blank page offline (Swagger UI from a CDN)."""
+    import re
+
+    app, _service, _launcher = make_app()
+    page = call(app, "GET", "/docs")
+    assert page.status_code == 200 and "/openapi.json" in page.text
+    script = call(app, "GET", "/static/docs.js")
+    assert script.status_code == 200 and "fetch(\"/openapi.json\")" in script.text
+    for text in (page.text, script.text):
+        assert not re.search(r"(src|href)=[\"']https?://", text)  # nothing from elsewhere
+        assert "cdn" not in text.lower()
+    assert call(app, "GET", "/openapi.json").json()["paths"]
