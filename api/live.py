@@ -172,7 +172,8 @@ class LiveStation(StationPort):
                 yaw_rad=None if v.mean is None else float(v.mean[4]),
                 covariance=None if v.cov is None else matrix(v.cov),
                 reference_enu_m=None if v.reference_enu_m is None else list(v.reference_enu_m),
-                link=health, silent_s=v.silent_s, stale=v.stale))
+                link=health, silent_s=v.silent_s, stale=v.stale,
+                operator_goal=v.operator_goal))
         return out
 
     def target(self) -> TargetPublic:
@@ -311,6 +312,10 @@ class LiveStation(StationPort):
             return False
         self._post_obstacles()
         return True
+
+    def command_vehicle(self, system_id: int, action: str) -> None:
+        station = self.station
+        station.post(lambda: station.command_vehicle(system_id - 1, action))
 
     def pause(self) -> None:
         self.station.post(self.station.pause)

@@ -68,6 +68,23 @@ class VehiclePublic(BaseModel):
     silent_s: float | None = Field(default=None,
                                    description="wall seconds since anything was heard from it")
     stale: bool = Field(default=False, description="silent for over 3 s: out of the formation")
+    operator_goal: str | None = Field(
+        default=None, description="hold | rtl while the operator keeps it out of the formation")
+
+
+class VehicleCommand(enum.StrEnum):
+    """An operator's command for one vehicle."""
+
+    HOLD = "hold"
+    RTL = "rtl"
+    LEAVE = "leave"
+    REJOIN = "rejoin"
+
+
+class VehicleCommandAccepted(BaseModel):
+    system_id: int
+    action: VehicleCommand
+    detail: str
 
 
 class VehicleList(BaseModel):

@@ -183,6 +183,8 @@ class GroundStation:
         self.track = TrackLog()
         self.ended = False
         self._rebinds_seen: dict[int, int] = {}
+        # vehicles the operator took out of the formation, with the goal they fly instead
+        self.released: dict[int, Goal] = {}
         self._last_watch_s = -math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._posted: list[Callable[[], None]] = []
@@ -260,6 +262,26 @@ class GroundStation:
                 return
         loop.call_soon_threadsafe(self._run_posted, action)
 
+    def command_vehicle(self, index: int, action: str) -> None:
+        """An operator's command for one vehicle (run it on the station's loop, :meth:`post`):
+        ``hold`` or ``leave`` (out of the formation, AUTO.LOITER), ``rtl`` (out, AUTO.RTL),
+        ``rejoin`` (back into the formation at the next step)."""
+        lc = self.lifecycles[index]
+        if action == "rejoin":
+            if self.released.pop(index, None) is not None:
+                lc.set_goal(Goal.HOLD if self.paused else Goal.TRACK)
+                self.note("vehicle_rejoined", {"system_id": index + 1})
+            return
+        goal = {"hold": Goal.HOLD, "leave": Goal.HOLD, "rtl": Goal.RTL}[action]
+        self.released[index] = goal
+        lc.set_goal(goal)
+        lc.reset_stream()
+        if index in self.members:
+            self.members = [i for i in self.members if i != index]
+            self._leave(index, self.fusion.now_s, {"operator": action})
+        self.note("vehicle_released", {"system_id": index + 1, "action": action,
+                                       "goal": goal.value})
+
     def note(self, kind: str, detail: dict[str, Any]) -> None:
         """An event of this mission (the store's events table, the summary's count) raised
         from outside the control step: an operator's change through the API."""
@@ -281,8 +303,8 @@ class GroundStation:
         if self.paused:
             return
         self.paused = True
-        for lc in self.lifecycles.values():
-            lc.set_goal(Goal.HOLD)
+        for i, lc in self.lifecycles.items():
+            lc.set_goal(Goal.RTL if self.released.get(i) == Goal.RTL else Goal.HOLD)
             lc.reset_stream()
 
     def resume(self) -> None:
@@ -290,8 +312,8 @@ class GroundStation:
         if not self.paused:
             return
         self.paused = False
-        for lc in self.lifecycles.values():
-            lc.set_goal(Goal.TRACK)
+        for i, lc in self.lifecycles.items():
+            lc.set_goal(self.released.get(i, Goal.TRACK))
 
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
@@ -609,7 +631,8 @@ class GroundStation:
         return xy, ukf.cov[:2, :2]
 
     def _update_members(self, t_s: float) -> list[int]:
-        members = [i for i in self.fusion.members(t_s) if i in self.links]
+        members = [i for i in self.fusion.members(t_s)
+                   if i in self.links and i not in self.released]
         left = sorted(set(self.members) - set(members))
         self.members = [i for i in self.members if i in members]
         for i in left:
@@ -717,7 +740,7 @@ class GroundStation:
     async def _service_lifecycles(self, t_k: float, members: list[int],
                                   wait_commands: bool) -> None:
         jobs = []
-        for i in members:
+        for i in [*members, *sorted(set(self.released) - set(members))]:
             lc = self.lifecycles[i]
             action = lc.next_action(self.status.get(i), t_k)
             if action is None:

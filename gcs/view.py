@@ -49,6 +49,7 @@ class VehicleView:
     health: LinkHealth | None
     silent_s: float | None = None  # wall seconds since anything was heard from it
     stale: bool = False  # silent for more than STALE_AFTER_S: not a member, whatever it said
+    operator_goal: str | None = None  # "hold" | "rtl" while the operator keeps it out
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,8 @@ def view_of(station: GroundStation) -> StationView:
             mean=None if belief is None else np.array(belief[0], float),
             cov=None if belief is None else np.array(belief[1], float),
             reference_enu_m=ref, health=None if uav is None else uav.health(),
-            silent_s=None if silent is None else round(silent, 3), stale=stale))
+            silent_s=None if silent is None else round(silent, 3), stale=stale,
+            operator_goal=st.released[i].value if i in st.released else None))
     ukf = st.pipeline.ukf
     target = TargetView(
         tracking=ukf is not None, lost=ukf is None or st.target_lost,

@@ -202,3 +202,17 @@ def test_inline_scenario_written_back_as_toml(tmp_path: Any) -> None:
         path = tmp_path / f"{name}.toml"
         path.write_text(scenario_to_toml(sc), encoding="utf-8")
         assert load_scenario(path) == sc
+
+
+def test_per_vehicle_commands() -> None:
+    app, _service, launcher = make_app()
+    assert call(app, "POST", "/api/v1/vehicles/2/hold", headers=AUTH).status_code == 409
+    call(app, "POST", "/api/v1/missions", json={"scenario_name": "paper"}, headers=AUTH)
+    call(app, "POST", "/api/v1/missions/1/start", headers=AUTH)
+    r = call(app, "POST", "/api/v1/vehicles/2/rtl", headers=AUTH)
+    assert r.status_code == 202 and r.json()["action"] == "rtl"
+    assert call(app, "POST", "/api/v1/vehicles/2/rejoin", headers=AUTH).status_code == 202
+    assert launcher.stations[0].vehicle_commands == [(2, "rtl"), (2, "rejoin")]
+    assert call(app, "POST", "/api/v1/vehicles/9/hold", headers=AUTH).status_code == 404
+    assert call(app, "POST", "/api/v1/vehicles/2/selfdestruct", headers=AUTH).status_code == 422
+    assert call(app, "POST", "/api/v1/vehicles/2/hold").status_code == 401

@@ -11,7 +11,7 @@ import pytest
 
 from api.live import LiveStation
 from gcs.station import GroundStation, StationConfig
-from gcs.view import TrackLog
+from gcs.view import TrackLog, view_of
 from planner.config import load_scenario
 
 pytestmark = pytest.mark.unit
@@ -78,3 +78,24 @@ def test_operator_changes_are_mission_events(station: GroundStation) -> None:
     assert kinds == ["formation_changed", "obstacles_changed"]
     assert station._pending_events[1][2]["obstacles"][-1]["center_xy_m"] == [10.0, 20.0]
     assert station.pipeline.formation.cfg.mode == "fixed"
+
+
+def test_operator_commands_take_one_vehicle_out_and_back() -> None:
+    """Issue 18: per-vehicle operator commands (hold, RTL, leave, rejoin)."""
+    from gcs.lifecycle import Goal
+
+    station = GroundStation(load_scenario("scenarios/paper.toml"), StationConfig.local(3))
+    station.members = [0, 1, 2]
+    station.command_vehicle(1, "rtl")
+    assert station.members == [0, 2] and station.released == {1: Goal.RTL}
+    assert station.lifecycles[1].goal is Goal.RTL
+    station.pause()
+    assert station.lifecycles[1].goal is Goal.RTL and station.lifecycles[0].goal is Goal.HOLD
+    station.resume()
+    assert station.lifecycles[1].goal is Goal.RTL and station.lifecycles[0].goal is Goal.TRACK
+    view = view_of(station)
+    assert view.vehicles[1].operator_goal == "rtl" and view.vehicles[0].operator_goal is None
+    station.command_vehicle(1, "rejoin")
+    assert station.released == {} and station.lifecycles[1].goal is Goal.TRACK
+    kinds = [e[1] for e in station._pending_events]
+    assert kinds == ["vehicle_left_formation", "vehicle_released", "vehicle_rejoined"]

@@ -53,6 +53,7 @@ class MemoryStation:
         self._obstacles = dict(enumerate(scenario.obstacles, start=1))
         self._next = len(self._obstacles) + 1
         self.history: list[tuple[float, np.ndarray]] = []
+        self.vehicle_commands: list[tuple[int, str]] = []
 
     def advance(self, dt_s: float) -> None:
         self.t_s += dt_s
@@ -124,6 +125,9 @@ class MemoryStation:
     def stop(self) -> None:
         self.stopped = True
         self.finish("aborted")
+
+    def command_vehicle(self, system_id: int, action: str) -> None:
+        self.vehicle_commands.append((system_id, action))
 
     def mission_time_s(self) -> float | None:
         return self.t_s
