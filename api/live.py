@@ -234,11 +234,13 @@ class LiveStation(StationPort):
                                    rotation_rad=None, fim_logdet=None, fim=None, feasible=None,
                                    violations=[], **base)
         base["mode"] = r.mode
+        solved = f.solved or r
         return FormationPublic(
             alpha_rad=float(r.alpha_rad), angles_rad=[float(a) for a in r.angles_rad],
             range_m=float(r.range_m), rotation_rad=float(r.rotation_rad),
             fim_logdet=json_safe(float(r.fim_logdet)), fim=self._fim_matrix(view),
-            feasible=bool(r.feasible), violations=list(r.violations), **base)
+            feasible=bool(solved.feasible), violations=list(solved.violations),
+            fallback=solved is not r and not solved.feasible, **base)
 
     def obstacles(self) -> list[ObstaclePublic]:
         return [ObstaclePublic(id=k, center_xy_m=o.center_xy_m, height_m=o.height_m,

@@ -152,8 +152,11 @@ class FormationPublic(BaseModel):
     rotation_rad: float | None
     fim_logdet: float | None
     fim: Matrix | None = Field(description="position FIM [2, 2] over the horizon")
-    feasible: bool | None
-    violations: list[str]
+    feasible: bool | None = Field(description="whether the optimiser's last solve met every "
+                                  "constraint")
+    violations: list[str] = Field(description="the constraints it could not meet")
+    fallback: bool = Field(default=False, description="flying the last feasible formation, as "
+                           "nothing feasible was found")
     members: list[int] = Field(description="system ids in the formation")
     config: dict[str, Any] = Field(description="the optimiser's FormationConfig")
 

@@ -141,9 +141,8 @@ class MissionRecorder:
         s["inputs"].append(np.stack([commands.get(i, np.full(3, np.nan)) for i in range(n)]))
         s["visible"].append([i in visible for i in range(n)])
         s["solve_ms"].append([out.solve_time_s.get(i, np.nan) * 1e3 for i in range(n)])
+        s["formation"].append(out.formation_row)
         f = out.formation
-        s["formation"].append([f.alpha_rad, f.range_m, f.rotation_rad, float(f.feasible)]
-                              if f is not None else [np.nan] * 4)
         if self.store is None or self.mission_id is None:
             return
         st, mid = self.store, self.mission_id
@@ -152,8 +151,9 @@ class MissionRecorder:
         for i, (mean, cov) in sorted(beliefs.items()):
             st.insert_estimate(mid, t_s, f"uav{i + 1}", mean, cov)
         if f is not None:
+            solved = out.formation_solved or f
             st.insert_formation(mid, t_s, f.alpha_rad, f.range_m, f.rotation_rad,
-                                f.fim_logdet, f.feasible)
+                                f.fim_logdet, solved.feasible)
         for i, ref in sorted(out.references.items()):
             st.insert_reference(mid, t_s, i + 1, ref)
         for i, u in sorted(commands.items()):

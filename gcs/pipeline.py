@@ -50,6 +50,17 @@ class StepOutput:
     formation_time_s: float = 0.0
     target_lost: bool = False
     guarded: list[int] = field(default_factory=list)  # UAVs whose pitch rate the envelope set
+    # what the optimiser found this step (``formation`` is what is flown: the last feasible
+    # one when this is not feasible)
+    formation_solved: FormationResult | None = None
+
+    @property
+    def formation_row(self) -> list[float]:
+        """α, R, δ flown and whether this step's solve was feasible (NaN: no formation)."""
+        f, solved = self.formation, self.formation_solved or self.formation
+        if f is None or solved is None:
+            return [float("nan")] * 4
+        return [f.alpha_rad, f.range_m, f.rotation_rad, float(solved.feasible)]
 
 
 class TrackingPipeline:
@@ -58,6 +69,7 @@ class TrackingPipeline:
     def __init__(self, scenario: Scenario, controller: str | None = None) -> None:
         self.scenario = scenario
         self.altitude_band = altitude_band(scenario)
+        self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
@@ -241,6 +253,7 @@ class TrackingPipeline:
         target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         form = self.formation.solve(target, alt)
+        out.formation_solved = self.last_solve = form
         if not form.feasible and self.last_formation is not None and len(
                 self.last_formation.angles_rad) == len(ids):
             form = self.last_formation  # keep the last valid formation; the report says why

@@ -185,6 +185,7 @@ class GroundStation:
         self._rebinds_seen: dict[int, int] = {}
         # vehicles the operator took out of the formation, with the goal they fly instead
         self.released: dict[int, Goal] = {}
+        self._formation_feasible = True
         self._last_watch_s = -math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._posted: list[Callable[[], None]] = []
@@ -696,6 +697,7 @@ class GroundStation:
                                        t_sent - t_enc, t_sent))
         self._decode_s = 0.0
         self._note_target(t_k, out)
+        self._note_formation(t_k, out)
         await self._service_lifecycles(t_k, members, wait_commands)
         await self._request_streams(wait_commands)
         self.steps += 1
@@ -726,6 +728,18 @@ class GroundStation:
             else:
                 keep.append((t_msg, wall))
         self._radar_wall = keep
+
+    def _note_formation(self, t_k: float, out: StepOutput) -> None:
+        """An event when the optimiser stops finding a feasible formation, and when it finds
+        one again (the station flies the last feasible one in between)."""
+        solved = out.formation_solved
+        if solved is None:
+            return
+        if not solved.feasible and self._formation_feasible:
+            self._event(t_k, "formation_infeasible", {"violations": list(solved.violations)})
+        elif solved.feasible and not self._formation_feasible:
+            self._event(t_k, "formation_feasible", {})
+        self._formation_feasible = solved.feasible
 
     def _note_target(self, t_k: float, out: StepOutput) -> None:
         if out.target_mean is None:

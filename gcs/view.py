@@ -69,7 +69,8 @@ class FormationView:
 
     cfg: FormationConfig
     members: tuple[int, ...]  # system ids
-    result: FormationResult | None
+    result: FormationResult | None  # flown (the last feasible one when the solve is not)
+    solved: FormationResult | None  # what the optimiser found at the last step
     frame: FloatArray | None  # the formation frame's target state [5]
     altitudes_m: FloatArray | None  # of the members, in order
     dt_s: float
@@ -162,7 +163,8 @@ def view_of(station: GroundStation) -> StationView:
     member_list = list(st.members)
     formation = FormationView(
         cfg=p.formation.cfg, members=tuple(i + 1 for i in member_list),
-        result=p.last_formation, frame=None if p.frame is None else np.array(p.frame, float),
+        result=p.last_formation, solved=p.last_solve,
+        frame=None if p.frame is None else np.array(p.frame, float),
         altitudes_m=np.array([p.altitudes.get(i, 300.0 + i) for i in member_list], float)
         if member_list else None, dt_s=st.scenario.control.dt_s,
         horizon=st.scenario.control.horizon)

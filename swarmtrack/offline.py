@@ -81,9 +81,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
         rec.inputs.append(np.stack([commands[i] for i in range(count)]))
         rec.visible.append(vis)
         rec.solve_ms.append([out.solve_time_s.get(i, np.nan) * 1e3 for i in range(count)])
-        f = out.formation
-        rec.formation.append([f.alpha_rad, f.range_m, f.rotation_rad, float(f.feasible)]
-                             if f else [np.nan] * 4)
+        rec.formation.append(out.formation_row)
         if progress is not None:
             progress(t)
     metrics = compute_metrics(rec.arrays(), scenario)

@@ -141,6 +141,14 @@ def test_api_over_a_real_station(station: Station) -> None:
     assert st.http.post("/api/v1/missions/1/resume").json()["state"] == "running"
     st.wait(lambda: all(v["mode"] == "OFFBOARD" for v in st.get("/api/v1/vehicles")["items"]),
             20, "vehicles back in OFFBOARD")
+    # one vehicle out (returning to launch) and back in, over MAVLink (issue 18)
+    assert st.http.post("/api/v1/vehicles/3/rtl").status_code == 202
+    st.wait(lambda: (v := st.get("/api/v1/vehicles/3"))["mode"] == "AUTO.RTL"
+            and not v["in_formation"] and v["operator_goal"] == "rtl", 20, "vehicle 3 in RTL")
+    assert st.get("/api/v1/formation")["members"] == [1, 2]
+    assert st.http.post("/api/v1/vehicles/3/rejoin").status_code == 202
+    st.wait(lambda: (v := st.get("/api/v1/vehicles/3"))["mode"] == "OFFBOARD"
+            and v["in_formation"], 30, "vehicle 3 back in the formation")
     # the stream: at least 5 events a second
     t0 = time.monotonic()
     with st.http.stream("GET", "/api/v1/stream?rate_hz=10&max_events=20") as resp:

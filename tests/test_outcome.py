@@ -97,3 +97,35 @@ def test_health_is_degraded_while_a_flying_mission_does_not_track() -> None:
     station.finish("duration")
     mission = call(app, "GET", "/api/v1/missions/1", headers=AUTH).json()
     assert mission["state"] == "done" and mission["outcome"] == "completed"
+
+
+def test_an_infeasible_formation_is_reported_not_hidden() -> None:
+    """Issue 16: the recorded formation read "feasible" at every step while the optimiser
+    found nothing feasible; the swarm flies the last feasible one, and now says so."""
+    import dataclasses
+
+    from gcs.pipeline import StepOutput, TrackingPipeline
+    from gcs.station import GroundStation, StationConfig
+
+    pipeline = TrackingPipeline(PAPER)
+    solve = pipeline.formation.solve
+    calls = {"n": 0}
+
+    def sometimes_infeasible(*args: object, **kw: object) -> object:
+        res = solve(*args, **kw)  # type: ignore[arg-type]
+        calls["n"] += 1
+        if 30 <= calls["n"] < 50:
+            return dataclasses.replace(res, feasible=False, violations=("separation_1_2",))
+        return res
+
+    pipeline.formation.solve = sometimes_infeasible  # type: ignore[method-assign]
+    metrics, rec = simulate(PAPER, duration_s=8.0, pipeline=pipeline)
+    feasible = np.asarray(rec.formation)[:, 3]
+    assert np.sum(feasible == 0.0) == 20 and metrics["formation_infeasible_s"] == 2.0
+    station = GroundStation(PAPER, StationConfig.local(3))
+    bad = dataclasses.replace(pipeline.last_formation, feasible=False, violations=("x",))
+    for solved in (pipeline.last_formation, bad, bad, pipeline.last_formation):
+        station._note_formation(1.0, StepOutput({}, {}, pipeline.last_formation, None, None,
+                                                formation_solved=solved))
+    kinds = [e[1] for e in station._pending_events]
+    assert kinds == ["formation_infeasible", "formation_feasible"]

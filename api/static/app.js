@@ -189,7 +189,8 @@
     }).join("");
     const f = state.formation;
     dl("formation", f ? [["mode", f.mode], ["α (rad)", fmt(f.alpha_rad, 4)], ["R (m)", fmt(f.range_m, 1)],
-      ["δ (rad)", fmt(f.rotation_rad, 4)], ["log det FIM", fmt(f.fim_logdet, 2)], ["feasible", fmt(f.feasible)],
+      ["δ (rad)", fmt(f.rotation_rad, 4)], ["log det FIM", fmt(f.fim_logdet, 2)],
+      ["feasible", f.feasible === false ? "NO: " + f.violations.join(", ") + (f.fallback ? " (flying the last feasible)" : "") : fmt(f.feasible)],
       ["members", f.members.join(", ")]] : []);
     const t = state.target;
     dl("target", t && t.state ? [["x, y (m)", fmt(t.state.x_m, 1) + ", " + fmt(t.state.y_m, 1)], ["V (m/s)", fmt(t.state.speed_mps, 2)],
