@@ -19,6 +19,10 @@ from pathlib import Path
 
 import casadi as ca
 
+# optimisation flags of the generated C (portable: no -march, the cache may travel in an
+# image); SWARMTRACK_CFLAGS replaces them, and the flags are part of the cache key
+CFLAGS = ("-O1",)
+
 
 def cache_dir() -> Path:
     return Path(os.environ.get("SWARMTRACK_CACHE", Path.home() / ".cache" / "swarmtrack"))
@@ -35,7 +39,9 @@ def compiled(fn: ca.Function) -> ca.Function:
         gen.add(fn)
         gen.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_bytes()
-    digest = hashlib.sha256(source + str(ca.CasadiMeta.version()).encode()).hexdigest()[:16]
+    flags = os.environ.get("SWARMTRACK_CFLAGS", " ".join(CFLAGS)).split()
+    digest = hashlib.sha256(source + str(ca.CasadiMeta.version()).encode()
+                            + " ".join(flags).encode()).hexdigest()[:16]
     target = cache_dir() / f"{name}_{digest}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -43,8 +49,8 @@ def compiled(fn: ca.Function) -> ca.Function:
             c_file = Path(tmp, f"{name}.c")
             c_file.write_bytes(source)
             tmp_so = Path(tmp, target.name)
-            result = subprocess.run([cc, "-O1", "-fPIC", "-shared", str(c_file), "-o", str(tmp_so)],
-                                    capture_output=True, check=False)
+            result = subprocess.run([cc, *flags, "-fPIC", "-shared", str(c_file), "-o",
+                                     str(tmp_so)], capture_output=True, check=False)
             if result.returncode != 0:
                 return fn
             # atomic publish, so parallel test processes never load a half-written library
