@@ -102,6 +102,13 @@ def test_mavsdk_single_vehicle(sim: SimProcess) -> None:
                 assert att.pitch_deg == pytest.approx(math.degrees(ref.pitch), abs=2.0)
                 fm = await _first(tel.subscribe_flight_mode())
                 assert fm == FlightMode.HOLD  # AUTO.LOITER
+                # issue 18: GPS info and system time never arrived (no GPS_RAW_INT, SYSTEM_TIME)
+                gps = await asyncio.wait_for(_first(tel.subscribe_gps_info()), 10)
+                assert gps.num_satellites >= 6 and gps.fix_type.name == "FIX_3D"
+                raw = await asyncio.wait_for(_first(tel.subscribe_raw_gps()), 10)
+                assert raw.latitude_deg == pytest.approx(pos.latitude_deg, abs=2e-3)
+                epoch_us = await asyncio.wait_for(_first(tel.subscribe_unix_epoch_time()), 10)
+                assert abs(epoch_us * 1e-6 - time.time()) < 60
                 vn, ve = await _fly_offboard(system, 0.0, -22.0)  # west: a U-turn
                 assert ve < -19.0 and abs(vn) < 3.0
 

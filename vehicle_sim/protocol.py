@@ -40,6 +40,7 @@ SLOW_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
 FAST_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                 M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ODOMETRY)
@@ -119,6 +120,10 @@ class VehicleNode:
             return b.vfr_hud()
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return b.autopilot_version()
+        if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return b.gps_raw_int(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return b.system_time(t_s)
         return None
 
     def flush_events(self) -> None:

@@ -11,6 +11,7 @@ frame (speed noise variance on the linear part, yaw/pitch-rate noise on the angu
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -52,6 +53,9 @@ BATTERY_ENDURANCE_S = 3600.0
 BATTERY_CELLS = 4
 
 
+GNSS_SATELLITES = 12
+
+
 def _upper_triangle(cov: FloatArray) -> list[float]:
     """Row-major upper triangle of a 6×6 matrix (21 values), MAVLink's covariance layout."""
     return [float(cov[i, j]) for i in range(6) for j in range(i, 6)]
@@ -81,6 +85,7 @@ class TelemetryBuilder:
         vel_var = np.array([a.speed_noise_mps, a.speed_noise_mps, a.speed_noise_mps,
                             a.pitch_rate_noise_radps, a.pitch_rate_noise_radps,
                             a.yaw_rate_noise_radps]) ** 2
+        self._gnss_sigma_m = (float(sig[0]), float(sig[2]))
         self._pose_cov = _upper_triangle(np.diag(pose_var))
         self._vel_cov = _upper_triangle(np.diag(vel_var))
         home = vehicle.home_m
@@ -173,6 +178,25 @@ class TelemetryBuilder:
         return mavlink.MAVLink_autopilot_version_message(
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             0x5357_0000_0000 + sysid)
+
+    def gps_raw_int(self, t_s: float) -> mavlink.MAVLink_message:
+        """What PX4's GNSS driver reports: a 3D fix at the navigation estimate, with the
+        navigation unit's horizontal and vertical σ as accuracies (MAVSDK's GPS info)."""
+        e = self.vehicle.estimate()
+        lat, lon, alt = self._geodetic.to_geodetic(e.position_m)
+        ground = float(np.hypot(e.velocity_mps[0], e.velocity_mps[1]))
+        cog = math.degrees(float(yaw_enu_to_ned(math.atan2(e.velocity_mps[1],
+                                                           e.velocity_mps[0])))) % 360.0
+        h_acc_mm, v_acc_mm = (int(round(1000 * s)) for s in self._gnss_sigma_m)
+        return mavlink.MAVLink_gps_raw_int_message(
+            _us(t_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000)), 80, 120, int(round(ground * 100)),
+            int(round(cog * 100)) % 36000, GNSS_SATELLITES, int(round(alt * 1000)),
+            h_acc_mm, v_acc_mm, int(round(1000 * self.scenario.airframe.speed_noise_mps)), 0, 0)
+
+    def system_time(self, t_s: float) -> mavlink.MAVLink_message:
+        """The host's UTC (as PX4 SITL reports it) and the time since boot (sim time)."""
+        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), _ms(t_s))
 
     def vfr_hud(self) -> mavlink.MAVLink_message:
         e = self.vehicle.estimate()
