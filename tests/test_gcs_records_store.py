@@ -31,6 +31,7 @@ def _fill(store: MissionStore) -> int:
                                 converged=True)
         store.insert_truth_target(mid, t, [k + 0.5, 2 * k, 0])
         store.insert_truth_uav(mid, t, 1, [0, 0, 300, 0, 0])
+        store.insert_radar(mid, t, 1, [300.0, 0.1, -1.2], [0.01, 3e-4, 3e-4])
     store.insert_link_health(mid, 1, LinkHealth(1.0, 0.2, 100, 2, 2 / 102, 0, 0.01, 0.01, 1, 0))
     store.insert_event(mid, 0.9, "vehicle_lost", {"vehicle": 2})
     return mid
@@ -82,3 +83,13 @@ def test_latest_state_errors(tmp_path: Path) -> None:
         latest_state(path)
     with pytest.raises(LookupError):
         latest_state(path, 42)
+
+
+def test_radar_returns_are_stored(tmp_path: Path) -> None:
+    path = tmp_path / "radar.sqlite"
+    with MissionStore(path) as store:
+        mid = store.create_mission("paper", {"uavs": 3})
+        store.insert_radar(mid, 1.25, 2, [310.0, 0.1, -1.2], [0.01, 3e-4, 3e-4])
+    (row,) = rows(path, "radar_returns", mid)
+    assert (row["t_s"], row["vehicle_id"], row["range_m"]) == (1.25, 2, 310.0)
+    assert row["elevation_var_rad2"] == 3e-4

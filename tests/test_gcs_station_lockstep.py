@@ -56,6 +56,11 @@ def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-un
     assert rows(db, "link_figures", mid) and rows(db, "formation", mid)
     assert len(truth_rows(db, "truth_target", mid)) >= LONG_S / 0.1
     assert [r["state"] for r in rows(db, "mission_states", mid)] == ["running", "done"]
+    # issue 18: the radar returns are in the store, so that another filter can replay them
+    radar = rows(db, "radar_returns", mid)
+    assert len(radar) >= summary["radar_used"] > 0
+    assert {r["vehicle_id"] for r in radar} == {1, 2, 3}
+    assert all(0.0 < r["range_m"] < 2000.0 and r["range_var_m2"] > 0 for r in radar)
 
 
 @pytest.mark.slow

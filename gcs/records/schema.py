@@ -67,6 +67,16 @@ TABLES: dict[str, str] = {
         duration_s REAL NOT NULL,
         iterations INTEGER,
         converged INTEGER""",
+    "radar_returns": """
+        mission_id INTEGER NOT NULL REFERENCES missions(id),
+        t_s REAL NOT NULL,
+        vehicle_id INTEGER NOT NULL,
+        range_m REAL NOT NULL,
+        azimuth_rad REAL NOT NULL,
+        elevation_rad REAL NOT NULL,
+        range_var_m2 REAL,
+        azimuth_var_rad2 REAL,
+        elevation_var_rad2 REAL""",
     "events": """
         mission_id INTEGER NOT NULL REFERENCES missions(id),
         t_s REAL NOT NULL,

@@ -174,6 +174,16 @@ class MissionStore:
                      (mission_id, t_s, solver, vehicle_id, duration_s, iterations,
                       None if converged is None else int(converged)))
 
+    def insert_radar(self, mission_id: int, t_s: float, vehicle_id: int, z: ArrayLike,
+                     variances: ArrayLike) -> None:
+        """One radar return as the station received it: mission time of the measurement,
+        ``z = [range_m, azimuth_rad, elevation_rad]`` in the UAV's body frame and its
+        variances, so that a mission can be replayed through another filter."""
+        r, az, el = (float(x) for x in np.asarray(z, float))
+        vr, vaz, vel = (float(x) for x in np.asarray(variances, float))
+        self._insert("INSERT INTO radar_returns VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                     (mission_id, t_s, vehicle_id, r, az, el, vr, vaz, vel))
+
     def insert_event(self, mission_id: int, t_s: float, kind: str,
                      detail: Any | None = None) -> None:
         self._insert("INSERT INTO events VALUES (?, ?, ?, ?)",
