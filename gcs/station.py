@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.clocks import LockstepClock, RealtimeClock
 from gcs.fusion import Fusion, FusionConfig
 from gcs.lifecycle import (
     Action,
@@ -173,8 +174,7 @@ class GroundStation:
         self._actions: set[asyncio.Task[None]] = set()
         self._streams_due: set[int] = set()
         self._last_t: float | None = None
-        self._lagging: set[int] = set()
-        self._acked: dict[int, int] = {}
+        self.clock: LockstepClock | RealtimeClock | None = None  # chosen at discovery
         self._wall0 = time.perf_counter()
         self.run_wall_s = self._wall0
         self.paused = False
@@ -338,10 +338,8 @@ class GroundStation:
             # the process: a full collection over it took 34–72 ms, most of a control tick
             gc.freeze()
             self._start_mission()
-            if self.mode == "lockstep":
-                await self._lockstep_loop()
-            else:
-                await self._realtime_loop()
+            self.clock = LockstepClock(self) if self.mode == "lockstep" else RealtimeClock(self)
+            await self.clock.run()
             await self._finish()
         finally:
             await self.close()
@@ -536,104 +534,6 @@ class GroundStation:
         self.lifecycles[i].reset_stream()
         self._event(t_s, "vehicle_left_formation", {
             "system_id": i + 1, **detail, "members": [m + 1 for m in self.members]})
-
-    async def _lockstep_loop(self) -> None:
-        half = self.dt_s / 2
-        while not self._stop.is_set():
-            t_k = await self._next_lockstep_step(half)
-            if t_k is None:
-                continue
-            record = await self._control_step(t_k, wait_commands=True)
-            try:
-                # the world may compute the next step while this one is written to the store
-                await self._ack_steps()
-            finally:
-                record()
-            if self._ended(t_k):
-                self.end_reason = "duration"
-                return
-
-    async def _next_lockstep_step(self, half: float) -> float | None:
-        """Mission time of the next step once every awaited vehicle delivered it."""
-        loop = asyncio.get_running_loop()
-        first_ready: float | None = None
-        while not self._stop.is_set():
-            await self._ack_steps(only_covered=True)
-            last = self._last_t
-            ready, waiting = [], []
-            for i, v in self.fusion.vehicles.items():
-                if v.step_t_s is not None and (last is None or v.step_t_s > last + half):
-                    ready.append(i)
-                    self._lagging.discard(i)
-                elif i not in self._lagging and v.step_t_s is not None:
-                    waiting.append(i)
-            if ready and not waiting:
-                return max(self.fusion.vehicles[i].step_t_s or 0.0 for i in ready)
-            if ready:
-                first_ready = first_ready or loop.time()
-                if loop.time() - first_ready >= self.config.lag_timeout_s:
-                    for i in waiting:
-                        self._lagging.add(i)
-                        self._event(None, "vehicle_lagging", {"system_id": i + 1})
-                    continue
-                await self._wait_tick(self.config.lag_timeout_s)
-            else:
-                await self._wait_tick(1.0)
-        return None
-
-    async def _ack_steps(self, only_covered: bool = False) -> None:
-        """SWARMTRACK_SIM_STEP_ACK{step, system id} on each vehicle's link for its last step
-        (``only_covered``: just the steps at or before the last processed time)."""
-        last = self._last_t
-        for i, v in self.fusion.vehicles.items():
-            if v.step is None or self._acked.get(i) == v.step or i not in self.links:
-                continue
-            if only_covered and (last is None or v.step_t_s is None
-                                 or v.step_t_s > last + self.dt_s / 2):
-                continue
-            link = self.links[i]
-            uav = link.vehicles.get(i + 1)
-            if uav is None:
-                continue
-            await uav.send(link.codec.factory.swarmtrack_sim_step_ack_encode(v.step, i + 1))
-            self._acked[i] = v.step
-
-    async def _realtime_loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        next_tick: float | None = None
-        while not self._stop.is_set():
-            now = self.fusion.now_s
-            if now is None:
-                await self._wait_tick(1.0)
-                continue
-            if next_tick is None:
-                next_tick = math.ceil(now / self.dt_s - 1e-6) * self.dt_s
-            if now + 1e-6 < next_tick:
-                await self._wait_tick(1.0)
-                continue
-            grace_end = loop.time() + self.config.realtime_grace_s
-            while loop.time() < grace_end and not self._all_posed(next_tick):
-                await self._wait_tick(max(0.0, grace_end - loop.time()))
-            now = self.fusion.now_s or next_tick
-            t_k = round(math.floor(now / self.dt_s + 1e-6) * self.dt_s, 6)
-            self.skipped_ticks += max(0, int(round((t_k - next_tick) / self.dt_s)))
-            (await self._control_step(t_k, wait_commands=False))()
-            next_tick = t_k + self.dt_s
-            if self._ended(t_k):
-                self.end_reason = "duration"
-                return
-
-    def _all_posed(self, t_s: float) -> bool:
-        """Every member's data of ``t_s`` is in: its SWARMTRACK_SIM_STEP of ``t_s`` (sent after
-        the step's telemetry and radar) if it sends them, else its pose of ``t_s``."""
-        for i in self.fusion.members(t_s):
-            v = self.fusion.vehicles[i]
-            if v.step_t_s is not None:
-                if v.step_t_s < t_s - 1e-6:
-                    return False
-            elif not v.poses or v.poses[-1].t_s < t_s - 1e-6:
-                return False
-        return True
 
     # -- one step ---------------------------------------------------------------------------
     def _target_prediction(self, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
@@ -836,8 +736,8 @@ class GroundStation:
                 lc.started(action)
                 jobs.append(self._do_action(i, action))
         await asyncio.gather(*jobs)
-        if self.mode == "lockstep":
-            await self._ack_steps()
+        if isinstance(self.clock, LockstepClock):
+            await self.clock.ack_steps()
         assert self.recorder is not None
         metrics = compute_metrics(self.recorder.arrays(), self.scenario) \
             if self.recorder.steps["t_s"] else {}
