@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from planner.config import ScenarioError, load_scenario, resolve_scenario_path, with_overrides
+from planner.config import ScenarioError, resolve_scenario_path, with_overrides
 from swarmtrack import output
+from swarmtrack.arguments import scenario_from
 
 
 def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -20,11 +21,8 @@ def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
 
 
 def _load(name: str) -> Any:
-    try:
-        return load_scenario(resolve_scenario_path(name))
-    except ScenarioError as err:
-        output.error("", str(err))
-        return None
+    loaded = scenario_from("", name)
+    return None if loaded is None else loaded[1]
 
 
 def _set_arg(p: argparse.ArgumentParser) -> None:

@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from gcs.outcome import exit_code_of
-from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 from swarmtrack import output
+from swarmtrack.arguments import scenario_from
 from swarmtrack.launch import busy_ports, free_base_port, tcp_port_free
 from swarmtrack.report import MissionError, write_report
 
@@ -121,12 +121,10 @@ def run(args: argparse.Namespace) -> int:
     """Run ``swarmtrack run``: the exit status of the mission's outcome (``gcs.outcome``: 0
     completed, 3 target not acquired, 4 tracked below the minimum, 5 aborted, 1 failed or no
     report), 2 for bad arguments, 128 + N when stopped by signal N."""
-    try:
-        path = resolve_scenario_path(args.scenario)
-        scenario = load_scenario(path)
-    except ScenarioError as err:
-        output.error("run", str(err))
+    loaded = scenario_from("run", args.scenario)
+    if loaded is None:
         return 2
+    path, scenario = loaded
     if not args.lockstep and not args.speed > 0:
         output.error("run", "--speed must be positive")
         return 2

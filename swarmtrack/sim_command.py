@@ -14,11 +14,11 @@ import signal
 from pathlib import Path
 from typing import Any
 
-from planner.config import ScenarioError, load_scenario, resolve_scenario_path
 from swarmtrack import output
+from swarmtrack.arguments import scenario_from, signing_key_from
 from vehicle_sim.ports import DEFAULT_BASE_PORT, PortLayout
 from vehicle_sim.server import SimOptions, SimServer
-from vehicle_sim.signing import Signing, SigningKeyError, load_key
+from vehicle_sim.signing import Signing
 
 
 def add_sim_args(parser: argparse.ArgumentParser) -> None:
@@ -82,11 +82,10 @@ def _start_line(info: dict[str, Any]) -> str:
 
 def sim(args: argparse.Namespace) -> int:
     """Run ``swarmtrack sim``; returns the exit status."""
-    try:
-        scenario = load_scenario(resolve_scenario_path(args.scenario))
-    except ScenarioError as err:
-        output.error("sim", str(err))
+    loaded = scenario_from("sim", args.scenario)
+    if loaded is None:
         return 2
+    scenario = loaded[1]
     n = len(scenario.uavs)
     if args.vehicle is not None and not 0 <= args.vehicle < n:
         output.error("sim", f"--vehicle {args.vehicle}: the scenario has {n} UAVs (0..{n - 1})")
@@ -94,13 +93,11 @@ def sim(args: argparse.Namespace) -> int:
     if not args.lockstep and not args.speed > 0:
         output.error("sim", "--speed must be positive")
         return 2
+    ok, key = signing_key_from("sim", args.signing_key)
+    if not ok:
+        return 2
     signing = None
-    if args.signing_key is not None:
-        try:
-            key = load_key(args.signing_key)
-        except SigningKeyError as err:
-            output.error("sim", str(err))
-            return 2
+    if key is not None:
         signing = Signing(key, args.signing_key.with_name(args.signing_key.name + ".timestamp"))
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
     options = SimOptions(

@@ -26,9 +26,9 @@ from typing import Any
 from gcs.outcome import exit_code_of
 from gcs.signals import on_stop_signals
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
-from planner.config import Scenario, ScenarioError, load_scenario, resolve_scenario_path
-from swarmlink.signing import SigningKeyError, load_key
+from planner.config import Scenario
 from swarmtrack import output
+from swarmtrack.arguments import scenario_from, signing_key_from
 
 
 def add_gcs_args(parser: argparse.ArgumentParser) -> None:
@@ -65,19 +65,13 @@ def add_gcs_args(parser: argparse.ArgumentParser) -> None:
 def gcs(args: argparse.Namespace) -> int:
     """Run ``swarmtrack gcs``; returns the exit status (2: bad arguments, 1: the mission failed
     or the links could not be opened)."""
-    try:
-        path = resolve_scenario_path(args.scenario)
-        scenario = load_scenario(path)
-    except ScenarioError as err:
-        output.error("gcs", str(err))
+    loaded = scenario_from("gcs", args.scenario)
+    if loaded is None:
         return 2
-    key = None
-    if args.signing_key is not None:
-        try:
-            key = load_key(args.signing_key)
-        except SigningKeyError as err:
-            output.error("gcs", str(err))
-            return 2
+    path, scenario = loaded
+    ok, key = signing_key_from("gcs", args.signing_key)
+    if not ok:
+        return 2
     config = StationConfig.local(
         len(scenario.uavs), args.base_port, args.host, sim_channel=not args.no_sim_channel,
         duration_s=args.duration, mission_dir=args.mission_dir, signing_key=key,

@@ -17,6 +17,22 @@ from gcs.records import MissionStore, latest_state, read_tlog_records, rows
 pytestmark = pytest.mark.integration
 
 
+def _killed_after(script: str, *lines: bytes) -> int:
+    """Run ``script`` in a child, wait for it to print ``lines``, SIGKILL it; its status."""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
+    try:
+        assert proc.stdout is not None
+        for line in lines:
+            assert proc.stdout.readline().strip() == line
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        if proc.stdout is not None:
+            proc.stdout.close()
+    return proc.returncode
+
+
 def test_rows_survive_sigkill_of_the_writer(tmp_path: Path) -> None:
     path = tmp_path / "killed.sqlite"
     script = textwrap.dedent(f"""
@@ -32,18 +48,7 @@ def test_rows_survive_sigkill_of_the_writer(tmp_path: Path) -> None:
         print("pending", flush=True)
         time.sleep(60)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
-    try:
-        assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == b"committed"
-        assert proc.stdout.readline().strip() == b"pending"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        if proc.stdout is not None:
-            proc.stdout.close()
-    assert proc.returncode == -signal.SIGKILL
+    assert _killed_after(script, b"committed", b"pending") == -signal.SIGKILL
     got = rows(path, "commands", 1)
     assert len(got) == 1000  # every committed batch; the open one is lost, nothing torn
     snap = latest_state(path, 1)
@@ -69,15 +74,6 @@ def test_sigkill_loses_at_most_the_last_moments(tmp_path: Path) -> None:
         print("written", flush=True)
         time.sleep(60)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            cwd=Path(__file__).resolve().parents[1], env=dict(os.environ))
-    try:
-        assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == b"written"
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        if proc.stdout is not None:
-            proc.stdout.close()
+    _killed_after(script, b"written")
     records = list(read_tlog_records(path))
     assert len(records) == 1001
