@@ -1,36 +1,28 @@
-"""The API's side of a real :class:`gcs.station.GroundStation`, which flies on its own thread.
+r"""The API's side of a flying :class:`gcs.station.GroundStation`, read through its views.
 
-:class:`LiveStation` implements :class:`api.service.StationPort` from the station's published
-:class:`gcs.view.StationView` only (a request never touches the station's internals and never
-waits for, or delays, a control step) and posts every live change to the station's loop
-(:meth:`GroundStation.post`): the formation optimiser's frozen config is replaced by a
-validated copy, obstacles go through :meth:`gcs.pipeline.TrackingPipeline.set_obstacles`
-(optimiser and controller). Derived figures are computed here, on the API's thread, once per
-published step however many clients ask: the Fisher information of the applied formation,
-the metrics so far.
+:class:`LiveStation` implements :class:`api.service.StationPort` from a feed of the station's
+published :class:`gcs.view.StationView`\ s only — :class:`api.station_process.ProcessFeed` for
+a station in its own process (what the API flies), :class:`gcs.view_feed.LocalFeed` for one in
+this process — so a request never touches the station's internals and never waits for, or
+delays, a control step. Every live change is sent as a :mod:`gcs.operator` command, which the
+station applies between two steps: the formation configuration (a validated copy), the
+obstacles (the whole list, for optimiser and controller), vehicle commands, pause, resume,
+stop. Derived figures are computed here, once per published view however many clients ask:
+the Fisher information of the applied formation; the metrics so far come folded, step by
+step, by the feed's :class:`gcs.running_metrics.RunningMetrics`.
 
-:class:`StationLauncher` implements :class:`api.service.Launcher`: each started mission is one
-``GroundStation.run()`` on a thread and event loop of its own, on the links of one
-:class:`gcs.station.StationConfig`; at its
-end the mission directory gets ``timeseries.npz``, ``metrics.json`` and ``scenario.toml``
-(:func:`gcs.records.mission_dir.write_mission_dir`; the first mission in ``mission_dir``, later
-ones in
-``mission_dir/mission-<id>``).
+:func:`write_mission_files` writes a flown mission's directory (``timeseries.npz``,
+``metrics.json``, ``scenario.toml``; :func:`gcs.records.mission_dir.write_mission_dir`).
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
 import math
 import tempfile
-import threading
-import time
 from collections.abc import Callable, Mapping
-from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -47,11 +39,20 @@ from api.schemas import (
     TruthPublic,
     VehiclePublic,
 )
-from api.service import Mission, StationPort
-from gcs.metrics import compute_metrics
+from api.service import StationPort
+from gcs.operator import (
+    CommandVehicle,
+    OperatorCommand,
+    Pause,
+    Resume,
+    SetFormation,
+    SetObstacles,
+    Stop,
+)
 from gcs.records.mission_dir import MissionError, write_mission_dir
-from gcs.station import GroundStation, StationConfig
+from gcs.station import GroundStation
 from gcs.view import StationView
+from gcs.view_feed import LocalFeed
 from planner.config import FormationConfig, ObstacleConfig, Scenario, scenario_to_toml
 from planner.formation import fim_logdet, predict_track
 from planner.frames import enu_to_geodetic
@@ -60,7 +61,6 @@ from swarmlink.px4 import Px4AutoSubMode, Px4MainMode
 log = logging.getLogger(__name__)
 
 CHI2_2DOF_95 = -2.0 * math.log(0.05)
-METRICS_PERIOD_S = 1.0  # wall seconds between recomputations of the metrics so far
 
 
 def json_safe(value: Any) -> Any:
@@ -114,20 +114,29 @@ def geodetic(scenario: Scenario, enu: np.ndarray) -> PositionPublic:
     return PositionPublic(enu_m=[float(x) for x in enu], lat_deg=lat, lon_deg=lon, alt_m=alt)
 
 
-class LiveStation(StationPort):
-    """The :class:`~api.service.StationPort` of one :class:`GroundStation` flying on its own
-    thread: every read is of the station's last published :class:`gcs.view.StationView`,
-    every change is posted to the station's loop (:meth:`GroundStation.post`)."""
+class StationFeed(Protocol):
+    """Where a :class:`LiveStation` reads and sends (see the module docstring)."""
 
-    def __init__(self, station: GroundStation) -> None:
-        self.station = station
-        self.scenario = station.scenario
-        self._obstacles = dict(enumerate(station.scenario.obstacles, start=1))
+    scenario: Scenario
+
+    @property
+    def view(self) -> StationView: ...
+
+    def figures(self) -> dict[str, Any]: ...
+
+    def send(self, command: OperatorCommand) -> None: ...
+
+
+class LiveStation(StationPort):
+    """The :class:`~api.service.StationPort` of one flying station, over its ``feed``."""
+
+    def __init__(self, feed: StationFeed | GroundStation) -> None:
+        self.feed: StationFeed = LocalFeed(feed) if isinstance(feed, GroundStation) else feed
+        self.scenario = self.feed.scenario
+        self._obstacles = dict(enumerate(self.scenario.obstacles, start=1))
         self._next_obstacle = len(self._obstacles) + 1
-        self._cfg = station.scenario.formation
+        self._cfg = self.scenario.formation
         self._fim: tuple[int, list[list[float | None]] | None] = (-1, None)
-        self._metrics: tuple[int, dict[str, Any]] = (-1, {})
-        self._metrics_wall_s = -math.inf
         self._built: dict[str, tuple[StationView, Any]] = {}
 
     def _once_per_view(self, kind: str, build: Callable[[StationView], Any]) -> Any:
@@ -140,7 +149,7 @@ class LiveStation(StationPort):
 
     @property
     def view(self) -> StationView:
-        return self.station.view
+        return self.feed.view
 
     # -- reads ------------------------------------------------------------------------------
     def mission_time_s(self) -> float | None:
@@ -199,6 +208,7 @@ class LiveStation(StationPort):
 
     def track(self, offset: int, limit: int) -> TrackPage:
         log_ = self.view.track
+        assert log_ is not None  # a feed's view always has its track
         items = [TrackPoint(t_s=float(t), x_m=float(e[0]), y_m=float(e[1]),
                             heading_rad=float(e[2]), speed_mps=float(e[3]),
                             turn_rate_radps=float(e[4]), covariance_xy=matrix(c))
@@ -248,17 +258,7 @@ class LiveStation(StationPort):
 
     def metrics(self) -> dict[str, Any]:
         view = self.view
-        wall = time.monotonic()
-        # over the whole recording: at most once a second, whatever the request rate
-        if self._metrics[0] != view.steps_recorded and (
-                wall - self._metrics_wall_s >= METRICS_PERIOD_S or view.ended
-                or self._metrics[0] < 0):
-            self._metrics_wall_s = wall
-            arrays = view.arrays()
-            computed = {} if arrays is None or not len(arrays["t_s"]) \
-                else compute_metrics(arrays, self.scenario)
-            self._metrics = (view.steps_recorded, computed)
-        out: dict[str, Any] = dict(self._metrics[1])
+        out: dict[str, Any] = dict(self.feed.figures())
         out.update(self.counters())
         out["mission_time_s"] = view.mission_time_s
         out["mode"] = view.mode
@@ -274,123 +274,53 @@ class LiveStation(StationPort):
 
     def set_formation_config(self, cfg: FormationConfig) -> None:
         self._cfg = cfg
-        pipeline = self.station.pipeline
-
-        def apply() -> None:
-            opt = pipeline.formation
-            if cfg.mode != opt.cfg.mode:
-                opt.reset()  # the last optimised goal means nothing for the new mode
-            if cfg.mode == "fixed":
-                # the pipeline keeps its last feasible formation when a solve is infeasible; a
-                # fixed configuration asked for is flown as asked (its violations are reported)
-                pipeline.last_formation = None
-            opt.cfg = cfg
-            station.note("formation_changed", {"config": cfg.model_dump(mode="json")})
-
-        station = self.station
-        station.post(apply)
-
-    def _post_obstacles(self) -> None:
-        obstacles = list(self._obstacles.values())
-        listed = [{"id": k, **o.model_dump(mode="json")} for k, o in self._obstacles.items()]
-        station = self.station
-
-        def apply() -> None:
-            station.pipeline.set_obstacles(obstacles)
-            station.note("obstacles_changed", {"obstacles": listed})
-
-        station.post(apply)
+        self.feed.send(SetFormation(cfg))
 
     def add_obstacle(self, obstacle: ObstacleConfig) -> ObstaclePublic:
         k = self._next_obstacle
         self._next_obstacle += 1
         self._obstacles[k] = obstacle
-        self._post_obstacles()
+        self.feed.send(SetObstacles(tuple(self._obstacles.items())))
         return ObstaclePublic(id=k, center_xy_m=obstacle.center_xy_m,
                               height_m=obstacle.height_m, radius_m=obstacle.radius_m)
 
     def remove_obstacle(self, obstacle_id: int) -> bool:
         if self._obstacles.pop(obstacle_id, None) is None:
             return False
-        self._post_obstacles()
+        self.feed.send(SetObstacles(tuple(self._obstacles.items())))
         return True
 
     def command_vehicle(self, system_id: int, action: str) -> None:
-        station = self.station
-        station.post(lambda: station.command_vehicle(system_id - 1, action))
+        self.feed.send(CommandVehicle(system_id, action))  # type: ignore[arg-type]
 
     def pause(self) -> None:
-        self.station.post(self.station.pause)
+        self.feed.send(Pause())
 
     def resume(self) -> None:
-        self.station.post(self.station.resume)
+        self.feed.send(Resume())
 
     def stop(self) -> None:
-        self.station.post(self.station.stop)
+        self.feed.send(Stop())
 
 
 # ------------------------------------------------------------------------------ scenario TOML
-def write_mission_files(directory: Path, mission: Mission, station: GroundStation,
+def write_mission_files(directory: Path, mission_id: int, scenario: Scenario,
+                        scenario_path: Path | None, station: GroundStation,
                         summary: Mapping[str, Any]) -> Path | None:
     """``timeseries.npz``, ``metrics.json``, ``scenario.toml`` of a flown mission (None, with a
     log line, when it recorded no step)."""
     if station.recorder is None or not station.recorder.steps["t_s"]:
-        log.warning("mission %d recorded no control step; no mission files", mission.id)
+        log.warning("mission %d recorded no control step; no mission files", mission_id)
         return None
     arrays = station.arrays()
     try:
-        if mission.scenario_path is not None:
-            return write_mission_dir(directory, mission.scenario_path, summary, arrays)
+        if scenario_path is not None:
+            return write_mission_dir(directory, scenario_path, summary, arrays)
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "scenario.toml"
             path.write_text("# written by swarmtrack's API from a mission created with an inline "
-                            "scenario\n" + scenario_to_toml(mission.scenario), encoding="utf-8")
+                            "scenario\n" + scenario_to_toml(scenario), encoding="utf-8")
             return write_mission_dir(directory, path, summary, arrays)
     except MissionError as err:
-        log.error("mission %d: cannot write the mission directory: %s", mission.id, err)
+        log.error("mission %d: cannot write the mission directory: %s", mission_id, err)
         return None
-
-
-class StationLauncher:
-    """Flies each started mission as one ``GroundStation.run()`` task on ``config``'s links."""
-
-    def __init__(self, config: StationConfig) -> None:
-        self.config = config
-        self.vehicle_count = len(config.urls)
-        self.stations: list[GroundStation] = []
-        self._thread: threading.Thread | None = None
-
-    def busy(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def mission_dir(self, mission: Mission) -> Path | None:
-        root = self.config.mission_dir
-        if root is None:
-            return None
-        return root if not self.stations else root / f"mission-{mission.id}"
-
-    def launch(self, mission: Mission, on_end: Callable[[dict[str, Any]], None]) -> LiveStation:
-        directory = self.mission_dir(mission)
-        cfg = replace(self.config, duration_s=mission.duration_s, mission_dir=directory,
-                      resume=self.config.resume and not self.stations)
-        station = GroundStation(mission.scenario, cfg)
-        self.stations.append(station)
-
-        api_loop = asyncio.get_running_loop()
-
-        def fly() -> None:
-            # the control loop's own thread and event loop: no request handler ever runs here
-            summary: dict[str, Any]
-            try:
-                summary = asyncio.run(station.run())
-                if directory is not None:
-                    write_mission_files(directory, mission, station, summary)
-            except Exception as err:  # the mission fails; the API stays up and says why
-                log.exception("mission %d failed", mission.id)
-                summary = {"error": f"{type(err).__name__}: {err}"}
-            with contextlib.suppress(RuntimeError):  # the API's loop closed first: nobody to tell
-                api_loop.call_soon_threadsafe(on_end, json_safe(summary))
-
-        self._thread = threading.Thread(target=fly, name=f"mission-{mission.id}", daemon=True)
-        self._thread.start()
-        return LiveStation(station)

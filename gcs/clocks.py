@@ -9,7 +9,7 @@
   tick, and counts the ticks it had to skip because a step ran late.
 
 Both run until the mission's duration or :meth:`GroundStation.stop`, and set
-``end_reason``; the step itself is :meth:`GroundStation._control_step`.
+``end_reason``; the step itself is :meth:`gcs.control_step.ControlStep.run`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class LockstepClock:
             t_k = await self.next_step(half)
             if t_k is None:
                 continue
-            record = await self.st._control_step(t_k, wait_commands=True)
+            record = await self.st.control.run(t_k, wait_commands=True)
             try:
                 # the world may compute the next step while this one is written to the store
                 await self.ack_steps()
@@ -52,7 +52,7 @@ class LockstepClock:
         first_ready: float | None = None
         while not self.st._stop.is_set():
             await self.ack_steps(only_covered=True)
-            last = self.st._last_t
+            last = self.st.control.last_t
             ready, waiting = [], []
             for i, v in self.st.fusion.vehicles.items():
                 if v.step_t_s is not None and (last is None or v.step_t_s > last + half):
@@ -67,7 +67,7 @@ class LockstepClock:
                 if loop.time() - first_ready >= self.st.config.lag_timeout_s:
                     for i in waiting:
                         self.lagging.add(i)
-                        self.st._event(None, "vehicle_lagging", {"system_id": i + 1})
+                        self.st.event(None, "vehicle_lagging", {"system_id": i + 1})
                     continue
                 await self.st._wait_tick(self.st.config.lag_timeout_s)
             else:
@@ -77,7 +77,7 @@ class LockstepClock:
     async def ack_steps(self, only_covered: bool = False) -> None:
         """SWARMTRACK_SIM_STEP_ACK{step, system id} on each vehicle's link for its last step
         (``only_covered``: just the steps at or before the last processed time)."""
-        last = self.st._last_t
+        last = self.st.control.last_t
         for i, v in self.st.fusion.vehicles.items():
             if v.step is None or self.acked.get(i) == v.step or i not in self.st.links:
                 continue
@@ -117,7 +117,7 @@ class RealtimeClock:
             now = self.st.fusion.now_s or next_tick
             t_k = round(math.floor(now / self.st.dt_s + 1e-6) * self.st.dt_s, 6)
             self.st.skipped_ticks += max(0, int(round((t_k - next_tick) / self.st.dt_s)))
-            (await self.st._control_step(t_k, wait_commands=False))()
+            (await self.st.control.run(t_k, wait_commands=False))()
             next_tick = t_k + self.st.dt_s
             if self.st._ended(t_k):
                 self.st.end_reason = "duration"

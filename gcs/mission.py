@@ -186,12 +186,12 @@ class MissionRecorder:
         if self.store is not None and self.mission_id is not None:
             self.store.insert_truth_uav(self.mission_id, t_s, index + 1, state)
 
-    def arrays(self, upto: int | None = None) -> dict[str, np.ndarray]:
+    def arrays(self, upto: int | None = None, start: int = 0) -> dict[str, np.ndarray]:
         """The run's arrays (``T`` steps, ``I`` UAVs) with truth joined by step (NaN: none);
-        ``upto``: the first ``upto`` steps only (a reader on another thread, while steps are
-        appended, takes the count it was shown)."""
+        steps ``start`` to ``upto`` only (a reader on another thread, while steps are
+        appended, takes the count it was shown; an observer takes the new ones)."""
         n_steps = len(self.steps["t_s"]) if upto is None else upto
-        steps = {k: v[:n_steps] for k, v in self.steps.items()}
+        steps = {k: v[start:n_steps] for k, v in self.steps.items()}
         out = {k: np.asarray(v, dtype=float) for k, v in steps.items()}
         if not steps["t_s"]:
             n = self.count

@@ -45,7 +45,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -53,16 +53,14 @@ from typing import Any
 import numpy as np
 
 from gcs.clocks import LockstepClock, RealtimeClock
+from gcs.control_step import ControlStep
 from gcs.fusion import Fusion, FusionConfig
 from gcs.lifecycle import (
-    Action,
     Goal,
     VehicleLifecycle,
     VehicleStatus,
-    perform,
-    request_streams,
 )
-from gcs.links import GcsLink, SigningConfig, uav_input_to_ned
+from gcs.links import GcsLink, SigningConfig
 from gcs.links.telemetry import Subscription
 from gcs.links.vehicle import VehicleLink
 from gcs.metrics import compute_metrics
@@ -74,7 +72,7 @@ from gcs.mission import (
     truth_uav_enu,
 )
 from gcs.outcome import mission_outcome
-from gcs.pipeline import StepOutput, TrackingPipeline
+from gcs.pipeline import TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
 from gcs.view import StationView, TrackLog, view_of
 from planner.angles import FloatArray
@@ -125,19 +123,6 @@ class StationConfig:
         return cls(urls=urls, sim_url=sim, **kw)
 
 
-@dataclass
-class StepTiming:
-    """Wall-clock figures of one step (for benches; never used for decisions)."""
-
-    t_s: float
-    decode_s: float
-    ukf_s: float
-    formation_s: float
-    cilqg_s: float
-    encode_s: float
-    wall_s: float = 0.0  # perf_counter when the step's last setpoint left
-
-
 class GroundStation:
     """The station for one scenario; ``await station.run()`` returns the run's summary."""
 
@@ -161,19 +146,13 @@ class GroundStation:
         self.skipped_ticks = 0
         self.start_t_s: float | None = None
         self.end_reason: str | None = None
-        self.timings: list[StepTiming] = []
-        self.latencies_s: list[float] = []
         self.resumed: Resumable | None = None
         self._pending_events: list[tuple[float | None, str, dict[str, Any]]] = []
-        self._radar_wall: list[tuple[float, float]] = []
         self._pending_truth: list[Any] = []
-        self._decode_s = 0.0
         self._tick = asyncio.Event()
         self._stop = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
-        self._actions: set[asyncio.Task[None]] = set()
-        self._streams_due: set[int] = set()
-        self._last_t: float | None = None
+        self.control = ControlStep(self)
         self.clock: LockstepClock | RealtimeClock | None = None  # chosen at discovery
         self._wall0 = time.perf_counter()
         self.run_wall_s = self._wall0
@@ -185,16 +164,29 @@ class GroundStation:
         self._rebinds_seen: dict[int, int] = {}
         # vehicles the operator took out of the formation, with the goal they fly instead
         self.released: dict[int, Goal] = {}
-        self._formation_feasible = True
         self._last_radar_t: dict[int, float] = {}
         self._last_watch_s = -math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._posted: list[Callable[[], None]] = []
         self._posted_lock = threading.Lock()
-        self.view: StationView = view_of(self)
+        # called (on the station's thread) each time a new view is published: an observer's
+        # wake-up, which must return at once (gcs.view_feed sends from a thread of its own)
+        self.on_publish: Callable[[], None] | None = None
+        self._view: StationView = view_of(self)
+
+    @property
+    def view(self) -> StationView:
+        """The last published :class:`~gcs.view.StationView` (any thread may read it)."""
+        return self._view
+
+    @view.setter
+    def view(self, view: StationView) -> None:
+        self._view = view
+        if self.on_publish is not None:
+            self.on_publish()
 
     # -- lifecycle of the process -----------------------------------------------------------
-    def _clock(self) -> float:
+    def clock_s(self) -> float:
         return self.fusion.now_s or 0.0
 
     async def open(self) -> None:
@@ -214,7 +206,7 @@ class GroundStation:
                 self._tasks.append(asyncio.create_task(self._consume(k, sub)))
                 continue
             signing = None if c.signing_key is None else SigningConfig(c.signing_key, link_id=k)
-            link = await GcsLink.open(url, clock=self._clock, expected_systems=[k + 1],
+            link = await GcsLink.open(url, clock=self.clock_s, expected_systems=[k + 1],
                                       signing=signing)
             self._attach(link)
             self.links[k] = link
@@ -223,7 +215,7 @@ class GroundStation:
         if c.sim_url is not None:
             signing = None if c.signing_key is None else SigningConfig(c.signing_key,
                                                                        link_id=200)
-            self.sim_link = await GcsLink.open(c.sim_url, clock=self._clock,
+            self.sim_link = await GcsLink.open(c.sim_url, clock=self.clock_s,
                                                expected_systems=(), signing=signing,
                                                heartbeat_period_s=None)
             self._attach(self.sim_link)
@@ -235,9 +227,9 @@ class GroundStation:
             link.add_packet_sink(self.tlog)
 
     async def close(self) -> None:
-        for task in [*self._tasks, *self._actions]:
+        for task in [*self._tasks, *self.control.actions]:
             task.cancel()
-        for task in [*self._tasks, *self._actions]:
+        for task in [*self._tasks, *self.control.actions]:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         for link in [*self.links.values(), *([self.sim_link] if self.sim_link else [])]:
@@ -252,7 +244,7 @@ class GroundStation:
     @property
     def last_step_t_s(self) -> float | None:
         """Mission clock of the last control step."""
-        return self._last_t
+        return self.control.last_t
 
     def post(self, action: Callable[[], None]) -> None:
         """Run ``action`` on the station's loop between two steps; callable from any thread
@@ -264,30 +256,10 @@ class GroundStation:
                 return
         loop.call_soon_threadsafe(self._run_posted, action)
 
-    def command_vehicle(self, index: int, action: str) -> None:
-        """An operator's command for one vehicle (run it on the station's loop, :meth:`post`):
-        ``hold`` or ``leave`` (out of the formation, AUTO.LOITER), ``rtl`` (out, AUTO.RTL),
-        ``rejoin`` (back into the formation at the next step)."""
-        lc = self.lifecycles[index]
-        if action == "rejoin":
-            if self.released.pop(index, None) is not None:
-                lc.set_goal(Goal.HOLD if self.paused else Goal.TRACK)
-                self.note("vehicle_rejoined", {"system_id": index + 1})
-            return
-        goal = {"hold": Goal.HOLD, "leave": Goal.HOLD, "rtl": Goal.RTL}[action]
-        self.released[index] = goal
-        lc.set_goal(goal)
-        lc.reset_stream()
-        if index in self.members:
-            self.members = [i for i in self.members if i != index]
-            self._leave(index, self.fusion.now_s, {"operator": action})
-        self.note("vehicle_released", {"system_id": index + 1, "action": action,
-                                       "goal": goal.value})
-
     def note(self, kind: str, detail: dict[str, Any]) -> None:
         """An event of this mission (the store's events table, the summary's count) raised
         from outside the control step: an operator's change through the API."""
-        self._event(self.fusion.now_s, kind, detail)
+        self.event(self.fusion.now_s, kind, detail)
 
     def _run_posted(self, action: Callable[[], None]) -> None:
         action()
@@ -298,24 +270,6 @@ class GroundStation:
         """Abort the mission: the run loop switches every vehicle to the end goal and returns."""
         self._stop.set()
         self._tick.set()
-
-    def pause(self) -> None:
-        """Hold every vehicle (AUTO.LOITER) and stop sending setpoints; fusion, the track and
-        the mission clock carry on (the duration still counts). :meth:`resume` undoes it."""
-        if self.paused:
-            return
-        self.paused = True
-        for i, lc in self.lifecycles.items():
-            lc.set_goal(Goal.RTL if self.released.get(i) == Goal.RTL else Goal.HOLD)
-            lc.reset_stream()
-
-    def resume(self) -> None:
-        """Back to tracking after :meth:`pause` (setpoints first, then OFFBOARD again)."""
-        if not self.paused:
-            return
-        self.paused = False
-        for i, lc in self.lifecycles.items():
-            lc.set_goal(self.released.get(i, Goal.TRACK))
 
     async def run(self) -> dict[str, Any]:
         """Open, discover, track until the duration or :meth:`stop`, hold; returns a summary."""
@@ -360,20 +314,20 @@ class GroundStation:
                 if isinstance(text, bytes | bytearray):
                     text = bytes(text).decode(errors="replace")
                 text = str(text).split("\x00", 1)[0]
-                self._event(None, "vehicle_statustext", {
+                self.event(None, "vehicle_statustext", {
                     "system_id": index + 1, "severity": int(msg.severity), "text": text})
             else:
                 self.fusion.on_message(index, msg)
                 if kind == "SWARMTRACK_RADAR":
-                    self._radar_wall.append((self._clock(), t0))
+                    self.control.note_radar(self.clock_s(), t0)
                     self._record_radar(index, msg)
                 elif kind == "SWARMTRACK_SIM_STEP" and self.mode is None and msg.lockstep:
                     self.mode = "lockstep"
             for t, ev, detail in self.fusion.take_events():
-                self._event(t, ev, detail)
+                self.event(t, ev, detail)
                 if ev == "vehicle_clock_reset":  # rebooted: back to its default streams
-                    self._streams_due.add(index)
-            self._decode_s += time.perf_counter() - t0
+                    self.control.streams_due.add(index)
+            self.control.decode_s += time.perf_counter() - t0
             self._tick.set()
 
     def _record_radar(self, index: int, msg: Any) -> None:
@@ -416,11 +370,11 @@ class GroundStation:
         if 0 <= index < self.recorder.count and abs(t - now) <= jump and not self._after_end(t):
             self.recorder.truth_uav(round(t, 6), index, truth_uav_enu(msg))
 
-    def _event(self, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
+    def event(self, t_s: float | None, kind: str, detail: dict[str, Any]) -> None:
         if self.recorder is None:
             self._pending_events.append((t_s, kind, detail))
             return
-        self.recorder.event(self._clock() if t_s is None else t_s, kind, detail)
+        self.recorder.event(self.clock_s() if t_s is None else t_s, kind, detail)
         if kind in ("command_refused", "command_timeout"):
             log.warning("%s: %s", kind, detail)
 
@@ -435,7 +389,7 @@ class GroundStation:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.config.discover_timeout_s
         while loop.time() < deadline and not self._stop.is_set():
-            posed = [i for i in self.links if self.fusion.belief(i, self._clock()) is not None]
+            posed = [i for i in self.links if self.fusion.belief(i, self.clock_s()) is not None]
             if len(posed) == len(self.links):
                 break
             self._tick.clear()
@@ -459,8 +413,8 @@ class GroundStation:
     def _start_mission(self) -> None:
         # radar heard while discovering waited for the mission, not for a control step: the
         # latency figures are those of the running loop
-        self._radar_wall = []
-        t0 = self._clock()
+        self.control.radar_wall = []
+        t0 = self.clock_s()
         resume = self.resumed
         self.recorder = MissionRecorder.create(self.scenario, self.store, t0, resume)
         self.start_t_s = resume.start_t_s if resume is not None else t0
@@ -483,7 +437,7 @@ class GroundStation:
                                                              "age_s": age})
             return
         self.pipeline.restore_track(est.mean, est.covariance, est.t_s)
-        self._last_t = est.t_s
+        self.control.last_t = est.t_s
 
     # -- loops ------------------------------------------------------------------------------
     def _end_t_s(self) -> float:
@@ -524,217 +478,45 @@ class GroundStation:
             if stale:
                 self.members = [i for i in self.members if i not in stale]
                 for i in stale:
-                    self._leave(i, self.fusion.now_s, {"silent_wall_s": view.vehicles[i].silent_s})
+                    self.leave(i, self.fusion.now_s, {"silent_wall_s": view.vehicles[i].silent_s})
                 view = view_of(self)
         self.view = view
 
-    def _leave(self, i: int, t_s: float | None, detail: dict[str, Any]) -> None:
+    def leave(self, i: int, t_s: float | None, detail: dict[str, Any]) -> None:
         """Vehicle ``i`` is out of the formation (already removed from :attr:`members`)."""
         self.pipeline.forget_uav(i)
         self.lifecycles[i].reset_stream()
-        self._event(t_s, "vehicle_left_formation", {
+        self.event(t_s, "vehicle_left_formation", {
             "system_id": i + 1, **detail, "members": [m + 1 for m in self.members]})
 
-    # -- one step ---------------------------------------------------------------------------
-    def _target_prediction(self, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
-        ukf = self.pipeline.ukf
-        if ukf is None:
-            return None
-        m = ukf.mean
-        xy = m[:2] + m[3] * dt_s * np.array([math.cos(m[2]), math.sin(m[2])])
-        return xy, ukf.cov[:2, :2]
+    # -- for the control step ------------------------------------------------------------
+    def uav(self, index: int) -> VehicleLink | None:
+        link = self.links.get(index)
+        return None if link is None else link.vehicles.get(index + 1)
 
-    def _update_members(self, t_s: float) -> list[int]:
-        members = [i for i in self.fusion.members(t_s)
-                   if i in self.links and i not in self.released]
-        left = sorted(set(self.members) - set(members))
-        self.members = [i for i in self.members if i in members]
-        for i in left:
-            v = self.fusion.vehicles[i]
-            self._leave(i, t_s, {"silent_s": None if v.last_t_s is None
-                                 else round(t_s - v.last_t_s, 3)})
-        for i in sorted(set(members) - set(self.members)):
-            self._event(t_s, "vehicle_joined_formation",
-                        {"system_id": i + 1, "members": [m + 1 for m in members]})
-            self._streams_due.add(i)  # a restarted vehicle streams its defaults
-        self.members = members
-        return members
-
-    def _report_rebinds(self) -> None:
+    def report_rebinds(self) -> None:
         """A ``vehicle_rebound`` event per link re-binding (gcs.links.link.Rebind)."""
         for k, link in self.links.items():
             seen = self._rebinds_seen.get(k, 0)
             for r in link.rebinds[seen:]:
-                self._event(self.fusion.now_s, "vehicle_rebound", {
+                self.event(self.fusion.now_s, "vehicle_rebound", {
                     "system_id": r.system_id, "reason": r.reason,
                     "old_address": list(r.old_address), "new_address": list(r.new_address)})
             self._rebinds_seen[k] = len(link.rebinds)
-
-    async def _control_step(self, t_k: float, wait_commands: bool) -> Callable[[], None]:
-        """Decide and send the step's setpoints and commands; returns the step's recording
-        (run it next: it touches nothing the vehicles see)."""
-        dt = self.dt_s if self._last_t is None else max(t_k - self._last_t, 1e-6)
-        self._report_rebinds()
-        members = self._update_members(t_k)
-        beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
-        speeds: dict[int, float] = {}
-        ages: dict[int, float] = {}
-        for i in members:
-            pose = self.fusion.latest_pose(i, t_k)
-            if pose is not None:
-                beliefs[i] = (pose.at(t_k), pose.cov)
-                speeds[i] = pose.speed_mps
-                ages[i] = pose.age_s(t_k)
-        obs, visible = self.fusion.observations(t_k, members, self._target_prediction(dt))
-        # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
-        # before the mission starts, or in its failsafe) flies its own
-        out = self.pipeline.step(t_k, obs, beliefs, dt, speeds, ages)
-        self._last_t = t_k
-        t_enc = time.perf_counter()
-        sent: dict[int, FloatArray] = {}
-        lim = self.scenario.airframe.pitch_limit_rad
-        for i, u in sorted(out.commands.items()):
-            uav = self._uav(i)
-            if uav is None or self.paused:
-                continue
-            state = beliefs[i][0].copy()
-            state[3] = float(np.clip(state[3] + u[1] * self.config.pitch_lead_s, -lim, lim))
-            sp = uav_input_to_ned(state, u)
-            await uav.send_velocity_ned(sp.vn_mps, sp.ve_mps, sp.vd_mps, sp.yaw_rate_rad_s)
-            self.lifecycles[i].note_setpoint()
-            sent[i] = np.asarray(u, dtype=float)
-        t_sent = time.perf_counter()
-        self._note_latency(t_k, t_sent)
-        self.timings.append(StepTiming(t_k, self._decode_s, out.ukf_time_s,
-                                       out.formation_time_s, sum(out.solve_time_s.values()),
-                                       t_sent - t_enc, t_sent))
-        self._decode_s = 0.0
-        self._note_target(t_k, out)
-        self._note_formation(t_k, out)
-        await self._service_lifecycles(t_k, members, wait_commands)
-        await self._request_streams(wait_commands)
-        self.steps += 1
-
-        def record() -> None:
-            assert self.recorder is not None
-            self.recorder.step(t_k, out, beliefs, visible, sent)
-            ukf = self.pipeline.ukf
-            if ukf is not None and np.all(np.isfinite(ukf.mean)):
-                self.track.append(t_k, ukf.mean, ukf.cov[:2, :2])
-            self.view = view_of(self)
-            if self.recorder.link_figures_due(t_k):
-                for i in members:
-                    uav = self._uav(i)
-                    if uav is not None:
-                        self.recorder.link_health(t_k, i + 1, uav.health())
-        return record
-
-    def _uav(self, index: int) -> VehicleLink | None:
-        link = self.links.get(index)
-        return None if link is None else link.vehicles.get(index + 1)
-
-    def _note_latency(self, t_k: float, wall_s: float) -> None:
-        keep = []
-        for t_msg, wall in self._radar_wall:
-            if t_msg <= t_k + 1e-6:
-                self.latencies_s.append(wall_s - wall)
-            else:
-                keep.append((t_msg, wall))
-        self._radar_wall = keep
-
-    def _note_formation(self, t_k: float, out: StepOutput) -> None:
-        """An event when the optimiser stops finding a feasible formation, and when it finds
-        one again (the station flies the last feasible one in between)."""
-        solved = out.formation_solved
-        if solved is None:
-            return
-        if not solved.feasible and self._formation_feasible:
-            self._event(t_k, "formation_infeasible", {"violations": list(solved.violations)})
-        elif solved.feasible and not self._formation_feasible:
-            self._event(t_k, "formation_feasible", {})
-        self._formation_feasible = solved.feasible
-
-    def _note_target(self, t_k: float, out: StepOutput) -> None:
-        if out.target_mean is None:
-            return
-        if out.target_lost and not self.target_lost:
-            self._event(t_k, "target_lost", {"last_seen_s": self.pipeline.last_seen_s,
-                                             "predicted_xy_m": out.target_mean[:2].tolist()})
-        elif not out.target_lost and self.target_lost:
-            self._event(t_k, "target_reacquired", {})
-        self.target_lost = out.target_lost
-
-    async def _service_lifecycles(self, t_k: float, members: list[int],
-                                  wait_commands: bool) -> None:
-        jobs = []
-        for i in [*members, *sorted(set(self.released) - set(members))]:
-            lc = self.lifecycles[i]
-            action = lc.next_action(self.status.get(i), t_k)
-            if action is None:
-                continue
-            lc.started(action)
-            jobs.append(self._do_action(i, action))
-        if not jobs:
-            return
-        if wait_commands:
-            await asyncio.gather(*jobs)
-        else:
-            for job in jobs:
-                self._background(job)
-
-    def _background(self, job: Coroutine[Any, Any, None]) -> None:
-        task = asyncio.create_task(job)
-        self._actions.add(task)
-        task.add_done_callback(self._finished_action)
-
-    def _finished_action(self, task: asyncio.Task[None]) -> None:
-        self._actions.discard(task)
-        if not task.cancelled() and task.exception() is not None:
-            log.error("station task failed", exc_info=task.exception())
-            self._event(None, "station_task_failed", {"error": repr(task.exception())})
-
-    async def _request_streams(self, wait_commands: bool) -> None:
-        """Ask the vehicles that joined (or whose clock restarted) for ``stream_rates_hz``:
-        awaited in lockstep, so a run's tlog and events do not depend on wall timing."""
-        due, self._streams_due = sorted(self._streams_due), set()
-        if not self.config.stream_rates_hz:
-            return
-        jobs = [self._set_streams(i) for i in due]
-        if wait_commands:
-            await asyncio.gather(*jobs)
-        else:
-            for job in jobs:
-                self._background(job)
-
-    async def _set_streams(self, index: int) -> None:
-        uav = self._uav(index)
-        if uav is not None:
-            for kind, detail in await request_streams(uav, self.config.stream_rates_hz):
-                self._event(None, kind, detail)
-
-    async def _do_action(self, index: int, action: Action) -> None:
-        uav = self._uav(index)
-        lc = self.lifecycles[index]
-        if uav is None:
-            lc.finished(action, False, self._clock())
-            return
-        accepted, kind, detail = await perform(uav, action)
-        lc.finished(action, accepted, self._clock())
-        self._event(None, kind, detail)
 
     # -- end --------------------------------------------------------------------------------
     async def _finish(self) -> None:
         """Switch every vehicle to the end goal (commands awaited, bounded) and close."""
         reason = self.end_reason or "aborted"
-        t = self._clock()
+        t = self.clock_s()
         jobs = []
         for i, lc in self.lifecycles.items():
             lc.set_goal(self.config.end_goal)
             lc.in_flight = None
             action = lc.next_action(self.status.get(i), t)
-            if action is not None and self._uav(i) is not None and i in self.members:
+            if action is not None and self.uav(i) is not None and i in self.members:
                 lc.started(action)
-                jobs.append(self._do_action(i, action))
+                jobs.append(self.control.do_action(i, action))
         await asyncio.gather(*jobs)
         if isinstance(self.clock, LockstepClock):
             await self.clock.ack_steps()
@@ -774,8 +556,8 @@ class GroundStation:
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),
             # wall seconds from a radar message's arrival to the step's last setpoint leaving
-            "latency_p50_s": _percentile(self.latencies_s, 50),
-            "latency_p99_s": _percentile(self.latencies_s, 99),
+            "latency_p50_s": _percentile(self.control.latencies_s, 50),
+            "latency_p99_s": _percentile(self.control.latencies_s, 99),
         })
         return out
 

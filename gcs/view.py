@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs.links.health import LinkHealth
-from planner.config import FormationConfig
+from planner.config import FormationConfig, Scenario
 from planner.formation import FormationResult
 
 if TYPE_CHECKING:
@@ -113,13 +113,31 @@ class StationView:
     formation: FormationView
     obstacles: tuple[Any, ...]  # planner.config.ObstacleConfig, as the pipeline flies them
     counters: dict[str, float]
-    track: TrackLog
+    track: TrackLog | None  # None in a gcs.view_feed packet (the observer keeps its own)
     steps_recorded: int = 0
     _arrays: Callable[[int], dict[str, np.ndarray]] | None = field(default=None, repr=False)
 
     def arrays(self) -> dict[str, np.ndarray] | None:
         """The recording up to this view's steps (None before the mission started)."""
         return None if self._arrays is None else self._arrays(self.steps_recorded)
+
+
+def initial_view(scenario: Scenario, n_vehicles: int) -> StationView:
+    """A station's view before it has heard anything (what ``view_of`` of a new station
+    gives), built without a station: an observer's first view of one it has just launched."""
+    vehicles = tuple(VehicleView(system_id=i + 1, mode=None, armed=None, in_formation=False,
+                                 belief_t_s=None, mean=None, cov=None, reference_enu_m=None,
+                                 health=None) for i in range(n_vehicles))
+    counters = dict.fromkeys(COUNTER_NAMES, 0.0)
+    counters["latency_median_s"] = math.nan
+    return StationView(
+        steps=0, t_s=None, mission_time_s=None, mode=None, paused=False, ended=False,
+        vehicles=vehicles,
+        target=TargetView(tracking=False, lost=True, t_s=None, mean=None, cov=None, truth=None),
+        formation=FormationView(cfg=scenario.formation, members=(), result=None, solved=None,
+                                frame=None, altitudes_m=None, dt_s=scenario.control.dt_s,
+                                horizon=scenario.control.horizon),
+        obstacles=tuple(scenario.obstacles), counters=counters, track=TrackLog())
 
 
 def view_of(station: GroundStation) -> StationView:
@@ -178,10 +196,15 @@ def view_of(station: GroundStation) -> StationView:
         _arrays=None if rec is None else rec.arrays)
 
 
+COUNTER_NAMES = ("control_steps", "skipped_ticks", "radar_received", "radar_used",
+                 "radar_gated", "radar_stale_dropped", "clock_resets", "command_refusals",
+                 "formation_members", "target_lost", "latency_median_s")
+
+
 def counters_of(st: GroundStation) -> dict[str, float]:
     """The station's running figures (every one a count or a gauge: cheap to take)."""
     c = st.fusion.counters
-    lat = st.latencies_s[-200:]
+    lat = st.control.latencies_s[-200:]
     return {
         "control_steps": float(st.steps), "skipped_ticks": float(st.skipped_ticks),
         "radar_received": float(c.radar_received), "radar_used": float(c.radar_used),

@@ -1,8 +1,9 @@
 """``swarmtrack bench api-load``: does API traffic reach the control loop?
 
-The ground station with its API (``swarmtrack gcs --api-port``, one process, the station on
-its own thread) flies the paper's scenario in real time against three emulators, twice for
-``duration_s``: unloaded, then while this process loads the API with
+The ground station with its API (``swarmtrack gcs --api-port``: the API's process, each
+mission's station in a child process, :mod:`api.station_process`) flies the paper's scenario
+in real time against three emulators, twice for ``duration_s``: unloaded, then while this
+process loads the API with
 
 - 50 live-stream clients at 10 Hz (the dashboard's rate; past the stream cap they are refused
   503 and retry every second),
@@ -11,10 +12,16 @@ its own thread) flies the paper's scenario in real time against three emulators,
 - 200 requests per second of mixed GETs (vehicles, target, track pages, formation, metrics).
 
 For each run it prints the control steps per second, the radar-to-setpoint latency p50/p99,
-the skipped ticks, the emulators' offboard-loss failsafes and the station's RSS (the largest
-seen, sampled each second), then the loaded run's ratios to the unloaded one. Aims: steps/s
-ratio ≥ 0.99, p99 ratio ≤ 1.10, no failsafe, RSS within 50 MB. Wall-clock figures; compare
-them only within one run of the bench.
+the skipped ticks, the emulators' offboard-loss failsafes and the RSS of the station's whole
+process tree (API, fork server and mission; the largest seen, sampled each second), then the
+loaded run's ratios to the unloaded one. Aims: steps/s ratio ≥ 0.99, p99 ratio ≤ 1.10, no
+failsafe, RSS within 50 MB. Wall-clock figures; compare them only within one run of the
+bench.
+
+The clients stand for browsers and tools on other machines, so the load generator runs on a
+thread at niceness ``load_nice`` (``--load-nice``, default 10): it takes the CPU the station
+leaves, as remote clients would take none of it. ``--load-nice 0`` lets it compete with the
+station for the same cores.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import os
 import secrets
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -35,6 +43,8 @@ import httpx
 from swarmtrack.launch import free_base_port, launch_sim
 
 SCENARIO = "paper"
+# the clients stand for other machines: on this one they take the CPU the station leaves
+LOAD_NICE = 10
 GETS = ("/api/v1/vehicles", "/api/v1/target", "/api/v1/target/track?offset=0&limit=100",
         "/api/v1/formation", "/api/v1/missions/1/metrics", "/api/v1/obstacles", "/metrics")
 
@@ -47,6 +57,23 @@ def _rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            with contextlib.suppress(OSError):
+                todo.extend(int(c) for c in task.read_text().split())
+    return out
+
+
+def _tree_rss_mb(pid: int) -> float | None:
+    """The RSS of ``pid`` and every process below it (the API, the fork server, the mission)."""
+    values = [v for v in (_rss_mb(p) for p in _descendants(pid)) if v is not None]
+    return sum(values) if values else None
 
 
 async def _stream_client(client: httpx.AsyncClient, stop: asyncio.Event,
@@ -118,7 +145,34 @@ async def _load(url: str, token: str, stop: asyncio.Event) -> dict[str, int]:
     return counts
 
 
-def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
+def _load_thread(url: str, token: str, nice: int, stop: threading.Event,
+                 counts: dict[str, int]) -> threading.Thread:
+    """The load on a thread of its own at niceness ``nice`` (Linux keeps it per thread)."""
+
+    def run() -> None:
+        if nice:
+            os.nice(nice)
+
+        async def main() -> None:
+            done = asyncio.Event()
+
+            async def watch_stop() -> None:
+                while not stop.is_set():
+                    await asyncio.sleep(0.1)
+                done.set()
+
+            watcher = asyncio.create_task(watch_stop())
+            counts.update(await _load(url, token, done))
+            await watcher
+
+        asyncio.run(main())
+
+    thread = threading.Thread(target=run, name="api-load", daemon=True)
+    thread.start()
+    return thread
+
+
+def _fly(duration_s: float, loaded: bool, load_nice: int) -> dict[str, Any]:
     base = free_base_port(3)
     token = secrets.token_urlsafe(24)
     sim_extra = ["--speed", "1", "--duration", str(duration_s + 30)]
@@ -134,10 +188,10 @@ def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
         counts: dict[str, int] = {}
 
         async def watch() -> None:
-            nonlocal url, summary, counts
+            nonlocal url, summary
             loop = asyncio.get_running_loop()
-            stop = asyncio.Event()
-            load_task: asyncio.Task[dict[str, int]] | None = None
+            stop = threading.Event()
+            load: threading.Thread | None = None
             reader = asyncio.StreamReader()
             await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), gcs.stdout)
             while True:
@@ -148,9 +202,9 @@ def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
                 if rec.get("event") == "api":
                     url = rec["url"]
                     if loaded:
-                        load_task = asyncio.create_task(_load(url, token, stop))
+                        load = _load_thread(url, token, load_nice, stop, counts)
                 elif rec.get("event") == "progress":
-                    value = _rss_mb(gcs.pid)
+                    value = _tree_rss_mb(gcs.pid)
                     if value is not None:
                         rss.append(value)
                     if rec.get("state") in ("done", "aborted", "failed"):
@@ -158,8 +212,8 @@ def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
                 elif rec.get("event") is None:
                     summary = rec
             stop.set()
-            if load_task is not None:
-                counts = await load_task
+            if load is not None:
+                await asyncio.to_thread(load.join, 60.0)
 
         asyncio.run(watch())
         gcs.wait(timeout=60)
@@ -179,11 +233,11 @@ def _fly(duration_s: float, loaded: bool) -> dict[str, Any]:
             "mission_state": s.get("mission_state"), "requests": counts}
 
 
-def bench_api_load(duration_s: float = 60.0) -> dict[str, Any]:
+def bench_api_load(duration_s: float = 60.0, load_nice: int = LOAD_NICE) -> dict[str, Any]:
     """The two runs and the loaded one's ratios (see the module docstring)."""
     t0 = time.perf_counter()
-    quiet = _fly(duration_s, loaded=False)
-    loaded = _fly(duration_s, loaded=True)
+    quiet = _fly(duration_s, loaded=False, load_nice=load_nice)
+    loaded = _fly(duration_s, loaded=True, load_nice=load_nice)
 
     def ratio(key: str) -> float | None:
         a, b = quiet.get(key), loaded.get(key)
@@ -191,7 +245,7 @@ def bench_api_load(duration_s: float = 60.0) -> dict[str, Any]:
 
     rss = (None if quiet["rss_max_mb"] is None or loaded["rss_max_mb"] is None
            else round(loaded["rss_max_mb"] - quiet["rss_max_mb"], 1))
-    out: dict[str, Any] = {"duration_s": duration_s}
+    out: dict[str, Any] = {"duration_s": duration_s, "load_nice": load_nice}
     out.update({f"unloaded_{k}": v for k, v in quiet.items() if k != "requests"})
     out.update({f"loaded_{k}": v for k, v in loaded.items()})
     out.update({"steps_ratio": ratio("control_steps_per_s"),

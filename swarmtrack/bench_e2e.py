@@ -99,7 +99,7 @@ def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
 
 
 def _throughput(station: GroundStation, wall: float, prefix: str) -> dict[str, Any]:
-    t = station.timings
+    t = station.control.timings
     if len(t) < 2:
         return {f"{prefix}_sim_s_per_wall_s": None}
     rate = (t[-1].t_s - t[0].t_s) / (t[-1].wall_s - t[0].wall_s)
@@ -110,7 +110,7 @@ def _throughput(station: GroundStation, wall: float, prefix: str) -> dict[str, A
 
 
 def _split(station: GroundStation, prefix: str = "step") -> dict[str, float]:
-    t = station.timings[5:] or station.timings
+    t = station.control.timings[5:] or station.control.timings
     def med(name: str) -> float:
         return round(float(np.median([getattr(s, name) for s in t])) * 1e3, 3)
     return {f"{prefix}_{k}_median_ms": med(f"{k}_s")
@@ -118,7 +118,7 @@ def _split(station: GroundStation, prefix: str = "step") -> dict[str, float]:
 
 
 def _latency(station: GroundStation, summary: dict[str, Any], prefix: str) -> dict[str, Any]:
-    lat = np.asarray(station.latencies_s) * 1e3
+    lat = np.asarray(station.control.latencies_s) * 1e3
     def pct(q: float) -> float | None:
         return round(float(np.percentile(lat, q)), 3) if lat.size else None
     return {f"{prefix}_radar_to_setpoint_p50_ms": pct(50),

@@ -74,6 +74,9 @@ def add_bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "api-load"])
     p.add_argument("--json", action="store_true")
     p.add_argument("--repeats", type=int, default=2000, help="timed repetitions")
+    p.add_argument("--load-nice", type=int, default=10, choices=range(20), metavar="0-19",
+                   help="api-load: the load generator's niceness (0: it competes with the "
+                   "station for the CPU)")
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -91,7 +94,12 @@ def bench(args: argparse.Namespace) -> int:
         except (ImportError, AttributeError) as err:
             output.error("bench", f"{args.what} is not available: {err}")
             return 2
-    result = fn(repeats=args.repeats) if args.what in ("estimation", "control") else fn()
+    if args.what in ("estimation", "control"):
+        result = fn(repeats=args.repeats)
+    elif args.what == "api-load":
+        result = fn(load_nice=args.load_nice)
+    else:
+        result = fn()
     if args.json:
         output.json_line(result)
     else:

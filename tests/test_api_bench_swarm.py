@@ -36,9 +36,10 @@ def test_swarm_formation_is_feasible(count: int) -> None:
 
 def test_throughput_counts_from_the_first_step() -> None:
     steps = [SimpleNamespace(t_s=0.1 * k, wall_s=10.0 + 0.01 * k) for k in range(101)]
-    station = SimpleNamespace(timings=steps, run_wall_s=9.5, dt_s=0.1)
+    station = SimpleNamespace(control=SimpleNamespace(timings=steps), run_wall_s=9.5, dt_s=0.1)
     out = _throughput(station, 2.0, "x")  # type: ignore[arg-type]
     assert out == {"x_sim_s_per_wall_s": pytest.approx(10.0), "x_startup_s": 0.5,
                    "x_run_sim_s_per_wall_s": pytest.approx(5.05), "x_wall_s": 2.0}
-    assert _throughput(SimpleNamespace(timings=steps[:1], run_wall_s=9.5), 1.0,  # type: ignore[arg-type]
+    assert _throughput(SimpleNamespace(control=SimpleNamespace(timings=steps[:1]),
+                                       run_wall_s=9.5), 1.0,  # type: ignore[arg-type]
                        "x") == {"x_sim_s_per_wall_s": None}

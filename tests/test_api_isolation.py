@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from api.live import StationLauncher
 from api.service import MissionService
+from api.station_process import StationLauncher
 from gcs.station import StationConfig
 from planner.config import load_scenario, resolve_scenario_path
 from swarmtrack.launch import free_base_port, launch_sim

@@ -73,7 +73,7 @@ def test_cut_link_failsafe_reform_rejoin(tmp_path: Path) -> None:
                 and e["action"] == "offboard" and e["t_s"] >= joined[0]["t_s"]]
     assert offboard, "the vehicle was not put back into OFFBOARD after the cut"
     # corrupted datagrams from vehicle 1's own address are counted in its link figures
-    health = station._uav(0).health()  # type: ignore[union-attr]
+    health = station.uav(0).health()  # type: ignore[union-attr]
     assert health.rejected_frames >= 0.5 * proxy["v0"].stats["forward"].corrupted > 0, health
     after = t > offboard[0]["t_s"] + 1.0
     assert after.sum() > 50 and np.all(np.isfinite(a["uav_est"][after, 2, 0]))

@@ -43,7 +43,7 @@ def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
     # Reordering by the jitter makes gaps too (4, 6, 5, 7 counts 2 lost), so the figure
     # over-counts: it is a lower bound here, not an estimate.
     for i in range(3):
-        uav = station._uav(i)
+        uav = station.uav(i)
         assert uav is not None
         health = uav.health()
         assert health.loss_fraction > 0.15, health

@@ -162,7 +162,7 @@ def test_fuzz_every_port(tmp_path: Path) -> None:
         async with proxy:
             while (station.fusion.now_s or 0.0) < 6.0 or len(station.members) < 3:
                 await asyncio.sleep(0.05)
-            holder["addresses"] = {i: station._uav(i).address for i in range(3)}  # type: ignore[union-attr]
+            holder["addresses"] = {i: station.uav(i).address for i in range(3)}  # type: ignore[union-attr]
             ready.set()
             await asyncio.Event().wait()
 
@@ -220,7 +220,7 @@ def test_fuzz_every_port(tmp_path: Path) -> None:
         assert r.total >= EXAMPLES * 0.9, r
         assert r.unsigned > EXAMPLES * 0.2 and r.bad_crc > 0 and r.garbage > 0, r
     for i in range(3):
-        uav = station._uav(i)
+        uav = station.uav(i)
         assert uav is not None
         health = uav.health()
         # nothing of the vehicle's own was refused; the fuzzer's frames are in its link's

@@ -174,7 +174,7 @@ def test_the_station_reports_each_rebinding_once() -> None:
         rebinds = [Rebind(2, ("a", 1), ("a", 2), 5.0, "signed")]
 
     station.links = {1: Link()}  # type: ignore[dict-item]
-    station._report_rebinds()
-    station._report_rebinds()
+    station.report_rebinds()
+    station.report_rebinds()
     events = [e for e in station._pending_events if e[1] == "vehicle_rebound"]
     assert len(events) == 1 and events[0][2]["system_id"] == 2

@@ -83,19 +83,20 @@ def test_operator_changes_are_mission_events(station: GroundStation) -> None:
 def test_operator_commands_take_one_vehicle_out_and_back() -> None:
     """Issue 18: per-vehicle operator commands (hold, RTL, leave, rejoin)."""
     from gcs.lifecycle import Goal
+    from gcs.operator import CommandVehicle, Pause, Resume, apply
 
     station = GroundStation(load_scenario("scenarios/paper.toml"), StationConfig.local(3))
     station.members = [0, 1, 2]
-    station.command_vehicle(1, "rtl")
+    apply(station, CommandVehicle(2, "rtl"))
     assert station.members == [0, 2] and station.released == {1: Goal.RTL}
     assert station.lifecycles[1].goal is Goal.RTL
-    station.pause()
+    apply(station, Pause())
     assert station.lifecycles[1].goal is Goal.RTL and station.lifecycles[0].goal is Goal.HOLD
-    station.resume()
+    apply(station, Resume())
     assert station.lifecycles[1].goal is Goal.RTL and station.lifecycles[0].goal is Goal.TRACK
     view = view_of(station)
     assert view.vehicles[1].operator_goal == "rtl" and view.vehicles[0].operator_goal is None
-    station.command_vehicle(1, "rejoin")
+    apply(station, CommandVehicle(2, "rejoin"))
     assert station.released == {} and station.lifecycles[1].goal is Goal.TRACK
     kinds = [e[1] for e in station._pending_events]
     assert kinds == ["vehicle_left_formation", "vehicle_released", "vehicle_rejoined"]

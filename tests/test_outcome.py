@@ -125,7 +125,7 @@ def test_an_infeasible_formation_is_reported_not_hidden() -> None:
     station = GroundStation(PAPER, StationConfig.local(3))
     bad = dataclasses.replace(pipeline.last_formation, feasible=False, violations=("x",))
     for solved in (pipeline.last_formation, bad, bad, pipeline.last_formation):
-        station._note_formation(1.0, StepOutput({}, {}, pipeline.last_formation, None, None,
+        station.control._note_formation(1.0, StepOutput({}, {}, pipeline.last_formation, None, None,
                                                 formation_solved=solved))
     kinds = [e[1] for e in station._pending_events]
     assert kinds == ["formation_infeasible", "formation_feasible"]
