@@ -1,11 +1,12 @@
-"""The ground station with its REST API in one process, on one event loop.
+"""The REST API's process: uvicorn, and the missions it flies in child processes.
 
 :func:`serve_api` is what ``swarmtrack gcs ... --api-port P`` runs
 (:mod:`swarmtrack.station_command` parses the arguments and prints). uvicorn's
-:class:`~uvicorn.Server` runs as an asyncio task beside the flight's ``GroundStation.run()``
-task; the command line's scenario is mission 1, started at once unless ``wait_start`` (then
-``POST /api/v1/missions/1/start``). It returns a few seconds after mission 1 ends
-(``keep_serving``: on Ctrl-C, so that further missions can be created and flown).
+:class:`~uvicorn.Server` runs as an asyncio task; each started mission's station flies in a
+process of its own (:mod:`api.station_process`); the command line's scenario is mission 1,
+started at once unless ``wait_start`` (then ``POST /api/v1/missions/1/start``). It returns a
+few seconds after mission 1 ends (``keep_serving``: on Ctrl-C, so that further missions can
+be created and flown).
 Ctrl-C / SIGTERM abort the flying mission (vehicles to hold) and shut down cleanly.
 """
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import secrets
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -31,9 +32,9 @@ class Settings(BaseSettings):
     # dashboard opens one; each costs a snapshot per event on the station's loop)
     max_body_bytes: int = Field(default=1 << 20, ge=1024, le=64 << 20)
     max_streams: int = Field(default=8, ge=1, le=256)
-    # the API process's scheduling niceness once the missions' fork server runs (0: none):
-    # when the CPU is short, the control loop's process is served first
-    nice: int = Field(default=10, ge=0, le=19)
+    # the API process's scheduling priority once the missions' fork server runs
+    # (swarmtrack.priority): "idle" runs it on the CPU time the control loop leaves
+    priority: Literal["idle", "nice", "normal"] = "idle"
 
 
 def resolve_token(settings: Settings, mission_dir: Path | None) -> tuple[str, bool]:

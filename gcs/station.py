@@ -427,17 +427,22 @@ class GroundStation:
             self._restore(resume, t0)
 
     def _restore(self, resume: Resumable, t_s: float) -> None:
+        """The stored track, if at most ``tracker.restore_max_age_s`` old: the first step
+        predicts it across the gap (``last_t`` = its time), and a gap longer than
+        ``lost_after_s`` makes it a lost track, which the swarm flies to and reacquires."""
         est = resume.snapshot.estimates.get("target")
         if est is None:
             return
         age = t_s - est.t_s
-        if age > self.scenario.tracker.lost_after_s or age < 0:
-            assert self.recorder is not None
+        assert self.recorder is not None
+        if age > self.scenario.tracker.restore_max_age_s or age < 0:
             self.recorder.event(t_s, "track_not_restored", {"estimate_t_s": est.t_s,
-                                                             "age_s": age})
+                                                             "age_s": round(age, 3)})
             return
         self.pipeline.restore_track(est.mean, est.covariance, est.t_s)
         self.control.last_t = est.t_s
+        self.recorder.event(t_s, "track_restored", {"estimate_t_s": est.t_s,
+                                                     "age_s": round(age, 3)})
 
     # -- loops ------------------------------------------------------------------------------
     def _end_t_s(self) -> float:

@@ -1,13 +1,13 @@
 """What the ground station shows of itself: one immutable view per control step.
 
-The station runs on its own thread and event loop (:class:`gcs.station.GroundStation`); an
-observer on another thread (the API) reads :attr:`GroundStation.view` and nothing else. The
-station replaces that attribute with a new :class:`StationView` at the end of each step and
-when its state changes (started, paused, ended); reading an attribute is atomic, and nothing
-in a view is mutated after it is published, so a reader never sees half a step and never
-makes the control loop wait. Two parts grow with the mission and are shared, append-only,
+The station (:class:`gcs.station.GroundStation`) replaces :attr:`GroundStation.view` with a
+new :class:`StationView` at the end of each step and when its state changes (started,
+paused, ended), and calls its ``on_publish`` hook. Reading the attribute is atomic and nothing
+in a view is mutated after it is published, so an observer on another thread never sees half
+a step and never makes the control loop wait; one in another process gets the views as
+:mod:`gcs.view_feed` packets. Two parts grow with the mission and are shared, append-only,
 instead of copied: the track (:class:`TrackLog`, read by page) and the recording (read
-through :meth:`StationView.arrays`, cut at the view's step count).
+through :meth:`StationView.arrays`, cut at the view's step count; not in a packet).
 
 Shapes: beliefs ``mean [5]`` (x, y, z, φ, β), ``cov [5, 5]``; target ``mean [5]`` (x, y, θ, V,
 ω), ``cov [5, 5]``; positions ENU metres about the scenario's origin.

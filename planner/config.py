@@ -95,6 +95,9 @@ class TrackerConfig(_Model):
     ukf_kappa: Finite = 0.0
     init_window_s: Duration_s = 1.0
     lost_after_s: Duration_s = 5.0
+    # a restarted station resumes a stored track at most this old, predicted forward as a
+    # lost track (the swarm flies to where the target should be, to reacquire it)
+    restore_max_age_s: Duration_s = 60.0
     # correlation time the fusion assumes for each UAV's navigation error (its Gauss–Markov
     # model); matches [navigation] in the shipped scenarios
     nav_correlation_time_s: Duration_s = 10.0

@@ -19,9 +19,10 @@ failsafe, RSS within 50 MB. Wall-clock figures; compare them only within one run
 bench.
 
 The clients stand for browsers and tools on other machines, so the load generator runs on a
-thread at niceness ``load_nice`` (``--load-nice``, default 10): it takes the CPU the station
-leaves, as remote clients would take none of it. ``--load-nice 0`` lets it compete with the
-station for the same cores.
+thread at ``load_priority`` (``--load-priority``, default ``idle``, :mod:`swarmtrack.priority`):
+it takes the CPU the station leaves, as remote clients would take none of it;
+``--load-priority normal`` lets it compete with the station for the same cores. The API's
+own process runs at ``SWARMTRACK_API_PRIORITY`` (default ``idle``).
 """
 
 from __future__ import annotations
@@ -41,10 +42,11 @@ from typing import Any
 import httpx
 
 from swarmtrack.launch import free_base_port, launch_sim
+from swarmtrack.priority import lower_priority
 
 SCENARIO = "paper"
 # the clients stand for other machines: on this one they take the CPU the station leaves
-LOAD_NICE = 10
+LOAD_PRIORITY = "idle"
 GETS = ("/api/v1/vehicles", "/api/v1/target", "/api/v1/target/track?offset=0&limit=100",
         "/api/v1/formation", "/api/v1/missions/1/metrics", "/api/v1/obstacles", "/metrics")
 
@@ -145,13 +147,12 @@ async def _load(url: str, token: str, stop: asyncio.Event) -> dict[str, int]:
     return counts
 
 
-def _load_thread(url: str, token: str, nice: int, stop: threading.Event,
+def _load_thread(url: str, token: str, priority: str, stop: threading.Event,
                  counts: dict[str, int]) -> threading.Thread:
-    """The load on a thread of its own at niceness ``nice`` (Linux keeps it per thread)."""
+    """The load on a thread of its own at ``priority`` (:mod:`swarmtrack.priority`)."""
 
     def run() -> None:
-        if nice:
-            os.nice(nice)
+        lower_priority(priority)
 
         async def main() -> None:
             done = asyncio.Event()
@@ -172,7 +173,7 @@ def _load_thread(url: str, token: str, nice: int, stop: threading.Event,
     return thread
 
 
-def _fly(duration_s: float, loaded: bool, load_nice: int) -> dict[str, Any]:
+def _fly(duration_s: float, loaded: bool, load_priority: str) -> dict[str, Any]:
     base = free_base_port(3)
     token = secrets.token_urlsafe(24)
     sim_extra = ["--speed", "1", "--duration", str(duration_s + 30)]
@@ -202,7 +203,7 @@ def _fly(duration_s: float, loaded: bool, load_nice: int) -> dict[str, Any]:
                 if rec.get("event") == "api":
                     url = rec["url"]
                     if loaded:
-                        load = _load_thread(url, token, load_nice, stop, counts)
+                        load = _load_thread(url, token, load_priority, stop, counts)
                 elif rec.get("event") == "progress":
                     value = _tree_rss_mb(gcs.pid)
                     if value is not None:
@@ -233,11 +234,16 @@ def _fly(duration_s: float, loaded: bool, load_nice: int) -> dict[str, Any]:
             "mission_state": s.get("mission_state"), "requests": counts}
 
 
-def bench_api_load(duration_s: float = 60.0, load_nice: int = LOAD_NICE) -> dict[str, Any]:
-    """The two runs and the loaded one's ratios (see the module docstring)."""
+def bench_api_load(duration_s: float = 60.0, load_priority: str = LOAD_PRIORITY,
+                   repeat_unloaded: bool = False) -> dict[str, Any]:
+    """The two runs and the loaded one's ratios (see the module docstring); with
+    ``repeat_unloaded`` a third, unloaded run after them, and its ratios to the first (what
+    two runs without load differ by: the bench's resolution on this machine)."""
     t0 = time.perf_counter()
-    quiet = _fly(duration_s, loaded=False, load_nice=load_nice)
-    loaded = _fly(duration_s, loaded=True, load_nice=load_nice)
+    quiet = _fly(duration_s, loaded=False, load_priority=load_priority)
+    loaded = _fly(duration_s, loaded=True, load_priority=load_priority)
+    again = _fly(duration_s, loaded=False, load_priority=load_priority) \
+        if repeat_unloaded else None
 
     def ratio(key: str) -> float | None:
         a, b = quiet.get(key), loaded.get(key)
@@ -245,9 +251,16 @@ def bench_api_load(duration_s: float = 60.0, load_nice: int = LOAD_NICE) -> dict
 
     rss = (None if quiet["rss_max_mb"] is None or loaded["rss_max_mb"] is None
            else round(loaded["rss_max_mb"] - quiet["rss_max_mb"], 1))
-    out: dict[str, Any] = {"duration_s": duration_s, "load_nice": load_nice}
+    out: dict[str, Any] = {"duration_s": duration_s, "load_priority": load_priority,
+                           "api_priority": os.environ.get("SWARMTRACK_API_PRIORITY", "idle")}
     out.update({f"unloaded_{k}": v for k, v in quiet.items() if k != "requests"})
     out.update({f"loaded_{k}": v for k, v in loaded.items()})
+    if again is not None:
+        out.update({f"unloaded_again_{k}": v for k, v in again.items() if k != "requests"})
+        for key, name in (("control_steps_per_s", "steps"), ("latency_p99_ms", "p99")):
+            a, b = quiet.get(key), again.get(key)
+            out[f"unloaded_again_{name}_ratio"] = None if not a or b is None \
+                else round(b / a, 3)
     out.update({"steps_ratio": ratio("control_steps_per_s"),
                 "p99_ratio": ratio("latency_p99_ms"), "rss_delta_mb": rss,
                 "wall_s": round(time.perf_counter() - t0, 1)})

@@ -71,12 +71,16 @@ def configure(args: argparse.Namespace) -> int:
 
 
 def add_bench_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "api-load"])
+    p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "api-load",
+                                          "faults"])
     p.add_argument("--json", action="store_true")
     p.add_argument("--repeats", type=int, default=2000, help="timed repetitions")
-    p.add_argument("--load-nice", type=int, default=10, choices=range(20), metavar="0-19",
-                   help="api-load: the load generator's niceness (0: it competes with the "
-                   "station for the CPU)")
+    p.add_argument("--repeat-unloaded", action="store_true",
+                   help="api-load: a third run, unloaded, to show what two runs without "
+                   "load differ by")
+    p.add_argument("--load-priority", choices=["idle", "nice", "normal"], default="idle",
+                   help="api-load: the load generator's scheduling priority (normal: it "
+                   "competes with the station for the CPU)")
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -88,7 +92,8 @@ def bench(args: argparse.Namespace) -> int:
         import importlib
 
         mod = {"sim": "swarmtrack.bench_sim", "e2e": "swarmtrack.bench_e2e",
-               "api_load": "swarmtrack.bench_api_load"}[name]
+               "api_load": "swarmtrack.bench_api_load",
+               "faults": "swarmtrack.bench_faults"}[name]
         try:
             fn = getattr(importlib.import_module(mod), f"bench_{name}")
         except (ImportError, AttributeError) as err:
@@ -97,7 +102,8 @@ def bench(args: argparse.Namespace) -> int:
     if args.what in ("estimation", "control"):
         result = fn(repeats=args.repeats)
     elif args.what == "api-load":
-        result = fn(load_nice=args.load_nice)
+        result = fn(load_priority=args.load_priority,
+                    repeat_unloaded=args.repeat_unloaded)
     else:
         result = fn()
     if args.json:

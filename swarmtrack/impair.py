@@ -22,7 +22,7 @@ delay draw). Delays are timers on the event loop, so jitter alone reorders too. 
 in :class:`DirectionStats`. Impairments can be changed while running (:meth:`ProxyLink.set`),
 e.g. to cut one vehicle's link for 5 s.
 
-``swarmtrack impair --link LISTEN:TARGET [--link ...] [--loss P] [--delay S] [--jitter S]
+``swarmtrack impair --link LISTEN:TARGET[:FROM] [--link ...] [--loss P] [--delay S] [--jitter S]
 [--duplicate P] [--reorder P] [--corrupt P] [--direction both|forward|back] [--seed N]
 [--settings FILE] [--duration S] [--json]`` runs the proxy from the command line (ports on
 ``--host``). With ``--settings FILE`` (JSON: the same names as the options, ``loss``,
@@ -122,6 +122,7 @@ class ProxyLink:
     forward: Impairment = CLEAN
     back: Impairment = CLEAN
     seed: int = 0
+    upstream_port: int = 0  # the port it forwards from (0: any); fixed, a restart keeps it
     stats: dict[str, DirectionStats] = field(default_factory=lambda: {
         "forward": DirectionStats(), "back": DirectionStats()})
 
@@ -135,12 +136,13 @@ class ProxyLink:
         self._loop: asyncio.AbstractEventLoop | None = None
 
     async def start(self) -> None:
-        """Bind ``listen`` and an ephemeral upstream socket towards ``target``."""
+        """Bind ``listen`` and the upstream socket towards ``target`` (on ``upstream_port``,
+        or an ephemeral port)."""
         loop = self._loop = asyncio.get_running_loop()
         self._listen, _ = await loop.create_datagram_endpoint(
             lambda: _Side(self, "forward"), local_addr=self.listen)
         self._upstream, _ = await loop.create_datagram_endpoint(
-            lambda: _Side(self, "back"), local_addr=(self.listen[0], 0))
+            lambda: _Side(self, "back"), local_addr=(self.listen[0], self.upstream_port))
 
     def close(self) -> None:
         for t in self._timers:
@@ -282,20 +284,24 @@ class ImpairmentProxy:
 
 
 # -- the command -----------------------------------------------------------------------------
-def _link_spec(text: str) -> tuple[int, int]:
+def _link_spec(text: str) -> tuple[int, int, int]:
     try:
-        listen, target = (int(p) for p in text.split(":"))
+        ports = [int(p) for p in text.split(":")]
+        if len(ports) not in (2, 3) or not all(0 <= p <= 65535 for p in ports):
+            raise ValueError(text)
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected LISTEN_PORT:TARGET_PORT, got {text!r}") \
-            from err
-    return listen, target
+        raise argparse.ArgumentTypeError(
+            f"expected LISTEN_PORT:TARGET_PORT[:FROM_PORT], got {text!r}") from err
+    return ports[0], ports[1], ports[2] if len(ports) == 3 else 0
 
 
 def add_impair_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack impair`` arguments."""
     parser.add_argument("--link", type=_link_spec, action="append", required=True,
-                        metavar="LISTEN:TARGET",
-                        help="listen on LISTEN, forward to TARGET (once per vehicle link)")
+                        metavar="LISTEN:TARGET[:FROM]",
+                        help="listen on LISTEN, forward to TARGET from port FROM (default: any; "
+                        "a fixed FROM lets a restarted proxy keep both addresses), once per "
+                        "vehicle link")
     parser.add_argument("--host", default="127.0.0.1", help="address of every port")
     parser.add_argument("--loss", type=float, default=0.0, help="drop probability")
     parser.add_argument("--delay", type=float, default=0.0, metavar="S", help="one-way delay")
@@ -327,8 +333,9 @@ def impair(args: argparse.Namespace) -> int:
         return 2
     fwd = imp if args.direction in ("both", "forward") else CLEAN
     back = imp if args.direction in ("both", "back") else CLEAN
-    links = [ProxyLink(f"link{k}", (args.host, lp), (args.host, tp), fwd, back, args.seed)
-             for k, (lp, tp) in enumerate(args.link)]
+    links = [ProxyLink(f"link{k}", (args.host, lp), (args.host, tp), fwd, back, args.seed,
+                       upstream_port=up)
+             for k, (lp, tp, up) in enumerate(args.link)]
     proxy = ImpairmentProxy(links)
     if args.settings is not None:
         try:
@@ -424,8 +431,9 @@ async def _serve(proxy: ImpairmentProxy, duration_s: float | None,
         async with proxy:
             if settings_path is not None:
                 loop.add_signal_handler(signal.SIGHUP, reload)
-            output.json_line({"event": "start", "links": {
-                n: [link.listen[1], link.target[1]] for n, link in proxy.links.items()}})
+            output.json_line({"event": "start", "links": {  # listen, target, from
+                n: [link.listen[1], link.target[1], link.upstream_address[1]]
+                for n, link in proxy.links.items()}})
             try:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), duration_s)

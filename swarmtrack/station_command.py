@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +126,7 @@ def _with_api(args: argparse.Namespace, scenario: Scenario, path: Path,
     from api.service import MissionService
     from api.settings import Settings, resolve_token
     from api.station_process import StationLauncher
+    from swarmtrack.priority import lower_priority
 
     settings = Settings()
     if args.api_host is not None:
@@ -136,10 +136,8 @@ def _with_api(args: argparse.Namespace, scenario: Scenario, path: Path,
         where = "" if args.mission_dir is None else f" (saved in {args.mission_dir}/api_token)"
         output.note("gcs", f"API token{where}: {token}")
     service = MissionService(StationLauncher(config), settings.max_missions)
-    if settings.nice:
-        # after the launcher started its fork server: the missions keep our niceness, 0
-        # (Linux keeps it per thread; threads this one starts from now on inherit it)
-        os.nice(settings.nice)
+    # after the launcher started its fork server: the missions keep the normal priority
+    lower_priority(settings.priority)
     mission = service.add(scenario, f"file:{path}", path, duration_s=args.duration)
 
     def on_event(record: dict[str, Any]) -> None:

@@ -155,3 +155,46 @@ def test_settings_change_on_sighup_and_the_sockets_stay(tmp_path: Any) -> None:
         proc.stdout.close()
         station.close()
         vehicle.close()
+
+
+def test_a_restarted_proxy_keeps_both_addresses() -> None:
+    """Issue 14, item 7: "the proxy restarted on the same address". With its forwarding
+    port fixed (``--link LISTEN:TARGET:FROM``) a new proxy on the same ports is, to the
+    station, the same peer: no address change, no re-binding."""
+    from swarmtrack.impair import _link_spec
+
+    assert _link_spec("1:2:3") == (1, 2, 3) and _link_spec("1:2") == (1, 2, 0)
+    with pytest.raises(Exception, match="LISTEN_PORT:TARGET_PORT"):
+        _link_spec("1:2:3:4")
+
+    async def main_() -> list[Any]:
+        loop = asyncio.get_running_loop()
+        seen: list[Any] = []
+
+        class Station(asyncio.DatagramProtocol):
+            def datagram_received(self, data: bytes, addr: Any) -> None:
+                seen.append(addr)
+
+        station, _ = await loop.create_datagram_endpoint(Station, local_addr=("127.0.0.1", 0))
+        vehicle, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                         local_addr=("127.0.0.1", 0))
+        listen, upstream = _port(), _port()
+        target = station.get_extra_info("sockname")[:2]
+        for _ in range(2):  # the proxy, then a new one on the same ports
+            link = ProxyLink("v0", ("127.0.0.1", listen), target, upstream_port=upstream)
+            await link.start()
+            assert link.upstream_address == ("127.0.0.1", upstream)
+            want = len(seen) + 1
+            vehicle.sendto(b"hello", ("127.0.0.1", listen))
+            for _ in range(100):
+                if len(seen) >= want:
+                    break
+                await asyncio.sleep(0.01)
+            link.close()
+            await asyncio.sleep(0.05)
+        station.close()
+        vehicle.close()
+        return seen
+
+    seen = asyncio.run(main_())
+    assert len(seen) == 2 and seen[0] == seen[1], seen

@@ -188,3 +188,32 @@ def test_bad_odometry_is_counted_and_reported_once_and_changes_nothing() -> None
     assert [p.t_s for p in f.vehicles[0].poses] == [0.0]  # nothing else changed
     assert f.on_message(0, odometry(0.3, 6.0, 0.0)) == "ODOMETRY"
     assert len(f.vehicles[0].poses) == 2
+
+
+@pytest.mark.parametrize(("age_s", "restored"), [(15.0, True), (59.0, True), (61.0, False)])
+def test_a_restarted_station_resumes_an_old_track_as_lost(age_s: float,
+                                                          restored: bool) -> None:
+    """Found by ``swarmtrack bench faults`` (station killed for 15 s): a track older than
+    ``lost_after_s`` was dropped, the vehicles had loitered away from the target, and the
+    mission never reacquired it (``target_not_acquired``). Now a track up to
+    ``tracker.restore_max_age_s`` old is resumed, predicted across the gap by the first step,
+    and flown to as a lost track."""
+    from gcs.mission import MissionRecorder, Resumable
+    from gcs.records.reader import Estimate, MissionSnapshot
+    from gcs.station import GroundStation, StationConfig
+    from planner.config import load_scenario
+
+    sc = load_scenario("scenarios/paper.toml")
+    station = GroundStation(sc, StationConfig.local(3))
+    station.recorder = MissionRecorder(sc, None, None)
+    mean = np.array([100.0, 50.0, 0.3, 10.0, 0.0])
+    snap = MissionSnapshot(1, "paper", {}, "", "running", 10.0, 10.0,
+                           estimates={"target": Estimate(10.0, mean, np.eye(5))})
+    station._restore(Resumable(1, 0.0, snap), 10.0 + age_s)
+    kinds = [e["kind"] for e in station.recorder.events]
+    if restored:
+        assert kinds == ["track_restored"] and station.pipeline.ukf is not None
+        assert station.control.last_t == 10.0  # the first step predicts across the gap
+        assert station.pipeline.last_seen_s == 10.0  # lost until a fix
+    else:
+        assert kinds == ["track_not_restored"] and station.pipeline.ukf is None
