@@ -188,10 +188,19 @@ class RunningMetrics:
         total = int(self.solve_hist.sum())
         if not total:
             return None
-        # numpy's linear percentile lies between the order statistics around rank q·(n−1)
+        # numpy's linear percentile: between the order statistics around rank q·(n−1),
+        # each taken at its bin's centre
         rank = q * (total - 1)
-        k = int(np.searchsorted(np.cumsum(self.solve_hist), math.floor(rank) + 1))
-        return _r(_SOLVE_MIN_MS * SOLVE_BIN_RATIO ** (k + 0.5))
+        cum = np.cumsum(self.solve_hist)
+        lo = math.floor(rank)
+        hi = min(lo + 1, total - 1)
+
+        def order_statistic(i: int) -> float:
+            k = int(np.searchsorted(cum, i + 1))
+            return float(_SOLVE_MIN_MS * SOLVE_BIN_RATIO ** (k + 0.5))
+
+        a, b = order_statistic(lo), order_statistic(hi)
+        return _r(a + (rank - lo) * (b - a))
 
     def figures(self) -> dict[str, Any]:
         """The figures so far, named and rounded as ``compute_metrics`` names and rounds them."""

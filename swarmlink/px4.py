@@ -102,9 +102,10 @@ LOITER = Px4Mode(MainMode.AUTO, AutoSubMode.LOITER)
 RTL = Px4Mode(MainMode.AUTO, AutoSubMode.RTL)
 LAND = Px4Mode(MainMode.AUTO, AutoSubMode.LAND)
 TAKEOFF = Px4Mode(MainMode.AUTO, AutoSubMode.TAKEOFF)
+MISSION = Px4Mode(MainMode.AUTO, AutoSubMode.MISSION)
 
 #: The modes the emulator can fly; requests for any other mode are denied.
-SUPPORTED_MODES: tuple[Px4Mode, ...] = (OFFBOARD, POSCTL, LOITER, RTL, LAND, TAKEOFF)
+SUPPORTED_MODES: tuple[Px4Mode, ...] = (OFFBOARD, POSCTL, LOITER, RTL, LAND, TAKEOFF, MISSION)
 
 #: Base-mode flags (MAV_MODE_FLAG).
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1

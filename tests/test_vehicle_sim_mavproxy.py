@@ -7,11 +7,13 @@ is changed with ``long DO_SET_MODE 1 <main> <sub>``, which MAVProxy sends as COM
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -33,58 +35,95 @@ def _wait_for(lines: list[str], text: str, timeout_s: float) -> bool:
     return False
 
 
+@contextlib.contextmanager
+def _mavproxy(master_port: int, workdir: Path) -> Iterator[tuple[subprocess.Popen[str],
+                                                                 list[str]]]:
+    """Headless MAVProxy on ``udpin:127.0.0.1:master_port``; yields it and its output lines
+    (filled by a reader thread), and exits it (or kills it) afterwards."""
+    proc = subprocess.Popen(
+        [sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{master_port}",
+         "--nowait", "--state-basedir", str(workdir)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=workdir)
+    lines: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    assert proc.stdin is not None
+    try:
+        yield proc, lines
+    finally:
+        try:
+            proc.stdin.write("exit\n")
+            proc.stdin.flush()
+        except BrokenPipeError:
+            pass
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        proc.stdin.close()
+        reader.join(timeout=5)
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+def _send(proc: subprocess.Popen[str], line: str) -> None:
+    assert proc.stdin is not None
+    proc.stdin.write(line + "\n")
+    proc.stdin.flush()
+
+
 @pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed")
 def test_mavproxy_sees_vehicles_and_changes_mode(tmp_path: Path) -> None:
     base = free_base_port(3)
-    with launch_sim("paper", base, ["--duration", "0"]) as sim:
-        proc = subprocess.Popen(
-            [sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{sim.ports.gcs_port}",
-             "--nowait", "--state-basedir", str(tmp_path)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            cwd=tmp_path)
-        lines: list[str] = []
+    with launch_sim("paper", base, ["--duration", "0"]) as sim, \
+            _mavproxy(sim.ports.gcs_port, tmp_path) as (proc, lines):
+        for k in (1, 2, 3):
+            assert _wait_for(lines, f"Detected vehicle {k}:1", 20), "".join(lines)
+        assert _wait_for(lines, "Mode LOITER", 5), "".join(lines)
+        assert _wait_for(lines, "ARMED", 5)
+        _send(proc, "vehicle 2")
+        time.sleep(1.0)
+        _send(proc, "long DO_SET_MODE 1 3 0")  # POSCTL
+        assert _wait_for(lines, "DO_SET_MODE: ACCEPTED", 10), "".join(lines)
+        assert _wait_for(lines, "Mode POSCTL", 10), "".join(lines)
+        with MavClient(sim.ports.api_port + 1) as api2:  # vehicle 2's API link agrees
+            hb = api2.recv_match("HEARTBEAT", 5.0)
+            assert modes.Px4Mode.from_custom_mode(hb.custom_mode) == modes.POSCTL
+        with MavClient(sim.ports.api_port) as api1:  # and vehicle 1 is unchanged
+            hb = api1.recv_match("HEARTBEAT", 5.0)
+            assert modes.Px4Mode.from_custom_mode(hb.custom_mode) == modes.LOITER
+        _send(proc, "status HEARTBEAT")
+        assert _wait_for(lines, "autopilot : 12", 5)
 
-        def pump() -> None:
-            assert proc.stdout is not None
-            for line in proc.stdout:
-                lines.append(line)
 
-        reader = threading.Thread(target=pump, daemon=True)
-        reader.start()
-        assert proc.stdin is not None
-        try:
-            for k in (1, 2, 3):
-                assert _wait_for(lines, f"Detected vehicle {k}:1", 20), "".join(lines)
-            assert _wait_for(lines, "Mode LOITER", 5), "".join(lines)
-            assert _wait_for(lines, "ARMED", 5)
-            proc.stdin.write("vehicle 2\n")
-            proc.stdin.flush()
-            time.sleep(1.0)
-            proc.stdin.write("long DO_SET_MODE 1 3 0\n")  # POSCTL
-            proc.stdin.flush()
-            assert _wait_for(lines, "DO_SET_MODE: ACCEPTED", 10), "".join(lines)
-            assert _wait_for(lines, "Mode POSCTL", 10), "".join(lines)
-            with MavClient(sim.ports.api_port + 1) as api2:  # vehicle 2's API link agrees
-                hb = api2.recv_match("HEARTBEAT", 5.0)
-                assert modes.Px4Mode.from_custom_mode(hb.custom_mode) == modes.POSCTL
-            with MavClient(sim.ports.api_port) as api1:  # and vehicle 1 is unchanged
-                hb = api1.recv_match("HEARTBEAT", 5.0)
-                assert modes.Px4Mode.from_custom_mode(hb.custom_mode) == modes.LOITER
-            proc.stdin.write("status HEARTBEAT\n")
-            proc.stdin.flush()
-            assert _wait_for(lines, "autopilot : 12", 5)
-        finally:
-            try:
-                proc.stdin.write("exit\n")
-                proc.stdin.flush()
-            except BrokenPipeError:
-                pass
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-            proc.stdin.close()
-            reader.join(timeout=5)
-            if proc.stdout is not None:
-                proc.stdout.close()
+@pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed")
+def test_mavproxy_wp_load_and_list(tmp_path: Path) -> None:
+    """Issue 18: MAVProxy's ``wp load`` uploaded nothing. A QGC WPL file of 4 items is
+    uploaded to vehicle 1 and listed back."""
+    base = free_base_port(3)
+    lat0, lon0 = 47.3977, 8.5456  # near the scenarios' origin; any valid point will do
+    rows = [f"{k}\t{int(k == 0)}\t{0 if k == 0 else 3}\t16\t0\t0\t0\t0\t"
+            f"{lat0 + 0.002 * k:.7f}\t{lon0 + 0.001 * k:.7f}\t{300.0 if k else 0.0}\t1"
+            for k in range(4)]
+    plan = tmp_path / "plan.txt"
+    plan.write_text("QGC WPL 110\n" + "\n".join(rows) + "\n", encoding="utf-8")
+    with launch_sim("paper", base, ["--duration", "0"]) as sim, \
+            _mavproxy(sim.ports.api_port, tmp_path) as (proc, lines):
+        assert _wait_for(lines, "Detected vehicle 1:1", 20), "".join(lines)
+        time.sleep(1.0)
+        _send(proc, f"wp load {plan}")
+        assert _wait_for(lines, "Sent all 4 waypoints", 20), "".join(lines)
+        with MavClient(sim.ports.gcs_port) as gcs:  # vehicle 1 holds them now
+            cur = [m for m in gcs.drain(2.5) if m.get_type() == "MISSION_CURRENT"]
+            totals = {m.get_srcSystem(): m.total for m in cur}
+            assert totals.get(1) == 4 and totals.get(2) == 0xFFFF, totals  # 2: none
+        _send(proc, "wp list")
+        assert _wait_for(lines, "Saved 4 waypoints", 20), "".join(lines)

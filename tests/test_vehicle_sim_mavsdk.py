@@ -138,3 +138,102 @@ def test_mavsdk_three_vehicles(sim: SimProcess) -> None:
                 assert math.hypot(vn - commands[i][0], ve - commands[i][1]) < 3.0
 
     _run(main())
+
+
+def _offset(lat: float, lon: float, east_m: float, north_m: float) -> tuple[float, float]:
+    return (lat + north_m / 111_320.0,
+            lon + east_m / (111_320.0 * math.cos(math.radians(lat))))
+
+
+def test_mavsdk_mission_upload_download_and_fly(sim: SimProcess) -> None:
+    """Issue 18: mission upload timed out and Start mission was denied. Five waypoints
+    uploaded, downloaded back, flown in AUTO.MISSION; ``mission_progress`` reaches 5/5."""
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+
+    async def main() -> None:
+        async with await _connect([sim.ports.api_port]) as m:
+            system = await m.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            tel, mission = TelemetryAsync(system), MissionAsync(system)
+            pos = await _first(tel.subscribe_position())
+            head = await _first(tel.subscribe_heading())
+            h = math.radians(head.heading_deg)
+            legs = [(350.0, 0.0), (650.0, 250.0), (650.0, -250.0), (350.0, -400.0),
+                    (150.0, -200.0)]  # (ahead, right) of the vehicle, metres
+            items = []
+            for ahead, right in legs:
+                east = ahead * math.sin(h) + right * math.cos(h)
+                north = ahead * math.cos(h) - right * math.sin(h)
+                lat, lon = _offset(pos.latitude_deg, pos.longitude_deg, east, north)
+                items.append(MissionItem(
+                    latitude_deg=lat, longitude_deg=lon,
+                    relative_altitude_m=pos.relative_altitude_m, is_fly_through=True,
+                    camera_action=MissionItem.CameraAction.NONE,
+                    vehicle_action=MissionItem.VehicleAction.NONE))
+            await mission.upload_mission(MissionPlan(items))
+            back = await mission.download_mission()
+            assert len(back.mission_items) == 5
+            assert back.mission_items[2].latitude_deg == pytest.approx(items[2].latitude_deg,
+                                                                       abs=1e-6)
+            await mission.start_mission()
+            assert await _first(tel.subscribe_flight_mode(),
+                                lambda f: f == FlightMode.MISSION, 10.0)
+            progress = await _first(mission.subscribe_mission_progress(),
+                                    lambda p: p.current == 5 and p.total == 5, 75.0)
+            assert progress is not None, "the mission did not reach 5/5"
+            assert await mission.is_mission_finished()
+
+    _run(main())
+
+
+def test_mavsdk_goto_orbit_speed_and_offboard_position(sim: SimProcess) -> None:
+    """Issue 18: Go-to, Orbit and Change speed were unsupported, offboard position setpoints
+    rejected. Each is now flown as PX4's fixed wing flies it, checked against the emulator's
+    own telemetry on its GCS link."""
+    from mavsdk.plugins.action import OrbitYawBehavior
+    from mavsdk.plugins.offboard import PositionNedYaw
+
+    def distance_m(a: Any, lat: float, lon: float) -> float:
+        dn = (a.latitude_deg - lat) * 111_320.0
+        de = (a.longitude_deg - lon) * 111_320.0 * math.cos(math.radians(lat))
+        return math.hypot(dn, de)
+
+    async def main() -> None:
+        async with await _connect([sim.ports.api_port]) as m:
+            system = await m.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            pos = await _first(tel.subscribe_position())
+            amsl = pos.absolute_altitude_m
+            await act.set_current_speed(35.0)  # the automatic modes' speed
+            # go-to 800 m north: it flies there and circles the point (Hold)
+            lat, lon = _offset(pos.latitude_deg, pos.longitude_deg, 0.0, 800.0)
+            await act.goto_location(lat, lon, amsl + 20.0, 0.0)
+            near = await _first(tel.subscribe_position(),
+                                lambda p: distance_m(p, lat, lon) < 200.0, 60.0)
+            assert near is not None, "go-to not flown"
+            assert await _first(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD)
+            # orbit of 300 m about the same point: the distance settles near the radius
+            await act.do_orbit(300.0, 20.0, OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER,
+                               lat, lon, amsl)
+            on_circle = await _first(tel.subscribe_position(),
+                                     lambda p: abs(distance_m(p, lat, lon) - 300.0) < 40.0,
+                                     60.0)
+            assert on_circle is not None, "orbit not flown"
+            # offboard position: a point 600 m east of the vehicle, in the local NED frame
+            ned = await _first(tel.subscribe_position_velocity_ned())
+            goal = PositionNedYaw(ned.position.north_m, ned.position.east_m + 600.0,
+                                  ned.position.down_m, 90.0)
+            await off.set_position_ned(goal)
+            await off.start()
+            assert await _first(tel.subscribe_flight_mode(),
+                                lambda f: f == FlightMode.OFFBOARD)
+            arrived = await _first(
+                tel.subscribe_position_velocity_ned(),
+                lambda p: math.hypot(p.position.north_m - goal.north_m,
+                                     p.position.east_m - goal.east_m) < 200.0, 60.0)
+            assert arrived is not None, "offboard position not flown"
+            await off.stop()
+
+    _run(main())

@@ -99,6 +99,8 @@ def vehicle_params(scenario: Scenario, index: int, system_id: int) -> ParamStore
         Param("COM_OF_LOSS_T", a.offboard_loss_timeout_s, minimum=0.1, maximum=60.0),
         Param("COM_OBL_RC_ACT", 5, int32, choices=tuple(OFFBOARD_LOSS_ACTIONS)),
         Param("NAV_LOITER_RAD", 80.0, minimum=25.0, maximum=1000.0),
+        Param("NAV_ACC_RAD", 25.0, minimum=1.0, maximum=500.0),
+        Param("GF_ACTION", 2, int32, choices=(0, 1, 2, 3, 5)),
         Param("RTL_RETURN_ALT", altitude_m, minimum=10.0, maximum=2000.0),
         Param("MIS_TAKEOFF_ALT", altitude_m, minimum=10.0, maximum=2000.0),
         Param("FW_AIRSPD_MIN", a.speed_min_mps, writable=False),

@@ -10,9 +10,15 @@ Commands (COMMAND_LONG and COMMAND_INT), answered with COMMAND_ACK from (sysid, 
 sender, idempotent under retries: COMPONENT_ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF (param7
 altitude AMSL, as MAVSDK sends it), NAV_LAND, NAV_RETURN_TO_LAUNCH, REQUEST_MESSAGE,
 SET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES (the deprecated form of
-REQUEST_MESSAGE(AUTOPILOT_VERSION)); anything else is MAV_RESULT_UNSUPPORTED. Also handled:
-SET_MODE, SET_POSITION_TARGET_LOCAL_NED, the parameter protocol (PX4 bytewise encoding),
-PING, TIMESYNC (``tc1`` = simulation time in ns) and MISSION_REQUEST_LIST (no mission: count 0).
+REQUEST_MESSAGE(AUTOPILOT_VERSION)), DO_CHANGE_SPEED, DO_REPOSITION (go-to: AUTO.LOITER about
+the point), DO_ORBIT (AUTO.LOITER of the radius, direction and speed asked),
+DO_SET_MISSION_CURRENT, MISSION_START; anything else is MAV_RESULT_UNSUPPORTED. Also
+handled: SET_MODE; SET_POSITION_TARGET_LOCAL_NED and SET_POSITION_TARGET_GLOBAL_INT
+(velocity, position, or both); the parameter protocol (PX4 bytewise encoding); PING;
+TIMESYNC (``tc1`` = simulation time in ns); the mission protocol for the flight plan, the
+geofence and the rally points (:mod:`vehicle_sim.mission`, and MISSION_SET_CURRENT), flown
+in AUTO.MISSION (:mod:`vehicle_sim.mission_flight`), with MISSION_CURRENT at 1 Hz and on
+each change and MISSION_ITEM_REACHED per item done.
 """
 
 from __future__ import annotations
@@ -22,10 +28,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
+from planner.frames import geodetic_to_enu
 from swarmlink import SIM_COMPONENT_ID
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import Endpoint
+from vehicle_sim.mission import MissionProtocol
 from vehicle_sim.params import Param, encode_value
 from vehicle_sim.telemetry import TelemetryBuilder
 from vehicle_sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, WARNING, Vehicle
@@ -41,9 +51,18 @@ SLOW_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 FAST_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                 M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ODOMETRY)
+
+
+MISSION_MESSAGES = frozenset({
+    M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST,
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
+    M.MAVLINK_MSG_ID_MISSION_ACK})
 
 
 def default_streams_hz(telemetry_hz: float) -> dict[int, float]:
@@ -77,6 +96,7 @@ class VehicleNode:
         self.on_event = on_event
         self._last_setpoint_warning_s = -math.inf
         self._t_s = 0.0
+        self.missions = MissionProtocol(on_plan=vehicle.load_plan)
 
     @property
     def system_id(self) -> int:
@@ -87,6 +107,7 @@ class VehicleNode:
         """Send the telemetry due at ``t_s`` on each link and any pending STATUSTEXT."""
         self._t_s = t_s
         self.flush_events()
+        self._mission_news(t_s)
         built: dict[int, mavlink.MAVLink_message | None] = {}  # once for all links
         for ep in self.links:
             for msg_id in ep.streams.due(t_s):
@@ -124,7 +145,33 @@ class VehicleNode:
             return b.gps_raw_int(t_s)
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             return b.system_time(t_s)
+        if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self._mission_current()
         return None
+
+    def _mission_current(self) -> mavlink.MAVLink_message:
+        f = self.vehicle.flight
+        total = len(f.items) if f.items else 0xFFFF  # UINT16_MAX: no mission on the vehicle
+        seq = min(f.current, max(len(f.items) - 1, 0))
+        in_mission = 1 if self.vehicle.mode == modes.MISSION else 2
+        return M.MAVLink_mission_current_message(seq, total, f.state, in_mission)
+
+    def _mission_news(self, t_s: float) -> None:
+        """MISSION_ITEM_REACHED per item done, MISSION_CURRENT when it changed, and the
+        re-requests of a stalled upload."""
+        f = self.vehicle.flight
+        reached, f.reached = f.reached, []
+        for seq in reached:
+            msg = M.MAVLink_mission_item_reached_message(seq)
+            for ep in self.links:
+                ep.send(msg)
+        if f.changed:
+            f.changed = False
+            current = self._mission_current()
+            for ep in self.links:
+                ep.send(current)
+        for ep, msg in self.missions.poll(t_s):
+            ep.send(msg)
 
     def flush_events(self) -> None:
         events, self.vehicle.events = self.vehicle.events, []
@@ -178,6 +225,8 @@ class VehicleNode:
             self._command(ep, msg)
         elif mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             self._setpoint(msg)
+        elif mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
+            self._setpoint_global(msg)
         elif mid == M.MAVLINK_MSG_ID_SET_MODE:
             mode = modes.mode_from_set_mode(msg.base_mode, (msg.custom_mode >> 16) & 0xFF,
                                             (msg.custom_mode >> 24) & 0xFF)
@@ -190,15 +239,85 @@ class VehicleNode:
             self._param_read(ep, msg)
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
             self._param_set(ep, msg)
-        elif mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
-            ep.send(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    0, msg.mission_type))
+        elif mid in MISSION_MESSAGES:
+            self._mission(ep, mid, msg, t_s)
         self.flush_events()
+
+    def _mission(self, ep: Endpoint, mid: int, msg: Any, t_s: float) -> None:
+        p = self.missions
+        if mid == M.MAVLINK_MSG_ID_MISSION_COUNT:
+            replies = p.on_count(ep, msg, t_s)
+        elif mid in (M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM):
+            replies = p.on_item(ep, msg, t_s)
+        elif mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            replies = p.on_request_list(ep, msg)
+        elif mid in (M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST):
+            replies = p.on_request(ep, msg)
+        elif mid == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL:
+            replies = p.on_clear_all(ep, msg)
+        elif mid == M.MAVLINK_MSG_ID_MISSION_SET_CURRENT:
+            # PX4 answers with MISSION_CURRENT, the new one or, refused, the old one
+            self.vehicle.flight.set_current(int(msg.seq))
+            replies = [(ep, self._mission_current())]
+        else:  # MISSION_ACK: the end of a download
+            replies = []
+        for out_ep, out in replies:
+            out_ep.send(out)
 
     def _setpoint(self, msg: Any) -> None:
         self.stats.setpoints += 1
         err = self.vehicle.offer_setpoint(msg.coordinate_frame, msg.type_mask,
-                                          (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate)
+                                          (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate,
+                                          (msg.x, msg.y, msg.z))
+        self._setpoint_result(err)
+
+    def _setpoint_global(self, msg: Any) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: latitude and longitude (degrees × 1e7) and an
+        altitude above mean sea level (GLOBAL_INT) or home (GLOBAL_RELATIVE_ALT_INT)."""
+        self.stats.setpoints += 1
+        frame = int(msg.coordinate_frame)
+        if frame not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            self._setpoint_result(f"Setpoint rejected: frame {frame} unsupported")
+            return
+        position = self._enu_of(msg.lat_int * 1e-7, msg.lon_int * 1e-7, float(msg.alt),
+                                frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        err = self.vehicle.offer_setpoint(1, msg.type_mask, (msg.vx, msg.vy, msg.vz), msg.yaw,
+                                          msg.yaw_rate, position, position_is_enu=True)
+        self._setpoint_result(err)
+
+    def _enu_of(self, lat_deg: float, lon_deg: float, alt_m: float,
+                relative: bool) -> tuple[float, float, float]:
+        """A global position as ENU about the scenario's origin (NaN when it is not one)."""
+        o = self.builder.scenario.origin
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and math.isfinite(alt_m)
+                and abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0):
+            return (math.nan, math.nan, math.nan)
+        enu = geodetic_to_enu(lat_deg, lon_deg, alt_m + (o.alt_m if relative else 0.0),
+                              o.lat_deg, o.lon_deg, o.alt_m)
+        return (float(enu[0]), float(enu[1]), float(enu[2]))
+
+    def _command_target(self, msg: Any) -> tuple[Any, float | None]:
+        """A command's (x, y) position in ENU, or None (unset: NaN, or 0, 0 in COMMAND_INT),
+        and its altitude (None: unchanged). COMMAND_LONG carries degrees and an altitude above
+        mean sea level (as PX4 reads it); COMMAND_INT its frame's."""
+        if msg.get_msgId() == M.MAVLINK_MSG_ID_COMMAND_INT:
+            lat, lon, alt = msg.x * 1e-7, msg.y * 1e-7, float(msg.z)
+            relative = int(msg.frame) in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                          M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            unset = msg.x == 0 and msg.y == 0
+        else:
+            lat, lon, alt = float(msg.param5), float(msg.param6), float(msg.param7)
+            relative, unset = False, not (math.isfinite(lat) and math.isfinite(lon))
+        xy = None
+        if not unset:
+            e, n, _ = self._enu_of(lat, lon, 0.0, True)
+            xy = None if not math.isfinite(e) else np.array([e, n])
+        altitude = None
+        if math.isfinite(alt):
+            altitude = alt if relative else alt - self.builder.scenario.origin.alt_m
+        return xy, altitude
+
+    def _setpoint_result(self, err: str | None) -> None:
         if err is not None:
             self.stats.setpoints_rejected += 1
             if self._t_s - self._last_setpoint_warning_s >= SETPOINT_WARNING_INTERVAL_S:
@@ -227,6 +346,27 @@ class VehicleNode:
         elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = math.isfinite(p2) and ep.streams.set_interval(_int(p1), p2, self._t_s)
             result = ACCEPTED if ok else DENIED
+        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            result = v.change_speed(p2)
+        elif cmd == M.MAV_CMD_DO_REPOSITION:
+            xy, alt = self._command_target(msg)
+            result = DENIED if xy is None else v.reposition(xy, alt)
+            if result == ACCEPTED and math.isfinite(p1) and p1 > 0:
+                v.change_speed(p1)
+        elif cmd == M.MAV_CMD_DO_ORBIT:
+            xy, alt = self._command_target(msg)
+            speed = p2 if math.isfinite(p2) and p2 > 0 else None
+            result = v.orbit(xy, p1, speed, alt)
+        elif cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
+            result = ACCEPTED if v.flight.set_current(_int(p1)) else DENIED
+        elif cmd == M.MAV_CMD_MISSION_START:
+            first = _int(p1, 0)
+            if not v.flight.items or (first != 0 and not v.flight.set_current(first)):
+                result = DENIED
+            else:
+                if first == 0 and v.flight.complete:
+                    v.flight.set_current(0)
+                result = v.set_mode(modes.MISSION)
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             msg_id = _int(p1) if cmd == M.MAV_CMD_REQUEST_MESSAGE else (
                 M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)

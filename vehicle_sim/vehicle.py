@@ -60,6 +60,9 @@ from planner.angles import FloatArray, wrap_angle
 from planner.config import Scenario
 from planner.models import clip_input, uav_step
 from swarmlink import px4 as modes
+from swarmlink import swarmtrack as mavlink
+from vehicle_sim.mission import MissionItem
+from vehicle_sim.mission_flight import GEOFENCE_ACTIONS, Geofence, MissionFlight
 from vehicle_sim.params import OFFBOARD_LOSS_ACTIONS, ParamStore, vehicle_params
 from vehicle_sim.truth import NavigationError
 
@@ -69,6 +72,8 @@ K_ALT_PER_S = 0.2
 MIN_COURSE_SPEED_MPS = 0.5
 MAX_SETPOINT_SPEED_MPS = 200.0
 MAX_SETPOINT_YAW_RATE_RADPS = 10.0
+MAX_SETPOINT_DISTANCE_M = 1e6
+MIN_ORBIT_RADIUS_M, MAX_ORBIT_RADIUS_M = 25.0, 10_000.0
 GRAVITY_MPS2 = 9.80665
 
 # MAV_RESULT
@@ -77,6 +82,7 @@ ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
 
 # SET_POSITION_TARGET_*.type_mask bits (POSITION_TARGET_TYPEMASK)
+_IGNORE_PX, _IGNORE_PY, _IGNORE_PZ = 1, 2, 4
 _IGNORE_VX, _IGNORE_VY, _IGNORE_VZ = 8, 16, 32
 _IGNORE_YAW, _IGNORE_YAW_RATE = 1024, 2048
 # MAV_FRAME values accepted for velocity setpoints
@@ -94,12 +100,14 @@ class LandedState(IntEnum):
 
 @dataclass(frozen=True)
 class VelocitySetpoint:
-    """A validated offboard setpoint: NED velocity and optional NED yaw / yaw rate."""
+    """A validated offboard setpoint: NED velocity and/or a position (ENU about the origin),
+    and optional NED yaw / yaw rate."""
 
-    velocity_ned_mps: tuple[float, float, float]
+    velocity_ned_mps: tuple[float, float, float] | None
     yaw_ned_rad: float | None
     yaw_rate_ned_radps: float | None
     received_s: float
+    position_enu_m: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -167,6 +175,14 @@ class Vehicle:
         self._loiter_center_m = np.zeros(2)
         self._takeoff_alt_m = float(self.state[2])
         self._t_s = 0.0
+        self._speed_override_mps: float | None = None
+        self._loiter_radius_m: float | None = None
+        self._loiter_ccw = False
+        self._loiter_speed_mps: float | None = None
+        self.flight = MissionFlight(self.scenario)
+        self.fence = Geofence()
+        self.fence_breaches = 0
+        self._fence_breached = False
         self._enter_loiter(self.state[:2].copy(), abeam=True)
 
     # ---------------------------------------------------------------- commands
@@ -210,11 +226,17 @@ class Vehicle:
         if mode == modes.OFFBOARD and not self.setpoints_streaming():
             self._say(WARNING, "Offboard denied: no setpoints streaming")
             return DENIED
+        if mode == modes.MISSION and not self.flight.items:
+            self._say(WARNING, "Mission rejected: no mission")
+            return DENIED
         if mode == modes.TAKEOFF:
             return self.takeoff(None)
         if self.landed == LandedState.ON_GROUND and mode != modes.LAND:
-            # on the ground only take-off moves the vehicle; keep the mode request
+            # on the ground only take-off moves the vehicle (a mission's first item may be
+            # one); keep the mode request
             self.mode = mode
+            if mode == modes.MISSION:
+                self.flight.start()
             return ACCEPTED
         self._enter(mode)
         return ACCEPTED
@@ -242,16 +264,85 @@ class Vehicle:
     def land(self) -> int:
         return self.set_mode(modes.LAND)
 
+    def change_speed(self, speed_mps: float) -> int:
+        """MAV_CMD_DO_CHANGE_SPEED: the speed of the automatic modes (−1: unchanged)."""
+        a = self.airframe
+        if speed_mps == -1.0:
+            return ACCEPTED
+        if not math.isfinite(speed_mps) or not a.speed_min_mps <= speed_mps <= a.speed_max_mps:
+            self._say(WARNING, f"Speed denied: {a.speed_min_mps:g}-{a.speed_max_mps:g} m/s")
+            return DENIED
+        self._speed_override_mps = float(speed_mps)
+        return ACCEPTED
+
+    def reposition(self, center_xy_m: FloatArray, altitude_m: float | None) -> int:
+        """MAV_CMD_DO_REPOSITION (go-to): AUTO.LOITER about the point (PX4's fixed wing)."""
+        if self.crashed or self.landed != LandedState.IN_AIR:
+            return DENIED
+        self._enter(modes.LOITER)
+        self._loiter_center_m = np.asarray(center_xy_m, dtype=float).copy()
+        if altitude_m is not None:
+            self._hold_alt_m = float(altitude_m)
+        self._say(INFO, "Reposition")
+        return ACCEPTED
+
+    def orbit(self, center_xy_m: FloatArray | None, radius_m: float, speed_mps: float | None,
+              altitude_m: float | None) -> int:
+        """MAV_CMD_DO_ORBIT: circle ``center`` (None: here) at ``|radius_m|``, clockwise when
+        positive, at ``speed_mps`` (None: the loiter's); flown as AUTO.LOITER."""
+        if self.crashed or self.landed != LandedState.IN_AIR:
+            return DENIED
+        if not math.isfinite(radius_m) or not MIN_ORBIT_RADIUS_M <= abs(radius_m) \
+                <= MAX_ORBIT_RADIUS_M:
+            self._say(WARNING, f"Orbit denied: radius {MIN_ORBIT_RADIUS_M:g}-"
+                      f"{MAX_ORBIT_RADIUS_M:g} m")
+            return DENIED
+        a = self.airframe
+        if speed_mps is not None and not a.speed_min_mps <= speed_mps <= a.speed_max_mps:
+            speed_mps = float(np.clip(speed_mps, a.speed_min_mps, a.speed_max_mps))
+        self._enter(modes.LOITER)
+        self._loiter_center_m = (self.state[:2].copy() if center_xy_m is None
+                                 else np.asarray(center_xy_m, dtype=float).copy())
+        self._loiter_radius_m = abs(float(radius_m))
+        self._loiter_ccw = radius_m < 0
+        self._loiter_speed_mps = speed_mps
+        if altitude_m is not None:
+            self._hold_alt_m = float(altitude_m)
+        self._say(INFO, "Orbit")
+        return ACCEPTED
+
     def return_to_launch(self) -> int:
         return self.set_mode(modes.RTL)
 
     def offer_setpoint(self, frame: int, type_mask: int, velocity_mps: tuple[float, float, float],
-                       yaw_rad: float, yaw_rate_radps: float) -> str | None:
-        """Validate and store a SET_POSITION_TARGET_LOCAL_NED; returns an error text or None."""
-        error = self._validate_setpoint(frame, type_mask, velocity_mps, yaw_rad, yaw_rate_radps)
+                       yaw_rad: float, yaw_rate_radps: float,
+                       position_m: tuple[float, float, float] | None = None,
+                       position_is_enu: bool = False) -> str | None:
+        """Validate and store a SET_POSITION_TARGET_LOCAL_NED (``position_m`` NED about the
+        origin, or about the vehicle in LOCAL_OFFSET_NED) or, with ``position_is_enu``, a
+        SET_POSITION_TARGET_GLOBAL_INT already converted; returns an error text or None.
+        A setpoint with a position and no velocity is flown to (then circled); one with both
+        flies the velocity."""
+        uses_position = position_m is not None and not type_mask & (
+            _IGNORE_PX | _IGNORE_PY | _IGNORE_PZ)
+        error = self._validate_setpoint(frame, type_mask, velocity_mps, yaw_rad, yaw_rate_radps,
+                                        position_m if uses_position else None, position_is_enu)
         if error is not None:
             self.rejected_setpoints += 1
             return error
+        position_enu = None
+        if uses_position:
+            assert position_m is not None
+            p = np.array(position_m, dtype=float)
+            enu = p if position_is_enu else np.array([p[1], p[0], -p[2]])
+            if not position_is_enu and frame == FRAME_LOCAL_OFFSET_NED:
+                enu = enu + self.estimate().position_m
+            position_enu = (float(enu[0]), float(enu[1]), float(enu[2]))
+        if type_mask & (_IGNORE_VX | _IGNORE_VY | _IGNORE_VZ):
+            self.setpoint = VelocitySetpoint(
+                None, None if type_mask & _IGNORE_YAW else float(yaw_rad), None, self._t_s,
+                position_enu)
+            return None
         v = np.array(velocity_mps, dtype=float)
         if frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
             # forward, right, down in the heading-aligned frame -> NED
@@ -262,18 +353,30 @@ class Vehicle:
             (float(v[0]), float(v[1]), float(v[2])),
             None if type_mask & _IGNORE_YAW else float(yaw_rad),
             None if type_mask & _IGNORE_YAW_RATE else float(yaw_rate_radps),
-            self._t_s,
+            self._t_s, position_enu,
         )
         return None
 
     @staticmethod
     def _validate_setpoint(frame: int, type_mask: int, v: tuple[float, float, float],
-                           yaw: float, yaw_rate: float) -> str | None:
-        if frame not in (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED, FRAME_BODY_NED,
-                         FRAME_BODY_OFFSET_NED):
+                           yaw: float, yaw_rate: float,
+                           position: tuple[float, float, float] | None = None,
+                           position_is_enu: bool = False) -> str | None:
+        if not position_is_enu and frame not in (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED,
+                                                 FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
             return f"Setpoint rejected: frame {frame} unsupported"
-        if type_mask & (_IGNORE_VX | _IGNORE_VY | _IGNORE_VZ):
-            return "Setpoint rejected: velocity required"
+        if position is not None:
+            if frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED) and not position_is_enu:
+                return "Setpoint rejected: body-frame position"
+            if not all(math.isfinite(c) and abs(c) < MAX_SETPOINT_DISTANCE_M for c in position):
+                return "Setpoint rejected: invalid position"
+        velocity_ignored = bool(type_mask & (_IGNORE_VX | _IGNORE_VY | _IGNORE_VZ))
+        if velocity_ignored and position is None:
+            return "Setpoint rejected: position or velocity required"
+        if velocity_ignored:
+            if not type_mask & _IGNORE_YAW and (not math.isfinite(yaw) or abs(yaw) > 2 * math.pi):
+                return "Setpoint rejected: invalid yaw"
+            return None
         if not all(math.isfinite(c) for c in v):
             return "Setpoint rejected: non-finite velocity"
         if math.sqrt(sum(c * c for c in v)) > MAX_SETPOINT_SPEED_MPS:
@@ -294,9 +397,14 @@ class Vehicle:
 
     # ---------------------------------------------------------------- modes
     def _trim_speed(self) -> float:
+        if self._speed_override_mps is not None:
+            return self._speed_override_mps
         return self.params.value("FW_AIRSPD_TRIM")
 
     def _enter_loiter(self, center_xy_m: FloatArray, abeam: bool) -> None:
+        self._loiter_radius_m = None  # NAV_LOITER_RAD, clockwise, at the minimum speed
+        self._loiter_ccw = False
+        self._loiter_speed_mps = None
         if abeam:
             r = self.params.value("NAV_LOITER_RAD")
             b = float(self.state[4])
@@ -315,6 +423,10 @@ class Vehicle:
         elif mode == modes.RTL:
             self._hold_alt_m = self.params.value("RTL_RETURN_ALT")
             self._say(INFO, "Returning to launch")
+        elif mode == modes.MISSION:
+            self.flight.start()
+            self._say(INFO, f"Mission: item {self.flight.current + 1} of "
+                      f"{len(self.flight.items)}")
         if mode != modes.LAND and self.landed == LandedState.LANDING:
             self.landed = LandedState.IN_AIR
 
@@ -341,21 +453,114 @@ class Vehicle:
         return K_YAW_PER_S * float(wrap_angle(course_rad - float(self.state[4])))
 
     def _loiter_guidance(self, center: FloatArray) -> tuple[float, float]:
-        """Clockwise orbit: returns (V, β̇)."""
-        v = self.airframe.speed_min_mps
-        radius = self.params.value("NAV_LOITER_RAD")
+        """The loiter's orbit (NAV_LOITER_RAD clockwise at the minimum speed, unless an orbit
+        or a reposition set another): returns (V, β̇). From afar the course points at the
+        centre, so it also flies there."""
+        v = self._loiter_speed_mps or self.airframe.speed_min_mps
+        radius = self._loiter_radius_m or self.params.value("NAV_LOITER_RAD")
+        sign = -1.0 if self._loiter_ccw else 1.0
         r = self.state[:2] - center
         d = float(np.hypot(r[0], r[1]))
         theta = math.atan2(float(r[1]), float(r[0]))
-        course = theta - math.pi / 2 - math.atan2(d - radius, 0.5 * radius)
-        return v, -v / radius + self._heading_rate(course)
+        course = theta - sign * (math.pi / 2 + math.atan2(d - radius, 0.5 * radius))
+        return v, -sign * v / radius + self._heading_rate(course)
+
+    def _loiter_at(self, center: FloatArray, radius_m: float) -> tuple[float, float]:
+        """Clockwise orbit of ``radius_m`` about ``center``: returns (V, β̇)."""
+        v = self.airframe.speed_min_mps
+        r = self.state[:2] - center
+        d = float(np.hypot(r[0], r[1]))
+        theta = math.atan2(float(r[1]), float(r[0]))
+        course = theta - math.pi / 2 - math.atan2(d - radius_m, 0.5 * radius_m)
+        return v, -v / radius_m + self._heading_rate(course)
+
+    def _mission_speed(self) -> float:
+        a = self.airframe
+        sp = self.flight.speed_mps
+        return float(np.clip(sp, a.speed_min_mps, a.speed_max_mps)) if sp else self._trim_speed()
+
+    def _mission_guidance(self) -> tuple[float, float, float]:
+        """(V, φ_cmd, β̇) for the current item (vehicle_sim.mission_flight)."""
+        item, target = self.flight.item(), self.flight.target()
+        lim = self.airframe.pitch_limit_rad
+        if item is None or target is None:  # complete: circle where it finished
+            speed, yaw_rate = self._loiter_guidance(self._loiter_center_m)
+            return speed, self._altitude_pitch(self._hold_alt_m, speed), yaw_rate
+        if item.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            speed = self._trim_speed()
+            return speed, lim if self.landed == LandedState.TAKEOFF else \
+                self._altitude_pitch(float(target[2]), speed), \
+                self._heading_rate(self._hold_yaw_rad)
+        speed = self._mission_speed()
+        to = target[:2] - self.state[:2]
+        if item.command in (mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TIME):
+            radius = self.flight.loiter_radius(item, self.params.value("NAV_LOITER_RAD"))
+            if float(np.hypot(*to)) <= 2.0 * radius:
+                speed, yaw_rate = self._loiter_at(target[:2], radius)
+                return speed, self._altitude_pitch(float(target[2]), speed), yaw_rate
+        yaw_rate = self._heading_rate(math.atan2(float(to[1]), float(to[0])))
+        return speed, self._altitude_pitch(float(target[2]), speed), yaw_rate
+
+    def _advance_mission(self, t_s: float) -> None:
+        before = self.flight.complete
+        item = self.flight.item()
+        if self.landed == LandedState.TAKEOFF and (
+                item is None or item.command != mavlink.MAV_CMD_NAV_TAKEOFF):
+            self.landed = LandedState.IN_AIR
+        leave = self.flight.advance(self.state[:3], t_s, float(self.u_applied[0]),
+                                    self.airframe.yaw_rate_limit_radps,
+                                    self.params.value("NAV_ACC_RAD"),
+                                    self.params.value("NAV_LOITER_RAD"))
+        if leave == "land":
+            self._enter(modes.LAND)
+        elif leave == "rtl":
+            self._enter(modes.RTL)
+        elif self.flight.complete and not before:
+            self._hold_alt_m = float(self.state[2])
+            self._enter_loiter(self.state[:2], abeam=True)
+            self._say(INFO, "Mission finished, loitering")
+
+    def load_plan(self, mission_type: int, items: list[MissionItem]) -> None:
+        """A plan uploaded or cleared (vehicle_sim.mission.MissionProtocol)."""
+        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.flight.load(items)
+            if self.mode == modes.MISSION and not items:
+                self._enter(modes.LOITER)
+        elif mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
+            self.fence = Geofence.from_items(items, self.scenario)
+            self._fence_breached = False
+
+    def _check_fence(self) -> None:
+        breached = self.fence.breached(self.state[:2])
+        if breached and not self._fence_breached:
+            self.fence_breaches += 1
+            action = int(self.params.value("GF_ACTION"))
+            name = GEOFENCE_ACTIONS.get(action, "warning")
+            self._say(CRITICAL, f"Geofence breached, {name}")
+            target = next((m for m in modes.SUPPORTED_MODES if m.name == name), None)
+            if target is not None and target != self.mode:
+                self._enter(target)
+        self._fence_breached = breached
 
     def command(self) -> FloatArray:
         """The inner loop's ``u = [V, φ̇, β̇]`` for the current mode (before clipping)."""
         s = self.state
         lim = self.airframe.pitch_limit_rad
         mode = self.mode
-        if mode == modes.OFFBOARD and self.setpoint is not None:
+        if mode == modes.OFFBOARD and self.setpoint is not None \
+                and self.setpoint.velocity_ned_mps is None:
+            assert self.setpoint.position_enu_m is not None
+            target = np.array(self.setpoint.position_enu_m)
+            radius = self.params.value("NAV_LOITER_RAD")
+            if float(np.hypot(*(target[:2] - s[:2]))) <= 2.0 * radius:
+                speed, yaw_rate = self._loiter_at(target[:2], radius)
+            else:
+                speed = self._trim_speed()
+                to = target[:2] - s[:2]
+                yaw_rate = self._heading_rate(math.atan2(float(to[1]), float(to[0])))
+            pitch_cmd = self._altitude_pitch(float(target[2]), speed)
+        elif mode == modes.OFFBOARD and self.setpoint is not None:
+            assert self.setpoint.velocity_ned_mps is not None
             vn, ve, vd = self.setpoint.velocity_ned_mps
             vh = math.hypot(vn, ve)
             speed = math.sqrt(vh * vh + vd * vd)
@@ -386,6 +591,8 @@ class Vehicle:
             if self.landed == LandedState.TAKEOFF:
                 pitch_cmd = lim
             yaw_rate = self._heading_rate(self._hold_yaw_rad)
+        elif mode == modes.MISSION:
+            speed, pitch_cmd, yaw_rate = self._mission_guidance()
         elif mode == modes.POSCTL:
             speed = self._trim_speed()
             pitch_cmd = self._altitude_pitch(self._hold_alt_m, speed)
@@ -408,6 +615,11 @@ class Vehicle:
             return
         if self.mode == modes.OFFBOARD and not self.setpoints_streaming():
             self._failsafe()
+        if self.landed == LandedState.ON_GROUND and self.mode == modes.MISSION and self.armed:
+            item = self.flight.item()
+            if item is not None and item.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+                self.landed = LandedState.TAKEOFF  # a mission that starts with its take-off
+                self.u_applied[0] = self._trim_speed()
         if self.landed == LandedState.ON_GROUND:
             self.u_applied = np.zeros(3)
             return
@@ -418,6 +630,10 @@ class Vehicle:
         s[3] = float(np.clip(s[3], -a.pitch_limit_rad, a.pitch_limit_rad))
         self.state = s
         self._check_contacts()
+        if self.mode == modes.MISSION and not self.crashed:
+            self._advance_mission(t_s)
+        if self.fence.active and not self.crashed:
+            self._check_fence()
         if self.mode == modes.TAKEOFF and s[2] >= self._takeoff_alt_m - 1.0:
             self.landed = LandedState.IN_AIR
             self._enter(modes.LOITER)
