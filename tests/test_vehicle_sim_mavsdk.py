@@ -237,3 +237,24 @@ def test_mavsdk_goto_orbit_speed_and_offboard_position(sim: SimProcess) -> None:
             await off.stop()
 
     _run(main())
+
+
+def test_mavsdk_sees_a_refused_parameter_as_a_refusal(sim: SimProcess) -> None:
+    """Issue 18: an out-of-range parameter set showed as TIMEOUT; PARAM_ERROR now tells
+    MAVSDK why, at once."""
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.plugins.param import ParamError
+
+    async def main() -> None:
+        async with await _connect([sim.ports.api_port]) as m:
+            system = await m.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            param = ParamAsync(system)
+            t0 = time.monotonic()
+            with pytest.raises(ParamError, match="VALUE_OUT_OF_RANGE"):
+                await param.set_param_float("COM_OF_LOSS_T", 500.0)
+            assert time.monotonic() - t0 < 2.0  # not a timeout
+            await param.set_param_float("COM_OF_LOSS_T", 2.0)
+            assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(2.0)
+
+    _run(main())

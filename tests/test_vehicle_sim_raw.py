@@ -155,9 +155,22 @@ def test_parameter_protocol_px4_encoding(api: MavClient) -> None:
     api.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 2.5, M.MAV_PARAM_TYPE_REAL32)
     echo = api.recv_match("PARAM_VALUE", 2.0, lambda m: m.param_id == "COM_OF_LOSS_T")
     assert echo.param_value == pytest.approx(2.5)
+    # issue 18: a refused set looked like a timeout; now PARAM_ERROR says why, then the
+    # unchanged value follows (for clients that do not read PARAM_ERROR)
     api.mav.param_set_send(1, 1, b"RDR_HFOV", 3.0, M.MAV_PARAM_TYPE_REAL32)
+    err = api.recv_match("PARAM_ERROR", 2.0, lambda m: m.param_id == "RDR_HFOV")
+    assert err is not None and err.error == M.MAV_PARAM_ERROR_READ_ONLY
     echo = api.recv_match("PARAM_VALUE", 2.0, lambda m: m.param_id == "RDR_HFOV")
     assert echo.param_value == pytest.approx(math.pi / 3, rel=1e-6)  # read-only
+    api.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 500.0, M.MAV_PARAM_TYPE_REAL32)
+    err = api.recv_match("PARAM_ERROR", 2.0, lambda m: m.param_id == "COM_OF_LOSS_T")
+    assert err is not None and err.error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    for send in (lambda: api.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0,
+                                                M.MAV_PARAM_TYPE_REAL32),
+                 lambda: api.mav.param_request_read_send(1, 1, b"NO_SUCH_PARAM", -1)):
+        send()
+        err = api.recv_match("PARAM_ERROR", 2.0, lambda m: m.param_id == "NO_SUCH_PARAM")
+        assert err is not None and err.error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST
 
 
 def test_offboard_flight_and_loss_failsafe(api: MavClient) -> None:

@@ -72,22 +72,30 @@ class ParamStore:
     def value(self, name: str) -> float:
         return self._by_name[name].value
 
-    def set(self, name: str, param_type: int, wire_value: float) -> tuple[Param | None, str]:
-        """Apply a PARAM_SET; returns the parameter (``None`` if unknown) and an error text."""
+    def set(self, name: str, param_type: int,
+            wire_value: float) -> tuple[Param | None, str, int]:
+        """Apply a PARAM_SET; returns the parameter (``None`` if unknown), an error text and
+        the MAV_PARAM_ERROR that PARAM_ERROR carries (NO_ERROR: set)."""
         p = self._by_name.get(name)
         if p is None:
-            return None, f"unknown parameter {name}"
+            return None, f"unknown parameter {name}", PARAM_ERROR_DOES_NOT_EXIST
         if not p.writable:
-            return p, f"{name} is read-only"
+            return p, f"{name} is read-only", PARAM_ERROR_READ_ONLY
         if param_type != p.param_type:
-            return p, f"{name}: wrong type {param_type}"
+            return p, f"{name}: wrong type {param_type}", PARAM_ERROR_TYPE_MISMATCH
         v = decode_value(param_type, wire_value)
         if not math.isfinite(v) or not p.minimum <= v <= p.maximum:
-            return p, f"{name}: {v:g} out of range"
+            return p, f"{name}: {v:g} out of range", PARAM_ERROR_VALUE_OUT_OF_RANGE
         if p.choices and int(v) not in p.choices:
-            return p, f"{name}: {int(v)} not supported"
+            return p, f"{name}: {int(v)} not supported", PARAM_ERROR_VALUE_OUT_OF_RANGE
         p.value = v
-        return p, ""
+        return p, "", PARAM_ERROR_NO_ERROR
+
+
+# MAV_PARAM_ERROR (common.xml, work in progress there; PX4, QGroundControl and MAVSDK read it)
+PARAM_ERROR_NO_ERROR, PARAM_ERROR_DOES_NOT_EXIST, PARAM_ERROR_VALUE_OUT_OF_RANGE = 0, 1, 2
+PARAM_ERROR_PERMISSION_DENIED, PARAM_ERROR_COMPONENT_NOT_FOUND, PARAM_ERROR_READ_ONLY = 3, 4, 5
+PARAM_ERROR_TYPE_MISMATCH = 2  # the enum has no own code for it: the value is not valid
 
 
 def vehicle_params(scenario: Scenario, index: int, system_id: int) -> ParamStore:

@@ -36,7 +36,7 @@ from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
 from vehicle_sim.link import Endpoint
 from vehicle_sim.mission import MissionProtocol
-from vehicle_sim.params import Param, encode_value
+from vehicle_sim.params import PARAM_ERROR_DOES_NOT_EXIST, Param, encode_value
 from vehicle_sim.telemetry import TelemetryBuilder
 from vehicle_sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, WARNING, Vehicle
 
@@ -383,6 +383,11 @@ class VehicleNode:
         return M.MAVLink_param_value_message(p.name.encode(), encode_value(p), p.param_type,
                                              len(self.vehicle.params), index)
 
+    def _param_error(self, ep: Endpoint, msg: Any, name: str, index: int, code: int) -> None:
+        """PARAM_ERROR to the requester (the parameter protocol's refusal, never silence)."""
+        ep.send(M.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                              name.encode()[:16], index, code))
+
     def _param_read(self, ep: Endpoint, msg: Any) -> None:
         store = self.vehicle.params
         if 0 <= msg.param_index < len(store):
@@ -391,16 +396,21 @@ class VehicleNode:
             name = _param_name(msg.param_id)
             found = store.get(name)
             if found is None:
+                self._param_error(ep, msg, name, int(msg.param_index),
+                                  PARAM_ERROR_DOES_NOT_EXIST)
                 return
             p = found
         ep.send(self._param_value(p, store.index(p.name)))
 
     def _param_set(self, ep: Endpoint, msg: Any) -> None:
+        """PARAM_SET: the new value echoed (PARAM_VALUE); refused, PARAM_ERROR and then the
+        unchanged value (what a client that does not read PARAM_ERROR waits for)."""
         store = self.vehicle.params
         name = _param_name(msg.param_id)
-        p, error = store.set(name, msg.param_type, msg.param_value)
+        p, error, code = store.set(name, msg.param_type, msg.param_value)
         if error:
             self.statustext(WARNING, f"Param {error}")
+            self._param_error(ep, msg, name, -1 if p is None else store.index(p.name), code)
         if p is not None:
             ep.send(self._param_value(p, store.index(p.name)))
 
