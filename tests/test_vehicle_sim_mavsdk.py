@@ -258,3 +258,43 @@ def test_mavsdk_sees_a_refused_parameter_as_a_refusal(sim: SimProcess) -> None:
             assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(2.0)
 
     _run(main())
+
+
+def test_mavsdk_geofence_and_rally_points_with_mission_raw(sim: SimProcess) -> None:
+    """Issue 18: geofence and rally upload (mission types FENCE, RALLY), the geofence
+    enforced. A fence the vehicle is outside of, with GF_ACTION 3, sends it home (RTL);
+    rally points go up and come back down through MissionRaw."""
+    from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.plugins.geofence import Circle, FenceType, GeofenceData, Point, Polygon
+    from mavsdk.plugins.mission_raw import MissionItem as RawItem
+
+    async def main() -> None:
+        async with await _connect([sim.ports.api_port]) as m:
+            system = await m.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            tel, fence, raw = TelemetryAsync(system), GeofenceAsync(system), MissionRawAsync(system)
+            pos = await _first(tel.subscribe_position())
+            lat, lon = pos.latitude_deg, pos.longitude_deg
+            rally = [RawItem(k, 6, 5100, 0, 1, 0.0, 0.0, 0.0, 0.0,
+                             int(round((lat + 0.001 * k) * 1e7)), int(round(lon * 1e7)), 100.0,
+                             2) for k in range(2)]
+            await raw.upload_rally_points(rally)
+            back = await raw.download_rallypoints()
+            assert [r.x for r in back] == [r.x for r in rally]
+            await ParamAsync(system).set_param_int("GF_ACTION", 3)  # return on a breach
+            far = [Point(*_offset(lat, lon, e, n)) for e, n in
+                   ((3000.0, 3000.0), (4000.0, 3000.0), (4000.0, 4000.0), (3000.0, 4000.0))]
+            await fence.upload_geofence(GeofenceData(
+                [Polygon(far, FenceType.INCLUSION)],
+                [Circle(Point(*_offset(lat, lon, 3500.0, 3500.0)), 200.0,
+                        FenceType.EXCLUSION)]))
+            assert await _first(tel.subscribe_flight_mode(),
+                                lambda f: f == FlightMode.RETURN_TO_LAUNCH, 10.0)
+            down = await fence.download_geofence()
+            assert len(down.polygons) == 1 and len(down.polygons[0].points) == 4
+            assert len(down.circles) == 1 and down.circles[0].radius == pytest.approx(200.0)
+            await fence.clear_geofence()
+
+    _run(main())
