@@ -92,6 +92,9 @@ class ControlStep:
                 speeds[i] = pose.speed_mps
                 ages[i] = pose.age_s(t_k)
         obs, visible = st.fusion.observations(t_k, members, self._target_prediction(dt))
+        if st.recorder is not None:  # each return with what became of it (issue 18)
+            for i, fix, verdict in st.fusion.take_verdicts():
+                st.recorder.radar(fix.t_s, i + 1, fix.z, np.array(fix.variances), verdict)
         # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
         # before the mission starts, or in its failsafe) flies its own
         out = st.pipeline.step(t_k, obs, beliefs, dt, speeds, ages)

@@ -113,11 +113,17 @@ class Pose:
 
 @dataclass
 class RadarFix:
-    """A radar measurement waiting for its step: mission time, ``z [3]``, cross-range var."""
+    """A radar measurement waiting for its step: mission time, ``z [3]``, cross-range var,
+    and the variances it came with (range, azimuth, elevation: the records keep them)."""
 
     t_s: float
     z: FloatArray
     angle_var_rad2: float
+    variances: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+
+
+#: what became of a radar return at its step (the store's ``radar_returns.status``)
+RADAR_VERDICTS = ("used", "used_late", "gated", "stale", "no_pose", "not_member")
 
 
 @dataclass
@@ -150,6 +156,7 @@ class Fusion:
         self.counters = FusionCounters()
         self.last_step_s: float | None = None
         self.events: list[tuple[float | None, str, dict[str, Any]]] = []
+        self.verdicts: list[tuple[int, RadarFix, str]] = []
 
     # -- clock ------------------------------------------------------------------------------
     def stream(self, index: int) -> VehicleStream:
@@ -207,7 +214,10 @@ class Fusion:
             self.counters.radar_received += 1
             z = np.array([msg.range_m, msg.azimuth_rad, msg.elevation_rad], dtype=float)
             if np.all(np.isfinite(z)):
-                self.stream(index).radar.append(RadarFix(t, z, float(msg.azimuth_var_rad2)))
+                self.stream(index).radar.append(RadarFix(
+                    t, z, float(msg.azimuth_var_rad2),
+                    (float(msg.range_var_m2), float(msg.azimuth_var_rad2),
+                     float(msg.elevation_var_rad2))))
         elif kind == "SWARMTRACK_SIM_STEP":
             t = self.to_mission(index, float(msg.time_usec) * 1e-6)
             v = self.stream(index)
@@ -264,24 +274,36 @@ class Fusion:
             for r in due:
                 if r.t_s < t_s - c.late_window_s - _EPS_S:
                     self.counters.radar_stale_dropped += 1
+                    self.verdicts.append((i, r, "stale"))
                     continue
                 if i not in members:
                     self.counters.radar_not_member += 1
+                    self.verdicts.append((i, r, "not_member"))
                     continue
                 pose = self._pose_near(v, r.t_s)
                 if pose is None:
                     self.counters.radar_no_pose += 1
+                    self.verdicts.append((i, r, "no_pose"))
                     continue
                 mean = pose.at(r.t_s)
                 if target is not None and not self._inside_gate(mean, pose.cov, r, target):
                     self.counters.radar_gated += 1
+                    self.verdicts.append((i, r, "gated"))
                     continue
-                if prev is not None and r.t_s <= prev + _EPS_S:
+                late = prev is not None and r.t_s <= prev + _EPS_S
+                if late:
                     self.counters.radar_late_used += 1
                 self.counters.radar_used += 1
+                self.verdicts.append((i, r, "used_late" if late else "used"))
                 out.append(RadarObservation(r.z, mean, pose.cov, i))
                 seen.add(i)
         return out, seen
+
+    def take_verdicts(self) -> list[tuple[int, RadarFix, str]]:
+        """What became of each radar return decided since the last call: ``(UAV index,
+        return, verdict)``, verdict one of :data:`RADAR_VERDICTS` (for the records)."""
+        verdicts, self.verdicts = self.verdicts, []
+        return verdicts
 
     def _inside_gate(self, uav_mean: FloatArray, uav_cov: FloatArray, r: RadarFix,
                      target: tuple[FloatArray, FloatArray]) -> bool:

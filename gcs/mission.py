@@ -115,10 +115,12 @@ class MissionRecorder:
         if self.store is not None and self.mission_id is not None:
             self.store.set_state(self.mission_id, t_s, state, detail)
 
-    def radar(self, t_s: float, system_id: int, z: FloatArray, variances: FloatArray) -> None:
-        """One received radar return (the store's ``radar_returns``)."""
+    def radar(self, t_s: float, system_id: int, z: FloatArray, variances: FloatArray,
+              status: str | None = None) -> None:
+        """One received radar return and what became of it (the store's
+        ``radar_returns``)."""
         if self.store is not None and self.mission_id is not None:
-            self.store.insert_radar(self.mission_id, t_s, system_id, z, variances)
+            self.store.insert_radar(self.mission_id, t_s, system_id, z, variances, status)
 
     def link_health(self, t_s: float, system_id: int, health: Any) -> None:
         if self.store is None or self.mission_id is None:

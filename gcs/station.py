@@ -164,7 +164,6 @@ class GroundStation:
         self._rebinds_seen: dict[int, int] = {}
         # vehicles the operator took out of the formation, with the goal they fly instead
         self.released: dict[int, Goal] = {}
-        self._last_radar_t: dict[int, float] = {}
         self._last_watch_s = -math.inf
         self._loop: asyncio.AbstractEventLoop | None = None
         self._posted: list[Callable[[], None]] = []
@@ -320,7 +319,6 @@ class GroundStation:
                 self.fusion.on_message(index, msg)
                 if kind == "SWARMTRACK_RADAR":
                     self.control.note_radar(self.clock_s(), t0)
-                    self._record_radar(index, msg)
                 elif kind == "SWARMTRACK_SIM_STEP" and self.mode is None and msg.lockstep:
                     self.mode = "lockstep"
             for t, ev, detail in self.fusion.take_events():
@@ -329,17 +327,6 @@ class GroundStation:
                     self.control.streams_due.add(index)
             self.control.decode_s += time.perf_counter() - t0
             self._tick.set()
-
-    def _record_radar(self, index: int, msg: Any) -> None:
-        """The return as fused (its mission time from the vehicle's clock), into the store."""
-        v = self.fusion.vehicles.get(index)
-        if self.recorder is None or v is None or not v.radar:
-            return
-        fix = v.radar[-1]
-        if fix.t_s != self._last_radar_t.get(index):
-            self._last_radar_t[index] = fix.t_s
-            self.recorder.radar(fix.t_s, index + 1, fix.z, np.array(
-                [msg.range_var_m2, msg.azimuth_var_rad2, msg.elevation_var_rad2], float))
 
     async def _consume_truth(self, sub: Subscription) -> None:
         """Simulator truth into the truth tables only (never into the fusion)."""

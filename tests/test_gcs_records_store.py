@@ -92,4 +92,39 @@ def test_radar_returns_are_stored(tmp_path: Path) -> None:
         store.insert_radar(mid, 1.25, 2, [310.0, 0.1, -1.2], [0.01, 3e-4, 3e-4])
     (row,) = rows(path, "radar_returns", mid)
     assert (row["t_s"], row["vehicle_id"], row["range_m"]) == (1.25, 2, 310.0)
-    assert row["elevation_var_rad2"] == 3e-4
+    assert row["elevation_var_rad2"] == 3e-4 and row["status"] is None
+
+
+def test_radar_returns_keep_their_verdict_and_read_as_arrays(tmp_path: Path) -> None:
+    """Issue 18: the returns with what the station did with each (used, gated, stale, …),
+    and a documented reader that gives them as arrays."""
+    from gcs.records import radar_returns
+
+    path = tmp_path / "radar.sqlite"
+    with MissionStore(path) as store:
+        mid = store.create_mission("paper", {"uavs": 3})
+        store.insert_radar(mid, 1.0, 1, [300.0, 0.1, -1.0], [0.01, 3e-4, 3e-4], "used")
+        store.insert_radar(mid, 1.0, 2, [900.0, 0.2, -0.3], [0.01, 3e-4, 3e-4], "gated")
+        store.insert_radar(mid, 1.1, 3, [310.0, 0.0, -1.1], [0.01, 3e-4, 3e-4], "used_late")
+    r = radar_returns(path, mid)
+    assert len(r) == 3 and r.z.shape == (3, 3) and r.variances.shape == (3, 3)
+    assert list(r.status) == ["used", "gated", "used_late"]
+    used = r.where("used", "used_late")
+    assert list(used.vehicle_id) == [1, 3] and used.z[1, 0] == 310.0
+    assert len(radar_returns(path, mid + 1)) == 0
+
+
+def test_a_store_from_before_the_radar_status_is_upgraded(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "old.sqlite"
+    with sqlite3.connect(path) as conn:  # the radar_returns table as commit d6ab86e made it
+        conn.execute("CREATE TABLE radar_returns (mission_id INTEGER NOT NULL, t_s REAL NOT "
+                     "NULL, vehicle_id INTEGER NOT NULL, range_m REAL NOT NULL, azimuth_rad "
+                     "REAL NOT NULL, elevation_rad REAL NOT NULL, range_var_m2 REAL, "
+                     "azimuth_var_rad2 REAL, elevation_var_rad2 REAL)")
+    with MissionStore(path) as store:
+        mid = store.create_mission("paper", {"uavs": 3})
+        store.insert_radar(mid, 2.0, 1, [300.0, 0.1, -1.0], [0.01, 3e-4, 3e-4], "stale")
+    (row,) = rows(path, "radar_returns", mid)
+    assert row["status"] == "stale"

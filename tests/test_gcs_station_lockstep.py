@@ -3,6 +3,7 @@ separate process), and its tlog holds every vehicle's traffic."""
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 
 import numpy as np
@@ -61,6 +62,83 @@ def test_lockstep_run_flies_the_mission(long_run) -> None:  # type: ignore[no-un
     assert len(radar) >= summary["radar_used"] > 0
     assert {r["vehicle_id"] for r in radar} == {1, 2, 3}
     assert all(0.0 < r["range_m"] < 2000.0 and r["range_var_m2"] > 0 for r in radar)
+    used = [r for r in radar if r["status"] in ("used", "used_late")]
+    assert len(used) == summary["radar_used"]  # every return has the station's verdict
+
+
+@pytest.mark.slow
+def test_a_mission_replays_through_filterpy(long_run) -> None:  # type: ignore[no-untyped-def]
+    """Issue 18: the store's radar returns and UAV estimates are enough to fly the mission's
+    estimation again with another filter: FilterPy's UKF (the paper's target model, the
+    returns as measured, the UAVs at their recorded beliefs) tracks the truth."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    from gcs.records import radar_returns
+    from planner.angles import wrap_angle
+    from planner.models import radar_measurement, target_process_noise, target_step
+
+    _, summary, out = long_run
+    db, mid = out / "mission.sqlite", summary["mission_id"]
+    sc = load_scenario(resolve_scenario_path("paper"))
+    used = radar_returns(db, mid).where("used", "used_late")
+    beliefs = {(round(r["t_s"], 3), int(r["subject"][3:])): np.array(json.loads(r["mean_json"]))
+               for r in rows(db, "estimates", mid) if r["subject"].startswith("uav")}
+    target = [r for r in rows(db, "estimates", mid) if r["subject"] == "target"]
+    truth = {round(r["t_s"], 3): np.array(json.loads(r["state_json"]))[:2]
+             for r in truth_rows(db, "truth_target", mid)}
+    t0 = target[0]["t_s"]
+    tr = sc.tracker
+    pts = MerweScaledSigmaPoints(5, alpha=tr.ukf_alpha, beta=tr.ukf_beta, kappa=tr.ukf_kappa)
+
+    def x_mean(sigmas, wm):  # type: ignore[no-untyped-def]
+        mean = wm @ sigmas
+        mean[2] = wrap_angle(sigmas[0, 2] + wm @ wrap_angle(sigmas[:, 2] - sigmas[0, 2]))
+        return mean
+
+    def x_res(a, b):  # type: ignore[no-untyped-def]
+        d = a - b
+        d[2] = wrap_angle(d[2])
+        return d
+
+    def z_res(a, b):  # type: ignore[no-untyped-def]
+        d = a - b  # [range, azimuth, elevation] per return, stacked
+        d[np.arange(len(d)) % 3 != 0] = wrap_angle(d[np.arange(len(d)) % 3 != 0])
+        return d
+
+    ukf = UnscentedKalmanFilter(5, 3, sc.scenario.dt_s, lambda x: x, target_step, pts,
+                                x_mean_fn=x_mean, residual_x=x_res, residual_z=z_res)
+    ukf.x = np.array(json.loads(target[0]["mean_json"]), float)
+    ukf.P = np.array(json.loads(target[0]["covariance_json"]), float)
+    # a standard filter knows no navigation states: the UAVs' navigation errors (the
+    # scenario's σ) are folded into the measurement noise, along and across the line of sight
+    nav = sc.navigation
+    extra = np.array([nav.sigma_horizontal_m**2 + nav.sigma_vertical_m**2,
+                      nav.sigma_pitch_rad**2 + nav.sigma_yaw_rad**2,
+                      nav.sigma_pitch_rad**2 + nav.sigma_yaw_rad**2])
+    errors, station_errors, t = [], [], t0
+    station = {round(r["t_s"], 3): np.array(json.loads(r["mean_json"]))[:2] for r in target}
+    steps = sorted({round(x, 3) for x in used.t_s if x > t0})
+    for ts in steps:
+        ukf.Q = target_process_noise(ukf.x, ts - t, tr.accel_std_mps2, tr.turn_accel_std_radps2)
+        ukf.predict(dt=ts - t)
+        t = ts
+        # the step's returns in one update (FilterPy's sigma points are those of predict)
+        ks = [k for k in np.flatnonzero(np.isclose(used.t_s, ts, atol=1e-6))
+              if (ts, int(used.vehicle_id[k])) in beliefs]
+        if ks:
+            uavs = np.stack([beliefs[(ts, int(used.vehicle_id[k]))] for k in ks])
+            var = used.variances[ks] + extra
+            var[:, 1:] += (nav.sigma_horizontal_m / used.z[ks, :1]) ** 2
+            ukf.update(used.z[ks].ravel(), R=np.diag(var.ravel()),
+                       hx=lambda x, s=uavs: radar_measurement(s, x[:2]).ravel())
+        if ts in truth and ts in station and ts > t0 + 10.0:
+            errors.append(float(np.hypot(*(ukf.x[:2] - truth[ts]))))
+            station_errors.append(float(np.hypot(*(station[ts] - truth[ts]))))
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    ours = float(np.sqrt(np.mean(np.square(station_errors))))
+    print(f"replay through FilterPy: {rms:.3f} m RMS; the station's filter: {ours:.3f} m")
+    # measured (120 s, 2026-12-18): FilterPy 2.29 m, the station's filter 1.27 m
+    assert len(errors) > 500 and rms < 3.5 and ours < rms, (len(errors), rms, ours)
 
 
 @pytest.mark.slow

@@ -129,3 +129,45 @@ def _rows(path: str | Path, table: str, mission_id: int) -> list[dict[str, Any]]
     with closing(_open(path)) as conn:
         return [dict(r) for r in conn.execute(
             f"SELECT * FROM {table} WHERE mission_id = ? ORDER BY rowid", (mission_id,))]
+
+
+@dataclass(frozen=True)
+class RadarReturns:
+    """A mission's radar returns, in the order the station decided on them: ``N`` rows of
+    mission time ``t_s [N]``, MAVLink ``vehicle_id [N]``, ``z [N, 3]`` (range m, azimuth rad,
+    elevation rad, the UAV's body frame), their ``variances [N, 3]`` and ``status [N]``
+    (``gcs.fusion.RADAR_VERDICTS``; empty for a store written before statuses existed)."""
+
+    t_s: np.ndarray
+    vehicle_id: np.ndarray
+    z: np.ndarray
+    variances: np.ndarray
+    status: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def where(self, *statuses: str) -> RadarReturns:
+        """The rows with one of ``statuses`` (e.g. ``"used", "used_late"``)."""
+        keep = np.isin(self.status, statuses)
+        return RadarReturns(self.t_s[keep], self.vehicle_id[keep], self.z[keep],
+                            self.variances[keep], self.status[keep])
+
+
+def radar_returns(path: str | Path, mission_id: int) -> RadarReturns:
+    """A mission's ``radar_returns`` as arrays (replay them through another filter)."""
+    with closing(_open(path)) as conn:
+        got = conn.execute(
+            "SELECT t_s, vehicle_id, range_m, azimuth_rad, elevation_rad, range_var_m2, "
+            "azimuth_var_rad2, elevation_var_rad2, status FROM radar_returns "
+            "WHERE mission_id = ? ORDER BY rowid", (mission_id,)).fetchall()
+    if not got:
+        empty = np.zeros((0, 3))
+        return RadarReturns(np.zeros(0), np.zeros(0, int), empty, empty.copy(),
+                            np.zeros(0, dtype="<U10"))
+    t = np.array([r[0] for r in got], float)
+    vid = np.array([r[1] for r in got], int)
+    z = np.array([r[2:5] for r in got], float)
+    var = np.array([[np.nan if v is None else v for v in r[5:8]] for r in got], float)
+    status = np.array([r[8] or "" for r in got], dtype="<U10")
+    return RadarReturns(t, vid, z, var, status)

@@ -76,7 +76,8 @@ TABLES: dict[str, str] = {
         elevation_rad REAL NOT NULL,
         range_var_m2 REAL,
         azimuth_var_rad2 REAL,
-        elevation_var_rad2 REAL""",
+        elevation_var_rad2 REAL,
+        status TEXT""",
     "events": """
         mission_id INTEGER NOT NULL REFERENCES missions(id),
         t_s REAL NOT NULL,

@@ -63,6 +63,9 @@ class MissionStore:
         self.path = Path(path)
         self._conn = connect(self.path)
         self._conn.executescript(schema_sql())
+        columns = {r[1] for r in self._conn.execute("PRAGMA table_info(radar_returns)")}
+        if "status" not in columns:  # a store written before the returns had a status
+            self._conn.execute("ALTER TABLE radar_returns ADD COLUMN status TEXT")
         self.commit_every_rows = commit_every_rows
         self.commit_interval_s = commit_interval_s
         self._pending = 0
@@ -175,14 +178,16 @@ class MissionStore:
                       None if converged is None else int(converged)))
 
     def insert_radar(self, mission_id: int, t_s: float, vehicle_id: int, z: ArrayLike,
-                     variances: ArrayLike) -> None:
+                     variances: ArrayLike, status: str | None = None) -> None:
         """One radar return as the station received it: mission time of the measurement,
-        ``z = [range_m, azimuth_rad, elevation_rad]`` in the UAV's body frame and its
-        variances, so that a mission can be replayed through another filter."""
+        ``z = [range_m, azimuth_rad, elevation_rad]`` in the UAV's body frame, its
+        variances, and what the station did with it (``gcs.fusion.RADAR_VERDICTS``: used,
+        used_late, gated, stale, no_pose, not_member), so that a mission can be replayed
+        through another filter (:func:`gcs.records.reader.radar_returns`)."""
         r, az, el = (float(x) for x in np.asarray(z, float))
         vr, vaz, vel = (float(x) for x in np.asarray(variances, float))
-        self._insert("INSERT INTO radar_returns VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                     (mission_id, t_s, vehicle_id, r, az, el, vr, vaz, vel))
+        self._insert("INSERT INTO radar_returns VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                     (mission_id, t_s, vehicle_id, r, az, el, vr, vaz, vel, status))
 
     def insert_event(self, mission_id: int, t_s: float, kind: str,
                      detail: Any | None = None) -> None:
