@@ -76,6 +76,7 @@ def test_a_mission_replays_through_filterpy(long_run) -> None:  # type: ignore[n
     from gcs.records import radar_returns
     from planner.angles import wrap_angle
     from planner.models import radar_measurement, target_process_noise, target_step
+    from tests.oracles.filterpy_target import target_mean, target_residual
 
     _, summary, out = long_run
     db, mid = out / "mission.sqlite", summary["mission_id"]
@@ -90,23 +91,13 @@ def test_a_mission_replays_through_filterpy(long_run) -> None:  # type: ignore[n
     tr = sc.tracker
     pts = MerweScaledSigmaPoints(5, alpha=tr.ukf_alpha, beta=tr.ukf_beta, kappa=tr.ukf_kappa)
 
-    def x_mean(sigmas, wm):  # type: ignore[no-untyped-def]
-        mean = wm @ sigmas
-        mean[2] = wrap_angle(sigmas[0, 2] + wm @ wrap_angle(sigmas[:, 2] - sigmas[0, 2]))
-        return mean
-
-    def x_res(a, b):  # type: ignore[no-untyped-def]
-        d = a - b
-        d[2] = wrap_angle(d[2])
-        return d
-
     def z_res(a, b):  # type: ignore[no-untyped-def]
         d = a - b  # [range, azimuth, elevation] per return, stacked
         d[np.arange(len(d)) % 3 != 0] = wrap_angle(d[np.arange(len(d)) % 3 != 0])
         return d
 
     ukf = UnscentedKalmanFilter(5, 3, sc.scenario.dt_s, lambda x: x, target_step, pts,
-                                x_mean_fn=x_mean, residual_x=x_res, residual_z=z_res)
+                                x_mean_fn=target_mean, residual_x=target_residual, residual_z=z_res)
     ukf.x = np.array(json.loads(target[0]["mean_json"]), float)
     ukf.P = np.array(json.loads(target[0]["covariance_json"]), float)
     # a standard filter knows no navigation states: the UAVs' navigation errors (the

@@ -21,6 +21,7 @@ from planner.models import (
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
 from planner.uav_belief import belief_step, pack_belief, predict_belief, unpack_belief
 from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
+from tests.oracles.filterpy_target import target_mean, target_residual
 from vehicle_sim.truth import NavigationError, TargetTruth, sample_radar
 
 pytestmark = pytest.mark.unit
@@ -65,16 +66,6 @@ def _filterpy_ukf(tracker: TrackerConfig, radar: RadarConfig, x0, p0, uavs):  # 
     def hx(x):  # type: ignore[no-untyped-def]
         return radar_measurement(uavs, x[:2]).ravel()
 
-    def x_mean(sigmas, wm):  # type: ignore[no-untyped-def]
-        mean = wm @ sigmas
-        mean[2] = wrap_angle(sigmas[0, 2] + wm @ wrap_angle(sigmas[:, 2] - sigmas[0, 2]))
-        return mean
-
-    def x_res(a, b):  # type: ignore[no-untyped-def]
-        d = a - b
-        d[2] = wrap_angle(d[2])
-        return d
-
     ang = [1, 2, 4, 5, 7, 8]
 
     def z_mean(sigmas, wm):  # type: ignore[no-untyped-def]
@@ -88,8 +79,8 @@ def _filterpy_ukf(tracker: TrackerConfig, radar: RadarConfig, x0, p0, uavs):  # 
         d[ang] = wrap_angle(d[ang])
         return d
 
-    ukf = UnscentedKalmanFilter(5, 9, 0.1, hx, fx, pts, x_mean_fn=x_mean, z_mean_fn=z_mean,
-                                residual_x=x_res, residual_z=z_res)
+    ukf = UnscentedKalmanFilter(5, 9, 0.1, hx, fx, pts, x_mean_fn=target_mean, z_mean_fn=z_mean,
+                                residual_x=target_residual, residual_z=z_res)
     ukf.x, ukf.P = x0.copy(), p0.copy()
     ukf.R = np.diag(np.tile([radar.range_var_m2, radar.angle_var_rad2, radar.angle_var_rad2], 3))
     return ukf
