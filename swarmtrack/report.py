@@ -188,21 +188,50 @@ def estimation_error_figure(m: Mission) -> Figure:
     return fig
 
 
+def rolling_quantiles(t_s: np.ndarray, x: np.ndarray, window_s: float,
+                      qs: tuple[float, ...] = (0.1, 0.5, 0.9)) -> np.ndarray:
+    """Quantiles ``[len(qs), T]`` of ``x [T]`` over the ``window_s`` centred on each step
+    (NaN where the window holds no finite value)."""
+    out = np.full((len(qs), len(t_s)), np.nan)
+    half = 0.5 * window_s + 1e-9  # both ends inclusive, whatever the rounding of t
+    lo = np.searchsorted(t_s, t_s - half, side="left")
+    hi = np.searchsorted(t_s, t_s + half, side="right")
+    for k in range(len(t_s)):
+        w = x[lo[k]:hi[k]]
+        w = w[np.isfinite(w)]
+        if w.size:
+            out[:, k] = np.quantile(w, qs)
+    return out
+
+
+TRACKING_WINDOW_S = 5.0
+
+
 def tracking_error_figure(m: Mission) -> Figure:
-    """Each UAV's tracking error (navigation belief against its reference)."""
+    """Each UAV's tracking error (navigation belief against its reference), one panel per UAV:
+    the error at each step (thin), its median over a 5 s window and the 10–90 % band."""
     a = m.arrays
-    fig, (ax,) = _figure()
+    count = m.uav_count
+    fig, axes = _figure(rows=count, height=1.6 * count + 1.2)
     err = tracking_error_m(a)
-    for i in range(m.uav_count):
-        ax.plot(a["t_s"], err[:, i], color=_uav_color(i), lw=0.9, label=f"UAV {i + 1}",
-                gid=f"uav{i}")
-    ax.axhline(AIMS["tracking_error_max_outside_avoidance_m"][1], color="k", lw=0.8, ls=":",
-               label="aim (max)", gid="aim")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("‖belief − reference‖ [m]")
-    ax.set_title("reference tracking error")
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
+    t = a["t_s"]
+    aim = AIMS["tracking_error_max_outside_avoidance_m"][1]
+    top = float(np.nanpercentile(err, 99.5)) if np.any(np.isfinite(err)) else aim
+    for i, ax in enumerate(axes):
+        q10, q50, q90 = rolling_quantiles(t, err[:, i], TRACKING_WINDOW_S)
+        c = _uav_color(i)
+        ax.plot(t, err[:, i], color=c, lw=0.4, alpha=0.35, gid=f"uav{i}")
+        ax.fill_between(t, q10, q90, color=c, alpha=0.25, lw=0, gid=f"uav{i}_band",
+                        label="10–90 %")
+        ax.plot(t, q50, color=c, lw=1.3, gid=f"uav{i}_median", label="median (5 s)")
+        ax.axhline(aim, color="k", lw=0.8, ls=":", gid="aim" if i == 0 else f"aim{i}",
+                   label="aim (max)")
+        ax.set_ylim(0.0, max(top, aim) * 1.1)
+        ax.set_ylabel(f"UAV {i + 1} [m]")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title("reference tracking error ‖belief − reference‖")
+    axes[0].legend(fontsize=7, loc="upper right", ncol=3)
+    axes[-1].set_xlabel("t [s]")
     return fig
 
 
@@ -230,22 +259,106 @@ def visibility_figure(m: Mission) -> Figure:
 
 
 def solve_time_figure(m: Mission) -> Figure:
-    """Per-UAV controller solve time per step and the median over all solves."""
+    """Controller solve time per step and the median over all solves. A batched solve (one
+    call for the swarm) records its time divided among the UAVs, the same for each: it is
+    drawn once, as the batch's time per UAV; different times are drawn per UAV."""
     a = m.arrays
     fig, (ax,) = _figure()
-    for i in range(m.uav_count):
-        ax.plot(a["t_s"], a["solve_ms"][:, i], ".", ms=2, color=_uav_color(i),
-                label=f"UAV {i + 1}", gid=f"uav{i}")
-    finite = a["solve_ms"][np.isfinite(a["solve_ms"])]
+    solve = a["solve_ms"]
+    finite_rows = np.isfinite(solve)
+    hi = np.where(finite_rows, solve, -np.inf).max(axis=1) if solve.size else np.zeros(0)
+    lo = np.where(finite_rows, solve, np.inf).min(axis=1) if solve.size else np.zeros(0)
+    some = finite_rows.any(axis=1) if solve.size else np.zeros(0, bool)
+    batched = bool(some.any()) and bool(np.all(hi[some] - lo[some] <= 1e-9))
+    if batched:
+        per_step = np.where(some, hi, np.nan)
+        ax.plot(a["t_s"], per_step, ".", ms=2, color="C0", gid="batch",
+                label=f"batch of {m.uav_count}: time per UAV")
+    else:
+        for i in range(m.uav_count):
+            ax.plot(a["t_s"], solve[:, i], ".", ms=2, color=_uav_color(i),
+                    label=f"UAV {i + 1}", gid=f"uav{i}")
+    finite = solve[np.isfinite(solve)]
     if finite.size:
         med = float(np.median(finite))
         ax.axhline(med, color="k", lw=1.0, label=f"median {med:.2f} ms", gid="median")
+        # the first solve (code warming up) would set the scale: clip it, and say so
+        top = 1.5 * float(np.percentile(finite, 99.5))
+        above = finite[finite > top]
+        if above.size:
+            ax.set_ylim(0.0, top)
+            ax.annotate(f"{above.size} solve(s) above, up to {float(above.max()):.0f} ms",
+                        (0.01, 0.97), xycoords="axes fraction", va="top", fontsize=8)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("solve time [ms]")
-    ax.set_title("controller solve time per UAV and step")
+    ax.set_ylabel("solve time per UAV [ms]")
+    ax.set_title("controller solve time" + (" (one batched solve per step)" if batched
+                                            else " per UAV and step"))
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
     return fig
+
+
+def formation_view_figure(m: Mission) -> Figure:
+    """The formation in the target's frame (target at the origin, its estimated heading up):
+    each UAV's slot (its reference) and where it flew, over the last ``FORMATION_VIEW_S``,
+    and at the last step its radar wedge (field of view and range)."""
+    a = m.arrays
+    fig = Figure(figsize=(6.5, 6.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    t = a["t_s"]
+    est = a["target_est"]
+    ok = np.flatnonzero(np.isfinite(est[:, 0]))
+    if not ok.size:
+        ax.set_title("formation in the target's frame: no track")
+        return fig
+    last = int(ok[-1])
+    recent = ok[t[ok] >= t[last] - FORMATION_VIEW_S]
+    radar = m.scenario.radar
+
+    def to_frame(xy: np.ndarray, k: np.ndarray) -> np.ndarray:
+        d = xy - est[k, None, :2] if xy.ndim == 3 else xy - est[k, :2]
+        th = est[k, 2] - np.pi / 2  # heading → up
+        c, s_ = np.cos(th), np.sin(th)
+        if xy.ndim == 3:
+            c, s_ = c[:, None], s_[:, None]
+        return np.stack([c * d[..., 0] + s_ * d[..., 1], -s_ * d[..., 0] + c * d[..., 1]], -1)
+
+    uav = to_frame(a["uav_true"][recent][:, :, :2], recent)
+    ref = to_frame(a["reference"][recent][:, :, :2], recent)
+    for i in range(m.uav_count):
+        c = _uav_color(i)
+        ax.plot(uav[:, i, 0], uav[:, i, 1], color=c, lw=0.8, alpha=0.7, gid=f"uav{i}_track")
+        ax.plot(ref[-1, i, 0], ref[-1, i, 1], "s", mfc="none", mec=c, ms=9, gid=f"slot{i}",
+                label="slot (reference)" if i == 0 else None)
+        ax.plot(uav[-1, i, 0], uav[-1, i, 1], "o", color=c, ms=5, gid=f"uav{i}",
+                label=f"UAV {i + 1}")
+        # the radar wedge at the last step: mount yaw about the UAV's heading, ± HFOV / 2
+        heading = a["uav_true"][last, i, 4] - (est[last, 2] - np.pi / 2)
+        centre = heading + radar.mount_yaw_rad
+        arc = np.linspace(centre - radar.hfov_rad / 2, centre + radar.hfov_rad / 2, 25)
+        reach = min(radar.max_range_m, 1.5 * float(np.max(np.hypot(*uav[-1].T))) + 50.0)
+        wedge = np.vstack([uav[-1, i], uav[-1, i] + reach * np.c_[np.cos(arc), np.sin(arc)],
+                           uav[-1, i]])
+        ax.fill(wedge[:, 0], wedge[:, 1], color=c, alpha=0.08, gid=f"wedge{i}")
+    ax.plot([0.0], [0.0], "k^", ms=9, label="target (estimate)", gid="target")
+    true_rel = to_frame(a["target_true"][last, :2], np.array(last))
+    if np.all(np.isfinite(true_rel)):
+        ax.plot([true_rel[0]], [true_rel[1]], "kx", ms=7, label="target (truth)")
+    span = 1.3 * float(np.nanmax(np.abs(np.concatenate([uav[-1], ref[-1]])))) + 20.0
+    ax.set_xlim(-span, span)
+    ax.set_ylim(-span, span)
+    ax.set_aspect("equal")
+    ax.set_xlabel("right of the target [m]")
+    ax.set_ylabel("ahead of the target [m]")
+    ax.set_title(f"formation in the target's frame, t = {t[last]:g} s "
+                 f"(tracks: the last {FORMATION_VIEW_S:g} s)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+FORMATION_VIEW_S = 30.0
 
 
 def formation_figure(m: Mission) -> Figure:
@@ -308,11 +421,15 @@ def separation_figure(m: Mission) -> Figure:
 FIGURES: dict[str, tuple[Callable[[Mission], Figure], str]] = {
     "top_view": (top_view_figure, "Top view: obstacles, target truth and estimate, UAV tracks "
                                   "and the 95 % ellipse of the final estimate"),
+    "formation_view": (formation_view_figure, "The formation in the target's frame: slots, "
+                                              "UAVs and their radar wedges at the last step"),
     "side_view": (side_view_figure, "Side view: UAV altitude and reference over time"),
     "estimation_error": (estimation_error_figure, "Target 2-D position estimation error"),
-    "tracking_error": (tracking_error_figure, "Tracking error per UAV (belief vs reference)"),
+    "tracking_error": (tracking_error_figure, "Tracking error per UAV (belief vs reference): "
+                                              "median over 5 s and the 10–90 % band"),
     "visibility": (visibility_figure, "Target in each UAV's field of view, and in ≥ 2 UAVs'"),
-    "solve_time": (solve_time_figure, "Controller solve time per UAV, with the median"),
+    "solve_time": (solve_time_figure, "Controller solve time per UAV (a batched solve: the "
+                                      "batch's time per UAV), with the median"),
     "formation": (formation_figure, "Formation configuration α, R, δ over time"),
     "separation": (separation_figure, "UAV separation and obstacle clearance"),
 }

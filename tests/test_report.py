@@ -227,12 +227,50 @@ def test_visibility_is_the_mission_visibility(figures: dict[str, Figure],
 
 def test_solve_time_median_is_the_metrics_median(figures: dict[str, Figure],
                                                  mission: rp.Mission) -> None:
+    """Issue 18: the plot showed one series for three UAVs (the batch's time ÷ 3) as if it
+    were three; a batched solve is now drawn once and named for what it is."""
     fig, a = figures["solve_time"], mission.arrays
-    for i in range(3):
-        _same(_line(fig, f"uav{i}")[1], a["solve_ms"][:, i])
+    solve = a["solve_ms"]
+    assert np.allclose(solve, solve[:, :1], equal_nan=True)  # the batched CILQG
+    _same(_line(fig, "batch")[1], solve[:, 0])
+    assert "batch of 3" in _artist(fig, "batch").get_label()
     median = _line(fig, "median")[1]
     assert median[0] == median[1]
     assert round(float(median[0]), 4) == mission.metrics["solve_time_median_ms"]
+    apart = solve.copy()
+    apart[:, 1] *= 2.0  # times that differ by UAV are drawn per UAV
+    other = rp.Mission(**{**mission.__dict__, "arrays": {**a, "solve_ms": apart}})
+    fig = rp.solve_time_figure(other)
+    _same(_line(fig, "uav1")[1], apart[:, 1])
+
+
+def test_tracking_error_panels_have_a_median_and_band(figures: dict[str, Figure],
+                                                      mission: rp.Mission) -> None:
+    """Issue 18: three noisy lines over each other; now a panel per UAV with the median over
+    5 s and the 10–90 % band, checked against a direct computation."""
+    fig, a = figures["tracking_error"], mission.arrays
+    err = np.linalg.norm(a["uav_est"][:, :, :3] - a["reference"][:, :, :3], axis=2)
+    t = a["t_s"]
+    for i in range(3):
+        med = _line(fig, f"uav{i}_median")[1]
+        k = len(t) // 2
+        window = err[np.abs(t - t[k]) <= rp.TRACKING_WINDOW_S / 2 + 1e-9, i]
+        assert med[k] == pytest.approx(float(np.median(window[np.isfinite(window)])))
+    assert len(fig.axes) == 3
+
+
+def test_the_formation_view_is_in_the_target_frame(figures: dict[str, Figure],
+                                                   mission: rp.Mission) -> None:
+    """Issue 18: the 7 km top view hid the formation. In the target's frame each UAV sits by
+    its slot (tracking error small) at the distance of the formation's range."""
+    fig, a = figures["formation_view"], mission.arrays
+    k = int(np.flatnonzero(np.isfinite(a["target_est"][:, 0]))[-1])
+    for i in range(3):
+        ux, uy = _line(fig, f"uav{i}")
+        sx, sy = _line(fig, f"slot{i}")
+        rel = a["uav_true"][k, i, :2] - a["target_est"][k, :2]
+        assert math.hypot(ux[0], uy[0]) == pytest.approx(float(np.hypot(*rel)), rel=1e-9)
+        assert math.hypot(ux[0] - sx[0], uy[0] - sy[0]) < 20.0
 
 
 def test_formation_and_separation(figures: dict[str, Figure], mission: rp.Mission) -> None:
