@@ -25,8 +25,8 @@
 # Clock: real time (--speed 1), no lockstep. Each emulator's simulated clock starts when its
 # process starts; MAVLink time fields carry simulated time. A mission is one `up`: the ground
 # station ends after the scenario's duration, the emulators likewise.
-name: swarmtrack
-
+# (no top-level `name:`: Debian's docker-compose 1.29 refuses it; the project is named after
+# the directory, or COMPOSE_PROJECT_NAME)
 x-swarmtrack: &swarmtrack
   build: .
   image: swarmtrack:0.1.0
@@ -69,8 +69,9 @@ services:
       retries: 3
       start_period: 60s
 
-  # Emulator healthcheck: the vehicle's API and GCS listen sockets are open (read from
-  # /proc/net/udp of the shared namespace, without sending the vehicle anything).
+  # Emulator healthcheck: the vehicle is streaming — `swarmtrack probe` sends a heartbeat to
+  # its GCS link and waits for MAVLink from its system id (a live process with a stuck loop,
+  # or a closed port, is unhealthy). The station's API link is left alone.
   vehicle0:
     <<: *swarmtrack
     command: ["swarmtrack", "sim", "scenarios/paper.toml", "--vehicle", "0", "--host", "127.0.0.1", "--speed", "1", "--sim-listen-port", "14521", "--signing-key", "/keys/mavlink.key"]
@@ -82,7 +83,7 @@ services:
     restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
-      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14580, 18570} <= open_ports else 1)"]
+      test: ["CMD", "swarmtrack", "probe", "127.0.0.1:18570", "--system", "1", "--timeout", "3"]
 
   vehicle1:
     <<: *swarmtrack
@@ -95,7 +96,7 @@ services:
     restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
-      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14581, 18571} <= open_ports else 1)"]
+      test: ["CMD", "swarmtrack", "probe", "127.0.0.1:18571", "--system", "2", "--timeout", "3"]
 
   vehicle2:
     <<: *swarmtrack
@@ -108,7 +109,7 @@ services:
     restart: "no"  # a restarted emulator would start its world again at t = 0
     healthcheck:
       <<: *emulator-health
-      test: ["CMD", "python", "-c", "import sys; open_ports = {int(line.split()[1].rsplit(':', 1)[1], 16) for line in open('/proc/net/udp').readlines()[1:]}; sys.exit(0 if {14582, 18572} <= open_ports else 1)"]
+      test: ["CMD", "swarmtrack", "probe", "127.0.0.1:18572", "--system", "3", "--timeout", "3"]
 
 networks:
   swarm:

@@ -29,6 +29,7 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "evaluate": ("swarmtrack.evaluate", "add_evaluate_args", "evaluate"),
     "impair": ("swarmtrack.impair", "add_impair_args", "impair"),
     "report": ("swarmtrack.report", "add_report_args", "report"),
+    "probe": ("swarmtrack.probe", "add_probe_args", "probe"),
 }
 
 _HELP = {
@@ -41,6 +42,7 @@ _HELP = {
     "evaluate": "run the paper's comparisons over seeds (process pool or Dask)",
     "impair": "UDP impairment proxy (loss, delay, jitter, duplication, reordering, corruption)",
     "report": "write figures and an HTML summary of a mission directory",
+    "probe": "exit 0 if a vehicle link answers with MAVLink (a healthcheck)",
 }
 
 

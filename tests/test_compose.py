@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import ast
 import fnmatch
+import os
 import re
 import shlex
+import shutil
 import socket
 import subprocess
 import sys
@@ -176,22 +178,28 @@ def test_emulator_ports_are_the_px4_layout(compose: dict[str, Any],
     assert (8000, 8000, "tcp") in published
 
 
-def test_emulator_healthchecks_check_their_own_listen_ports(compose: dict[str, Any],
-                                                           parser: argparse.ArgumentParser) -> None:
+def test_emulator_healthchecks_probe_their_own_vehicle(compose: dict[str, Any],
+                                                       parser: argparse.ArgumentParser) -> None:
+    """Issue 18: healthchecks meant "the process exists"; now "it streams": the probe
+    (``swarmtrack probe``) sends a heartbeat to the vehicle's GCS link and waits for MAVLink
+    from its system id."""
     for k, svc in _emulators(compose).items():
         layout = _ports(_parse(parser, svc["command"]))
-        code = _healthcheck_code(svc)
-        ast.parse(code)
-        literal = re.search(r"\{(\d+), (\d+)\}", code)
-        assert literal, code
-        assert {int(literal.group(1)), int(literal.group(2))} == {layout.api(k)[1][1],
-                                                                  layout.gcs(k)[1][1]}
+        args = _parse(parser, _probe_command(svc))
+        assert args.command == "probe"
+        assert args.address == ("127.0.0.1", layout.gcs(k)[1][1]) and args.system == k + 1
 
 
 def _healthcheck_code(svc: dict[str, Any]) -> str:
     test = svc["healthcheck"]["test"]
     assert test[:3] == ["CMD", "python", "-c"], test
     return str(test[3])
+
+
+def _probe_command(svc: dict[str, Any]) -> list[str]:
+    test = svc["healthcheck"]["test"]
+    assert test[:3] == ["CMD", "swarmtrack", "probe"], test
+    return [str(a) for a in test[1:]]
 
 
 def _port_free(port: int) -> bool:
@@ -206,18 +214,17 @@ def _port_free(port: int) -> bool:
 
 
 def _healthy(svc: dict[str, Any]) -> int:
-    return subprocess.run([sys.executable, "-c", _healthcheck_code(svc)], capture_output=True,
-                          timeout=20, check=False).returncode
+    return subprocess.run([sys.executable, "-m", *_probe_command(svc)], capture_output=True,
+                          timeout=20, check=False, cwd=ROOT).returncode
 
 
 def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str, Any],
                                                               tmp_path: Path) -> None:
     """The three emulator commands, as compose runs them in one namespace, plus ``--duration``:
-    they all open their links (no port clash) and each healthcheck turns from 1 to 0."""
+    they all open their links (no port clash) and each healthcheck turns from 1 (nothing
+    streams) to 0 (its vehicle answers)."""
     emulators = _emulators(compose)
-    ports = [p for svc in emulators.values()
-             for p in map(int, re.findall(r"\d{4,5}", _healthcheck_code(svc)))]
-    ports += [14521 + k for k in emulators]
+    ports = [p for k in emulators for p in (14580 + k, 18570 + k, 14521 + k)]
     busy = sorted(p for p in ports if not _port_free(p))
     assert not busy, f"the compose emulators' ports {busy} are in use on this host: free them"
     for svc in emulators.values():
@@ -408,3 +415,26 @@ def test_dockerignore_keeps_what_the_dockerfile_copies() -> None:
     needed = [f for f in tracked if any(f == s or f.startswith(f"{s}/") for s in sources)]
     assert len(needed) > 50 and "scenarios/paper.toml" in needed and "pyproject.toml" in needed
     assert [f for f in needed if _ignored(f, patterns)] == []
+
+
+DOCKER_COMPOSE = shutil.which("docker-compose")
+
+
+@pytest.mark.skipif(DOCKER_COMPOSE is None, reason="docker-compose not installed "
+                    "(.ci/run installs Debian's)")
+def test_docker_compose_config_validates_and_needs_the_token(tmp_path: Path) -> None:
+    """Issue 18: the compose file validated by ``docker-compose config`` (Debian's package
+    parses it without an engine). It refused the top-level ``name:``; and without the token
+    it must refuse to start, naming it."""
+    assert DOCKER_COMPOSE is not None
+    env = {k: v for k, v in os.environ.items() if k != "SWARMTRACK_API_TOKEN"}
+    ok = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), "config"], cwd=ROOT,
+                        env={**env, "SWARMTRACK_API_TOKEN": "t0ken"}, capture_output=True,
+                        text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    rendered = yaml.safe_load(ok.stdout)
+    assert set(rendered["services"]) == set(yaml.safe_load(COMPOSE.read_text())["services"])
+    assert rendered["services"]["gcs"]["environment"]["SWARMTRACK_API_TOKEN"] == "t0ken"
+    refused = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), "config"], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode != 0 and "SWARMTRACK_API_TOKEN" in refused.stderr

@@ -44,3 +44,21 @@ def test_bench_sim_reports_rates() -> None:
     assert r["vehicles_per_core_realtime"] >= 10
     assert r["lockstep_steps_per_s_3_vehicles"] > 20
     assert r["cpu_s_per_vehicle_sim_s"] > 0
+
+
+def test_probe_says_whether_a_vehicle_streams() -> None:
+    """``swarmtrack probe``, the compose file's emulator healthcheck (issue 18: healthchecks
+    meant "the process exists"): 0 when the vehicle answers, 1 for another system id or a
+    closed port, 2 for bad arguments."""
+    from swarmtrack.cli import main
+    from swarmtrack.probe import streaming
+
+    base = free_base_port(3)
+    with launch_sim("paper", base, ["--duration", "0"]) as sim:
+        gcs_listen = sim.ports.gcs_listen_port
+        assert streaming(("127.0.0.1", gcs_listen), system_id=1)
+        assert streaming(("127.0.0.1", gcs_listen + 2), system_id=3)
+        assert not streaming(("127.0.0.1", gcs_listen + 1), system_id=1, timeout_s=1.0)
+        assert main(["probe", f"127.0.0.1:{gcs_listen}", "--system", "1"]) == 0
+    assert main(["probe", f"127.0.0.1:{gcs_listen}", "--timeout", "0.5"]) == 1  # it stopped
+    assert main(["probe", "127.0.0.1:1", "--timeout", "-1"]) == 2
