@@ -9,6 +9,7 @@ import numpy as np
 
 from gcs.outcome import tracking_figures
 from planner.config import Scenario
+from planner.envelope import inside_polygon
 from planner.models import radar_measurement, world_from_measurement
 
 
@@ -119,8 +120,25 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         # UAVs that reached the ground (true altitude ≤ 0 m about the origin): crashed
         "ground_collisions": int(np.sum(np.any(pos[:, :, 2] <= 0.0, axis=0))),
         "formation_infeasible_s": round(float(np.sum(a["formation"][:, 3] == 0.0)) * dt, 2),
+        "geofence_breaches": geofence_breaches(pos, scenario),
         **tracking_figures(a, scenario),
     }
+
+
+def geofence_breaches(pos: np.ndarray, scenario: Scenario) -> int:
+    """How often a UAV (true positions ``[T, I, ≥2]``) left the scenario's geofence (an
+    inclusion polygon, ``[envelope] geofence_xy_m``): each step outside after one inside, and
+    a start outside; steps without a position are skipped. 0 without a geofence."""
+    fence = scenario.envelope.geofence_xy_m
+    if not fence:
+        return 0
+    inside = inside_polygon(pos[:, :, :2], np.array(fence, dtype=float))
+    valid = np.all(np.isfinite(pos[:, :, :2]), axis=2)
+    out = 0
+    for i in range(pos.shape[1]):
+        v = inside[valid[:, i], i]
+        out += int(np.sum(v[:-1] & ~v[1:])) + int(v.size > 0 and not v[0])
+    return out
 
 
 def _min(x: np.ndarray) -> float:

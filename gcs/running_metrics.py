@@ -25,6 +25,7 @@ import numpy as np
 
 from gcs.metrics import AVOIDANCE_SETTLE_S, shared_fix_shift
 from planner.config import Scenario
+from planner.envelope import inside_polygon
 
 SOLVE_BIN_RATIO = 1.01
 _SOLVE_MIN_MS = 1e-4
@@ -94,6 +95,8 @@ class RunningMetrics:
         self.steps_after = 0
         self.lost_events = 0
         self.was_tracking = False
+        self.breaches = 0
+        self.fence_inside: dict[int, bool] = {}  # each UAV's last side of the geofence
 
     def fold(self, a: Mapping[str, np.ndarray]) -> None:
         """Add the steps of ``a`` (the next ones after those already folded)."""
@@ -147,7 +150,24 @@ class RunningMetrics:
         self.altitude.add(pos[:, :, 2])
         self.grounded.update(int(i) for i in np.flatnonzero(np.any(pos[:, :, 2] <= 0.0, axis=0)))
         self.infeasible_steps += int(np.sum(np.asarray(a["formation"], float)[:, 3] == 0.0))
+        self._geofence(pos)
         self._tracking(t, target_est, np.asarray(a["visible"], float))
+
+    def _geofence(self, pos: np.ndarray) -> None:
+        """:func:`gcs.metrics.geofence_breaches`, carried across folds."""
+        fence = self.scenario.envelope.geofence_xy_m
+        if not fence:
+            return
+        inside = inside_polygon(pos[:, :, :2], np.array(fence, dtype=float))
+        valid = np.all(np.isfinite(pos[:, :, :2]), axis=2)
+        for i in range(pos.shape[1]):
+            v = inside[valid[:, i], i]
+            if not v.size:
+                continue
+            last = self.fence_inside.get(i)
+            seq = v if last is None else np.concatenate([[last], v])
+            self.breaches += int(np.sum(seq[:-1] & ~seq[1:])) + int(last is None and not v[0])
+            self.fence_inside[i] = bool(v[-1])
 
     def _avoidance(self, t: np.ndarray, form: np.ndarray) -> np.ndarray:
         """:func:`gcs.metrics.avoidance_window`, carried across folds."""
@@ -235,5 +255,6 @@ class RunningMetrics:
             "max_altitude_m": _or_none(self.altitude.maximum()),
             "ground_collisions": len(self.grounded),
             "formation_infeasible_s": round(self.infeasible_steps * dt, 2),
+            "geofence_breaches": self.breaches,
             **tracking,
         }

@@ -235,12 +235,17 @@ class EnvelopeConfig(_Model):
     default_band_m: Margin_m = 60.0
     # the guard starts this far inside the limits, so that its own overshoot stays inside
     margin_m: Margin_m = 10.0
+    # an inclusion polygon (ENU x, y, m; empty: none) the emulators enforce as their geofence
+    # (breach: GF_ACTION, AUTO.LOITER by default) and the metrics count breaches of
+    geofence_xy_m: tuple[tuple[Coordinate_m, Coordinate_m], ...] = ()
 
     @model_validator(mode="after")
     def _ordered(self) -> EnvelopeConfig:
         if self.altitude_min_m is not None and self.altitude_max_m is not None and \
                 self.altitude_max_m - self.altitude_min_m <= 2 * self.margin_m:
             raise ValueError("altitude_max_m must exceed altitude_min_m by more than 2 margin_m")
+        if self.geofence_xy_m and len(self.geofence_xy_m) < 3:
+            raise ValueError("geofence_xy_m needs at least 3 vertices (or none)")
         return self
 
 

@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from planner.angles import FloatArray
 from planner.config import AirframeConfig, Scenario
 
 HORIZON_S = 3.0
@@ -51,3 +54,19 @@ def guard_pitch_rate(z_m: float, pitch_rad: float, speed_mps: float, pitch_rate_
     rate = (target - pitch_rad) / TAU_PITCH_S
     q_max = airframe.pitch_rate_limit_radps
     return min(max(rate, -q_max), q_max)
+
+
+def inside_polygon(xy: FloatArray, polygon: FloatArray) -> np.ndarray:
+    """Whether each point ``xy [..., 2]`` lies inside ``polygon [N, 2]`` (even-odd rule, a ray
+    along +x; NaN points are outside): ``[...]`` bool."""
+    p = np.asarray(xy, dtype=float)
+    poly = np.asarray(polygon, dtype=float)
+    x, y = p[..., 0], p[..., 1]
+    inside = np.zeros(x.shape, dtype=bool)
+    for (x1, y1), (x2, y2) in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        if y1 == y2:
+            continue
+        with np.errstate(invalid="ignore"):
+            crosses = ((y1 > y) != (y2 > y)) & (x < x1 + (y - y1) * (x2 - x1) / (y2 - y1))
+        inside ^= crosses
+    return inside

@@ -82,3 +82,30 @@ def test_a_crash_is_a_failed_mission() -> None:
     assert exit_code_of({**crashed, "ground_collisions": 0}, PAPER) == EXIT_FAILED
     ground = {**crashed, "collisions": 0, "ground_collisions": 1}
     assert mission_outcome(ground, "duration", PAPER) == "failed"
+
+
+def test_inside_polygon_against_closed_forms() -> None:
+    """The geofence's point-in-polygon (issue 16, item 3): a square and a concave "L"."""
+    from planner.envelope import inside_polygon
+
+    square = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    pts = np.array([[5.0, 5.0], [15.0, 5.0], [-1.0, 5.0], [5.0, 11.0], [np.nan, 5.0]])
+    assert inside_polygon(pts, square).tolist() == [True, False, False, False, False]
+    ell = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 3.0], [3.0, 3.0], [3.0, 10.0], [0.0, 10.0]])
+    grid = np.stack(np.meshgrid(np.linspace(0.25, 9.75, 20), np.linspace(0.25, 9.75, 20)), -1)
+    expect = (grid[..., 1] < 3.0) | (grid[..., 0] < 3.0)
+    np.testing.assert_array_equal(inside_polygon(grid, ell), expect)
+
+
+def test_geofence_breaches_count_each_exit() -> None:
+    from gcs.metrics import geofence_breaches
+
+    sc = load_scenario("scenarios/paper.toml")
+    fenced = sc.model_copy(update={"envelope": sc.envelope.model_copy(update={
+        "geofence_xy_m": ((0.0, -50.0), (100.0, -50.0), (100.0, 50.0), (0.0, 50.0))})})
+    x = np.array([10.0, 50.0, 120.0, 130.0, 60.0, np.nan, 150.0, 40.0])  # out, in, out
+    pos = np.stack([x, np.zeros_like(x), np.full_like(x, 300.0)], -1)[:, None, :]
+    two = np.concatenate([pos, pos + np.array([200.0, 0.0, 0.0])], axis=1)  # UAV 2 starts out
+    assert geofence_breaches(pos, fenced) == 2
+    assert geofence_breaches(two, fenced) == 2 + 1
+    assert geofence_breaches(two, sc) == 0  # no geofence, nothing to breach

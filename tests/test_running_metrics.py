@@ -35,7 +35,10 @@ def recording() -> tuple[Any, dict[str, np.ndarray]]:
     a["visible"][220:290] = 0.0
     a["target_true"][300:305] = np.nan
     a["formation"][320:330, 1] -= 20.0  # an avoidance manoeuvre, and its settling after
-    return scenario, a
+    # a geofence the swarm flies out of (issue 16's geofence_breaches)
+    fenced = scenario.model_copy(update={"envelope": scenario.envelope.model_copy(update={
+        "geofence_xy_m": ((-500.0, -500.0), (400.0, -500.0), (400.0, 500.0), (-500.0, 500.0))})})
+    return fenced, a
 
 
 def _chunks(n: int, rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -62,6 +65,7 @@ def test_folding_in_any_cuts_gives_the_batch_figures(
     scenario, a = recording
     batch = compute_metrics(a, scenario)
     assert batch["lost_events"] >= 2 and batch["avoidance_s"] > 0  # the cases are exercised
+    assert batch["geofence_breaches"] >= 3
     running = RunningMetrics(scenario)
     n = len(a["t_s"])
     for lo, hi in _chunks(n, np.random.default_rng(seed)):

@@ -227,3 +227,22 @@ def test_offboard_position_flies_to_the_point_and_circles_it() -> None:
     d = float(np.hypot(v.state[0] - goal_enu[0], v.state[1] - goal_enu[1]))
     assert v.mode == modes.OFFBOARD and d < 2.5 * 80.0, d
     assert abs(float(v.state[2]) - goal_enu[2]) < 5.0
+
+
+def test_the_scenarios_geofence_is_the_emulators_from_the_start() -> None:
+    """Issue 16, item 3: ``[envelope] geofence_xy_m`` is enforced by the emulators without an
+    upload; a vehicle outside it breaches at once (GF_ACTION 3: RTL)."""
+    far = ((5000.0, 5000.0), (6000.0, 5000.0), (6000.0, 6000.0), (5000.0, 6000.0))
+    sc = SC.model_copy(update={"envelope": SC.envelope.model_copy(update={
+        "geofence_xy_m": far})})
+    v = Vehicle(sc, 0, np.random.default_rng(0), np.random.default_rng(1))
+    assert v.fence.active
+    v.params.set("GF_ACTION", M.MAV_PARAM_TYPE_INT32, _int32_wire(3))
+    _fly(v, 0.1)
+    assert v.fence_breaches == 1 and v.mode == modes.RTL
+
+
+def _int32_wire(value: int) -> float:
+    import struct
+
+    return float(struct.unpack("<f", struct.pack("<i", value))[0])

@@ -25,7 +25,8 @@ Each item reached is announced (:attr:`MissionFlight.reached`, sent as MISSION_I
 after the last the vehicle circles where it is, its mission COMPLETE (PX4's fixed wing does
 the same).
 
-Geofence (:class:`Geofence`, from the FENCE plan): inclusion and exclusion polygons (vertex
+Geofence (:class:`Geofence`, from the scenario's ``[envelope] geofence_xy_m`` at start, then
+from the FENCE plan when one is uploaded): inclusion and exclusion polygons (vertex
 items, ``param1`` = the polygon's vertex count) and circles (``param1`` = radius, m). The
 vehicle breaches it when outside every inclusion zone (if there is one) or inside an
 exclusion zone; on the breach GF_ACTION applies (1 warning, 2 hold: AUTO.LOITER, 3 return:
@@ -41,6 +42,7 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.config import Scenario
+from planner.envelope import inside_polygon
 from planner.frames import geodetic_to_enu
 from swarmlink import swarmtrack as M
 from vehicle_sim.mission import RELATIVE_FRAMES, MissionItem
@@ -179,6 +181,12 @@ class Geofence:
     exclusion_circles: list[tuple[FloatArray, float]] = field(default_factory=list)
 
     @classmethod
+    def from_scenario(cls, scenario: Scenario) -> Geofence:
+        """The scenario's ``[envelope] geofence_xy_m`` (an inclusion polygon), if any."""
+        poly = scenario.envelope.geofence_xy_m
+        return cls(inclusion_polygons=[np.array(poly, dtype=float)] if poly else [])
+
+    @classmethod
     def from_items(cls, items: list[MissionItem], scenario: Scenario) -> Geofence:
         fence = cls()
         vertices: list[FloatArray] = []
@@ -217,12 +225,4 @@ class Geofence:
 
 
 def _in_polygon(xy: FloatArray, poly: FloatArray) -> bool:
-    """Even-odd rule (ray cast along +x)."""
-    x, y = float(xy[0]), float(xy[1])
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        (x1, y1), (x2, y2) = poly[i], poly[(i + 1) % n]
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
+    return bool(inside_polygon(xy, poly))

@@ -180,7 +180,7 @@ class Vehicle:
         self._loiter_ccw = False
         self._loiter_speed_mps: float | None = None
         self.flight = MissionFlight(self.scenario)
-        self.fence = Geofence()
+        self.fence = Geofence.from_scenario(self.scenario)
         self.fence_breaches = 0
         self._fence_breached = False
         self._enter_loiter(self.state[:2].copy(), abeam=True)
