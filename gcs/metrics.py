@@ -129,6 +129,12 @@ def geofence_breaches(pos: np.ndarray, scenario: Scenario) -> int:
     """How often a UAV (true positions ``[T, I, ≥2]``) left the scenario's geofence (an
     inclusion polygon, ``[envelope] geofence_xy_m``): each step outside after one inside, and
     a start outside; steps without a position are skipped. 0 without a geofence."""
+    return fence_exits(pos, scenario, {})
+
+
+def fence_exits(pos: np.ndarray, scenario: Scenario, last_inside: dict[int, bool]) -> int:
+    """:func:`geofence_breaches` of ``pos`` after steps whose last side of the fence per UAV
+    is ``last_inside`` (updated in place; empty: these are the first steps)."""
     fence = scenario.envelope.geofence_xy_m
     if not fence:
         return 0
@@ -137,7 +143,12 @@ def geofence_breaches(pos: np.ndarray, scenario: Scenario) -> int:
     out = 0
     for i in range(pos.shape[1]):
         v = inside[valid[:, i], i]
-        out += int(np.sum(v[:-1] & ~v[1:])) + int(v.size > 0 and not v[0])
+        if not v.size:
+            continue
+        last = last_inside.get(i)
+        seq = v if last is None else np.concatenate([[last], v])
+        out += int(np.sum(seq[:-1] & ~seq[1:])) + int(last is None and not v[0])
+        last_inside[i] = bool(v[-1])
     return out
 
 

@@ -23,9 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.metrics import AVOIDANCE_SETTLE_S, shared_fix_shift
+from gcs.metrics import AVOIDANCE_SETTLE_S, fence_exits, shared_fix_shift
 from planner.config import Scenario
-from planner.envelope import inside_polygon
 
 SOLVE_BIN_RATIO = 1.01
 _SOLVE_MIN_MS = 1e-4
@@ -150,24 +149,8 @@ class RunningMetrics:
         self.altitude.add(pos[:, :, 2])
         self.grounded.update(int(i) for i in np.flatnonzero(np.any(pos[:, :, 2] <= 0.0, axis=0)))
         self.infeasible_steps += int(np.sum(np.asarray(a["formation"], float)[:, 3] == 0.0))
-        self._geofence(pos)
+        self.breaches += fence_exits(pos, sc, self.fence_inside)
         self._tracking(t, target_est, np.asarray(a["visible"], float))
-
-    def _geofence(self, pos: np.ndarray) -> None:
-        """:func:`gcs.metrics.geofence_breaches`, carried across folds."""
-        fence = self.scenario.envelope.geofence_xy_m
-        if not fence:
-            return
-        inside = inside_polygon(pos[:, :, :2], np.array(fence, dtype=float))
-        valid = np.all(np.isfinite(pos[:, :, :2]), axis=2)
-        for i in range(pos.shape[1]):
-            v = inside[valid[:, i], i]
-            if not v.size:
-                continue
-            last = self.fence_inside.get(i)
-            seq = v if last is None else np.concatenate([[last], v])
-            self.breaches += int(np.sum(seq[:-1] & ~seq[1:])) + int(last is None and not v[0])
-            self.fence_inside[i] = bool(v[-1])
 
     def _avoidance(self, t: np.ndarray, form: np.ndarray) -> np.ndarray:
         """:func:`gcs.metrics.avoidance_window`, carried across folds."""

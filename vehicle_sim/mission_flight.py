@@ -215,14 +215,11 @@ class Geofence:
                     or self.inclusion_circles or self.exclusion_circles)
 
     def breached(self, xy: FloatArray) -> bool:
-        inside_any = any(_in_polygon(xy, p) for p in self.inclusion_polygons) or any(
+        inside_any = any(bool(inside_polygon(xy, p)) for p in self.inclusion_polygons) or any(
             float(np.hypot(*(xy - c))) <= r for c, r in self.inclusion_circles)
         has_inclusion = bool(self.inclusion_polygons or self.inclusion_circles)
         if has_inclusion and not inside_any:
             return True
-        return any(_in_polygon(xy, p) for p in self.exclusion_polygons) or any(
+        return any(bool(inside_polygon(xy, p)) for p in self.exclusion_polygons) or any(
             float(np.hypot(*(xy - c))) < r for c, r in self.exclusion_circles)
 
-
-def _in_polygon(xy: FloatArray, poly: FloatArray) -> bool:
-    return bool(inside_polygon(xy, poly))

@@ -162,14 +162,10 @@ class VehicleNode:
         f = self.vehicle.flight
         reached, f.reached = f.reached, []
         for seq in reached:
-            msg = M.MAVLink_mission_item_reached_message(seq)
-            for ep in self.links:
-                ep.send(msg)
+            self._to_all(M.MAVLink_mission_item_reached_message(seq))
         if f.changed:
             f.changed = False
-            current = self._mission_current()
-            for ep in self.links:
-                ep.send(current)
+            self._to_all(self._mission_current())
         for ep, msg in self.missions.poll(t_s):
             ep.send(msg)
 
@@ -180,15 +176,16 @@ class VehicleNode:
             if self.on_event is not None:
                 self.on_event(self.vehicle, ev.severity, ev.text)
 
-    def statustext(self, severity: int, text: str) -> None:
-        msg = M.MAVLink_statustext_message(severity, text.encode()[:50])
+    def _to_all(self, msg: mavlink.MAVLink_message) -> None:
+        """``msg`` on both of the vehicle's links."""
         for ep in self.links:
             ep.send(msg)
 
+    def statustext(self, severity: int, text: str) -> None:
+        self._to_all(M.MAVLink_statustext_message(severity, text.encode()[:50]))
+
     def send_radar(self, t_s: float, measurement: object) -> None:
-        msg = self.builder.radar(t_s, measurement)  # type: ignore[arg-type]
-        for ep in self.links:
-            ep.send(msg)
+        self._to_all(self.builder.radar(t_s, measurement))  # type: ignore[arg-type]
 
     def send_sim_step(self, msg: mavlink.MAVLink_message) -> None:
         """SWARMTRACK_SIM_STEP on the API link, from the vehicle's simulator component."""

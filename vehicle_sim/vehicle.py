@@ -454,25 +454,22 @@ class Vehicle:
 
     def _loiter_guidance(self, center: FloatArray) -> tuple[float, float]:
         """The loiter's orbit (NAV_LOITER_RAD clockwise at the minimum speed, unless an orbit
-        or a reposition set another): returns (V, β̇). From afar the course points at the
-        centre, so it also flies there."""
-        v = self._loiter_speed_mps or self.airframe.speed_min_mps
-        radius = self._loiter_radius_m or self.params.value("NAV_LOITER_RAD")
-        sign = -1.0 if self._loiter_ccw else 1.0
-        r = self.state[:2] - center
-        d = float(np.hypot(r[0], r[1]))
-        theta = math.atan2(float(r[1]), float(r[0]))
-        course = theta - sign * (math.pi / 2 + math.atan2(d - radius, 0.5 * radius))
-        return v, -sign * v / radius + self._heading_rate(course)
+        or a reposition set another): returns (V, β̇)."""
+        return self._loiter_at(center, self._loiter_radius_m or self.params.value(
+            "NAV_LOITER_RAD"), self._loiter_ccw, self._loiter_speed_mps)
 
-    def _loiter_at(self, center: FloatArray, radius_m: float) -> tuple[float, float]:
-        """Clockwise orbit of ``radius_m`` about ``center``: returns (V, β̇)."""
-        v = self.airframe.speed_min_mps
+    def _loiter_at(self, center: FloatArray, radius_m: float, ccw: bool = False,
+                   speed_mps: float | None = None) -> tuple[float, float]:
+        """An orbit of ``radius_m`` about ``center`` (clockwise unless ``ccw``, at
+        ``speed_mps`` or the minimum speed): returns (V, β̇). From afar the course points at
+        the centre, so it also flies there."""
+        v = speed_mps or self.airframe.speed_min_mps
+        sign = -1.0 if ccw else 1.0
         r = self.state[:2] - center
         d = float(np.hypot(r[0], r[1]))
         theta = math.atan2(float(r[1]), float(r[0]))
-        course = theta - math.pi / 2 - math.atan2(d - radius_m, 0.5 * radius_m)
-        return v, -v / radius_m + self._heading_rate(course)
+        course = theta - sign * (math.pi / 2 + math.atan2(d - radius_m, 0.5 * radius_m))
+        return v, -sign * v / radius_m + self._heading_rate(course)
 
     def _mission_speed(self) -> float:
         a = self.airframe
