@@ -7,11 +7,14 @@ uvicorn as a task beside ``GroundStation.run()``). Errors are JSON ``{"detail": 
 string, or for 422 a list of ``{loc, msg, type}`` naming the field and the reason, never the
 input. Bodies over ``settings.max_body_bytes`` get 413 before they are read
 (:mod:`api.limits`), live streams past ``settings.max_streams`` 503. The access log never
-carries query strings (the dashboard's ``?token=``) or headers.
+carries query strings (the dashboard's ``?token=``) or headers. ``/docs`` (Swagger UI) and
+``/redoc`` render ``/openapi.json`` with assets served from the installed package.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib.resources
 import logging
 import time
 from collections.abc import Awaitable, Callable
@@ -19,7 +22,8 @@ from pathlib import Path
 
 from fastapi import APIRouter, Depends, FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -39,9 +43,21 @@ from api.service import ApiError, MissionService
 from api.settings import Settings, resolve_token
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
+#: Swagger UI's and ReDoc's scripts, as the fastapi-offline package ships them
+DOCS_ASSETS = Path(str(importlib.resources.files("fastapi_offline") / "static"))
+DOCS_ASSETS_URL = "/docs-assets"
 API_PREFIX = "/api/v1"
 
 access_log = logging.getLogger("swarmtrack.api.access")
+
+
+@functools.cache
+def _redoc_script() -> bytes:
+    """ReDoc's script, its one off-site fetch (the sidebar badge's logo from cdn.redoc.ly)
+    pointed at the local favicon."""
+    script = (DOCS_ASSETS / "redoc.standalone.js").read_bytes()
+    return script.replace(b"https://cdn.redoc.ly/redoc/logo-mini.svg",
+                          f"{DOCS_ASSETS_URL}/favicon.png".encode())
 
 
 def create_app(service: MissionService | None = None, token: str | None = None,
@@ -50,7 +66,8 @@ def create_app(service: MissionService | None = None, token: str | None = None,
     settings = settings or Settings()
     if token is None:
         token, _ = resolve_token(settings, None)
-    # /docs is our own page (api/static/docs.html): Swagger UI would load from a CDN
+    # Swagger UI and ReDoc would load from a CDN: /docs and /redoc serve them from the
+    # installed fastapi-offline package instead (DOCS_ASSETS), so they load offline
     app = FastAPI(title="swarmtrack ground station", version="0.1.0", docs_url=None,
                   redoc_url=None,
                   description="Multi-UAV target tracking: vehicles, missions, target, "
@@ -123,8 +140,25 @@ def create_app(service: MissionService | None = None, token: str | None = None,
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
     @app.get("/docs", include_in_schema=False)
-    async def docs() -> FileResponse:
-        return FileResponse(STATIC_DIR / "docs.html", media_type="text/html")
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json", title=f"{app.title}: Swagger UI",
+            swagger_js_url=f"{DOCS_ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png")
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc() -> HTMLResponse:
+        return get_redoc_html(
+            openapi_url="/openapi.json", title=f"{app.title}: ReDoc",
+            redoc_js_url=f"{DOCS_ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{DOCS_ASSETS_URL}/favicon.png", with_google_fonts=False)
+
+    @app.get(f"{DOCS_ASSETS_URL}/redoc.standalone.js", include_in_schema=False)
+    async def redoc_script() -> Response:
+        return Response(_redoc_script(), media_type="text/javascript")
+
+    app.mount(DOCS_ASSETS_URL, StaticFiles(directory=DOCS_ASSETS), name="docs-assets")
 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     return app

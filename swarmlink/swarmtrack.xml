@@ -22,6 +22,24 @@
   <version>2</version>
   <dialect>0</dialect>
   <messages>
+    <!-- Two messages of upstream MAVLink's common.xml that pymavlink 2.4.50's copy lacks,
+         defined field for field as upstream (so their CRC extras, 217 and 182, are
+         upstream's): PROTOCOL_VERSION for the MAVLink 2 handshake, COMPONENT_METADATA for
+         the component-information service. -->
+    <message id="300" name="PROTOCOL_VERSION">
+      <description>Version and capability of protocol version. This message can be requested with MAV_CMD_REQUEST_MESSAGE and is used as part of the handshaking to establish which MAVLink version should be used on the network.</description>
+      <field type="uint16_t" name="version">Currently active MAVLink version number * 100: v1.0 is 100, v2.0 is 200, etc.</field>
+      <field type="uint16_t" name="min_version">Minimum MAVLink version supported</field>
+      <field type="uint16_t" name="max_version">Maximum MAVLink version supported (set to the same value as version by default)</field>
+      <field type="uint8_t[8]" name="spec_version_hash">The first 8 bytes (not characters printed in hex!) of the git hash.</field>
+      <field type="uint8_t[8]" name="library_version_hash">The first 8 bytes (not characters printed in hex!) of the git hash.</field>
+    </message>
+    <message id="397" name="COMPONENT_METADATA">
+      <description>Component metadata message, which may be requested using MAV_CMD_REQUEST_MESSAGE. The general metadata file it points to (served over MAVLink FTP, uri scheme mftp://) names the other metadata files of the component.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since system boot).</field>
+      <field type="uint32_t" name="file_crc">CRC32 of the general metadata file.</field>
+      <field type="char[100]" name="uri">MAVLink FTP URI for the general metadata file (COMP_METADATA_TYPE_GENERAL), which may be compressed with xz. The file contains general component metadata, and may contain URI links for additional metadata (see COMP_METADATA_TYPE). The information is static from boot, and may be generated at compile time. The string needs to be zero terminated.</field>
+    </message>
     <message id="59800" name="SWARMTRACK_RADAR">
       <description>One radar measurement of the ground target by the sending UAV, taken from the true state (the receiver combines it with its belief of the UAV's pose). Sent at the radar rate only while the target is inside the radar's horizontal field of view and range.</description>
       <field type="uint64_t" name="time_usec" units="us">Measurement time (simulation time since the start of the run).</field>

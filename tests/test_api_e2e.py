@@ -6,6 +6,7 @@ through httpx), which must draw the vehicles the API reports, and whose Abort bu
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -169,11 +170,38 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.mark.skipif(shutil.which("chromium") is None or shutil.which("chromedriver") is None,
-                    reason="needs Debian's chromium and chromium-driver (apt-get install -y "
-                           "chromium chromium-driver)")
-def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
-    st = station
+NEEDS_CHROMIUM = pytest.mark.skipif(
+    shutil.which("chromium") is None or shutil.which("chromedriver") is None,
+    reason="needs Debian's chromium and chromium-driver (apt-get install -y chromium "
+           "chromium-driver)")
+
+
+class Browser:
+    """Headless Chromium through chromedriver's W3C WebDriver REST API."""
+
+    def __init__(self, wd: httpx.Client, session: str) -> None:
+        self.wd = wd
+        self.session = session
+
+    def js(self, script: str) -> Any:
+        r = self.wd.post(f"/session/{self.session}/execute/sync",
+                         json={"script": script, "args": []})
+        assert r.status_code == 200, r.text
+        return r.json()["value"]
+
+    def open(self, url: str) -> None:
+        assert self.wd.post(f"/session/{self.session}/url", json={"url": url}).status_code == 200
+
+    def click(self, css: str) -> None:
+        r = self.wd.post(f"/session/{self.session}/element",
+                         json={"using": "css selector", "value": css})
+        element = next(iter(r.json()["value"].values()))
+        assert self.wd.post(f"/session/{self.session}/element/{element}/click",
+                            json={}).status_code == 200
+
+
+@contextlib.contextmanager
+def chromium() -> Iterator[Browser]:
     port = _free_port()
     driver = subprocess.Popen(["chromedriver", f"--port={port}"], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
@@ -196,14 +224,47 @@ def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
         r = wd.post("/session", json=caps)
         assert r.status_code == 200, r.text
         session = r.json()["value"]["sessionId"]
+        yield Browser(wd, session)
+    finally:
+        if session is not None:
+            wd.delete(f"/session/{session}")
+        wd.close()
+        driver.terminate()
+        driver.wait(timeout=10)
+        shutil.rmtree(profile, ignore_errors=True)
 
-        def js(script: str) -> Any:
-            r = wd.post(f"/session/{session}/execute/sync", json={"script": script, "args": []})
-            assert r.status_code == 200, r.text
-            return r.json()["value"]
 
-        assert wd.post(f"/session/{session}/url",
-                       json={"url": f"{st.url}?token={TOKEN}"}).status_code == 200
+@NEEDS_CHROMIUM
+def test_swagger_ui_and_redoc_render_offline(station: Station) -> None:
+    """Issue 18: /docs was blank offline and /redoc missing. Both render the schema in
+    Chromium with every resource from the station itself (background networking off)."""
+    st = station
+    base = st.url.rstrip("/")
+    with chromium() as b:
+        b.open(f"{base}/docs")
+        ops = st.wait(lambda: b.js("return document.querySelectorAll('.opblock').length"),
+                      30, "Swagger UI's operations")
+        assert ops >= 10
+        assert "swarmtrack ground station" in b.js(
+            "return document.querySelector('.swagger-ui .info .title').textContent")
+        loaded = b.js("return performance.getEntriesByType('resource').map(e => e.name)")
+        assert loaded and all(u.startswith(st.url) for u in loaded), loaded
+        b.open(f"{base}/redoc")
+        sections = st.wait(lambda: b.js(
+            "return document.querySelectorAll('[data-section-id]').length"), 30, "ReDoc")
+        assert sections >= 10
+        assert "swarmtrack ground station" in b.js("return document.querySelector('h1')"
+                                                   ".textContent")
+        loaded = b.js("return performance.getEntriesByType('resource').map(e => e.name)")
+        assert loaded and all(u.startswith(st.url) for u in loaded), loaded
+
+
+@NEEDS_CHROMIUM
+def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
+    st = station
+    with chromium() as b:
+        js = b.js
+        b.open(f"{st.url}?token={TOKEN}")
         assert "token=" not in js("return location.href")  # dropped from the address bar
         drawn = st.wait(lambda: (d := js("return window.swarmtrackDrawn || null")) and len(
             d["vehicles"]) == 3 and d["target"] and d, 30, "three drawn vehicles")
@@ -227,20 +288,10 @@ def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
             "running")
         rows = js("return document.querySelectorAll('#vehicles tbody tr').length")
         assert rows == 3
-        r = wd.post(f"/session/{session}/element",
-                    json={"using": "css selector", "value": "#btn-abort"})
-        element = next(iter(r.json()["value"].values()))
-        assert wd.post(f"/session/{session}/element/{element}/click", json={}).status_code == 200
+        b.click("#btn-abort")
         st.wait(lambda: st.get("/api/v1/missions/1")["state"] == "aborted", 15, "abort")
         st.wait(lambda: js("return document.getElementById('mission-state').textContent")
                 == "aborted", 15, "the page showing aborted")
-    finally:
-        if session is not None:
-            wd.delete(f"/session/{session}")
-        wd.close()
-        driver.terminate()
-        driver.wait(timeout=10)
-        shutil.rmtree(profile, ignore_errors=True)
     # the station ends its mission (vehicles to hold) and the process exits with its summary
     out, _ = st.proc.communicate(timeout=60)
     summary = json.loads(out.strip().splitlines()[-1])

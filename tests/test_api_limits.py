@@ -219,15 +219,18 @@ def test_hostile_values_in_any_field_never_give_a_5xx(route: tuple[str, str],
 
 
 def test_docs_load_offline() -> None:
-    """Issue 18: /docs was a blank page offline (Swagger UI from a CDN)."""
+    """Issue 18: /docs was a blank page offline (Swagger UI from a CDN), /redoc a 404. Both
+    pages reference only this server; their assets come from the installed package."""
     import re
 
     app, _service, _launcher = make_app()
-    page = call(app, "GET", "/docs")
-    assert page.status_code == 200 and "/openapi.json" in page.text
-    script = call(app, "GET", "/static/docs.js")
-    assert script.status_code == 200 and "fetch(\"/openapi.json\")" in script.text
-    for text in (page.text, script.text):
-        assert not re.search(r"(src|href)=[\"']https?://", text)  # nothing from elsewhere
-        assert "cdn" not in text.lower()
+    for path, asset in (("/docs", "swagger-ui-bundle.js"), ("/redoc", "redoc.standalone.js")):
+        page = call(app, "GET", path)
+        assert page.status_code == 200 and "/openapi.json" in page.text
+        assert f"/docs-assets/{asset}" in page.text
+        assert not re.search(r"(src|href|url)[=:] *[\"'`]?https?://", page.text), page.text
+        script = call(app, "GET", f"/docs-assets/{asset}")
+        assert script.status_code == 200 and len(script.content) > 100_000
+        assert b"cdn.redoc.ly" not in script.content
+    assert call(app, "GET", "/docs-assets/swagger-ui.css").status_code == 200
     assert call(app, "GET", "/openapi.json").json()["paths"]

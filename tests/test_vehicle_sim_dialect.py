@@ -15,6 +15,8 @@ pytestmark = pytest.mark.unit
 
 OWN = ("SWARMTRACK_RADAR", "SWARMTRACK_TARGET_TRUTH", "SWARMTRACK_UAV_TRUTH",
        "SWARMTRACK_SIM_STEP", "SWARMTRACK_SIM_STEP_ACK")
+#: upstream common.xml messages pymavlink 2.4.50 lacks, with upstream's ids and CRC extras
+UPSTREAM = {300: ("PROTOCOL_VERSION", 217), 397: ("COMPONENT_METADATA", 182)}
 
 
 def test_generated_module_matches_xml() -> None:
@@ -35,12 +37,15 @@ def _ids(xml: Path) -> dict[int, str]:
 
 def test_message_ids_outside_every_shipped_dialect() -> None:
     ours = _ids(XML_PATH)
+    for mid, (name, crc_extra) in UPSTREAM.items():
+        assert ours.pop(mid) == name
+        assert getattr(mavlink, f"MAVLink_{name.lower()}_message").crc_extra == crc_extra
     assert sorted(ours.values()) == sorted(OWN)
     assert all(MESSAGE_ID_FIRST <= i <= MESSAGE_ID_LAST for i in ours)
     for xml in pymavlink_definitions_dir().glob("*.xml"):
         if xml.name == XML_PATH.name:
             continue
-        clash = set(_ids(xml)) & set(ours)
+        clash = set(_ids(xml)) & (set(ours) | set(UPSTREAM))
         assert not clash, f"{xml.name} uses {sorted(clash)}"
 
 

@@ -8,6 +8,7 @@ is changed with ``long DO_SET_MODE 1 <main> <sub>``, which MAVProxy sends as COM
 from __future__ import annotations
 
 import contextlib
+import json
 import shutil
 import subprocess
 import sys
@@ -127,3 +128,27 @@ def test_mavproxy_wp_load_and_list(tmp_path: Path) -> None:
             assert totals.get(1) == 4 and totals.get(2) == 0xFFFF, totals  # 2: none
         _send(proc, "wp list")
         assert _wait_for(lines, "Saved 4 waypoints", 20), "".join(lines)
+
+
+@pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed")
+def test_mavproxy_ftp_lists_and_fetches_the_component_metadata(tmp_path: Path) -> None:
+    """Issue 18: MAVProxy's FTP request timed out. ``ftp list`` shows the served tree and
+    ``ftp get`` fetches the general metadata file COMPONENT_METADATA points at; a write is
+    refused at once (read-only tree), not left to time out."""
+    base = free_base_port(3)
+    out = tmp_path / "general.json"
+    with launch_sim("paper", base, ["--duration", "0"]) as sim, \
+            _mavproxy(sim.ports.api_port, tmp_path) as (proc, lines):
+        assert _wait_for(lines, "Detected vehicle 1:1", 20), "".join(lines)
+        time.sleep(1.0)
+        _send(proc, "ftp list /")
+        assert _wait_for(lines, "general.json", 15), "".join(lines)
+        assert _wait_for(lines, "parameters.json", 5), "".join(lines)
+        assert _wait_for(lines, "Total size", 5), "".join(lines)
+        _send(proc, f"ftp get /general.json {out}")
+        assert _wait_for(lines, f"to {out}", 20), "".join(lines)
+        general = json.loads(out.read_text(encoding="utf-8"))
+        assert general["metadataTypes"][0]["uri"] == "mftp:///parameters.json"
+        (tmp_path / "up.txt").write_text("x", encoding="utf-8")
+        _send(proc, f"ftp put {tmp_path / 'up.txt'} /up.txt")
+        assert _wait_for(lines, "Create failed", 15), "".join(lines[-20:])

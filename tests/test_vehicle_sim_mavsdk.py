@@ -260,6 +260,24 @@ def test_mavsdk_sees_a_refused_parameter_as_a_refusal(sim: SimProcess) -> None:
     _run(main())
 
 
+def test_mavsdk_reboot_is_answered_not_unsupported(sim: SimProcess) -> None:
+    """Issue 18: Reboot was unsupported. In the air PX4 denies it ("disarm first"); MAVSDK
+    gets that refusal at once. (The accepted path, disarmed on the ground, is in
+    tests/test_vehicle_sim_ftp.py: landing from 300 m takes minutes of flight.)"""
+    from mavsdk.plugins.action import ActionError
+
+    async def main() -> None:
+        async with await _connect([sim.ports.api_port]) as m:
+            system = await m.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            t0 = time.monotonic()
+            with pytest.raises(ActionError, match="COMMAND_DENIED"):
+                await ActionAsync(system).reboot()
+            assert time.monotonic() - t0 < 2.0
+
+    _run(main())
+
+
 def test_mavsdk_geofence_and_rally_points_with_mission_raw(sim: SimProcess) -> None:
     """Issue 18: geofence and rally upload (mission types FENCE, RALLY), the geofence
     enforced. A fence the vehicle is outside of, with GF_ACTION 3, sends it home (RTL);

@@ -117,6 +117,22 @@ def test_commands_are_acked_and_idempotent(api: MavClient) -> None:
     av = api.recv_match("AUTOPILOT_VERSION", 2.0)
     assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert _command(api, M.MAV_CMD_REQUEST_MESSAGE, 395) == M.MAV_RESULT_UNSUPPORTED
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP
+
+
+def test_mavlink2_handshake_and_component_metadata_over_udp(api: MavClient) -> None:
+    """Issue 18: PROTOCOL_VERSION and component metadata were missing. The handshake QGC
+    does (REQUEST_PROTOCOL_VERSION, answered in MAVLink 2), then COMPONENT_METADATA."""
+    assert _command(api, M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1) == M.MAV_RESULT_ACCEPTED
+    pv = api.recv_match("PROTOCOL_VERSION", 2.0)
+    assert pv is not None and (pv.version, pv.min_version, pv.max_version) == (200, 100, 200)
+    assert _command(api, M.MAV_CMD_REQUEST_MESSAGE,
+                    M.MAVLINK_MSG_ID_COMPONENT_METADATA) == M.MAV_RESULT_ACCEPTED
+    meta = api.recv_match("COMPONENT_METADATA", 2.0)
+    assert meta is not None and meta.uri == "mftp:///general.json" and meta.file_crc != 0
+    # a reboot in the air is refused at once, as PX4 refuses it
+    assert _command(api, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1) == M.MAV_RESULT_DENIED
+    assert api.recv_match("STATUSTEXT", 2.0, lambda m: "disarm first" in m.text) is not None
 
 
 def test_message_interval_and_ping_and_timesync(api: MavClient) -> None:

@@ -12,7 +12,12 @@ altitude AMSL, as MAVSDK sends it), NAV_LAND, NAV_RETURN_TO_LAUNCH, REQUEST_MESS
 SET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES (the deprecated form of
 REQUEST_MESSAGE(AUTOPILOT_VERSION)), DO_CHANGE_SPEED, DO_REPOSITION (go-to: AUTO.LOITER about
 the point), DO_ORBIT (AUTO.LOITER of the radius, direction and speed asked),
-DO_SET_MISSION_CURRENT, MISSION_START; anything else is MAV_RESULT_UNSUPPORTED. Also
+DO_SET_MISSION_CURRENT, MISSION_START, REQUEST_PROTOCOL_VERSION (the MAVLink 2 handshake:
+the ACK, then PROTOCOL_VERSION), PREFLIGHT_REBOOT_SHUTDOWN (disarmed: silent for
+``vehicle.REBOOT_S``, back with the boot clock and default streams restarted); anything else
+is MAV_RESULT_UNSUPPORTED. REQUEST_MESSAGE serves every stream plus AUTOPILOT_VERSION,
+PROTOCOL_VERSION and COMPONENT_METADATA, whose files MAVLink FTP serves
+(:mod:`vehicle_sim.ftp`, :mod:`vehicle_sim.component_metadata`). Also
 handled: SET_MODE; SET_POSITION_TARGET_LOCAL_NED and SET_POSITION_TARGET_GLOBAL_INT
 (velocity, position, or both); the parameter protocol (PX4 bytewise encoding); PING;
 TIMESYNC (``tc1`` = simulation time in ns); the mission protocol for the flight plan, the
@@ -24,6 +29,7 @@ each change and MISSION_ITEM_REACHED per item done.
 from __future__ import annotations
 
 import math
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -34,10 +40,12 @@ from planner.frames import geodetic_to_enu
 from swarmlink import SIM_COMPONENT_ID
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
+from vehicle_sim.component_metadata import GENERAL_PATH, GENERAL_URI, metadata_files
+from vehicle_sim.ftp import FtpOp, FtpServer
 from vehicle_sim.link import Endpoint
 from vehicle_sim.mission import MissionProtocol
 from vehicle_sim.params import PARAM_ERROR_DOES_NOT_EXIST, Param, encode_value
-from vehicle_sim.telemetry import TelemetryBuilder
+from vehicle_sim.telemetry import FLIGHT_SW_NAME, TelemetryBuilder
 from vehicle_sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, WARNING, Vehicle
 
 AUTOPILOT_COMPONENT_ID = 1
@@ -77,6 +85,7 @@ class NodeStats:
     commands: int = 0
     setpoints: int = 0
     setpoints_rejected: int = 0
+    ignored_while_down: int = 0
 
 
 class VehicleNode:
@@ -97,6 +106,9 @@ class VehicleNode:
         self._last_setpoint_warning_s = -math.inf
         self._t_s = 0.0
         self.missions = MissionProtocol(on_plan=vehicle.load_plan)
+        self.ftp = FtpServer(metadata_files(vehicle.params, FLIGHT_SW_NAME))
+        self._telemetry_hz = telemetry_hz
+        self._was_down = False
 
     @property
     def system_id(self) -> int:
@@ -106,6 +118,13 @@ class VehicleNode:
     def publish(self, t_s: float) -> None:
         """Send the telemetry due at ``t_s`` on each link and any pending STATUSTEXT."""
         self._t_s = t_s
+        if self.vehicle.is_down(t_s):
+            self._was_down = True
+            return
+        if self._was_down:  # back from a reboot: PX4's default streams again
+            self._was_down = False
+            for ep in self.links:
+                ep.streams.configure(default_streams_hz(self._telemetry_hz))
         self.flush_events()
         self._mission_news(t_s)
         built: dict[int, mavlink.MAVLink_message | None] = {}  # once for all links
@@ -147,6 +166,12 @@ class VehicleNode:
             return b.system_time(t_s)
         if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self._mission_current()
+        if msg_id == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            return b.protocol_version()
+        if msg_id == M.MAVLINK_MSG_ID_COMPONENT_METADATA:
+            crc = zlib.crc32(self.ftp.files[GENERAL_PATH]) & 0xFFFFFFFF
+            return M.MAVLink_component_metadata_message(b.time_boot_ms(t_s), crc,
+                                                        GENERAL_URI.encode())
         return None
 
     def _mission_current(self) -> mavlink.MAVLink_message:
@@ -185,6 +210,8 @@ class VehicleNode:
         self._to_all(M.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     def send_radar(self, t_s: float, measurement: object) -> None:
+        if self.vehicle.is_down(t_s):
+            return
         self._to_all(self.builder.radar(t_s, measurement))  # type: ignore[arg-type]
 
     def send_sim_step(self, msg: mavlink.MAVLink_message) -> None:
@@ -203,6 +230,9 @@ class VehicleNode:
     def handle(self, ep: Endpoint, msg: Any, t_s: float) -> None:
         """Act on one message received on ``ep`` at simulation time ``t_s``."""
         self._t_s = t_s
+        if self.vehicle.is_down(t_s):
+            self.stats.ignored_while_down += 1
+            return
         self.vehicle.set_time(t_s)
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -238,6 +268,10 @@ class VehicleNode:
             self._param_set(ep, msg)
         elif mid in MISSION_MESSAGES:
             self._mission(ep, mid, msg, t_s)
+        elif mid == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            for reply in self.ftp.handle(FtpOp.unpack(msg.payload)):
+                ep.send(M.MAVLink_file_transfer_protocol_message(
+                    0, msg.get_srcSystem(), msg.get_srcComponent(), reply.pack()))
         self.flush_events()
 
     def _mission(self, ep: Endpoint, mid: int, msg: Any, t_s: float) -> None:
@@ -364,6 +398,11 @@ class VehicleNode:
                 if first == 0 and v.flight.complete:
                     v.flight.set_current(0)
                 result = v.set_mode(modes.MISSION)
+        elif cmd == M.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            after = self.builder.protocol_version()
+            result = ACCEPTED
+        elif cmd == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            result = v.reboot(_int(p1, 0))
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             msg_id = _int(p1) if cmd == M.MAV_CMD_REQUEST_MESSAGE else (
                 M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)

@@ -222,6 +222,9 @@ class SimServer:
         t = w.t_s
         step_msg = sim_step(w.step, t, w.dt_s, True)
         for node in self.nodes:
+            if node.vehicle.is_down(t):  # rebooting: silent but for the simulator's step
+                node.send_sim_step(step_msg)
+                continue
             hb = self._last_heartbeat.get(node.system_id) or node.builder.heartbeat()
             for ep in node.links:
                 ep.send(hb)

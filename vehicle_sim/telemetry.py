@@ -1,11 +1,12 @@
 """MAVLink messages built from a :class:`vehicle_sim.vehicle.Vehicle`: the one ENU→NED boundary.
 
-Every time field is simulation time (``time_boot_ms`` = ms since the start of the run,
-``time_usec`` = µs). Reported states are the navigation estimate (truth + navigation error),
-never the truth. ODOMETRY carries the navigation unit's covariance: ``pose_covariance`` is the
-upper triangle (row-major, 21 floats) of the 6×6 covariance of ``[x, y, z, roll, pitch, yaw]``
-(NED, m², rad²), ``velocity_covariance`` that of ``[vx, vy, vz, p, q, r]`` in the body FRD
-frame (speed noise variance on the linear part, yaw/pitch-rate noise on the angular part).
+Every time field is simulation time since the vehicle's boot (``time_boot_ms`` = ms since the
+start of the run or the last reboot, ``time_usec`` = µs). Reported states are the navigation
+estimate (truth + navigation error), never the truth. ODOMETRY carries the navigation unit's
+covariance: ``pose_covariance`` is the upper triangle (row-major, 21 floats) of the 6×6
+covariance of ``[x, y, z, roll, pitch, yaw]`` (NED, m², rad²), ``velocity_covariance`` that of
+``[vx, vy, vz, p, q, r]`` in the body FRD frame (speed noise variance on the linear part,
+yaw/pitch-rate noise on the angular part).
 """
 
 from __future__ import annotations
@@ -47,9 +48,11 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
 )
 #: PX4 v1.15.0 release, encoded as PX4 does (major << 24 | minor << 16 | patch << 8 | 0xFF).
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
+FLIGHT_SW_NAME = "1.15.0"
 BATTERY_ENDURANCE_S = 3600.0
 BATTERY_CELLS = 4
 
@@ -108,7 +111,7 @@ class TelemetryBuilder:
     def attitude(self, t_s: float) -> mavlink.MAVLink_message:
         e = self.vehicle.estimate()
         return mavlink.MAVLink_attitude_message(
-            _ms(t_s), e.roll_rad, e.pitch_rad, float(yaw_enu_to_ned(e.yaw_rad)), 0.0,
+            self._ms(t_s), e.roll_rad, e.pitch_rad, float(yaw_enu_to_ned(e.yaw_rad)), 0.0,
             e.pitch_rate_radps, -e.yaw_rate_radps)
 
     def local_position_ned(self, t_s: float) -> mavlink.MAVLink_message:
@@ -116,7 +119,7 @@ class TelemetryBuilder:
         p = enu_to_ned(e.position_m)
         vel = enu_to_ned(e.velocity_mps)
         return mavlink.MAVLink_local_position_ned_message(
-            _ms(t_s), float(p[0]), float(p[1]), float(p[2]),
+            self._ms(t_s), float(p[0]), float(p[1]), float(p[2]),
             float(vel[0]), float(vel[1]), float(vel[2]))
 
     def global_position_int(self, t_s: float) -> mavlink.MAVLink_message:
@@ -125,7 +128,7 @@ class TelemetryBuilder:
         vel = enu_to_ned(e.velocity_mps)
         hdg = math.degrees(float(yaw_enu_to_ned(e.yaw_rad))) % 360.0
         return mavlink.MAVLink_global_position_int_message(
-            _ms(t_s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            self._ms(t_s), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             int(round(float(e.position_m[2]) * 1000)), _clip16(vel[0] * 100),
             _clip16(vel[1] * 100), _clip16(vel[2] * 100), int(round(hdg * 100)) % 36000)
 
@@ -138,7 +141,7 @@ class TelemetryBuilder:
         v_ned = enu_to_ned(e.velocity_mps)
         v_frd = _ned_to_frd(v_ned, e.roll_rad, e.pitch_rad, yaw)
         return mavlink.MAVLink_odometry_message(
-            _us(t_s), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+            self._us(t_s), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
             float(p[0]), float(p[1]), float(p[2]), q,
             float(v_frd[0]), float(v_frd[1]), float(v_frd[2]),
             0.0, e.pitch_rate_radps, -e.yaw_rate_radps, self._pose_cov, self._vel_cov,
@@ -162,7 +165,7 @@ class TelemetryBuilder:
         lat, lon, alt = self._home_geo
         return mavlink.MAVLink_home_position_message(
             lat, lon, alt, float(h[0]), float(h[1]), float(h[2]), [1.0, 0.0, 0.0, 0.0],
-            0.0, 0.0, 0.0, _us(t_s))
+            0.0, 0.0, 0.0, self._us(t_s))
 
     def battery_status(self, t_s: float) -> mavlink.MAVLink_message:
         remaining = self._battery_remaining(t_s)
@@ -180,6 +183,13 @@ class TelemetryBuilder:
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             0x5357_0000_0000 + sysid)
 
+    def protocol_version(self) -> mavlink.MAVLink_message:
+        """MAVLink 2 only (PX4 answers the handshake with 200, 100, 200)."""
+        return mavlink.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
+
+    def time_boot_ms(self, t_s: float) -> int:
+        return self._ms(t_s)
+
     def gps_raw_int(self, t_s: float) -> mavlink.MAVLink_message:
         """What PX4's GNSS driver reports: a 3D fix at the navigation estimate, with the
         navigation unit's horizontal and vertical σ as accuracies (MAVSDK's GPS info)."""
@@ -190,14 +200,14 @@ class TelemetryBuilder:
                                                            e.velocity_mps[0])))) % 360.0
         h_acc_mm, v_acc_mm = (int(round(1000 * s)) for s in self._gnss_sigma_m)
         return mavlink.MAVLink_gps_raw_int_message(
-            _us(t_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(alt * 1000)), 80, 120, int(round(ground * 100)),
+            self._us(t_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+            int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120, int(round(ground * 100)),
             int(round(cog * 100)) % 36000, GNSS_SATELLITES, int(round(alt * 1000)),
             h_acc_mm, v_acc_mm, int(round(1000 * self.scenario.airframe.speed_noise_mps)), 0, 0)
 
     def system_time(self, t_s: float) -> mavlink.MAVLink_message:
         """The host's UTC (as PX4 SITL reports it) and the time since boot (sim time)."""
-        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), _ms(t_s))
+        return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), self._ms(t_s))
 
     def vfr_hud(self) -> mavlink.MAVLink_message:
         e = self.vehicle.estimate()
@@ -211,8 +221,15 @@ class TelemetryBuilder:
     def radar(self, t_s: float, measurement: FloatArray) -> mavlink.MAVLink_message:
         r = self.scenario.radar
         return mavlink.MAVLink_swarmtrack_radar_message(
-            _us(t_s), 0, float(measurement[0]), float(measurement[1]), float(measurement[2]),
+            self._us(t_s), 0, float(measurement[0]), float(measurement[1]), float(measurement[2]),
             r.range_var_m2, r.angle_var_rad2, r.angle_var_rad2)
+
+    def _ms(self, t_s: float) -> int:
+        """``time_boot_ms``: from the vehicle's last boot (the run's start, or a reboot)."""
+        return _ms(t_s - self.vehicle.boot_s)
+
+    def _us(self, t_s: float) -> int:
+        return _us(t_s - self.vehicle.boot_s)
 
     def _battery_remaining(self, t_s: float) -> float:
         return max(0.0, 100.0 * (1.0 - t_s / BATTERY_ENDURANCE_S))

@@ -26,7 +26,8 @@ Inner loop (every physics step, gains ``K_φ = 2 /s``, ``K_β = 1 /s``, ``K_h = 
   NAV_LOITER_RAD around a centre placed abeam to the right on entry (so the entry is
   tangential), holding the entry altitude. A fixed wing cannot stop; this is PX4's Hold.
 - POSCTL: with no pilot, hold the entry heading and altitude at trim speed.
-- AUTO.RTL: fly to home at trim speed and RTL_RETURN_ALT, then loiter around home.
+- AUTO.RTL: fly at trim speed to the closest of home (at RTL_RETURN_ALT) and the uploaded
+  rally points (at theirs; PX4's RTL_TYPE 0), then loiter around it.
 - AUTO.LAND: hold heading at ``V_min`` and pitch ``−φ_lim`` until ``z ≤ 0``; then landed and
   disarmed (PX4 auto-disarm).
 - AUTO.TAKEOFF: hold heading at trim speed and pitch ``+φ_lim`` up to MIS_TAKEOFF_ALT (or the
@@ -43,6 +44,9 @@ says so (STATUSTEXT). Switching to OFFBOARD is denied unless the last valid setp
 younger than COM_OF_LOSS_T (setpoints are streaming). Invalid setpoints (non-finite or
 absurd values, unsupported frame or type_mask) are rejected with a STATUSTEXT and change
 nothing.
+
+Reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, disarmed only): silent for REBOOT_S, then back
+with its boot clock restarted and its parameters and plans kept.
 
 Obstacles: entering an obstacle cylinder, or reaching the ground outside AUTO.LAND, crashes
 the vehicle: it reports it (STATUSTEXT), disarms and stops moving.
@@ -62,7 +66,7 @@ from planner.models import clip_input, uav_step
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
 from vehicle_sim.mission import MissionItem
-from vehicle_sim.mission_flight import GEOFENCE_ACTIONS, Geofence, MissionFlight
+from vehicle_sim.mission_flight import GEOFENCE_ACTIONS, Geofence, MissionFlight, item_enu
 from vehicle_sim.params import OFFBOARD_LOSS_ACTIONS, ParamStore, vehicle_params
 from vehicle_sim.truth import NavigationError
 
@@ -73,6 +77,8 @@ MIN_COURSE_SPEED_MPS = 0.5
 MAX_SETPOINT_SPEED_MPS = 200.0
 MAX_SETPOINT_YAW_RATE_RADPS = 10.0
 MAX_SETPOINT_DISTANCE_M = 1e6
+#: How long a rebooting vehicle is silent (PX4 SITL takes a few seconds to come back).
+REBOOT_S = 3.0
 MIN_ORBIT_RADIUS_M, MAX_ORBIT_RADIUS_M = 25.0, 10_000.0
 GRAVITY_MPS2 = 9.80665
 
@@ -155,6 +161,10 @@ class Vehicle:
     setpoint: VelocitySetpoint | None = None
     events: list[VehicleEvent] = field(default_factory=list)
     rejected_setpoints: int = 0
+    #: Simulation time of the last boot: ``time_boot_ms`` and ``time_usec`` count from it.
+    boot_s: float = 0.0
+    #: The vehicle is off (rebooting) until this time.
+    down_until_s: float = -math.inf
 
     def __post_init__(self) -> None:
         cfg = self.scenario.uavs[self.index]
@@ -183,6 +193,8 @@ class Vehicle:
         self.fence = Geofence.from_scenario(self.scenario)
         self.fence_breaches = 0
         self._fence_breached = False
+        self.rally_m: list[FloatArray] = []
+        self._rtl_target_m = np.array([*self.home_m[:2], self.params.value("RTL_RETURN_ALT")])
         self._enter_loiter(self.state[:2].copy(), abeam=True)
 
     # ---------------------------------------------------------------- commands
@@ -314,6 +326,30 @@ class Vehicle:
     def return_to_launch(self) -> int:
         return self.set_mode(modes.RTL)
 
+    def reboot(self, action: int) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN's autopilot action (param1): 1 reboots, only
+        disarmed (as PX4: "disarm first"); 0 does nothing; shutdown and bootloader are not
+        emulated. The vehicle is silent for :data:`REBOOT_S`, then its boot clock restarts;
+        parameters, flight plan, fence and rally points persist (PX4's dataman)."""
+        if action == 0:
+            return ACCEPTED
+        if action != 1:
+            return UNSUPPORTED
+        if self.crashed:
+            return DENIED
+        if self.armed:
+            self._say(WARNING, "Reboot denied: disarm first")
+            return DENIED
+        self._say(INFO, "Rebooting")
+        self.down_until_s = self._t_s + REBOOT_S
+        self.boot_s = self.down_until_s
+        self.setpoint = None
+        self.mode = modes.LOITER
+        return ACCEPTED
+
+    def is_down(self, t_s: float) -> bool:
+        return t_s < self.down_until_s
+
     def offer_setpoint(self, frame: int, type_mask: int, velocity_mps: tuple[float, float, float],
                        yaw_rad: float, yaw_rate_radps: float,
                        position_m: tuple[float, float, float] | None = None,
@@ -421,14 +457,27 @@ class Vehicle:
             self.landed = LandedState.LANDING
             self._say(INFO, "Landing")
         elif mode == modes.RTL:
-            self._hold_alt_m = self.params.value("RTL_RETURN_ALT")
-            self._say(INFO, "Returning to launch")
+            self._enter_rtl()
         elif mode == modes.MISSION:
             self.flight.start()
             self._say(INFO, f"Mission: item {self.flight.current + 1} of "
                       f"{len(self.flight.items)}")
         if mode != modes.LAND and self.landed == LandedState.LANDING:
             self.landed = LandedState.IN_AIR
+
+    def _enter_rtl(self) -> None:
+        """RTL to the closest of home and the rally points (PX4's RTL_TYPE 0), at the rally
+        point's altitude or RTL_RETURN_ALT for home."""
+        home = np.array([*self.home_m[:2], self.params.value("RTL_RETURN_ALT")])
+        here = self.state[:2]
+        best = min([home, *self.rally_m], key=lambda p: float(np.hypot(*(p[:2] - here))))
+        self._rtl_target_m = best
+        self._hold_alt_m = float(best[2])
+        if best is home:
+            self._say(INFO, "Returning to launch")
+        else:
+            k = next(i for i, p in enumerate(self.rally_m) if p is best)
+            self._say(INFO, f"RTL: rally point {k + 1}")
 
     def _failsafe(self) -> None:
         action = int(self.params.value("COM_OBL_RC_ACT"))
@@ -526,6 +575,10 @@ class Vehicle:
         elif mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
             self.fence = Geofence.from_items(items, self.scenario)
             self._fence_breached = False
+        elif mission_type == mavlink.MAV_MISSION_TYPE_RALLY:
+            rtl_alt_m = self.params.value("RTL_RETURN_ALT")
+            self.rally_m = [np.array([*p[:2], p[2] if p[2] > 0 else rtl_alt_m])
+                            for p in (item_enu(it, self.scenario) for it in items)]
 
     def _check_fence(self) -> None:
         breached = self.fence.breached(self.state[:2])
@@ -572,12 +625,13 @@ class Vehicle:
             else:
                 yaw_rate = 0.0
         elif mode == modes.RTL:
-            to_home = self.home_m[:2] - s[:2]
-            if float(np.hypot(*to_home)) > 2 * self.params.value("NAV_LOITER_RAD"):
+            goal = self._rtl_target_m[:2]
+            to_goal = goal - s[:2]
+            if float(np.hypot(*to_goal)) > 2 * self.params.value("NAV_LOITER_RAD"):
                 speed = self._trim_speed()
-                yaw_rate = self._heading_rate(math.atan2(float(to_home[1]), float(to_home[0])))
+                yaw_rate = self._heading_rate(math.atan2(float(to_goal[1]), float(to_goal[0])))
             else:
-                speed, yaw_rate = self._loiter_guidance(self.home_m[:2])
+                speed, yaw_rate = self._loiter_guidance(goal)
             pitch_cmd = self._altitude_pitch(self._hold_alt_m, speed)
         elif mode == modes.LAND:
             speed, pitch_cmd = self.airframe.speed_min_mps, -lim
