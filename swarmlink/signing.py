@@ -70,6 +70,10 @@ def secret(key: bytes | None) -> SecretBytes | None:
     return SecretBytes(key)
 
 
+#: The environment variable that carries the key when no key file is given (compose).
+SIGNING_KEY_ENV = "SWARMTRACK_SIGNING_KEY"
+
+
 class SigningKeyError(ValueError):
     """A signing key file that cannot be used."""
 
@@ -79,11 +83,17 @@ def load_key(path: Path) -> SecretBytes:
     SHA-256 is the key (MAVProxy's ``signing setup <passphrase>`` convention). The station and
     the emulators read key files through this one function."""
     try:
-        text = Path(path).read_text(encoding="utf-8").strip()
+        text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise SigningKeyError(f"cannot read signing key {path}: {err}") from err
+    return key_from_text(text, f"signing key file {path}")
+
+
+def key_from_text(text: str, source: str) -> SecretBytes:
+    """The key that ``text`` (a key file's contents, or SIGNING_KEY_ENV's value) stands for."""
+    text = text.strip()
     if not text:
-        raise SigningKeyError(f"signing key file {path} is empty")
+        raise SigningKeyError(f"{source} is empty")
     if len(text) == 64:
         try:
             return SecretBytes(bytes.fromhex(text))

@@ -1,12 +1,20 @@
 """What every subcommand reads from its arguments the same way: the scenario and the signing
-key. A bad one is reported (``swarmtrack <command>: <reason>``) and the caller exits 2."""
+key (``--signing-key FILE``, else the SWARMTRACK_SIGNING_KEY environment variable). A bad
+one is reported (``swarmtrack <command>: <reason>``) and the caller exits 2."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from planner.config import Scenario, ScenarioError, load_scenario, resolve_scenario_path
-from swarmlink.signing import SecretBytes, SigningKeyError, load_key
+from swarmlink.signing import (
+    SIGNING_KEY_ENV,
+    SecretBytes,
+    SigningKeyError,
+    key_from_text,
+    load_key,
+)
 from swarmtrack import output
 
 
@@ -21,11 +29,12 @@ def scenario_from(command: str, name: str) -> tuple[Path, Scenario] | None:
 
 
 def signing_key_from(command: str, path: Path | None) -> tuple[bool, SecretBytes | None]:
-    """``(ok, key)``: the key file's key, ``(True, None)`` without a file, ``(False, None)``
-    for a file that cannot be used (reported)."""
-    if path is None:
-        return True, None
+    """``(ok, key)``: the key file's key; without a file, SIGNING_KEY_ENV's key if it is set,
+    else ``(True, None)``; ``(False, None)`` for a key that cannot be used (reported)."""
     try:
+        if path is None:
+            text = os.environ.get(SIGNING_KEY_ENV)
+            return True, None if text is None else key_from_text(text, SIGNING_KEY_ENV)
         return True, load_key(path)
     except SigningKeyError as err:
         output.error(command, str(err))

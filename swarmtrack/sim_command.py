@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import socket
+import time
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +38,14 @@ def add_sim_args(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds (default: the scenario's; 0: forever)")
     parser.add_argument("--vehicle", type=int, default=None, metavar="K",
                         help="run only vehicle K (0-based; MAVLink system K+1)")
-    parser.add_argument("--host", default="127.0.0.1", help="address of every link")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="the station's address (or host name): where every link sends")
+    parser.add_argument("--bind-host", default=None, metavar="H",
+                        help="address the links listen on (default: --host; 0.0.0.0 in a "
+                             "container network)")
+    parser.add_argument("--resolve-timeout", type=float, default=30.0, metavar="S",
+                        help="how long to wait for --host's name to resolve (a container "
+                             "network's DNS may lag the station's start)")
     parser.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="B",
                         help="API port of vehicle 0; the layout shifts with it (default 14540)")
     for name, help_text in (
@@ -59,8 +68,20 @@ def add_sim_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON lines")
 
 
-def _ports(args: argparse.Namespace) -> PortLayout:
-    base = PortLayout.from_base(args.base_port, args.host)
+def _resolve(host: str, timeout_s: float) -> str | None:
+    """``host`` as an IPv4 address, once (sendto would look a name up per datagram)."""
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    while True:
+        try:
+            return str(socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0])
+        except socket.gaierror:
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.5)
+
+
+def _ports(args: argparse.Namespace, host: str) -> PortLayout:
+    base = PortLayout.from_base(args.base_port, host, args.bind_host)
     overrides = {
         f: getattr(args, f) for f in ("api_port", "api_listen_port", "gcs_port",
                                       "gcs_listen_port", "sim_port", "sim_listen_port")
@@ -77,7 +98,8 @@ def _start_line(info: dict[str, Any]) -> str:
             f"sysid {info['vehicles'][0]}-{info['vehicles'][-1]}, {clock}, seed {info['seed']}; "
             f"api udp {p['host']}:{api[0]}-{api[-1]} (listen {api_l[0]}-{api_l[-1]}), "
             f"gcs udp {p['host']}:{p['gcs_port']} (listen {gcs_l[0]}-{gcs_l[-1]}), "
-            f"sim udp {p['host']}:{p['sim_port']} (listen {p['sim_listen_port']})")
+            f"sim udp {p['host']}:{p['sim_port']} (listen {p['sim_listen_port']})"
+            + (f"; listening on {p['bind_host']}" if p["bind_host"] != p["host"] else ""))
 
 
 def sim(args: argparse.Namespace) -> int:
@@ -98,13 +120,20 @@ def sim(args: argparse.Namespace) -> int:
         return 2
     signing = None
     if key is not None:
-        signing = Signing(key, args.signing_key.with_name(args.signing_key.name + ".timestamp"))
+        stamps = None if args.signing_key is None else args.signing_key.with_name(
+            args.signing_key.name + ".timestamp")  # from the environment: wall clock only
+        signing = Signing(key, stamps)
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
+    host = _resolve(args.host, args.resolve_timeout)
+    if host is None:
+        output.error("sim", f"--host {args.host}: the name does not resolve (waited "
+                     f"{args.resolve_timeout:g} s)")
+        return 2
     options = SimOptions(
         seed=scenario.scenario.seed if args.seed is None else args.seed,
         duration_s=math.inf if duration <= 0 else duration,
         lockstep=args.lockstep, speed=args.speed, lockstep_timeout_s=args.lockstep_timeout,
-        vehicles=None if args.vehicle is None else [args.vehicle], ports=_ports(args),
+        vehicles=None if args.vehicle is None else [args.vehicle], ports=_ports(args, host),
         telemetry_hz=args.telemetry_hz, physics_dt_s=args.physics_dt, out_dir=args.out,
         signing=signing,
     )

@@ -1,10 +1,11 @@
 """docker-compose.yml, Dockerfile and .dockerignore checked against the code (no docker engine).
 
-Every service command must parse with the real ``swarmtrack`` parser, the emulators' ports
-must be the PX4 layout of :mod:`vehicle_sim.ports` for the scenario's vehicles, the
-healthchecks must test something that exists, and the image must contain the package and the
-scenario files the commands name. One test runs the emulator services' commands and
-healthchecks on this host, which shares one port space the way the compose services do.
+Every service command must parse with the real ``swarmtrack`` parser; one simulator service
+flies every vehicle (one world, one clock) in the PX4 layout of :mod:`vehicle_sim.ports`,
+sending to the station by service name and binding inside the compose network; the
+healthchecks must test something that exists; secrets come from the environment; and the
+image must contain the package and the scenario files the commands name. One test runs the
+simulator service's command and healthcheck on this host.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import ast
 import fnmatch
+import json
 import os
 import re
 import shlex
@@ -69,14 +71,11 @@ def _parse(parser: argparse.ArgumentParser, command: list[str]) -> argparse.Name
         raise AssertionError(f"not a valid swarmtrack invocation: {shlex.join(command)}") from exc
 
 
-def _emulators(compose: dict[str, Any]) -> dict[int, dict[str, Any]]:
-    out = {}
-    for name, svc in compose["services"].items():
-        if svc["command"][:2] == ["swarmtrack", "sim"]:
-            m = re.fullmatch(r"vehicle(\d+)", name)
-            assert m, f"emulator service {name!r} should be named vehicleK"
-            out[int(m.group(1))] = svc
-    return out
+def _simulator(compose: dict[str, Any]) -> dict[str, Any]:
+    sims = [svc for svc in compose["services"].values()
+            if svc["command"][:2] == ["swarmtrack", "sim"]]
+    assert len(sims) == 1, "one simulator service: every vehicle in one world, one clock"
+    return sims[0]
 
 
 def _scenario_of(compose: dict[str, Any]) -> Any:
@@ -105,89 +104,84 @@ def _published(svc: dict[str, Any]) -> set[tuple[int, int, str]]:
     return {(h, c, proto) for _ip, h, c, proto in _published_on(svc)}
 
 
-KEY_IN_CONTAINER = "/keys/mavlink.key"
-
-
 def test_safe_by_default_loopback_token_and_signing(compose: dict[str, Any],
                                                     parser: argparse.ArgumentParser) -> None:
-    """Issue 14, "What broke" 12: the API on 0.0.0.0 with no token and unsigned links."""
-    gcs = compose["services"]["gcs"]
-    assert {ip for ip, *_ in _published_on(gcs)} == {"127.0.0.1"}
-    token = gcs["environment"]["SWARMTRACK_API_TOKEN"]
+    """Issue 14, "What broke" 12: the API on 0.0.0.0 with no token and unsigned links. Issue
+    18: the token and the signing key come from the environment, required, in no file."""
+    services = compose["services"]
+    for svc in services.values():
+        assert {ip for ip, *_ in _published_on(svc)} <= {"127.0.0.1"}
+    token = services["gcs"]["environment"]["SWARMTRACK_API_TOKEN"]
     assert re.fullmatch(r"\$\{SWARMTRACK_API_TOKEN:\?[^}]+\}", token), token
-    for name, svc in compose["services"].items():
+    for name, svc in services.items():
         args = _parse(parser, svc["command"])
-        assert args.signing_key == Path(KEY_IN_CONTAINER), name
-        mounts = {_interpolated(v).rsplit(":", 1)[1]: _interpolated(v).rsplit(":", 1)[0]
-                  for v in svc["volumes"]}
-        assert mounts.get("/keys") == "./keys", name  # writable: the emulators' timestamps
+        assert args.signing_key is None, name  # no key file: SWARMTRACK_SIGNING_KEY
+        key = svc["environment"]["SWARMTRACK_SIGNING_KEY"]
+        assert re.fullmatch(r"\$\{SWARMTRACK_SIGNING_KEY:\?[^}]+\}", key), (name, key)
+        assert not any("/keys" in str(v) for v in svc.get("volumes", [])), name
     ignored = [line.strip() for line in DOCKERIGNORE.read_text().splitlines()]
-    assert "keys" in ignored, "the key must never be baked into the image"
+    assert "keys" in ignored, "a key must never be baked into the image"
 
 
 # --------------------------------------------------------------------------- services
-def test_one_emulator_per_vehicle_and_a_ground_station(compose: dict[str, Any]) -> None:
+def test_one_simulator_for_every_vehicle_and_a_ground_station(
+        compose: dict[str, Any], parser: argparse.ArgumentParser) -> None:
+    """Issue 18: each vehicle ran its own world with its own clock (61 % of radar returns
+    stale, 17 m RMS). Now one simulator service flies them all, in real time."""
     scenario = _scenario_of(compose)
-    assert scenario.scenario.name == "paper"
-    n = len(scenario.uavs)
-    assert n == 3
-    assert sorted(_emulators(compose)) == list(range(n))
-    assert set(compose["services"]) == {"gcs"} | {f"vehicle{k}" for k in range(n)}
+    assert scenario.scenario.name == "paper" and len(scenario.uavs) == 3
+    assert set(compose["services"]) == {"gcs", "sim"}
+    args = _parse(parser, _simulator(compose)["command"])
+    assert args.command == "sim" and args.vehicle is None  # all of them
+    assert not args.lockstep, "lockstep needs loopback-only timing; compose runs real time"
+    assert args.speed == 1.0 and args.out is None
+    # relative: resolved in the image's WORKDIR, where the Dockerfile copies scenarios/
+    assert not Path(args.scenario).is_absolute() and (ROOT / args.scenario).is_file()
 
 
-def test_emulator_commands_parse(compose: dict[str, Any], parser: argparse.ArgumentParser) -> None:
-    for k, svc in _emulators(compose).items():
-        args = _parse(parser, svc["command"])
-        assert args.command == "sim" and args.vehicle == k
-        assert not args.lockstep, "lockstep needs loopback-only timing; compose runs real time"
-        assert args.speed == 1.0
-        assert args.out is None
-        # relative: resolved in the image's WORKDIR, where the Dockerfile copies scenarios/
-        assert not Path(args.scenario).is_absolute() and (ROOT / args.scenario).is_file()
+def test_the_simulator_binds_in_the_network_and_sends_to_the_station_by_name(
+        compose: dict[str, Any], parser: argparse.ArgumentParser) -> None:
+    """Issue 18: the emulators bound 127.0.0.1 inside their containers, so published ports
+    could not reach them. Both services are on the compose network; the simulator binds
+    0.0.0.0 there and sends to the service name ``gcs``; it starts once the station is
+    healthy (listening), so the world's clock starts with a station to hear it."""
+    sim, gcs = _simulator(compose), compose["services"]["gcs"]
+    assert "swarm" in compose["networks"]
+    assert sim["networks"] == ["swarm"] and gcs["networks"] == ["swarm"]
+    assert "network_mode" not in sim
+    args = _parse(parser, sim["command"])
+    assert args.host == "gcs" and args.bind_host == "0.0.0.0"
+    assert sim["depends_on"]["gcs"]["condition"] == "service_healthy"
+    assert _parse(parser, gcs["command"]).host == "0.0.0.0"
 
 
-def test_emulators_share_the_ground_station_namespace(compose: dict[str, Any],
-                                                     parser: argparse.ArgumentParser) -> None:
-    """``--host`` is also the bind address, so the emulators use the station's namespace and
-    reach it on loopback; they start after it and publish nothing of their own."""
-    gcs = compose["services"]["gcs"]
-    assert gcs["networks"] == ["swarm"] and "swarm" in compose["networks"]
-    for svc in _emulators(compose).values():
-        assert svc["network_mode"] == "service:gcs"
-        assert "ports" not in svc and "networks" not in svc
-        assert "gcs" in svc["depends_on"]
-        assert _parse(parser, svc["command"]).host == "127.0.0.1"
-
-
-def test_emulator_ports_are_the_px4_layout(compose: dict[str, Any],
-                                          parser: argparse.ArgumentParser) -> None:
-    default = PortLayout.from_base()
-    bound: dict[int, str] = {}
-    for k, svc in sorted(_emulators(compose).items()):
-        layout = _ports(_parse(parser, svc["command"]))  # what `swarmtrack sim` will open
+def test_simulator_ports_are_the_px4_layout(compose: dict[str, Any],
+                                           parser: argparse.ArgumentParser) -> None:
+    n = len(_scenario_of(compose).uavs)
+    sim = _simulator(compose)
+    layout = _ports(_parse(parser, sim["command"]), "gcs")  # what `swarmtrack sim` will open
+    default = PortLayout.from_base(host="gcs", bind_host="0.0.0.0")
+    for k in range(n):
         assert layout.api(k) == default.api(k), f"vehicle {k} API link"
         assert layout.gcs(k) == default.gcs(k), f"vehicle {k} GCS link"
-        assert layout.sim()[0] == default.sim()[0], "truth goes to the one simulator port"
-        for link, (_host, port) in (("api", layout.api(k)[1]), ("gcs", layout.gcs(k)[1]),
-                                    ("sim", layout.sim()[1])):
-            assert port not in bound, f"vehicle {k} {link} port {port} also {bound[port]}"
-            bound[port] = f"vehicle {k} {link}"
-    published = _published(compose["services"]["gcs"])
-    udp = {(h, c) for h, c, proto in published if proto == "udp"}
-    assert udp == {(default.gcs(k)[1][1],) * 2 for k in _emulators(compose)}
-    assert (8000, 8000, "tcp") in published
+    assert layout.sim() == default.sim()
+    udp = {(h, c) for h, c, proto in _published(sim) if proto == "udp"}
+    assert udp == {(default.gcs(k)[1][1],) * 2 for k in range(n)}  # for QGC on the host
+    assert _published(compose["services"]["gcs"]) == {(8000, 8000, "tcp")}
 
 
-def test_emulator_healthchecks_probe_their_own_vehicle(compose: dict[str, Any],
-                                                       parser: argparse.ArgumentParser) -> None:
-    """Issue 18: healthchecks meant "the process exists"; now "it streams": the probe
-    (``swarmtrack probe``) sends a heartbeat to the vehicle's GCS link and waits for MAVLink
-    from its system id."""
-    for k, svc in _emulators(compose).items():
-        layout = _ports(_parse(parser, svc["command"]))
-        args = _parse(parser, _probe_command(svc))
-        assert args.command == "probe"
-        assert args.address == ("127.0.0.1", layout.gcs(k)[1][1]) and args.system == k + 1
+def test_simulator_healthcheck_probes_every_vehicle(compose: dict[str, Any],
+                                                   parser: argparse.ArgumentParser) -> None:
+    """Issue 18: healthchecks meant "the process exists"; now "every vehicle streams": the
+    probe (``swarmtrack probe``) sends a heartbeat to each vehicle's GCS link and waits for
+    MAVLink from its system id."""
+    sim = _simulator(compose)
+    layout = _ports(_parse(parser, sim["command"]), "gcs")
+    args = _parse(parser, _probe_command(sim))
+    n = len(_scenario_of(compose).uavs)
+    assert args.command == "probe"
+    assert args.addresses == [("127.0.0.1", layout.gcs(k)[1][1]) for k in range(n)]
+    assert args.system == [k + 1 for k in range(n)]
 
 
 def _healthcheck_code(svc: dict[str, Any]) -> str:
@@ -218,49 +212,41 @@ def _healthy(svc: dict[str, Any]) -> int:
                           timeout=20, check=False, cwd=ROOT).returncode
 
 
-def test_emulator_services_run_side_by_side_and_report_healthy(compose: dict[str, Any],
-                                                              tmp_path: Path) -> None:
-    """The three emulator commands, as compose runs them in one namespace, plus ``--duration``:
-    they all open their links (no port clash) and each healthcheck turns from 1 (nothing
-    streams) to 0 (its vehicle answers)."""
-    emulators = _emulators(compose)
-    ports = [p for k in emulators for p in (14580 + k, 18570 + k, 14521 + k)]
+def test_simulator_service_runs_and_reports_healthy(compose: dict[str, Any]) -> None:
+    """The simulator's command as compose runs it, with ``--host`` pointed at this host's name
+    (``localhost`` for ``gcs``: a name, resolved once) and ``--duration``: it opens its links
+    on 0.0.0.0 and the healthcheck turns from 1 (nothing streams) to 0 (every vehicle
+    answers); SIGTERM stops it cleanly."""
+    sim = _simulator(compose)
+    n = len(_scenario_of(compose).uavs)
+    ports = [p for k in range(n) for p in (14580 + k, 18570 + k)] + [14521]
     busy = sorted(p for p in ports if not _port_free(p))
-    assert not busy, f"the compose emulators' ports {busy} are in use on this host: free them"
-    for svc in emulators.values():
-        assert _healthy(svc) == 1
-    key = tmp_path / "mavlink.key"  # the mounted key directory
-    key.write_text("ab" * 32)
-    procs = []
+    assert not busy, f"the compose simulator's ports {busy} are in use on this host: free them"
+    assert _healthy(sim) == 1
+    argv = ["localhost" if a == "gcs" else a for a in sim["command"][1:]]
+    env = {**os.environ, "SWARMTRACK_SIGNING_KEY": "ab" * 32}
+    proc = subprocess.Popen([sys.executable, "-m", "swarmtrack", *argv, "--duration", "30"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
     try:
-        for svc in emulators.values():
-            argv = [str(key) if a == KEY_IN_CONTAINER else a for a in svc["command"][1:]]
-            cmd = [sys.executable, "-m", "swarmtrack", *argv, "--duration", "30"]
-            procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE,
-                                          stderr=subprocess.PIPE, text=True))
-        for p in procs:
-            assert p.stdout is not None
-            line = p.stdout.readline()
-            assert line.startswith("swarmtrack sim: paper, 1 vehicle(s)"), \
-                (line, p.stderr.read() if p.poll() is not None and p.stderr else "")
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("swarmtrack sim: paper, 3 vehicle(s)"), \
+            (line, proc.stderr.read() if proc.poll() is not None and proc.stderr else "")
+        assert "listening on 0.0.0.0" in line
         deadline = time.monotonic() + 10
-        codes = [_healthy(svc) for svc in emulators.values()]
-        while codes != [0] * len(codes) and time.monotonic() < deadline:
+        while _healthy(sim) != 0:
+            assert time.monotonic() < deadline, "the healthcheck never passed"
             time.sleep(0.2)
-            codes = [_healthy(svc) for svc in emulators.values()]
-        assert codes == [0] * len(emulators)
-        assert all(p.poll() is None for p in procs)
+        assert proc.poll() is None
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            p.wait(timeout=20)
-            if p.stdout:
-                p.stdout.close()
-            if p.stderr:
-                p.stderr.close()
-    assert [p.returncode for p in procs] == [0] * len(procs)  # SIGTERM is a clean stop
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait(timeout=20)
+        for s in (proc.stdout, proc.stderr):
+            if s:
+                s.close()
+    assert proc.returncode == 0  # SIGTERM is a clean stop
 
 
 # --------------------------------------------------------------------------- ground station
@@ -276,14 +262,14 @@ def test_gcs_command(compose: dict[str, Any], parser: argparse.ArgumentParser) -
     assert args.command == "gcs"
     assert args.mission_dir == Path("/missions")
     assert not args.no_sim_channel
-    # it listens where every emulator sends: API links and the simulator channel
+    # it listens where the simulator sends: API links and the simulator channel
     from gcs.station import StationConfig
 
     config = StationConfig.local(len(_scenario_of(compose).uavs), args.base_port, args.host)
-    for k, emu in _emulators(compose).items():
-        layout = _ports(_parse(parser, emu["command"]))
-        assert config.urls[k] == "udpin://{}:{}".format(*layout.api(k)[0]), f"vehicle {k}"
-        assert config.sim_url == "udpin://{}:{}".format(*layout.sim()[0])
+    layout = _ports(_parse(parser, _simulator(compose)["command"]), "gcs")
+    for k in range(len(config.urls)):
+        assert config.urls[k] == f"udpin://0.0.0.0:{layout.api(k)[0][1]}", k
+    assert config.sim_url == f"udpin://0.0.0.0:{layout.sim()[0][1]}"
     assert args.api_port == 8000
 
 
@@ -381,7 +367,8 @@ def test_dockerfile_runs_real_commands(parser: argparse.ArgumentParser) -> None:
 def test_dockerfile_exposes_the_published_ports(compose: dict[str, Any]) -> None:
     exposed = {tuple(p.split("/")) for op, rest in _instructions() if op == "EXPOSE"
                for p in rest.split()}
-    published = {(str(c), proto) for _h, c, proto in _published(compose["services"]["gcs"])}
+    published = {(str(c), proto) for svc in compose["services"].values()
+                 for _h, c, proto in _published(svc)}
     assert exposed == published
 
 
@@ -425,16 +412,74 @@ DOCKER_COMPOSE = shutil.which("docker-compose")
 def test_docker_compose_config_validates_and_needs_the_token(tmp_path: Path) -> None:
     """Issue 18: the compose file validated by ``docker-compose config`` (Debian's package
     parses it without an engine). It refused the top-level ``name:``; and without the token
-    it must refuse to start, naming it."""
+    or the signing key it must refuse to start, naming the one missing."""
     assert DOCKER_COMPOSE is not None
-    env = {k: v for k, v in os.environ.items() if k != "SWARMTRACK_API_TOKEN"}
+    secrets = ("SWARMTRACK_API_TOKEN", "SWARMTRACK_SIGNING_KEY")
+    env = {k: v for k, v in os.environ.items() if k not in secrets}
+    given = {"SWARMTRACK_API_TOKEN": "t0ken", "SWARMTRACK_SIGNING_KEY": "k3y"}
     ok = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), "config"], cwd=ROOT,
-                        env={**env, "SWARMTRACK_API_TOKEN": "t0ken"}, capture_output=True,
-                        text=True, timeout=120)
+                        env={**env, **given}, capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0, ok.stderr
     rendered = yaml.safe_load(ok.stdout)
     assert set(rendered["services"]) == set(yaml.safe_load(COMPOSE.read_text())["services"])
-    assert rendered["services"]["gcs"]["environment"]["SWARMTRACK_API_TOKEN"] == "t0ken"
-    refused = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), "config"], cwd=ROOT, env=env,
-                             capture_output=True, text=True, timeout=120)
-    assert refused.returncode != 0 and "SWARMTRACK_API_TOKEN" in refused.stderr
+    assert rendered["services"]["gcs"]["environment"] == given
+    assert rendered["services"]["sim"]["environment"] == {"SWARMTRACK_SIGNING_KEY": "k3y"}
+    for missing in secrets:
+        partial = {k: v for k, v in given.items() if k != missing}
+        refused = subprocess.run([DOCKER_COMPOSE, "-f", str(COMPOSE), "config"], cwd=ROOT,
+                                 env={**env, **partial}, capture_output=True, text=True,
+                                 timeout=120)
+        assert refused.returncode != 0 and missing in refused.stderr
+
+
+def test_the_compose_topology_without_docker_meets_the_paper_tracking_targets(
+        tmp_path: Path) -> None:
+    """Issue 18: the compose topology, reproduced without Docker with the vehicles started 1 s
+    apart, dropped 61 % of the radar returns as stale and tracked at 17 m RMS. Now the same
+    topology as the compose file: the station's process first (listening on every address,
+    the key and token from the environment), then, 4 s later, the one simulator process
+    sending to the station by host name, in real time (x2, to keep the test short). The
+    station's own figures must meet the paper's RMS targets; its maxima are bounded at twice
+    the paper's (real time at x2 gave 4.2-4.6 m estimation and 2.6-4.2 m tracking maxima,
+    against 4 and 3 m in lockstep: docs/measurements.md)."""
+    from swarmtrack.launch import free_base_port
+
+    base = free_base_port(3)
+    env = {**os.environ, "SWARMTRACK_SIGNING_KEY": "cd" * 32, "SWARMTRACK_API_TOKEN": "t",
+           "PYTHONUNBUFFERED": "1"}
+    gcs = subprocess.Popen(
+        [sys.executable, "-m", "swarmtrack", "gcs", "scenarios/paper.toml", "--host",
+         "127.0.0.1", "--base-port", str(base), "--duration", "120", "--discover-timeout",
+         "60", "--api-port", "0", "--json", "--progress", "--mission-dir",
+         str(tmp_path / "mission")],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = None
+    try:
+        assert gcs.stdout is not None
+        assert json.loads(gcs.stdout.readline())["event"] == "api"  # it listens
+        time.sleep(4.0)
+        sim = subprocess.Popen(
+            [sys.executable, "-m", "swarmtrack", "sim", "scenarios/paper.toml", "--host",
+             "localhost", "--bind-host", "127.0.0.1", "--base-port", str(base), "--speed", "2",
+             "--duration", "130"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True)
+        out, err = gcs.communicate(timeout=240)
+    finally:
+        for proc in (gcs, sim):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=30)
+        if sim is not None and sim.stderr is not None:
+            sim.stderr.close()
+    assert gcs.returncode == 0, err[-2000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    print("compose topology:", {k: summary[k] for k in (
+        "estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
+        "tracking_error_max_m", "hfov_visible_fraction", "radar_stale_dropped", "radar_used")})
+    assert summary["outcome"] == "completed" and summary["mode"] == "realtime"
+    assert summary["radar_stale_dropped"] <= 0.01 * summary["radar_used"]
+    assert summary["estimation_error_rms_m"] <= 2.0
+    assert summary["tracking_error_rms_m"] <= 1.5
+    assert summary["hfov_visible_fraction"] >= 0.95
+    assert summary["estimation_error_max_m"] <= 8.0
+    assert summary["tracking_error_max_outside_avoidance_m"] <= 6.0

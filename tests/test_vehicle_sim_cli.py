@@ -60,5 +60,10 @@ def test_probe_says_whether_a_vehicle_streams() -> None:
         assert streaming(("127.0.0.1", gcs_listen + 2), system_id=3)
         assert not streaming(("127.0.0.1", gcs_listen + 1), system_id=1, timeout_s=1.0)
         assert main(["probe", f"127.0.0.1:{gcs_listen}", "--system", "1"]) == 0
+        every = [f"127.0.0.1:{gcs_listen + k}" for k in range(3)]
+        assert main(["probe", *every, "--system", "1", "--system", "2", "--system", "3"]) == 0
+        assert main(["probe", *every, "--system", "1", "--system", "3", "--system", "2",
+                     "--timeout", "1"]) == 1  # one of them is not who it should be
+        assert main(["probe", *every, "--system", "1", "--system", "2"]) == 2
     assert main(["probe", f"127.0.0.1:{gcs_listen}", "--timeout", "0.5"]) == 1  # it stopped
     assert main(["probe", "127.0.0.1:1", "--timeout", "-1"]) == 2

@@ -17,6 +17,10 @@ The simulator channel (truth and lockstep clock, system ``SIM_SYSTEM_ID``) sends
 PX4, more than 10 vehicles make API send ports run into the GCS port; give explicit ports
 then. Like PX4, each link also sends to the last address that sent it a valid message, so
 clients that do not bind the well-known port still get answers.
+
+``bind_host`` (default: ``host``) is the address the sockets bind: in a container network the
+emulators bind ``0.0.0.0`` and send to the station by its service name (``host``, resolved
+once to an address by the caller).
 """
 
 from __future__ import annotations
@@ -35,28 +39,35 @@ class PortLayout:
     gcs_listen_port: int = 18570
     sim_port: int = 14520
     sim_listen_port: int = 14521
+    bind_host: str | None = None
 
     @classmethod
-    def from_base(cls, base_port: int = DEFAULT_BASE_PORT, host: str = "127.0.0.1") -> PortLayout:
+    def from_base(cls, base_port: int = DEFAULT_BASE_PORT, host: str = "127.0.0.1",
+                  bind_host: str | None = None) -> PortLayout:
         b = base_port
-        return cls(host, b, b + 40, b + 10, b + 4030, b - 20, b - 19)
+        return cls(host, b, b + 40, b + 10, b + 4030, b - 20, b - 19, bind_host)
+
+    @property
+    def local_host(self) -> str:
+        return self.host if self.bind_host is None else self.bind_host
 
     def api(self, k: int) -> tuple[tuple[str, int], tuple[str, int]]:
         """(remote, local) addresses of vehicle ``k``'s API link."""
-        return (self.host, self.api_port + k), (self.host, self.api_listen_port + k)
+        return (self.host, self.api_port + k), (self.local_host, self.api_listen_port + k)
 
     def gcs(self, k: int) -> tuple[tuple[str, int], tuple[str, int]]:
         """(remote, local) addresses of vehicle ``k``'s GCS link."""
-        return (self.host, self.gcs_port), (self.host, self.gcs_listen_port + k)
+        return (self.host, self.gcs_port), (self.local_host, self.gcs_listen_port + k)
 
     def sim(self) -> tuple[tuple[str, int], tuple[str, int]]:
         """(remote, local) addresses of the simulator channel."""
-        return (self.host, self.sim_port), (self.host, self.sim_listen_port)
+        return (self.host, self.sim_port), (self.local_host, self.sim_listen_port)
 
     def describe(self, indices: list[int]) -> dict[str, object]:
         """The ports used by vehicles ``indices``, for the start line."""
         return {
             "host": self.host,
+            "bind_host": self.local_host,
             "api_ports": [self.api_port + k for k in indices],
             "api_listen_ports": [self.api_listen_port + k for k in indices],
             "gcs_port": self.gcs_port,
