@@ -1,6 +1,7 @@
 """Issue 18, without sockets: MAVLink FTP and component metadata, the MAVLink 2 handshake
-(PROTOCOL_VERSION), reboot, and RTL to the closest rally point (``vehicle_sim/ftp.py``,
-``vehicle_sim/component_metadata.py``, ``vehicle_sim/protocol.py``, ``vehicle_sim/vehicle.py``).
+(PROTOCOL_VERSION), reboot, flight information, and RTL to the closest rally point
+(``vehicle_sim/ftp.py``, ``vehicle_sim/component_metadata.py``, ``vehicle_sim/protocol.py``,
+``vehicle_sim/vehicle.py``).
 """
 
 from __future__ import annotations
@@ -208,6 +209,9 @@ def test_reboot_is_denied_armed_and_silences_then_restarts_the_vehicle_disarmed(
         t += 0.02
         v.step(0.02, t)
     assert not v.armed and not v.crashed
+    info = node.build(M.MAVLINK_MSG_ID_FLIGHT_INFORMATION, t)  # upstream's since-boot reading
+    assert info is not None and (info.arming_time_utc, info.flight_uuid) == (0, 1)
+    assert 0 < info.landing_time <= info.time_boot_ms
     result, _ = _command(node, ep, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0, t_s=t)
     assert result == ACCEPTED
     node.publish(t + 0.5 * REBOOT_S)

@@ -15,6 +15,7 @@ pytestmark = pytest.mark.integration
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import OffboardError, VelocityNedYaw  # noqa: E402
@@ -109,6 +110,17 @@ def test_mavsdk_single_vehicle(sim: SimProcess) -> None:
                 assert raw.latitude_deg == pytest.approx(pos.latitude_deg, abs=2e-3)
                 epoch_us = await asyncio.wait_for(_first(tel.subscribe_unix_epoch_time()), 10)
                 assert abs(epoch_us * 1e-6 - time.time()) < 60
+                # ...and flight information (FLIGHT_INFORMATION, which MAVSDK's Info asks for)
+                info = InfoAsync(system)
+                flight = await asyncio.wait_for(_first(info.subscribe_flight_information()), 10)
+                assert flight.flight_uid == 0  # the first flight: never disarmed yet
+                # armed and in flight since the start (boot): durations all but the boot time
+                since_boot_ms = flight.time_boot_ms
+                assert since_boot_ms > 1000
+                assert flight.duration_since_arming_ms == pytest.approx(since_boot_ms, abs=2)
+                assert flight.duration_since_takeoff_ms == pytest.approx(since_boot_ms, abs=2)
+                version = await info.get_version()
+                assert (version.flight_sw_major, version.flight_sw_minor) == (1, 15)
                 vn, ve = await _fly_offboard(system, 0.0, -22.0)  # west: a U-turn
                 assert ve < -19.0 and abs(vn) < 3.0
 

@@ -60,6 +60,7 @@ SLOW_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_FLIGHT_INFORMATION: 0.0,  # off until asked (MAVSDK's Info asks 1 Hz)
 }
 FAST_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                 M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ODOMETRY)
@@ -166,6 +167,8 @@ class VehicleNode:
             return b.system_time(t_s)
         if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self._mission_current()
+        if msg_id == M.MAVLINK_MSG_ID_FLIGHT_INFORMATION:
+            return b.flight_information(t_s)
         if msg_id == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
             return b.protocol_version()
         if msg_id == M.MAVLINK_MSG_ID_COMPONENT_METADATA:

@@ -183,6 +183,21 @@ class TelemetryBuilder:
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
             0x5357_0000_0000 + sysid)
 
+    def flight_information(self, t_s: float) -> mavlink.MAVLink_message:
+        """Upstream's reading (the fields are "misnamed UTC"): arming and take-off times in µs
+        since boot (0: not armed / not taken off; at least 1 ms for the scenario's start,
+        armed and flying at boot), the landing time in ms since boot, and the flight counter
+        (one more at each disarm) as the flight id."""
+        v = self.vehicle
+
+        def since_boot_us(at_s: float | None) -> int:
+            return 0 if at_s is None else max(1000, self._us(at_s))
+
+        landed_ms = 0 if v.landed_at_s is None else self._ms(v.landed_at_s)
+        return mavlink.MAVLink_flight_information_message(
+            self._ms(t_s), since_boot_us(v.armed_at_s), since_boot_us(v.took_off_at_s),
+            v.flights, landed_ms)
+
     def protocol_version(self) -> mavlink.MAVLink_message:
         """MAVLink 2 only (PX4 answers the handshake with 200, 100, 200)."""
         return mavlink.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)

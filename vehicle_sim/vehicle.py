@@ -165,6 +165,13 @@ class Vehicle:
     boot_s: float = 0.0
     #: The vehicle is off (rebooting) until this time.
     down_until_s: float = -math.inf
+    #: Simulation times of the last arming and take-off (None: disarmed, on the ground);
+    #: the scenario starts armed and in flight.
+    armed_at_s: float | None = 0.0
+    took_off_at_s: float | None = 0.0
+    landed_at_s: float | None = None
+    #: Flights flown: one more at each disarm (FLIGHT_INFORMATION's flight id).
+    flights: int = 0
 
     def __post_init__(self) -> None:
         cfg = self.scenario.uavs[self.index]
@@ -212,12 +219,16 @@ class Vehicle:
         if arm:
             if not self.armed:
                 self.armed = True
+                self.armed_at_s = self._t_s
+                self.took_off_at_s = self.landed_at_s = None
                 self._say(INFO, "Armed")
             return ACCEPTED
         if not self.armed:
             return ACCEPTED
         if self.landed == LandedState.ON_GROUND:
             self.armed = False
+            self.armed_at_s = None
+            self.flights += 1
             self._say(INFO, "Disarmed")
             return ACCEPTED
         if force:
@@ -269,6 +280,7 @@ class Vehicle:
             self._hold_yaw_rad = float(self.state[4])
             if self.landed == LandedState.ON_GROUND:
                 self.landed = LandedState.TAKEOFF
+                self.took_off_at_s = self._t_s
                 self.u_applied[0] = self._trim_speed()
             self._say(INFO, "Takeoff")
         return ACCEPTED
@@ -489,6 +501,8 @@ class Vehicle:
     def _crash(self, text: str) -> None:
         self.crashed = True
         self.armed = False
+        self.armed_at_s = None
+        self.flights += 1
         self.u_applied = np.zeros(3)
         self._say(EMERGENCY, text)
 
@@ -670,6 +684,7 @@ class Vehicle:
             item = self.flight.item()
             if item is not None and item.command == mavlink.MAV_CMD_NAV_TAKEOFF:
                 self.landed = LandedState.TAKEOFF  # a mission that starts with its take-off
+                self.took_off_at_s = self._t_s
                 self.u_applied[0] = self._trim_speed()
         if self.landed == LandedState.ON_GROUND:
             self.u_applied = np.zeros(3)
@@ -703,6 +718,9 @@ class Vehicle:
                 self.state[3] = 0.0
                 self.landed = LandedState.ON_GROUND
                 self.armed = False
+                self.armed_at_s = None
+                self.landed_at_s = self._t_s
+                self.flights += 1
                 self.u_applied = np.zeros(3)
                 self._say(INFO, "Landing detected, disarmed")
             elif self.landed != LandedState.TAKEOFF:
