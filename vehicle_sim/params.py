@@ -19,6 +19,9 @@ from planner.config import Scenario
 
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
+#: The emulated battery: cells and the per-cell voltage from full to empty (BATTERY_STATUS)
+BATTERY_CELLS = 4
+CELL_V_FULL, CELL_V_EMPTY = 4.2, 3.5
 
 #: COM_OBL_RC_ACT values this emulator implements (PX4's numbering) and the mode they select.
 OFFBOARD_LOSS_ACTIONS = {0: "POSCTL", 3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}
@@ -134,4 +137,14 @@ def vehicle_params(scenario: Scenario, index: int, system_id: int) -> ParamStore
         Param("NAV_ERR_SIG_Y", n.sigma_yaw_rad, writable=False),
         Param("MAV_SYS_ID", system_id, int32, writable=False),
         Param("MAV_TYPE", 1, int32, writable=False),
+        # what QGroundControl reads of a PX4 fixed wing, as this emulator behaves
+        Param("MAV_COMP_ID", 1, int32, writable=False),
+        Param("MAV_PROTO_VER", 2, int32, writable=False),
+        Param("SYS_AUTOSTART", 1030, int32, writable=False),  # PX4 SITL's "plane" airframe
+        Param("RTL_TYPE", 0, int32, writable=False),  # closest of home and the rally points
+        Param("GF_MAX_HOR_DIST", 0.0, writable=False),  # 0: no distance fence (polygons only)
+        Param("GF_MAX_VER_DIST", 0.0, writable=False),
+        Param("BAT1_N_CELLS", BATTERY_CELLS, int32, writable=False),
+        Param("BAT1_V_CHARGED", CELL_V_FULL, writable=False),
+        Param("BAT1_V_EMPTY", CELL_V_EMPTY, writable=False),
     ])

@@ -22,6 +22,7 @@ from planner.frames import GeodeticOrigin, enu_to_ned, yaw_enu_to_ned
 from planner.models import navigation_sigma
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
+from vehicle_sim.params import BATTERY_CELLS, CELL_V_EMPTY, CELL_V_FULL
 from vehicle_sim.vehicle import LandedState, Vehicle
 
 MAV_TYPE_FIXED_WING = mavlink.MAV_TYPE_FIXED_WING
@@ -54,7 +55,6 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 FLIGHT_SW_NAME = "1.15.0"
 BATTERY_ENDURANCE_S = 3600.0
-BATTERY_CELLS = 4
 
 
 GNSS_SATELLITES = 12
@@ -251,7 +251,8 @@ class TelemetryBuilder:
 
     @staticmethod
     def _battery_mv(remaining: float) -> int:
-        return int(BATTERY_CELLS * (3500 + 700 * remaining / 100.0))
+        span_mv = 1000 * (CELL_V_FULL - CELL_V_EMPTY)
+        return int(BATTERY_CELLS * (1000 * CELL_V_EMPTY + span_mv * remaining / 100.0))
 
     @property
     def landed_state(self) -> LandedState:
