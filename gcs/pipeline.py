@@ -26,6 +26,7 @@ from planner.formation import (
     smooth_frame,
 )
 from planner.models import clip_input, navigation_covariance
+from planner.separation import guard_separation
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
 from planner.tracking_problem import TrackingProblem, obstacle_array
 from planner.uav_belief import pack_belief, steady_state_covariance
@@ -50,6 +51,7 @@ class StepOutput:
     formation_time_s: float = 0.0
     target_lost: bool = False
     guarded: list[int] = field(default_factory=list)  # UAVs whose pitch rate the envelope set
+    separated: list[int] = field(default_factory=list)  # UAVs the separation guard turned
     # what the optimiser found this step (``formation`` is what is flown: the last feasible
     # one when this is not feasible)
     formation_solved: FormationResult | None = None
@@ -71,6 +73,7 @@ class TrackingPipeline:
         self.altitude_band = altitude_band(scenario)
         self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
+        self.separation_interventions = 0
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -182,8 +185,10 @@ class TrackingPipeline:
              flown_speeds: dict[int, float] | None = None,
              belief_ages_s: dict[int, float] | None = None) -> StepOutput:
         """:meth:`decide`, then every command through the altitude envelope
-        (:func:`planner.envelope.guard_pitch_rate`): whatever the estimate and the solver do,
-        no UAV is commanded out of the band."""
+        (:func:`planner.envelope.guard_pitch_rate`) and the separation guard
+        (:func:`planner.separation.guard_separation`): whatever the estimate and the solver
+        do, no UAV is commanded out of the band, nor two towards each other inside
+        ``formation.separation_min_m``."""
         out = self.decide(t_s, observations, uav_beliefs, dt_s, flown_speeds, belief_ages_s)
         for i, u in out.commands.items():
             if i not in uav_beliefs:
@@ -196,8 +201,16 @@ class TrackingPipeline:
                 u[1] = q
                 out.commands[i] = u
                 out.guarded.append(i)
+        means = {i: uav_beliefs[i][0] for i in out.commands if i in uav_beliefs}
+        turned = guard_separation(means, {i: out.commands[i] for i in means},
+                                  self.scenario.formation.separation_min_m,
+                                  self.scenario.airframe)
+        for i, u in turned.items():
+            out.commands[i] = clip_input(u, self.scenario.airframe)
+            out.separated.append(i)
         self.last_commands.update(out.commands)
         self.envelope_interventions += len(out.guarded)
+        self.separation_interventions += len(out.separated)
         return out
 
     def decide(self, t_s: float, observations: list[RadarObservation],

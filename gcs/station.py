@@ -545,6 +545,8 @@ class GroundStation:
             "radar_stale_dropped": c.radar_stale_dropped, "radar_gated": c.radar_gated,
             "radar_no_pose": c.radar_no_pose, "clock_resets": c.clock_resets,
             "odometry_rejected": c.odometry_rejected,
+            "envelope_interventions": self.pipeline.envelope_interventions,
+            "separation_interventions": self.pipeline.separation_interventions,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),
             # wall seconds from a radar message's arrival to the step's last setpoint leaving

@@ -177,6 +177,9 @@ class FormationConfig(_Model):
     comm_margin_m: Margin_m = 0.0
     hfov_margin_rad: AngleMargin_rad = 0.0
     separation_min_m: Margin_m = 20.0
+    # slots are planned this much farther apart than the minimum: slots exactly at the minimum
+    # are broken by any flying error (the separation guard acts inside the minimum)
+    separation_margin_m: Margin_m = 5.0
     obstacle_margin_m: Margin_m = 20.0
     preview_s: Duration_s = 30.0
     range_rate_max_mps: PositiveSpeed_mps = 3.0

@@ -16,13 +16,14 @@ The optimiser maximises ``log det`` of the position Fisher information over the 
 
 subject to: every ``|a_i| ≤ α⁺/2 − margin`` (target in every HFOV), ``R_min ≤ R ≤ R_max``, the
 outer pair within the communication radius (``2R \\sin α ≤ R⁺ − margin``), neighbours at least
-``d_sep`` apart, and every reference clear of every obstacle. Obstacles are checked over a
-preview of the predicted track longer than the horizon, with an allowance ``v τ`` that shrinks
-to zero at the present (``τ`` = time ahead, ``v`` = how fast the formation may move), so the
-formation starts to turn or shrink early instead of jumping. The FIM and its gradient come from
-CasADi (one symbolic definition, compiled once per formation size); the constraints'
-gradients are analytic. SciPy's SLSQP solves it, warm-started from the previous step with the
-change per step bounded by the configured rates.
+``d_sep`` plus a margin apart (``separation_min_m + separation_margin_m``: slots exactly at the
+minimum are broken by any flying error), and every reference clear of every obstacle.
+Obstacles are checked over a preview of the predicted track longer than the horizon, with an
+allowance ``v τ`` that shrinks to zero at the present (``τ`` = time ahead, ``v`` = how fast
+the formation may move), so the formation starts to turn or shrink early instead of jumping.
+The FIM and its gradient come from CasADi (one symbolic definition, compiled once per formation
+size); the constraints' gradients are analytic. SciPy's SLSQP solves it, warm-started from the
+previous step with the change per step bounded by the configured rates.
 """
 
 from __future__ import annotations
@@ -238,7 +239,7 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
         jacs.append([-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0])
         names.append("comm_radius")
         half_gap = alpha / (count - 1)
-        vals.append(2 * rng * np.sin(half_gap) - cfg.separation_min_m)
+        vals.append(2 * rng * np.sin(half_gap) - cfg.separation_min_m - cfg.separation_margin_m)
         jacs.append([2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0])
         names.append("separation")
     if obstacles:

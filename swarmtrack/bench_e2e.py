@@ -44,8 +44,9 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
 
     The arc is as wide as the base scenario allows (the outer pair inside the HFOV margin
     and the communication radius), so many UAVs stand closer than the base's separation:
-    ``separation_min_m`` becomes 80 % of the neighbour spacing at the widest arc (if lower),
-    or every step would be an infeasible formation search."""
+    ``separation_min_m`` becomes 70 % of the neighbour spacing at the widest arc (if lower)
+    and ``separation_margin_m`` 10 % of it, or every step would be an infeasible formation
+    search."""
     raw = tomllib.loads(resolve_scenario_path(base).read_text(encoding="utf-8"))
     form, radar = raw["formation"], raw["radar"]
     spread = float(form["alpha_rad"])
@@ -55,12 +56,14 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
                                            - float(form.get("comm_margin_m", 0.0)))
                                / float(form["range_max_m"]))))
     separation = float(form.get("separation_min_m", 0.0))
+    margin = float(form.get("separation_margin_m", 10.0))
     if count > 1:
         spacing = 2 * float(form["range_max_m"]) * math.sin(widest / (count - 1))
-        separation = min(separation, 0.8 * spacing)
+        if separation + margin > 0.8 * spacing:
+            separation, margin = min(separation, 0.7 * spacing), 0.1 * spacing
     lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
-    lines = [f"separation_min_m = {separation:.3f}" if ln.startswith("separation_min_m")
-             else ln for ln in lines]
+    lines = [f"separation_min_m = {separation:.3f}\nseparation_margin_m = {margin:.3f}"
+             if ln.startswith("separation_min_m") else ln for ln in lines]
     cut = next(i for i, ln in enumerate(lines) if ln.strip() == "[[uavs]]")
     head = [ln for ln in lines[:cut] if not ln.startswith("name = ")]
     head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,

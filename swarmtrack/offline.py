@@ -88,5 +88,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     metrics["outcome"] = mission_outcome(metrics, "duration", scenario)
     metrics["wall_time_s"] = round(time.perf_counter() - wall0, 3)
     metrics["controller"] = pipeline.controller_name
+    metrics["envelope_interventions"] = pipeline.envelope_interventions
+    metrics["separation_interventions"] = pipeline.separation_interventions
     metrics["seed"] = seed
     return metrics, rec

@@ -240,3 +240,27 @@ def test_smooth_frame_passes_a_steady_turn_and_bounds_the_heading_catch_up() -> 
     near = x + np.array([0.0, 0.0, 0.01, 0.0, 0.0])
     np.testing.assert_allclose(smooth_frame(frame, near, 0.1, 2.0, 0.02, 0.03, 0.03),
                                smooth_frame(frame, near, 0.1, 2.0, 0.02, 0.03, 0.0))
+
+
+def test_slots_keep_a_margin_above_the_minimum_separation() -> None:
+    """Issue 16: a formation whose slots were exactly 15.0 m apart (the minimum) flew 14.4 m
+    apart. With the spread at its HFOV limit and the range capped at 45 m, neighbours can be
+    at most 18 m apart: enough for the 15 m minimum, not for the minimum plus the 5 m margin,
+    which the optimiser then reports as a separation violation; with room (60 m), the slots
+    it picks are at least 20 m apart."""
+    x = np.array([0, 0, 0, 20.0, 0])
+
+    def solve(range_max_m: float, margin_m: float):  # type: ignore[no-untyped-def]
+        s, cfg = _paper(range_max_m=range_max_m, range_min_m=30.0, separation_min_m=15.0,
+                        separation_margin_m=margin_m)
+        opt = FormationOptimizer(cfg, s.radar, 4, 0.1)
+        for _ in range(60):  # the rate limits let the configuration move a little per step
+            r = opt.solve(x, ALT)
+        return r, 2 * r.range_m * math.sin(abs(r.alpha_rad) / 2)  # neighbours: c = −1, 0, +1
+
+    r, gap = solve(45.0, 0.0)
+    assert r.feasible and 15.0 <= gap < 20.0
+    r, _ = solve(45.0, 5.0)
+    assert not r.feasible and "separation" in r.violations
+    r, gap = solve(60.0, 5.0)
+    assert r.feasible and gap >= 20.0 - 1e-3
