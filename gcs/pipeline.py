@@ -27,6 +27,14 @@ from planner.formation import (
 )
 from planner.models import clip_input, navigation_covariance
 from planner.separation import guard_separation
+from planner.standoff import (
+    OrbitPlan,
+    orbit_fim_logdet,
+    orbit_references,
+    plan_orbit,
+    remembered_speed,
+    standoff_wanted,
+)
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
 from planner.tracking_problem import TrackingProblem, obstacle_array
 from planner.uav_belief import pack_belief, steady_state_covariance
@@ -74,6 +82,11 @@ class TrackingPipeline:
         self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
         self.separation_interventions = 0
+        self.orbit: OrbitPlan | None = None
+        self.orbit_radius_m = 0.0
+        self.target_speed_memory_mps = 0.0
+        self.standoff_entries = 0
+        self.standoff_exits = 0
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -235,7 +248,7 @@ class TrackingPipeline:
             if self.initializer.ready:
                 self.ukf = self.initializer.start_filter(self.scenario.radar)
         else:
-            self.ukf.predict(dt_s, speeds)
+            self.ukf.predict(dt_s, speeds, beliefs)
             self.ukf.update(observations, beliefs, belief_ages_s)
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
@@ -265,22 +278,29 @@ class TrackingPipeline:
                                       form_cfg.reference_heading_rate_max_radps)
         target = self.frame
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
-        form = self.formation.solve(target, alt)
-        out.formation_solved = self.last_solve = form
-        if not form.feasible and self.last_formation is not None and len(
-                self.last_formation.angles_rad) == len(ids):
-            form = self.last_formation  # keep the last valid formation; the report says why
+        n = self.problem.horizon
+        track = predict_track(target, self.problem.dt_s, n)
+        orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, target, alt)
+        if orbit is not None:
+            form, refs, urefs = orbit
+            out.formation_solved = self.last_solve = form
         else:
-            self.last_formation = form
+            form = self.formation.solve(target, alt)
+            out.formation_solved = self.last_solve = form
+            if not form.feasible and self.last_formation is not None and len(
+                    self.last_formation.angles_rad) == len(ids):
+                form = self.last_formation  # keep the last valid formation; the report says why
+            else:
+                self.last_formation = form
+            refs = np.stack([reference_states(x, form.alpha_rad, form.range_m,
+                                              form.rotation_rad, alt)
+                             for x in track])  # [N+1, I, 5]
+            urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m,
+                                               form.rotation_rad, len(ids))
+                              for x in track[:n]])  # [N, I, 3]
         out.formation = form
         t2 = time.perf_counter()
         out.formation_time_s = t2 - t1
-        n = self.problem.horizon
-        track = predict_track(target, self.problem.dt_s, n)
-        refs = np.stack([reference_states(x, form.alpha_rad, form.range_m, form.rotation_rad, alt)
-                         for x in track])  # [N+1, I, 5]
-        urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m, form.rotation_rad,
-                                           len(ids)) for x in track[:n]])  # [N, I, 3]
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                                     for o in self.obstacles if o.height_m >= float(np.min(alt))],
@@ -304,6 +324,57 @@ class TrackingPipeline:
             out.references[i] = refs[0, slot, :]
         self.last_commands.update(out.commands)
         return out
+
+    def _orbit(self, t_s: float, dt_s: float, ids: list[int],
+               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], target: FloatArray,
+               alt: FloatArray) -> tuple[FormationResult, FloatArray, FloatArray] | None:
+        """Standoff orbits (:mod:`planner.standoff`) while the target is too slow for the
+        abeam formation: the plan is made on entry (and again when the formation's size
+        changes), its radius reached at ``formation.range_rate_max_mps`` from where the UAVs
+        stand; ``None`` in the abeam formation."""
+        sc = self.scenario
+        self.target_speed_memory_mps = remembered_speed(self.target_speed_memory_mps,
+                                                        float(target[3]), dt_s)
+        if not standoff_wanted(float(target[3]), self.orbit is not None, sc.airframe):
+            if self.orbit is not None:
+                self.orbit = None
+                self.frame = None  # back to abeam: the next step fits the frame afresh
+                self.standoff_exits += 1
+                self._refilter(sc.tracker.uav_motion_coupling)
+            return None
+        if self.orbit is None:
+            # the UAV-motion states model the abeam formation's gentle turns: at an orbit's
+            # 0.4 rad/s they biased the track by tens of metres, so orbits run errors-alone
+            self._refilter(False)
+        positions = np.array([uav_beliefs[i][0][:2] for i in ids])
+        plan = plan_orbit(target, positions, alt, t_s, sc.airframe, sc.formation, sc.radar,
+                          self.obstacles, self.target_speed_memory_mps)
+        if self.orbit is None or len(self.orbit.slots) != len(ids):
+            if self.orbit is None:
+                self.standoff_entries += 1
+            self.orbit = plan
+            self.orbit_radius_m = float(np.mean(np.hypot(*(positions - target[:2]).T)))
+        else:  # the radius and rate follow the target's speed; the phases continue
+            self.orbit = self.orbit.retimed(t_s, plan)
+        step = sc.formation.range_rate_max_mps * dt_s
+        self.orbit_radius_m += float(np.clip(self.orbit.radius_m - self.orbit_radius_m,
+                                             -step, step))
+        track = predict_track(target, self.problem.dt_s, self.problem.horizon)
+        refs, urefs = orbit_references(track, t_s, self.problem.dt_s, self.orbit,
+                                       self.orbit_radius_m, alt, positions)
+        phases = self.orbit.phases(t_s, len(ids))
+        form = FormationResult(2 * np.pi / len(ids), self.orbit_radius_m, float(phases[0]),
+                               phases, orbit_fim_logdet(self.orbit_radius_m, alt, sc.radar),
+                               self.orbit.feasible, self.orbit.violations, 0, "standoff")
+        return form, refs, urefs
+
+    def _refilter(self, uav_motion: bool) -> None:
+        """The target filter restarted from its own estimate, with or without the UAV-motion
+        states (the navigation-error states come back with the next observations)."""
+        if self.ukf is None or self.ukf.tracker.uav_motion_coupling == uav_motion:
+            return
+        tracker = self.scenario.tracker.model_copy(update={"uav_motion_coupling": uav_motion})
+        self.ukf = TargetUKF(tracker, self.scenario.radar, self.ukf.mean, self.ukf.cov)
 
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
                obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:

@@ -94,6 +94,9 @@ class TrackerConfig(_Model):
     ukf_beta: NonNegative = 2.0
     ukf_kappa: Finite = 0.0
     init_window_s: Duration_s = 1.0
+    # the longest a track start waits for the target's heading to show (then it starts as a
+    # target at rest, without a heading)
+    init_window_max_s: Duration_s = 3.0
     lost_after_s: Duration_s = 5.0
     # a restarted station resumes a stored track at most this old, predicted forward as a
     # lost track (the swarm flies to where the target should be, to reacquire it)

@@ -223,11 +223,15 @@ class TargetUKF:
         """Sensor ``k``'s wind ``w [2]`` (east, north; m/s) in the state (with UAV motion)."""
         return slice(13 + self._bs * k, 15 + self._bs * k)
 
-    def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None) -> None:
+    def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None,
+                beliefs: Mapping[int, FloatArray] | None = None) -> None:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
         error through its Gauss–Markov decay and (with UAV motion) each UAV's true position
         through its model at ``speeds[id]``, the speed it flew over this interval (a sensor
-        without one keeps its last).
+        without one keeps its last), along the believed attitude midway through the interval
+        when ``beliefs`` (UAV id → believed state ``[5]`` at its end) say where it ended: the
+        start's attitude alone cuts every turn short (at the 0.4 rad/s of an orbit, 4 cm a
+        step, which the wind and error states took up as a 20 m bias of the target).
 
         The target (5 states) takes the unscented transform; its cross-covariances follow
         the transform's statistical linearisation ``A = C_{x'x} P_{xx}^{-1}``. The UAV blocks
@@ -248,7 +252,7 @@ class TargetUKF:
             return
         dx = residuals(chi, mean_t, TARGET_ANGLE_IDX)
         a_t = np.linalg.solve(cov_t.T, ((dev * w.wc[:, None]).T @ dx).T).T
-        blocks, f, q = self._block_step(dt_s, speeds or {})
+        blocks, f, q = self._block_step(dt_s, speeds or {}, beliefs or {})
         bs = self._bs
         p_tu = self.state_cov[:5, 5:].reshape(5, m, bs)
         p_uu = self.state_cov[5:, 5:].reshape(m, bs, m, bs)
@@ -286,6 +290,7 @@ class TargetUKF:
         return phi, f.copy(), q.copy()
 
     def _block_step(self, dt_s: float, speeds: Mapping[int, float],
+                    ends: Mapping[int, FloatArray],
                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Every UAV block's mean moved by ``dt_s`` ``[m, b]``, its Jacobian ``[m, b, b]`` and
         process noise ``[m, b, b]`` (see :meth:`predict`)."""
@@ -297,7 +302,8 @@ class TargetUKF:
             v = np.array([speeds.get(sid, self._last_speed[sid]) for sid in self.sensors])
             for sid, speed in zip(self.sensors, v, strict=True):
                 self._last_speed[sid] = float(speed)
-            believed = np.stack([self._last_belief[sid][3:5] for sid in self.sensors])
+            believed = np.stack([_midway(self._last_belief[sid][3:5], ends.get(sid))
+                                 for sid in self.sensors])
             attitude = believed - blocks[:, 3:5]  # true (φ, β)
             pitch, yaw = attitude[:, 0], attitude[:, 1]
             pos = slice(NAV_DIM, NAV_DIM + POS_DIM)
@@ -458,6 +464,10 @@ class InitStep:
     belief_ages_s: dict[int, float] = field(default_factory=dict)
 
 
+#: the fitted speed, in standard deviations, above which the fit's heading is trusted
+HEADING_OBSERVABLE_SIGMAS = 3.0
+
+
 @dataclass
 class TrackInitializer:
     """Starts a track from the first measurements only (never from the true state).
@@ -484,9 +494,20 @@ class TrackInitializer:
 
     @property
     def ready(self) -> bool:
+        """Fixes span ``init_window_s`` and the fit's heading is observable (its speed at
+        least ``HEADING_OBSERVABLE_SIGMAS`` standard deviations), or they span
+        ``init_window_max_s`` (a slow or stopped target: started without a heading)."""
         seen = [st.t_s for st in self.steps if st.observations]
-        return (sum(len(st.observations) for st in self.steps) >= 3
-                and seen[-1] - seen[0] >= self.tracker.init_window_s - 1e-9)
+        if sum(len(st.observations) for st in self.steps) < 3:
+            return False
+        span = seen[-1] - seen[0]
+        if span < self.tracker.init_window_s - 1e-9:
+            return False
+        return span >= self.tracker.init_window_max_s - 1e-9 or self._heading_observable()
+
+    def _heading_observable(self) -> bool:
+        _, mean, cov = self._fit(max(st.t_s for st in self.steps if st.observations))
+        return bool(mean[3] >= HEADING_OBSERVABLE_SIGMAS * np.sqrt(cov[3, 3]))
 
     def start(self) -> tuple[float, FloatArray, FloatArray]:
         """``(t_s, mean [5], cov [5, 5])`` of the fit at the time of the last fix."""
@@ -524,6 +545,10 @@ class TrackInitializer:
         """
         t0 = self.steps[0].t_s
         _, mean, cov = self._fit(t0)
+        if not self._heading_observable():
+            # no heading in the data: a target at rest, its speed only bounded by the fit
+            cov[3, 3] += mean[3] ** 2
+            mean[2], mean[3], cov[2, 2] = 0.0, 0.0, np.pi**2
         fixes = sum(len(st.observations) for st in self.steps)
         widen = np.array([min(fixes, INIT_WIDEN_MAX)] * 4 + [1.0])  # ω's is not from the fit
         cov = cov * np.sqrt(np.outer(widen, widen))
@@ -532,7 +557,16 @@ class TrackInitializer:
         t_prev = t0
         for st in self.steps:
             if st.t_s > t_prev:
-                ukf.predict(st.t_s - t_prev, st.speeds)
+                ukf.predict(st.t_s - t_prev, st.speeds, st.beliefs)
                 t_prev = st.t_s
             ukf.update(st.observations, st.beliefs, st.belief_ages_s)
         return ukf
+
+
+def _midway(start: FloatArray, end: FloatArray | None) -> FloatArray:
+    """The attitude ``(φ, β)`` midway from ``start`` to the belief ``end`` (``[5]``; yaw on the
+    shorter arc), or ``start`` without an end."""
+    if end is None:
+        return start
+    e = np.asarray(end, float)[3:5]
+    return start + 0.5 * np.array([e[0] - start[0], float(wrap_angle(e[1] - start[1]))])

@@ -1,0 +1,207 @@
+"""Standoff tracking: coordinated circular orbits about a target too slow for the abeam
+formation (docs/design.md#standoff; after Frew, Lawrence and Morris, "Coordinated standoff
+tracking of moving targets using Lyapunov guidance vector fields", JGCD 2008, and the
+phase-keeping that followed: the UAVs share one orbit, spaced ``2π/I`` in phase).
+
+A fixed wing cannot fly slower than ``V_min``, so an abeam slot cannot be held beside a target
+slower than that. Below ``V_min + enter_margin`` (estimated target speed ``V_t``) the swarm
+orbits the target estimate counter-clockwise, so the side-looking radar (mounted to the left)
+looks inward; above ``V_min + exit_margin`` it returns to the abeam formation (hysteresis).
+UAV ``i`` (slot ``k_i``) at time ``t``:
+
+.. math::
+    ψ_i = ψ_0 + Ω (t − t_0) + 2π k_i / I,\\qquad
+    p_i = x̂_{xy}(t) + R [\\cos ψ_i, \\sin ψ_i],\\qquad
+    v_i = V_t [\\cos θ̂, \\sin θ̂] + Ω R [−\\sin ψ_i, \\cos ψ_i]
+
+with reference heading ``atan2(v_i)``, speed ``|v_i|`` and turn rate its heading's rate. Its
+ground speed lies in ``[W − V_t, W + V_t]`` (``W = ΩR``), so ``W ≥ V_min + V_t + margin``
+(and ``W + V_t ≤ V_max``); its turn rate peaks on the slow side at ``Ω W / (W − V_t)``, so
+``R ≥ W² / (f β̇_max (W − V_t))`` (``f`` = TURN_FRACTION), least at ``W = 2 V_t``: ``W`` is
+the larger of the two. A moving target needs a wide orbit (8 m/s with the paper's airframe:
+91 m, a chord beyond its 100 m link); then the link constraint is the one reported broken.
+The radius maximises the position Fisher information (the abeam formation's criterion:
+range, azimuth and elevation of every UAV about the target, ``log det Σ Hᵀ Σ_n⁻¹ H``) over
+the radii that keep every pair within the communication radius (widest chord
+``2R sin(π ⌊I/2⌋ / I)``), neighbours ``d_sep + margin`` apart (chord ``2R sin(π/I)``),
+at least ``range_min``, the turn-rate bound above, and the whole circle clear of every
+obstacle's margin; when none fits, the plan is the nearest one and names what it breaks.
+The speed the radius is planned for is the target's recent top speed (a memory decaying over
+``SPEED_MEMORY_S``), so a target that stops does not shrink the orbit it will need again
+when it drives off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.angles import FloatArray, wrap_angle
+from planner.config import AirframeConfig, FormationConfig, ObstacleConfig, RadarConfig
+
+ENTER_MARGIN_MPS = 1.0
+EXIT_MARGIN_MPS = 3.0
+SPEED_MARGIN_MPS = 1.0
+TURN_FRACTION = 0.9
+RADIUS_GRID = 41
+PHASE_LEAD_MAX_RAD = 0.35
+SPEED_MEMORY_S = 60.0
+
+
+@dataclass(frozen=True)
+class OrbitPlan:
+    """One standoff episode: radius, rate, the phase of slot 0 at ``t0_s``, the UAVs' slots."""
+
+    radius_m: float
+    rate_radps: float
+    phase0_rad: float
+    t0_s: float
+    slots: tuple[int, ...]  # slot of the UAV at each position of the formation's id order
+    feasible: bool
+    violations: tuple[str, ...] = ()
+
+    def phases(self, t_s: float, count: int) -> FloatArray:
+        """``ψ_i(t)`` ``[count]`` in the formation's id order."""
+        k = np.asarray(self.slots, dtype=float)
+        return wrap_angle(self.phase0_rad + self.rate_radps * (t_s - self.t0_s)
+                          + 2 * math.pi * k / count)
+
+    def retimed(self, t_s: float, other: OrbitPlan) -> OrbitPlan:
+        """``other``'s radius, rate and feasibility from ``t_s`` on, the phases continuing
+        this plan's (the slots stay where they are)."""
+        phase0 = float(wrap_angle(self.phase0_rad + self.rate_radps * (t_s - self.t0_s)))
+        return OrbitPlan(other.radius_m, other.rate_radps, phase0, t_s, self.slots,
+                         other.feasible, other.violations)
+
+
+def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeConfig) -> bool:
+    """Whether to orbit (see the module docstring's hysteresis)."""
+    v = abs(float(target_speed_mps))
+    limit = airframe.speed_min_mps + (EXIT_MARGIN_MPS if active else ENTER_MARGIN_MPS)
+    return v < limit
+
+
+def orbit_fim_logdet(radius_m: float, altitudes_m: FloatArray, radar: RadarConfig) -> float:
+    """``log det`` of the position FIM of ``I`` UAVs evenly spaced on the orbit (any phase)."""
+    alt = np.asarray(altitudes_m, dtype=float)
+    psi = 2 * math.pi * np.arange(len(alt)) / len(alt)
+    u = np.stack([np.cos(psi), np.sin(psi)], axis=1)  # radial unit vectors [I, 2]
+    n = np.stack([-np.sin(psi), np.cos(psi)], axis=1)  # tangential
+    r2 = radius_m**2 + alt**2
+    w_radial = (radius_m**2 / r2) / radar.range_var_m2 + (alt**2 / r2**2) / radar.angle_var_rad2
+    w_tangent = 1.0 / (radius_m**2 * radar.angle_var_rad2)
+    fim = (np.einsum("i,ij,ik->jk", w_radial, u, u)
+           + w_tangent * np.einsum("ij,ik->jk", n, n))
+    return float(np.log(max(np.linalg.det(fim), 1e-300)))
+
+
+def _clear(radius_m: float, centre_xy: FloatArray, obstacles: list[ObstacleConfig],
+           margin_m: float, lowest_m: float) -> bool:
+    for ob in obstacles:
+        if ob.height_m < lowest_m:
+            continue
+        d = float(np.hypot(*(np.asarray(ob.center_xy_m) - centre_xy)))
+        if abs(d - radius_m) < ob.radius_m + margin_m:
+            return False
+    return True
+
+
+def remembered_speed(previous_mps: float, speed_mps: float, dt_s: float) -> float:
+    """The recent top speed: ``max(|V_t|, previous · exp(−Δt / SPEED_MEMORY_S))``."""
+    return max(abs(float(speed_mps)), previous_mps * math.exp(-dt_s / SPEED_MEMORY_S))
+
+
+def plan_orbit(target_mean: FloatArray, positions_xy: FloatArray, altitudes_m: FloatArray,
+               t_s: float, airframe: AirframeConfig, formation: FormationConfig,
+               radar: RadarConfig, obstacles: list[ObstacleConfig],
+               planned_speed_mps: float | None = None) -> OrbitPlan:
+    """The orbit for the UAVs at ``positions_xy [I, 2]`` (formation id order) about the
+    target estimate ``[x, y, θ, V, ω]``: the radius and rate of the module docstring, the
+    slots in the order the UAVs already stand around the target, and the phase that puts
+    them nearest their slots. ``planned_speed_mps``: the target speed to plan the radius for
+    (default: the estimate's)."""
+    count = len(positions_xy)
+    centre = np.asarray(target_mean[:2], dtype=float)
+    v_t = abs(float(target_mean[3])) if planned_speed_mps is None else planned_speed_mps
+    turn_max = TURN_FRACTION * airframe.yaw_rate_limit_radps
+    orbit_speed = max(airframe.speed_min_mps + v_t + SPEED_MARGIN_MPS, 2 * v_t)
+    lo_turn = orbit_speed**2 / (turn_max * (orbit_speed - v_t))
+    lo = max(formation.range_min_m, lo_turn)
+    hi = formation.range_max_m
+    violations: list[str] = []
+    if count >= 2:
+        widest = 2 * math.sin(math.pi * (count // 2) / count)
+        nearest = 2 * math.sin(math.pi / count)
+        hi = min(hi, (formation.comm_radius_m - formation.comm_margin_m) / widest)
+        lo = max(lo, (formation.separation_min_m + formation.separation_margin_m) / nearest)
+    lowest = float(np.min(altitudes_m))
+    margin = formation.obstacle_margin_m
+    if hi < lo:
+        # the link cannot hold an orbit this target's speed needs: fly the one the airframe
+        # can (turn rate, separation), and say the link is broken
+        violations.append("comm_radius")
+        hi = lo
+    grid = np.linspace(lo, max(hi, lo), RADIUS_GRID)
+    fits = [r for r in grid if _clear(float(r), centre, obstacles, margin, lowest)]
+    if fits:
+        radius = max(fits, key=lambda r: orbit_fim_logdet(float(r), altitudes_m, radar))
+    else:
+        radius = lo
+        violations.append("obstacle")
+    rate = orbit_speed / radius
+    if rate * radius + v_t > airframe.speed_max_mps:
+        violations.append("speed")
+    # slots in the order the UAVs stand counter-clockwise about the target, then the phase
+    # of slot 0 that puts everyone nearest their slot (circular mean of the offsets)
+    rel = np.asarray(positions_xy, dtype=float) - centre
+    angles = np.arctan2(rel[:, 1], rel[:, 0])
+    order = np.argsort(angles)
+    slots = np.empty(count, dtype=int)
+    slots[order] = np.arange(count)
+    offsets = angles - 2 * math.pi * slots / count
+    phase0 = float(np.arctan2(np.mean(np.sin(offsets)), np.mean(np.cos(offsets))))
+    return OrbitPlan(float(radius), float(rate), phase0, float(t_s),
+                     tuple(int(s) for s in slots), not violations,
+                     tuple(dict.fromkeys(violations)))
+
+
+def orbit_references(track: FloatArray, t_s: float, dt_s: float, plan: OrbitPlan,
+                     radius_m: float, altitudes_m: FloatArray,
+                     positions_xy: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """References over the predicted target ``track [N+1, 5]``: states ``[N+1, I, 5]`` and
+    feed-forward inputs ``[N, I, 3]`` (speed, 0, turn rate) on an orbit of ``radius_m``.
+
+    With the UAVs' ``positions_xy [I, 2]``, each reference leads the UAV's own angle about the
+    target by its phase error clipped to ``±PHASE_LEAD_MAX_RAD``: a UAV far from its slot
+    joins the circle where it is and closes the phase gap at the speed it has to spare,
+    instead of chasing a point across the orbit."""
+    alt = np.asarray(altitudes_m, dtype=float)
+    count = len(alt)
+    steps = track.shape[0]
+    states = np.zeros((steps, count, 5))
+    velocity = np.zeros((steps, count, 2))
+    lag = np.zeros(count)
+    if positions_xy is not None:
+        rel = np.asarray(positions_xy, dtype=float) - track[0, :2]
+        here = np.arctan2(rel[:, 1], rel[:, 0])
+        error = wrap_angle(plan.phases(t_s, count) - here)
+        lag = error - np.clip(error, -PHASE_LEAD_MAX_RAD, PHASE_LEAD_MAX_RAD)
+    for j in range(steps):
+        psi = plan.phases(t_s + j * dt_s, count) - lag
+        x = track[j]
+        states[j, :, 0] = x[0] + radius_m * np.cos(psi)
+        states[j, :, 1] = x[1] + radius_m * np.sin(psi)
+        states[j, :, 2] = alt
+        v_t = float(x[3]) * np.array([math.cos(float(x[2])), math.sin(float(x[2]))])
+        velocity[j] = v_t + plan.rate_radps * radius_m * np.stack([-np.sin(psi), np.cos(psi)],
+                                                                  axis=1)
+        states[j, :, 4] = np.arctan2(velocity[j, :, 1], velocity[j, :, 0])
+    speed = np.linalg.norm(velocity, axis=2)
+    turn = wrap_angle(np.diff(states[:, :, 4], axis=0)) / dt_s if steps > 1 else np.zeros(
+        (0, count))
+    inputs = np.zeros((steps - 1, count, 3))
+    inputs[:, :, 0] = speed[:-1]
+    inputs[:, :, 2] = turn
+    return states, inputs
