@@ -388,11 +388,14 @@ def scenario_to_toml(scenario: Scenario) -> str:
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """A path as given, or the name of a shipped scenario (``paper`` ->
-    ``scenarios/paper.toml``)."""
+    ``scenarios/paper.toml``, ``stress/parked`` -> ``scenarios/stress/parked.toml``; never
+    outside ``scenarios/``)."""
     p = Path(name_or_path)
     if p.exists():
         return p
-    candidate = SCENARIO_DIR / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
-    if candidate.exists():
-        return candidate
+    rel = p if p.suffix == ".toml" else p.with_name(f"{p.name}.toml")
+    root = SCENARIO_DIR.resolve()
+    for candidate in ((SCENARIO_DIR / rel).resolve(), SCENARIO_DIR / rel.name):
+        if candidate.is_relative_to(root) and candidate.exists():
+            return candidate
     raise ScenarioError(f"no scenario file {name_or_path!s} (and no shipped scenario by that name)")

@@ -1,8 +1,10 @@
 """``swarmtrack evaluate``: the paper's comparisons over seeds, with the offline closed loop.
 
-``swarmtrack evaluate [--seeds N] [--workers W] [--scheduler ADDRESS] [--duration S]
-[--configs NAME,...] [--output DIR]`` runs every configuration of :data:`CONFIGURATIONS`
-(Table 2's Cases 1–4; CILQG against IPOPT with and without obstacles) for seeds
+``swarmtrack evaluate [--suite paper|stress] [--seeds N] [--workers W] [--scheduler ADDRESS]
+[--duration S] [--configs NAME,...] [--output DIR]`` runs every configuration of the suite —
+``paper``: :data:`CONFIGURATIONS` (Table 2's Cases 1–4; CILQG against IPOPT with and without
+obstacles); ``stress``: :data:`STRESS_CONFIGURATIONS` (``scenarios/stress/``, the safety
+envelope's cases, with their aims and the envelope's figures in the table) — for seeds
 ``1..N`` through :func:`swarmtrack.offline.simulate`, and writes to ``DIR``:
 
 - ``runs.json``: every run's metrics (one object per configuration and seed),
@@ -73,6 +75,26 @@ CONFIGURATIONS: tuple[Configuration, ...] = (
                   "loses the target after the first turn, tracking error diverges"),
 )
 
+#: scenarios/stress/, each with the aims it is held to (docs/design.md#standoff, #envelope)
+STRESS_CONFIGURATIONS: tuple[Configuration, ...] = tuple(
+    Configuration(f"stress-{name}", f"stress/{name}", "cilqg", aim) for name, aim in (
+        ("stop_and_go", "standoff: estimation RMS ≤ 2 m, ≥ 2 UAVs see ≥ 90 %, never lost"),
+        ("parked", "standoff: estimation RMS ≤ 2 m, ≥ 2 UAVs see ≥ 90 %, never lost"),
+        ("slow_12", "abeam just above V_min: tracked, envelope held"),
+        ("s_curve", "≥ 2 UAVs see ≥ 97 % (not met yet)"),
+        ("tight_turns", "≥ 2 UAVs see ≥ 97 % (not met yet)"),
+        ("obstacles_near", "slots clear of the obstacles, pairs ≥ 15 m"),
+        ("gap", "infeasible formation reported; no collision; pairs ≥ 15 m"),
+    ))
+
+STRESS_METRICS: tuple[str, ...] = (
+    "estimation_error_rms_m", "hfov_visible_fraction", "lost_events", "min_altitude_m",
+    "max_altitude_m", "min_pair_distance_m", "min_obstacle_clearance_m", "collisions",
+    "formation_infeasible_s", "comm_radius_violation_s", "separation_interventions",
+    "geofence_breaches",
+)
+"""The stress table's metrics: the aims' and the envelope's."""
+
 TABLE_METRICS: tuple[str, ...] = (
     "estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
     "tracking_error_max_m", "tracking_error_max_outside_avoidance_m", "hfov_visible_fraction",
@@ -85,11 +107,17 @@ TABLE_METRICS: tuple[str, ...] = (
 TIMING_METRICS = frozenset({"solve_time_median_ms", "solve_time_p99_ms", "wall_time_s"})
 
 
-def configurations(names: Iterable[str] | None = None) -> list[Configuration]:
-    """The configurations called ``names`` (every one if None), in the given order."""
+SUITES = {"paper": (CONFIGURATIONS, TABLE_METRICS), "stress": (STRESS_CONFIGURATIONS,
+                                                                  STRESS_METRICS)}
+
+
+def configurations(names: Iterable[str] | None = None,
+                   suite: str = "paper") -> list[Configuration]:
+    """The configurations called ``names`` (every one of ``suite`` if None), in the given
+    order."""
     if names is None:
-        return list(CONFIGURATIONS)
-    by_name = {c.name: c for c in CONFIGURATIONS}
+        return list(SUITES[suite][0])
+    by_name = {c.name: c for c in CONFIGURATIONS + STRESS_CONFIGURATIONS}
     out = []
     for n in names:
         if n not in by_name:
@@ -209,21 +237,22 @@ def cell(stat: dict[str, Any] | None, seeds: int) -> str:
     return text if stat["n"] == seeds else f"{text} ({stat['n']}/{seeds})"
 
 
-def markdown(summary: list[dict[str, Any]], duration_s: float | None) -> str:
+def markdown(summary: list[dict[str, Any]], duration_s: float | None,
+             metrics: tuple[str, ...] = TABLE_METRICS) -> str:
     """The study as a Markdown table, one row per configuration, and the paper's figures."""
-    head = ["configuration", "controller", *TABLE_METRICS]
+    head = ["configuration", "controller", *metrics]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for s in summary:
         n = len(s["seeds"])
         row = [s["configuration"], s["controller"],
-               *(cell(s["metrics"].get(m), n) for m in TABLE_METRICS)]
+               *(cell(s["metrics"].get(m), n) for m in metrics)]
         lines.append("| " + " | ".join(row) + " |")
     seeds = summary[0]["seeds"] if summary else []
     lines += ["", f"Mean ± standard deviation over seeds {seeds}, "
               f"{'the scenario' if duration_s is None else f'{duration_s:g} s'} of flight "
               "each; `target_lost_first_s` is the first time no UAV had seen the target for "
               "the tracker's `lost_after_s` (n/N: the runs that lost it).", "",
-              "| configuration | the paper reports |", "|---|---|"]
+              "| configuration | the paper reports (stress: the aim) |", "|---|---|"]
     lines += [f"| {s['configuration']} | {s['paper']} |" for s in summary]
     return "\n".join(lines) + "\n"
 
@@ -291,14 +320,16 @@ def plot(summary: list[dict[str, Any]], out_dir: Path) -> list[Path]:
 
 
 def write_outputs(configs: list[Configuration], runs: list[dict[str, Any]],
-                  duration_s: float | None, out_dir: Path) -> list[dict[str, Any]]:
+                  duration_s: float | None, out_dir: Path,
+                  metrics: tuple[str, ...] = TABLE_METRICS) -> list[dict[str, Any]]:
     """``runs.json``, ``summary.{md,csv,json}`` and the figures; returns the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(configs, runs)
     (out_dir / "runs.json").write_text(json.dumps(runs, indent=1) + "\n", encoding="utf-8")
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n",
                                           encoding="utf-8")
-    (out_dir / "summary.md").write_text(markdown(summary, duration_s), encoding="utf-8")
+    (out_dir / "summary.md").write_text(markdown(summary, duration_s, metrics),
+                                        encoding="utf-8")
     write_csv(summary, out_dir / "summary.csv")
     plot(summary, out_dir)
     return summary
@@ -307,6 +338,9 @@ def write_outputs(configs: list[Configuration], runs: list[dict[str, Any]],
 # -- the command -------------------------------------------------------------------------------
 def add_evaluate_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack evaluate`` arguments."""
+    parser.add_argument("--suite", choices=sorted(SUITES), default="paper",
+                        help="paper: the reproduction study (default); stress: "
+                             "scenarios/stress/, the safety envelope's cases")
     parser.add_argument("--seeds", type=int, default=3, metavar="N",
                         help="seeds 1..N per configuration (default 3)")
     parser.add_argument("--workers", type=int, default=None, metavar="W",
@@ -332,7 +366,8 @@ def evaluate(args: argparse.Namespace) -> int:
         return 2
     try:
         configs = configurations(None if args.configs is None else
-                                 [n.strip() for n in args.configs.split(",") if n.strip()])
+                                 [n.strip() for n in args.configs.split(",") if n.strip()],
+                                 args.suite)
     except ValueError as exc:
         output.error("evaluate", str(exc))
         return 2
@@ -344,7 +379,7 @@ def evaluate(args: argparse.Namespace) -> int:
     except OSError as exc:
         output.error("evaluate", f"cannot reach the workers: {exc}")
         return 1
-    write_outputs(configs, runs, args.duration, args.output)
+    write_outputs(configs, runs, args.duration, args.output, SUITES[args.suite][1])
     output.text((args.output / "summary.md").read_text(encoding="utf-8"))
     output.text(f"\n{len(runs)} runs in {time.perf_counter() - wall0:.0f} s; "
                 f"written to {args.output}/")

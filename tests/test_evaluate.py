@@ -91,3 +91,26 @@ def test_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--configs", "nope"]) == 2
     assert "unknown configuration" in capsys.readouterr().err
     assert main(["--seeds", "0"]) == 2
+
+
+@pytest.mark.unit
+def test_the_stress_suite_is_every_stress_scenario_and_loads() -> None:
+    """``evaluate --suite stress`` (issue 16): one configuration per scenarios/stress/ file,
+    each scenario valid, each with its aim; unknown suites are refused by the parser."""
+    import argparse
+
+    from planner.config import SCENARIO_DIR, load_scenario, resolve_scenario_path
+    from swarmtrack.evaluate import add_evaluate_args, configurations
+
+    stress = configurations(None, "stress")
+    files = sorted(p.stem for p in (SCENARIO_DIR / "stress").glob("*.toml"))
+    assert sorted(c.scenario.removeprefix("stress/") for c in stress) == files
+    for c in stress:
+        assert load_scenario(resolve_scenario_path(c.scenario)).scenario.name == \
+            "stress_" + c.scenario.removeprefix("stress/")
+        assert c.paper
+    parser = argparse.ArgumentParser()
+    add_evaluate_args(parser)
+    assert parser.parse_args(["--suite", "stress"]).suite == "stress"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--suite", "nope"])
