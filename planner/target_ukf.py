@@ -464,8 +464,11 @@ class InitStep:
     belief_ages_s: dict[int, float] = field(default_factory=dict)
 
 
-#: the fitted speed, in standard deviations, above which the fit's heading is trusted
-HEADING_OBSERVABLE_SIGMAS = 3.0
+#: the fitted speed, in standard deviations, above which a track starts before
+#: ``init_window_max_s`` (its heading then within about 0.1 rad), and below which one
+#: started at ``init_window_max_s`` starts at rest, without a heading
+HEADING_OBSERVABLE_SIGMAS = 10.0
+AT_REST_SIGMAS = 3.0
 
 
 @dataclass
@@ -496,18 +499,21 @@ class TrackInitializer:
     def ready(self) -> bool:
         """Fixes span ``init_window_s`` and the fit's heading is observable (its speed at
         least ``HEADING_OBSERVABLE_SIGMAS`` standard deviations), or they span
-        ``init_window_max_s`` (a slow or stopped target: started without a heading)."""
+        ``init_window_max_s`` (a slow or stopped target; below ``AT_REST_SIGMAS`` it starts
+        at rest, without a heading)."""
         seen = [st.t_s for st in self.steps if st.observations]
         if sum(len(st.observations) for st in self.steps) < 3:
             return False
         span = seen[-1] - seen[0]
         if span < self.tracker.init_window_s - 1e-9:
             return False
-        return span >= self.tracker.init_window_max_s - 1e-9 or self._heading_observable()
+        return (span >= self.tracker.init_window_max_s - 1e-9
+                or self._speed_sigmas() >= HEADING_OBSERVABLE_SIGMAS)
 
-    def _heading_observable(self) -> bool:
+    def _speed_sigmas(self) -> float:
+        """The fitted speed in standard deviations of its fit."""
         _, mean, cov = self._fit(max(st.t_s for st in self.steps if st.observations))
-        return bool(mean[3] >= HEADING_OBSERVABLE_SIGMAS * np.sqrt(cov[3, 3]))
+        return float(mean[3] / max(np.sqrt(cov[3, 3]), 1e-9))
 
     def start(self) -> tuple[float, FloatArray, FloatArray]:
         """``(t_s, mean [5], cov [5, 5])`` of the fit at the time of the last fix."""
@@ -545,7 +551,7 @@ class TrackInitializer:
         """
         t0 = self.steps[0].t_s
         _, mean, cov = self._fit(t0)
-        if not self._heading_observable():
+        if self._speed_sigmas() < AT_REST_SIGMAS:
             # no heading in the data: a target at rest, its speed only bounded by the fit
             cov[3, 3] += mean[3] ** 2
             mean[2], mean[3], cov[2, 2] = 0.0, 0.0, np.pi**2
