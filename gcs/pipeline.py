@@ -215,9 +215,12 @@ class TrackingPipeline:
                 out.commands[i] = u
                 out.guarded.append(i)
         means = {i: uav_beliefs[i][0] for i in out.commands if i in uav_beliefs}
+        lowest = min((float(m[2]) for m in means.values()), default=0.0)
+        walls = np.array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
+                          for o in self.obstacles if o.height_m >= lowest]).reshape(-1, 3)
         turned = guard_separation(means, {i: out.commands[i] for i in means},
                                   self.scenario.formation.separation_min_m,
-                                  self.scenario.airframe)
+                                  self.scenario.airframe, obstacles=walls)
         for i, u in turned.items():
             out.commands[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)

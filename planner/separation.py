@@ -49,9 +49,13 @@ def _candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
 
 def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArray],
                      d_min_m: float, airframe: AirframeConfig,
-                     horizon_s: float = HORIZON_S) -> dict[int, FloatArray]:
+                     horizon_s: float = HORIZON_S,
+                     obstacles: FloatArray | None = None) -> dict[int, FloatArray]:
     """The commands that had to change to keep every pair at least ``d_min_m`` apart (see
-    above); UAVs without a command keep flying as their belief says (straight on)."""
+    above); UAVs without a command keep flying as their belief says (straight on). A choice
+    whose path enters one of ``obstacles [K, 3]`` (``x, y, radius``, those the UAVs cannot
+    overfly) is never taken while another stays out: turning away from a UAV must not fly
+    into a wall."""
     ids = sorted(means)
     if len(ids) < 2:
         return {}
@@ -76,6 +80,9 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
             di = np.linalg.norm(pi[1:, :, None, :] - others[:, None], axis=3).min(axis=(0, 2))
             dj = np.linalg.norm(pj[1:, :, None, :] - others[:, None], axis=3).min(axis=(0, 2))
             score = np.minimum(score, np.minimum(di[:, None], dj[None, :]))
+        if obstacles is not None and len(obstacles):
+            inside = (_enters(pi, obstacles)[:, None] | _enters(pj, obstacles)[None, :])
+            score = np.where(inside, score - 1e6, score)
         a, b = np.unravel_index(int(np.argmax(score)), score.shape)
         if score[a, b] <= score[0, 0] + 1e-9:
             break  # nothing does better than the commands: leave them
@@ -97,3 +104,11 @@ def _worst_conflict(ids: list[int], paths: dict[int, FloatArray],
             if ahead < worst and ahead < float(d[0]):
                 worst, pair = ahead, (i, j)
     return pair
+
+
+def _enters(paths: FloatArray, obstacles: FloatArray) -> np.ndarray:
+    """``[C]``: whether each candidate's path ``[K+1, C, 3]`` enters an obstacle disc."""
+    ob = np.asarray(obstacles, dtype=float)
+    d = np.hypot(paths[:, :, None, 0] - ob[None, None, :, 0],
+                 paths[:, :, None, 1] - ob[None, None, :, 1])  # [K+1, C, K_ob]
+    return np.asarray(np.any(d[1:] < ob[None, None, :, 2], axis=(0, 2)), dtype=bool)

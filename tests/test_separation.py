@@ -81,3 +81,4 @@ def test_random_encounters_keep_the_minimum_and_never_make_things_worse() -> Non
         assert kept >= D_MIN - 0.5, (states, commands, kept)
         assert kept >= min(free, D_MIN) - 0.5, (states, commands, kept, free)
     assert unguarded_conflicts >= 10  # the cases do test something
+

@@ -66,3 +66,14 @@ def test_turns_and_obstacles(runs: dict[str, tuple[Any, dict[str, Any]]]) -> Non
     scenario, gap = runs["gap"]
     assert gap["formation_infeasible_s"] > 0  # nothing fits beside it: said, not hidden
     assert gap["min_obstacle_clearance_m"] > 0  # outside the obstacle (its margin: not yet)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_gap_is_flown_without_a_collision_on_other_seeds(seed: int) -> None:
+    """Seed 2 of the gap flew a UAV into the obstacle (clearance −9.2 m, outcome failed): the
+    separation guard turned it from its neighbour into the wall. The guard now never picks a
+    path into an obstacle while another stays out."""
+    scenario, m = _run("gap", seed)
+    assert m["collisions"] == 0 and m["outcome"] != "failed", m
+    assert m["min_obstacle_clearance_m"] > 0 and m["formation_infeasible_s"] > 0
+    assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m
