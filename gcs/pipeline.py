@@ -302,6 +302,8 @@ class TrackingPipeline:
                                                form.rotation_rad, len(ids))
                               for x in track[:n]])  # [N, I, 3]
         out.formation = form
+        # references never lead out of the altitude envelope (the guard is the last check)
+        refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
         t2 = time.perf_counter()
         out.formation_time_s = t2 - t1
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]

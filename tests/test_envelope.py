@@ -109,3 +109,14 @@ def test_geofence_breaches_count_each_exit() -> None:
     assert geofence_breaches(pos, fenced) == 2
     assert geofence_breaches(two, fenced) == 2 + 1
     assert geofence_breaches(two, sc) == 0  # no geofence, nothing to breach
+
+
+def test_references_are_clamped_into_the_band() -> None:
+    """Issue 16: references clamped into the envelope. With the band's top (270 m) below the
+    UAVs' assigned 300 m, every reference altitude flown is the band's edge, not 300 m."""
+    sc = with_overrides(PAPER, ["envelope.altitude_max_m=280.0", "envelope.altitude_min_m=150.0",
+                                "scenario.duration_s=5.0"])
+    _, rec = simulate(sc, seed=1)
+    ref = rec.arrays()["reference"][:, :, 2]
+    flown = ref[np.isfinite(ref)]
+    assert flown.size > 0 and np.all(flown <= altitude_band(sc)[1] + 1e-9)
