@@ -85,16 +85,25 @@ def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeCon
 
 def orbit_fim_logdet(radius_m: float, altitudes_m: FloatArray, radar: RadarConfig) -> float:
     """``log det`` of the position FIM of ``I`` UAVs evenly spaced on the orbit (any phase)."""
-    alt = np.asarray(altitudes_m, dtype=float)
-    psi = 2 * math.pi * np.arange(len(alt)) / len(alt)
-    u = np.stack([np.cos(psi), np.sin(psi)], axis=1)  # radial unit vectors [I, 2]
-    n = np.stack([-np.sin(psi), np.cos(psi)], axis=1)  # tangential
-    r2 = radius_m**2 + alt**2
-    w_radial = (radius_m**2 / r2) / radar.range_var_m2 + (alt**2 / r2**2) / radar.angle_var_rad2
-    w_tangent = 1.0 / (radius_m**2 * radar.angle_var_rad2)
-    fim = (np.einsum("i,ij,ik->jk", w_radial, u, u)
-           + w_tangent * np.einsum("ij,ik->jk", n, n))
-    return float(np.log(max(np.linalg.det(fim), 1e-300)))
+    return float(orbit_fim_logdets(np.array([radius_m]), altitudes_m, radar)[0])
+
+
+def orbit_fim_logdets(radii_m: FloatArray, altitudes_m: FloatArray,
+                      radar: RadarConfig) -> FloatArray:
+    """:func:`orbit_fim_logdet` for each radius of ``radii_m [G]``: ``[G]``. UAV ``i`` at phase
+    ``ψ_i`` adds ``w_r u uᵀ + w_t n nᵀ`` (``u``, ``n`` its radial and tangential unit vectors;
+    ``w_r`` the range and elevation information, ``w_t`` the azimuth's)."""
+    alt = np.asarray(altitudes_m, dtype=float)[None, :]
+    r = np.asarray(radii_m, dtype=float)[:, None]
+    psi = 2 * math.pi * np.arange(alt.shape[1]) / alt.shape[1]
+    c, s = np.cos(psi), np.sin(psi)
+    r2 = r**2 + alt**2
+    w_r = (r**2 / r2) / radar.range_var_m2 + (alt**2 / r2**2) / radar.angle_var_rad2  # [G, I]
+    w_t = np.broadcast_to(1.0 / (r**2 * radar.angle_var_rad2), w_r.shape)
+    fxx = np.sum(w_r * c * c + w_t * s * s, axis=1)
+    fyy = np.sum(w_r * s * s + w_t * c * c, axis=1)
+    fxy = np.sum((w_r - w_t) * c * s, axis=1)
+    return np.asarray(np.log(np.maximum(fxx * fyy - fxy**2, 1e-300)))
 
 
 def _clear(radius_m: float, centre_xy: FloatArray, obstacles: list[ObstacleConfig],
@@ -144,9 +153,9 @@ def plan_orbit(target_mean: FloatArray, positions_xy: FloatArray, altitudes_m: F
         violations.append("comm_radius")
         hi = lo
     grid = np.linspace(lo, max(hi, lo), RADIUS_GRID)
-    fits = [r for r in grid if _clear(float(r), centre, obstacles, margin, lowest)]
-    if fits:
-        radius = max(fits, key=lambda r: orbit_fim_logdet(float(r), altitudes_m, radar))
+    fits = np.array([r for r in grid if _clear(float(r), centre, obstacles, margin, lowest)])
+    if fits.size:
+        radius = float(fits[int(np.argmax(orbit_fim_logdets(fits, altitudes_m, radar)))])
     else:
         radius = lo
         violations.append("obstacle")

@@ -1,0 +1,99 @@
+"""Standoff orbits (``planner/standoff.py``; issue 16): the FIM against finite differences of
+the radar model, the mode's hysteresis, the plan's bounds and the references' geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.config import load_scenario
+from planner.models import radar_measurement
+from planner.standoff import (
+    TURN_FRACTION,
+    orbit_fim_logdets,
+    orbit_references,
+    plan_orbit,
+    standoff_wanted,
+)
+
+pytestmark = pytest.mark.unit
+
+SC = load_scenario("scenarios/stress/parked.toml")
+ALT = np.array([300.0, 301.0, 302.0])
+
+
+def test_the_orbit_fim_is_the_radar_models_by_finite_differences() -> None:
+    """``Σ Hᵀ Σ_n⁻¹ H`` with ``H = ∂h/∂(x, y)`` of :func:`radar_measurement` by central
+    differences, UAVs evenly spaced on the circle (level, any heading: the body frame's yaw
+    shifts the azimuth, not its derivative), against the closed form, for several radii."""
+    radar = SC.radar
+    weights = np.diag([1 / radar.range_var_m2, 1 / radar.angle_var_rad2,
+                       1 / radar.angle_var_rad2])
+    radii = np.array([30.0, 55.0, 91.0])
+    for radius, closed in zip(radii, orbit_fim_logdets(radii, ALT, radar), strict=True):
+        fim = np.zeros((2, 2))
+        for i, h in enumerate(ALT):
+            psi = 2 * math.pi * i / len(ALT) + 0.3
+            uav = np.array([radius * math.cos(psi), radius * math.sin(psi), h, 0.0, psi + 1.0])
+            jac = np.zeros((3, 2))
+            for k in range(2):
+                dx = np.zeros(2)
+                dx[k] = 1e-4
+                diff = radar_measurement(uav, dx) - radar_measurement(uav, -dx)
+                diff[1] = (diff[1] + math.pi) % (2 * math.pi) - math.pi
+                jac[:, k] = diff / 2e-4
+            fim += jac.T @ weights @ jac
+        assert closed == pytest.approx(math.log(np.linalg.det(fim)), rel=1e-5)
+
+
+def test_standoff_has_hysteresis_about_the_minimum_speed() -> None:
+    a = SC.airframe  # V_min 10 m/s: enter below 11, leave above 13
+    assert standoff_wanted(10.5, False, a) and not standoff_wanted(11.5, False, a)
+    assert standoff_wanted(12.5, True, a) and not standoff_wanted(13.5, True, a)
+    assert standoff_wanted(-3.0, False, a)  # a speed estimate of either sign
+
+
+def test_a_plan_keeps_its_bounds_and_its_slots() -> None:
+    f, a = SC.formation, SC.airframe
+    centre = np.array([100.0, -50.0, 0.0, 0.0, 0.0])
+    angles = np.array([0.1, 0.1 + 2.1, 0.1 - 2.1])  # near an even spread, out of id order
+    positions = centre[:2] + 60.0 * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    plan = plan_orbit(centre, positions, ALT, 5.0, a, f, SC.radar, [])
+    assert plan.feasible and plan.violations == ()
+    r, w = plan.radius_m, plan.rate_radps * plan.radius_m
+    chord = 2 * r * math.sin(math.pi / 3)
+    assert chord <= f.comm_radius_m - f.comm_margin_m + 1e-6
+    assert chord >= f.separation_min_m + f.separation_margin_m - 1e-6
+    assert w >= a.speed_min_mps + 1.0 - 1e-9
+    assert plan.rate_radps <= TURN_FRACTION * a.yaw_rate_limit_radps + 1e-9
+    # slots follow the order the UAVs stand in counter-clockwise; each is nearest its own
+    phases = plan.phases(5.0, 3)
+    gap = np.abs((phases - angles + math.pi) % (2 * math.pi) - math.pi)
+    assert np.all(gap < 0.1)
+    assert sorted(plan.slots) == [0, 1, 2] and plan.slots[0] == 1  # angle 0.1: the middle
+    # a target at 8 m/s needs a wider orbit than the link allows: flown, and said
+    moving = plan_orbit(centre + np.array([0, 0, 0, 8.0, 0]), positions, ALT, 5.0, a, f,
+                        SC.radar, [])
+    assert not moving.feasible and "comm_radius" in moving.violations
+    w = moving.rate_radps * moving.radius_m
+    assert moving.rate_radps * w / (w - 8.0) <= TURN_FRACTION * a.yaw_rate_limit_radps + 1e-6
+
+
+def test_references_circle_the_target_at_the_orbit_speed() -> None:
+    a, f = SC.airframe, SC.formation
+    centre = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    positions = 55.0 * np.array([[1.0, 0.0], [-0.5, 0.866], [-0.5, -0.866]])
+    plan = plan_orbit(centre, positions, ALT, 0.0, a, f, SC.radar, [])
+    track = np.tile(centre, (5, 1))
+    states, inputs = orbit_references(track, 0.0, 0.1, plan, plan.radius_m, ALT, positions)
+    dist = np.hypot(states[..., 0], states[..., 1])
+    np.testing.assert_allclose(dist, plan.radius_m, rtol=1e-9)
+    np.testing.assert_allclose(states[..., 2], np.broadcast_to(ALT, dist.shape))
+    np.testing.assert_allclose(inputs[..., 0], plan.rate_radps * plan.radius_m, rtol=1e-9)
+    np.testing.assert_allclose(inputs[..., 2], plan.rate_radps, rtol=1e-6)
+    # counter-clockwise: the heading is the radial angle + π/2, the radar (left) looks inward
+    radial = np.arctan2(states[..., 1], states[..., 0])
+    off = (states[..., 4] - radial - math.pi / 2 + math.pi) % (2 * math.pi) - math.pi
+    np.testing.assert_allclose(off, 0.0, atol=1e-9)
