@@ -283,7 +283,7 @@ class TrackingPipeline:
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         n = self.problem.horizon
         track = predict_track(target, self.problem.dt_s, n)
-        orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, target, alt)
+        orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, track, alt)
         if orbit is not None:
             form, refs, urefs = orbit
             out.formation_solved = self.last_solve = form
@@ -331,13 +331,16 @@ class TrackingPipeline:
         return out
 
     def _orbit(self, t_s: float, dt_s: float, ids: list[int],
-               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], target: FloatArray,
+               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], track: FloatArray,
                alt: FloatArray) -> tuple[FormationResult, FloatArray, FloatArray] | None:
-        """Standoff orbits (:mod:`planner.standoff`) while the target is too slow for the
-        abeam formation: the plan is made on entry (and again when the formation's size
-        changes), its radius reached at ``formation.range_rate_max_mps`` from where the UAVs
-        stand; ``None`` in the abeam formation."""
+        """Standoff orbits (:mod:`planner.standoff`) about the predicted ``track`` (the
+        frame's) while the target is too slow for the abeam formation: slots and phase are
+        set on entry (and again when the formation's size changes), radius and rate follow
+        the target's speed each step with the phases continuing, the radius flown reached at
+        ``formation.range_rate_max_mps`` from where the UAVs stand; ``None`` in the abeam
+        formation."""
         sc = self.scenario
+        target = track[0]
         self.target_speed_memory_mps = remembered_speed(self.target_speed_memory_mps,
                                                         float(target[3]), dt_s)
         if not standoff_wanted(float(target[3]), self.orbit is not None, sc.airframe):
@@ -364,7 +367,6 @@ class TrackingPipeline:
         step = sc.formation.range_rate_max_mps * dt_s
         self.orbit_radius_m += float(np.clip(self.orbit.radius_m - self.orbit_radius_m,
                                              -step, step))
-        track = predict_track(target, self.problem.dt_s, self.problem.horizon)
         refs, urefs = orbit_references(track, t_s, self.problem.dt_s, self.orbit,
                                        self.orbit_radius_m, alt, positions)
         phases = self.orbit.phases(t_s, len(ids))
