@@ -4,10 +4,18 @@ one is reported (``swarmtrack <command>: <reason>``) and the caller exits 2."""
 
 from __future__ import annotations
 
+import argparse
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
-from planner.config import Scenario, ScenarioError, load_scenario, resolve_scenario_path
+from planner.config import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    resolve_scenario_path,
+    with_overrides,
+)
 from swarmlink.signing import (
     SIGNING_KEY_ENV,
     SecretBytes,
@@ -18,11 +26,21 @@ from swarmlink.signing import (
 from swarmtrack import output
 
 
-def scenario_from(command: str, name: str) -> tuple[Path, Scenario] | None:
-    """The scenario file or shipped name ``name``, read and validated (None: reported)."""
+def add_set_arg(parser: argparse.ArgumentParser) -> None:
+    """``--set SECTION.FIELD=VALUE`` (repeatable), on every command that takes a scenario."""
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="override a scenario value, e.g. navigation.sigma_pitch_rad=0.0044 "
+                             "(repeatable)")
+
+
+def scenario_from(command: str, name: str,
+                  overrides: Sequence[str] = ()) -> tuple[Path, Scenario] | None:
+    """The scenario file or shipped name ``name``, read, changed by ``overrides``
+    (``--set``) and validated (None: reported)."""
     try:
         path = resolve_scenario_path(name)
-        return path, load_scenario(path)
+        scenario = load_scenario(path)
+        return path, with_overrides(scenario, list(overrides)) if overrides else scenario
     except ScenarioError as err:
         output.error(command, str(err))
         return None

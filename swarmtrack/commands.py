@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from planner.config import ScenarioError, resolve_scenario_path, with_overrides
+from planner.config import resolve_scenario_path
 from swarmtrack import output
-from swarmtrack.arguments import scenario_from
+from swarmtrack.arguments import add_set_arg, scenario_from
 
 
 def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
@@ -20,31 +20,14 @@ def _scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
         p.add_argument("scenario", help="scenario file or shipped name (e.g. paper)")
 
 
-def _load(name: str) -> Any:
-    loaded = scenario_from("", name)
-    return None if loaded is None else loaded[1]
-
-
-def _set_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override a scenario value, e.g. navigation.sigma_pitch_rad=0.0044 "
-                        "(repeatable)")
-
-
 def _load_with(args: argparse.Namespace, command: str) -> Any:
-    s = _load(args.scenario)
-    if s is None or not args.set:
-        return s
-    try:
-        return with_overrides(s, args.set)
-    except ScenarioError as err:
-        output.error(command, str(err))
-        return None
+    loaded = scenario_from(command, args.scenario, args.set)
+    return None if loaded is None else loaded[1]
 
 
 def add_configure_args(p: argparse.ArgumentParser) -> None:
     _scenario_arg(p)
-    _set_arg(p)
+    add_set_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -123,7 +106,7 @@ def add_simulate_args(p: argparse.ArgumentParser) -> None:
                    help="write the time series here (.npz; default: none, or into --mission-dir)")
     p.add_argument("--mission-dir", default=None,
                    help="also write a mission directory (timeseries, metrics, scenario) for report")
-    _set_arg(p)
+    add_set_arg(p)
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line")
 
 

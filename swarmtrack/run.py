@@ -30,7 +30,7 @@ from typing import IO, Any
 
 from gcs.outcome import exit_code_of
 from swarmtrack import output
-from swarmtrack.arguments import scenario_from
+from swarmtrack.arguments import add_set_arg, scenario_from
 from swarmtrack.launch import busy_ports, free_base_port, tcp_port_free
 from swarmtrack.report import MissionError, write_report
 
@@ -41,6 +41,7 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack run`` arguments."""
     parser.add_argument("scenario", nargs="?", default="paper",
                         help="scenario file or shipped name (default paper)")
+    add_set_arg(parser)
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true",
                        help="emulators step only when the station acknowledges (fast, exact)")
@@ -121,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``swarmtrack run``: the exit status of the mission's outcome (``gcs.outcome``: 0
     completed, 3 target not acquired, 4 tracked below the minimum, 5 aborted, 1 failed or no
     report), 2 for bad arguments, 128 + N when stopped by signal N."""
-    loaded = scenario_from("run", args.scenario)
+    loaded = scenario_from("run", args.scenario, args.set)
     if loaded is None:
         return 2
     path, scenario = loaded
@@ -177,6 +178,9 @@ def run(args: argparse.Namespace) -> int:
                "--discover-timeout", "30"]
     if not args.no_api:
         gcs_cmd += ["--api-port", str(args.api_port)]
+    for change in args.set:  # both sides fly the same changed scenario
+        sim_cmd += ["--set", change]
+        gcs_cmd += ["--set", change]
     if not args.no_signing:
         key = signing_key_file(mission_dir)
         sim_cmd += ["--signing-key", str(key)]

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from swarmtrack import output
-from swarmtrack.arguments import scenario_from, signing_key_from
+from swarmtrack.arguments import add_set_arg, scenario_from, signing_key_from
 from vehicle_sim.ports import DEFAULT_BASE_PORT, PortLayout
 from vehicle_sim.server import SimOptions, SimServer
 from vehicle_sim.signing import Signing
@@ -26,6 +26,7 @@ from vehicle_sim.signing import Signing
 def add_sim_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack sim`` arguments."""
     parser.add_argument("scenario", help="scenario file or shipped scenario name (e.g. paper)")
+    add_set_arg(parser)
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true",
                        help="advance one step only when the ground station acknowledges it")
@@ -104,7 +105,7 @@ def _start_line(info: dict[str, Any]) -> str:
 
 def sim(args: argparse.Namespace) -> int:
     """Run ``swarmtrack sim``; returns the exit status."""
-    loaded = scenario_from("sim", args.scenario)
+    loaded = scenario_from("sim", args.scenario, args.set)
     if loaded is None:
         return 2
     scenario = loaded[1]

@@ -28,12 +28,13 @@ from gcs.signals import on_stop_signals
 from gcs.station import DEFAULT_BASE_PORT, GroundStation, StationConfig
 from planner.config import Scenario
 from swarmtrack import output
-from swarmtrack.arguments import scenario_from, signing_key_from
+from swarmtrack.arguments import add_set_arg, scenario_from, signing_key_from
 
 
 def add_gcs_args(parser: argparse.ArgumentParser) -> None:
     """The ``swarmtrack gcs`` arguments."""
     parser.add_argument("scenario", help="scenario file or shipped scenario name (e.g. paper)")
+    add_set_arg(parser)
     parser.add_argument("--controller", choices=["cilqg", "ipopt"], default=None,
                         help="tracking controller (default: the scenario's)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -65,7 +66,7 @@ def add_gcs_args(parser: argparse.ArgumentParser) -> None:
 def gcs(args: argparse.Namespace) -> int:
     """Run ``swarmtrack gcs``; returns the exit status (2: bad arguments, 1: the mission failed
     or the links could not be opened)."""
-    loaded = scenario_from("gcs", args.scenario)
+    loaded = scenario_from("gcs", args.scenario, args.set)
     if loaded is None:
         return 2
     path, scenario = loaded
@@ -108,7 +109,7 @@ def _station_only(args: argparse.Namespace, scenario: Scenario, path: Path,
         from gcs.records.mission_dir import MissionError, write_mission_dir
 
         try:  # timeseries, metrics and scenario beside the store: `swarmtrack report` reads them
-            write_mission_dir(args.mission_dir, path, summary, station.arrays())
+            write_mission_dir(args.mission_dir, path, summary, station.arrays(), args.set)
         except MissionError as err:
             output.error("gcs", f"cannot write the mission directory: {err}")
     return summary
@@ -138,7 +139,9 @@ def _with_api(args: argparse.Namespace, scenario: Scenario, path: Path,
     service = MissionService(StationLauncher(config), settings.max_missions)
     # after the launcher started its fork server: the missions keep the normal priority
     lower_priority(settings.priority)
-    mission = service.add(scenario, f"file:{path}", path, duration_s=args.duration)
+    # changed by --set: the mission directory keeps the scenario flown, written out in full
+    mission = service.add(scenario, f"file:{path}", None if args.set else path,
+                          duration_s=args.duration)
 
     def on_event(record: dict[str, Any]) -> None:
         if record.get("event") == "api":

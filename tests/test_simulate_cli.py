@@ -76,3 +76,14 @@ def test_configure_takes_overrides(capsys: pytest.CaptureFixture[str]) -> None:
     out = json.loads(capsys.readouterr().out)
     assert out["spread_rad"] == pytest.approx(0.3) and out["mode"] == "fixed"
     assert main(["configure", "paper", "--set", "formation.nope=1"]) == 2
+
+
+@pytest.mark.parametrize("command", ["run", "sim", "gcs", "simulate", "configure"])
+def test_every_command_that_takes_a_scenario_takes_set(
+        command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 18: ``--set`` on every command that takes a scenario (``run``, ``sim`` and ``gcs``
+    had none). A bad change is refused before anything starts, naming it."""
+    assert main([command, "paper", "--set", "nosuch.field=1"]) == 2
+    assert "no section 'nosuch'" in capsys.readouterr().err
+    assert main([command, "paper", "--set", "target.initial_speed_mps=-3"]) == 2
+    assert "target.initial_speed_mps" in capsys.readouterr().err
