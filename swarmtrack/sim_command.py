@@ -125,6 +125,9 @@ def sim(args: argparse.Namespace) -> int:
             args.signing_key.name + ".timestamp")  # from the environment: wall clock only
         signing = Signing(key, stamps)
     duration = scenario.scenario.duration_s if args.duration is None else args.duration
+    if duration < 0 or not math.isfinite(duration):
+        output.error("sim", "--duration must be 0 (forever) or positive")
+        return 2
     host = _resolve(args.host, args.resolve_timeout)
     if host is None:
         output.error("sim", f"--host {args.host}: the name does not resolve (waited "

@@ -70,6 +70,10 @@ def gcs(args: argparse.Namespace) -> int:
     if loaded is None:
         return 2
     path, scenario = loaded
+    if args.duration is not None and not args.duration >= scenario.control.dt_s:
+        output.error("gcs", f"--duration must be at least one control step "
+                     f"({scenario.control.dt_s} s)")
+        return 2
     ok, key = signing_key_from("gcs", args.signing_key)
     if not ok:
         return 2

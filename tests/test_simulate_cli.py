@@ -87,3 +87,14 @@ def test_every_command_that_takes_a_scenario_takes_set(
     assert "no section 'nosuch'" in capsys.readouterr().err
     assert main([command, "paper", "--set", "target.initial_speed_mps=-3"]) == 2
     assert "target.initial_speed_mps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("command", "duration"), [
+    ("gcs", "-1"), ("gcs", "0"), ("gcs", "0.05"), ("run", "-5"), ("run", "0"),
+    ("sim", "-1"), ("sim", "nan"), ("simulate", "0"), ("simulate", "-5")])
+def test_bad_durations_are_refused_before_anything_starts(
+        command: str, duration: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 18: durations validated (``gcs --duration -1`` flew on; ``sim`` read −1 as
+    forever). ``sim --duration 0`` keeps its documented meaning, forever."""
+    assert main([command, "paper", "--duration", duration]) == 2
+    assert "--duration" in capsys.readouterr().err
