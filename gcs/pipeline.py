@@ -85,8 +85,6 @@ class TrackingPipeline:
         self.orbit: OrbitPlan | None = None
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
-        self.standoff_entries = 0
-        self.standoff_exits = 0
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -347,7 +345,6 @@ class TrackingPipeline:
             if self.orbit is not None:
                 self.orbit = None
                 self.frame = None  # back to abeam: the next step fits the frame afresh
-                self.standoff_exits += 1
                 self._refilter(sc.tracker.uav_motion_coupling)
             return None
         if self.orbit is None:
@@ -358,8 +355,6 @@ class TrackingPipeline:
         plan = plan_orbit(target, positions, alt, t_s, sc.airframe, sc.formation, sc.radar,
                           self.obstacles, self.target_speed_memory_mps)
         if self.orbit is None or len(self.orbit.slots) != len(ids):
-            if self.orbit is None:
-                self.standoff_entries += 1
             self.orbit = plan
             self.orbit_radius_m = float(np.mean(np.hypot(*(positions - target[:2]).T)))
         else:  # the radius and rate follow the target's speed; the phases continue

@@ -40,7 +40,7 @@ from planner.frames import geodetic_to_enu
 from swarmlink import SIM_COMPONENT_ID
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
-from vehicle_sim.component_metadata import GENERAL_PATH, GENERAL_URI, metadata_files
+from vehicle_sim.component_metadata import GENERAL_PATH, metadata_files
 from vehicle_sim.ftp import FtpOp, FtpServer
 from vehicle_sim.link import Endpoint
 from vehicle_sim.mission import MissionProtocol
@@ -108,6 +108,7 @@ class VehicleNode:
         self._t_s = 0.0
         self.missions = MissionProtocol(on_plan=vehicle.load_plan)
         self.ftp = FtpServer(metadata_files(vehicle.params, FLIGHT_SW_NAME))
+        self._general_crc = zlib.crc32(self.ftp.files[GENERAL_PATH]) & 0xFFFFFFFF
         self._telemetry_hz = telemetry_hz
         self._was_down = False
 
@@ -172,9 +173,7 @@ class VehicleNode:
         if msg_id == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
             return b.protocol_version()
         if msg_id == M.MAVLINK_MSG_ID_COMPONENT_METADATA:
-            crc = zlib.crc32(self.ftp.files[GENERAL_PATH]) & 0xFFFFFFFF
-            return M.MAVLink_component_metadata_message(b.time_boot_ms(t_s), crc,
-                                                        GENERAL_URI.encode())
+            return b.component_metadata(t_s, self._general_crc)
         return None
 
     def _mission_current(self) -> mavlink.MAVLink_message:

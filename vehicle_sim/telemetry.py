@@ -22,6 +22,7 @@ from planner.frames import GeodeticOrigin, enu_to_ned, yaw_enu_to_ned
 from planner.models import navigation_sigma
 from swarmlink import px4 as modes
 from swarmlink import swarmtrack as mavlink
+from vehicle_sim.component_metadata import GENERAL_URI
 from vehicle_sim.params import BATTERY_CELLS, CELL_V_EMPTY, CELL_V_FULL
 from vehicle_sim.vehicle import LandedState, Vehicle
 
@@ -202,8 +203,10 @@ class TelemetryBuilder:
         """MAVLink 2 only (PX4 answers the handshake with 200, 100, 200)."""
         return mavlink.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
 
-    def time_boot_ms(self, t_s: float) -> int:
-        return self._ms(t_s)
+    def component_metadata(self, t_s: float, general_crc: int) -> mavlink.MAVLink_message:
+        """Where the general metadata file is (MAVLink FTP) and its CRC."""
+        return mavlink.MAVLink_component_metadata_message(self._ms(t_s), general_crc,
+                                                          GENERAL_URI.encode())
 
     def gps_raw_int(self, t_s: float) -> mavlink.MAVLink_message:
         """What PX4's GNSS driver reports: a 3D fix at the navigation estimate, with the
