@@ -6,9 +6,11 @@ when):
 1. formation members = the vehicles the fusion hears within its silence timeout, minus
    those the operator released; a silent one leaves (``vehicle_left_formation``), a new or
    returning one joins and is asked to slow the streams the fusion does not read;
-2. each member's belief at ``t_k`` (its latest navigation report, with its speed and age) and
-   the step's radar (aligned by timestamp, gated) go to
-   :meth:`gcs.pipeline.TrackingPipeline.step`;
+2. the fusion instants up to the fusion horizon (:meth:`gcs.fusion.Fusion.instants`: every
+   report and radar return at its own time, gated) go to the target filter
+   (:meth:`gcs.pipeline.TrackingPipeline.fuse`), and each member's belief at ``t_k`` (its
+   latest report moved to ``t_k``) to :meth:`gcs.pipeline.TrackingPipeline.command`, which
+   predicts the estimate to ``t_k``;
 3. each command ``[V, φ̇, β̇]`` becomes a velocity + yaw-rate setpoint
    (:func:`gcs.links.boundary.uav_input_to_ned`) at the belief with its pitch led by
    ``pitch_lead_s · φ̇`` (a velocity setpoint carries no pitch rate);
@@ -25,7 +27,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
@@ -83,21 +84,21 @@ class ControlStep:
         st.report_rebinds()
         members = self._update_members(t_k)
         beliefs: dict[int, tuple[FloatArray, FloatArray]] = {}
-        speeds: dict[int, float] = {}
-        ages: dict[int, float] = {}
         for i in members:
             pose = st.fusion.latest_pose(i, t_k)
             if pose is not None:
                 beliefs[i] = (pose.at(t_k), pose.cov)
-                speeds[i] = pose.speed_mps
-                ages[i] = pose.age_s(t_k)
-        obs, visible = st.fusion.observations(t_k, members, self._target_prediction(dt))
+        visible: set[int] = set()
+        for inst in st.fusion.instants(t_k, members, st.pipeline.target_at):
+            # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
+            # before the mission starts, or in its failsafe) flies its own
+            st.pipeline.fuse(inst.t_s, inst.observations, inst.means, inst.speeds_mps,
+                             inst.ages_s)
+            visible.update(o.sensor_id for o in inst.observations)
         if st.recorder is not None:  # each return with what became of it (issue 18)
             for i, fix, verdict in st.fusion.take_verdicts():
                 st.recorder.radar(fix.t_s, i + 1, fix.z, np.array(fix.variances), verdict)
-        # the speeds flown, not the commanded ones: a vehicle not in OFFBOARD (loitering
-        # before the mission starts, or in its failsafe) flies its own
-        out = st.pipeline.step(t_k, obs, beliefs, dt, speeds, ages)
+        out = st.pipeline.command(t_k, beliefs, dt)
         self.last_t = t_k
         t_enc = time.perf_counter()
         sent: dict[int, FloatArray] = {}
@@ -127,9 +128,9 @@ class ControlStep:
         def record() -> None:
             assert st.recorder is not None
             st.recorder.step(t_k, out, beliefs, visible, sent)
-            ukf = st.pipeline.ukf
-            if ukf is not None and np.all(np.isfinite(ukf.mean)):
-                st.track.append(t_k, ukf.mean, ukf.cov[:2, :2])
+            est = st.pipeline.estimate
+            if st.pipeline.ukf is not None and est is not None and np.all(np.isfinite(est[0])):
+                st.track.append(t_k, est[0], est[1][:2, :2])
             st.view = view_of(st)
             if st.recorder.link_figures_due(t_k):
                 for i in members:
@@ -139,14 +140,6 @@ class ControlStep:
         return record
 
     # -- the step's parts -------------------------------------------------------------------
-    def _target_prediction(self, dt_s: float) -> tuple[FloatArray, FloatArray] | None:
-        ukf = self.st.pipeline.ukf
-        if ukf is None:
-            return None
-        m = ukf.mean
-        xy = m[:2] + m[3] * dt_s * np.array([math.cos(m[2]), math.sin(m[2])])
-        return xy, ukf.cov[:2, :2]
-
     def _update_members(self, t_s: float) -> list[int]:
         st = self.st
         members = [i for i in st.fusion.members(t_s) if i in st.links and i not in st.released]

@@ -7,20 +7,33 @@ and the radar observations of the step.
 
 Mission clock
     Every decision uses *sim time* taken from the messages' own timestamps. Vehicle ``i``'s
-    time maps to mission time as ``t = t_vehicle + offset_i``. The first vehicle heard sets
-    the clock (``offset = 0``, so mission time is the world's time and a restarted ground
-    station continues on it). A vehicle whose time is more than ``clock_jump_s`` behind the
-    mission clock — a vehicle that rebooted (its ``time_usec`` restarts at 0), or a late
-    joiner on another clock — gets ``offset = now − t_vehicle`` and an event.
-    ``now_s`` is the latest mission time heard.
+    time maps to mission time as ``t = t_vehicle + offset_i``. A vehicle that sends
+    SWARMTRACK_SIM_STEP (the emulators) is mapped exactly: step ``k`` of ``dt`` ends at the
+    world's time ``k·dt``, so ``offset_i = k·dt − time_usec`` whatever its clock (booted
+    seconds before the world, or rebooted), and what it sent before is moved onto the
+    mission clock with it. Otherwise the first vehicle heard sets the clock (``offset = 0``,
+    so mission time is the world's time and a restarted ground station continues on it),
+    and a vehicle whose time is more than ``clock_jump_s`` off the mission clock — a
+    vehicle that rebooted (its ``time_usec`` restarts at 0), or a late joiner on another
+    clock — gets ``offset = now − t_vehicle`` and an event. ``now_s`` is the latest mission
+    time heard.
 
-Radar alignment
-    A measurement stamped ``t`` belongs to the first step with ``t_k ≥ t``. One that arrives
-    after its step was processed but is at most ``late_window_s`` old at the next step is
-    still fused there (one step late, counted in ``radar_late_used``); older ones are dropped
-    (``radar_stale_dropped``). Each observation carries the UAV's belief at the measurement
-    time: the pose nearest in time (within ``pose_tolerance_s``), moved along its velocity
-    and yaw rate to the measurement time.
+Delayed fusion horizon
+    Samples are fused at their own timestamps, in time order, on a horizon ``horizon_s``
+    behind the control step (PX4 EKF2's fusion time horizon; ETH MSF's time-delay
+    compensation): the step at ``t_k`` asks :meth:`Fusion.instants` for every fusion instant in
+    ``(t_f', t_f]``, ``t_f = t_k − horizon_s`` (``t_f'`` the last call's), each a mission time
+    at which a member's navigation unit reported (ODOMETRY) or its radar measured. At an
+    instant every member's belief is its report of that time where it made one (a *fix*, age
+    0), else the two reports around it interpolated (age: the distance to the nearer, so no
+    fix), else its latest report moved along its velocity and yaw rate; a radar return
+    carries its UAV's belief at the return's time. A sample stamped at or before ``t_f'``
+    when it arrives can no longer be fused in order: a radar return is dropped
+    (``radar_stale_dropped``), an ODOMETRY is kept for beliefs but fixes nothing
+    (``odometry_late``); a return that arrived after a control step passed its time but
+    inside the horizon is fused in order (``radar_late_used``). The caller predicts the
+    fused estimate forward to ``t_k``. In lockstep every sample of ``t_k`` is in when step
+    ``k`` runs, so ``horizon_s = 0``: one instant per step, at ``t_k``.
 
 Gating
     A measurement whose inverted ground fix lies farther from the predicted target than
@@ -38,8 +51,9 @@ Formation membership
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass, field
+from bisect import bisect_left, insort
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -58,13 +72,13 @@ class FusionConfig:
     """Alignment, silence and gating figures (seconds of sim time, metres)."""
 
     dt_s: float = 0.1
-    late_window_s: float = 0.3
+    horizon_s: float = 0.0  # the station sets it by clock mode (lockstep 0)
     silence_timeout_s: float = 3.0
     pose_tolerance_s: float = 0.15
     clock_jump_s: float = 2.0
     gate_sigma: float = 5.0
     gate_floor_m: float = 30.0
-    pose_history: int = 40
+    pose_history_s: float = 4.0
 
 
 @dataclass
@@ -80,6 +94,7 @@ class FusionCounters:
     radar_not_member: int = 0
     clock_resets: int = 0
     odometry_rejected: int = 0  # frames or a quaternion the boundary does not take
+    odometry_late: int = 0  # behind the fusion horizon when it arrived: no fix
 
 
 @dataclass(frozen=True)
@@ -120,6 +135,40 @@ class RadarFix:
     z: FloatArray
     angle_var_rad2: float
     variances: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    after_step: bool = False  # it arrived after a control step at or past its time ran
+
+
+@dataclass(frozen=True)
+class Belief:
+    """A UAV's believed state ``mean [5]`` (ENU) at an instant, its covariance, the speed it
+    flew, and ``age_s``: how far it is from a report of the navigation unit (0: the report)."""
+
+    mean: FloatArray
+    cov: FloatArray
+    speed_mps: float
+    age_s: float
+
+
+@dataclass
+class FusionInstant:
+    """One mission time on the fusion horizon: the radar observations of ``t_s`` (each with
+    its UAV's belief then) and every member's belief then (see the module docstring)."""
+
+    t_s: float
+    observations: list[RadarObservation]
+    beliefs: dict[int, Belief]
+
+    @property
+    def means(self) -> dict[int, FloatArray]:
+        return {i: b.mean for i, b in self.beliefs.items()}
+
+    @property
+    def speeds_mps(self) -> dict[int, float]:
+        return {i: b.speed_mps for i, b in self.beliefs.items()}
+
+    @property
+    def ages_s(self) -> dict[int, float]:
+        return {i: b.age_s for i, b in self.beliefs.items()}
 
 
 #: what became of a radar return at its step (the store's ``radar_returns.status``)
@@ -133,12 +182,13 @@ class VehicleStream:
     index: int
     offset_s: float = 0.0
     last_t_s: float | None = None
-    poses: deque[Pose] = field(default_factory=deque)
+    poses: list[Pose] = field(default_factory=list)  # in time order
     radar: list[RadarFix] = field(default_factory=list)
     step: int | None = None
     step_t_s: float | None = None
     lockstep: bool = False
     odometry_rejected: int = 0
+    synced: bool = False  # its offset comes from its SWARMTRACK_SIM_STEP
 
     @property
     def system_id(self) -> int:
@@ -155,6 +205,7 @@ class Fusion:
         self.now_s: float | None = None
         self.counters = FusionCounters()
         self.last_step_s: float | None = None
+        self.fused_s: float | None = None  # the fusion horizon reached so far
         self.events: list[tuple[float | None, str, dict[str, Any]]] = []
         self.verdicts: list[tuple[int, RadarFix, str]] = []
 
@@ -172,8 +223,16 @@ class Fusion:
             self.now_s = vehicle_t_s
             v.offset_s = 0.0
         t = vehicle_t_s + v.offset_s
-        if t < self.now_s - self.config.clock_jump_s:
+        jump = self.config.clock_jump_s
+        # behind: a reboot (even of a synced clock); ahead: a late joiner on its own clock
+        if t < self.now_s - jump or (t > self.now_s + jump and not v.synced
+                                      and not self._alone(index)):
+            v.synced = False
             v.offset_s = self.now_s - vehicle_t_s
+            if v.last_t_s is None:  # its first message: another clock, not a reset
+                self.events.append((self.now_s, "vehicle_clock_synced",
+                                    {"system_id": v.system_id, "offset_s": v.offset_s}))
+                return self._heard(v, self.now_s)
             v.poses.clear()
             v.radar.clear()
             v.step = v.step_t_s = None
@@ -182,10 +241,37 @@ class Fusion:
                                 {"system_id": v.system_id, "vehicle_t_s": vehicle_t_s,
                                  "offset_s": v.offset_s}))
             t = self.now_s
-        t = round(t, 6)
+        return self._heard(v, t)
+
+    def _heard(self, v: VehicleStream, t_s: float) -> float:
+        t = round(t_s, 6)
         v.last_t_s = t if v.last_t_s is None else max(v.last_t_s, t)
-        self.now_s = max(self.now_s, t)
+        self.now_s = t if self.now_s is None else max(self.now_s, t)
         return t
+
+    def _alone(self, index: int) -> bool:
+        """No vehicle but ``index`` has been heard (its clock is the mission's)."""
+        return all(i == index or v.last_t_s is None for i, v in self.vehicles.items())
+
+    def sync(self, index: int, offset_s: float) -> None:
+        """Put vehicle ``index`` on the mission clock with ``offset_s`` (from its
+        SWARMTRACK_SIM_STEP), moving what it already sent by the change."""
+        v = self.stream(index)
+        delta = offset_s - v.offset_s
+        v.synced = True
+        if abs(delta) < _EPS_S:
+            return
+        if abs(delta) > self.config.clock_jump_s:
+            self.events.append((self.now_s, "vehicle_clock_synced",
+                                {"system_id": v.system_id, "offset_s": round(offset_s, 6)}))
+        v.offset_s = offset_s
+        v.poses = [replace(p, t_s=round(p.t_s + delta, 6)) for p in v.poses]
+        for r in v.radar:
+            r.t_s = round(r.t_s + delta, 6)
+        if v.last_t_s is not None:
+            v.last_t_s = round(v.last_t_s + delta, 6)
+        heard = [u.last_t_s for u in self.vehicles.values() if u.last_t_s is not None]
+        self.now_s = max(heard) if heard else None
 
     # -- input ------------------------------------------------------------------------------
     def on_message(self, index: int, msg: Any) -> str | None:
@@ -206,9 +292,13 @@ class Fusion:
             cov = self.default_nav_cov if pose.covariance is None else pose.covariance
             vel = np.zeros(3) if pose.velocity_mps is None else pose.velocity_mps
             v = self.stream(index)
-            v.poses.append(Pose(t, pose.state, cov, vel, pose.yaw_rate_rad_s or 0.0))
-            while len(v.poses) > self.config.pose_history:
-                v.poses.popleft()
+            if self.fused_s is not None and t <= self.fused_s + _EPS_S:
+                self.counters.odometry_late += 1
+            insort(v.poses, Pose(t, pose.state, cov, vel, pose.yaw_rate_rad_s or 0.0),
+                   key=lambda p: p.t_s)
+            keep_after = v.poses[-1].t_s - self.config.pose_history_s
+            while len(v.poses) > 2 and v.poses[0].t_s < keep_after:
+                v.poses.pop(0)
         elif kind == "SWARMTRACK_RADAR":
             t = self.to_mission(index, float(msg.time_usec) * 1e-6)
             self.counters.radar_received += 1
@@ -217,9 +307,12 @@ class Fusion:
                 self.stream(index).radar.append(RadarFix(
                     t, z, float(msg.azimuth_var_rad2),
                     (float(msg.range_var_m2), float(msg.azimuth_var_rad2),
-                     float(msg.elevation_var_rad2))))
+                     float(msg.elevation_var_rad2)),
+                    self.last_step_s is not None and t <= self.last_step_s + _EPS_S))
         elif kind == "SWARMTRACK_SIM_STEP":
-            t = self.to_mission(index, float(msg.time_usec) * 1e-6)
+            vehicle_t = float(msg.time_usec) * 1e-6
+            self.sync(index, round(int(msg.step) * int(msg.dt_usec) * 1e-6 - vehicle_t, 6))
+            t = self.to_mission(index, vehicle_t)
             v = self.stream(index)
             v.step, v.step_t_s, v.lockstep = int(msg.step), t, bool(msg.lockstep)
         else:
@@ -236,12 +329,6 @@ class Fusion:
                 out.append(i)
         return out
 
-    def _pose_near(self, v: VehicleStream, t_s: float) -> Pose | None:
-        best = min(v.poses, key=lambda p: abs(p.t_s - t_s), default=None)
-        if best is None or abs(best.t_s - t_s) > self.config.pose_tolerance_s + _EPS_S:
-            return None
-        return best
-
     def belief(self, index: int, t_s: float) -> tuple[FloatArray, FloatArray] | None:
         """UAV ``index``'s belief at ``t_s``: the latest pose up to ``t_s``, moved to ``t_s``."""
         pose = self.latest_pose(index, t_s)
@@ -256,48 +343,88 @@ class Fusion:
         past = [p for p in v.poses if p.t_s <= t_s + _EPS_S]
         return past[-1] if past else v.poses[0]
 
-    def observations(self, t_s: float, members: list[int],
-                     target: tuple[FloatArray, FloatArray] | None = None,
-                     ) -> tuple[list[RadarObservation], set[int]]:
-        """Radar observations for the step at ``t_s`` and the UAVs they came from.
+    def belief_at(self, index: int, t_s: float) -> Belief | None:
+        """UAV ``index``'s belief at ``t_s`` from its reports (see the module docstring)."""
+        v = self.vehicles.get(index)
+        if v is None or not v.poses:
+            return None
+        k = bisect_left(v.poses, t_s - _EPS_S, key=lambda p: p.t_s)
+        after = v.poses[k] if k < len(v.poses) else None
+        if after is not None and after.t_s <= t_s + _EPS_S:
+            return Belief(after.mean, after.cov, after.speed_mps, 0.0)
+        before = v.poses[k - 1] if k > 0 else None
+        if before is not None and after is not None:
+            w = (t_s - before.t_s) / (after.t_s - before.t_s)
+            mean = before.mean + w * (after.mean - before.mean)
+            mean[4] = float(wrap_angle(before.mean[4] + w * float(
+                wrap_angle(after.mean[4] - before.mean[4]))))
+            speed = before.speed_mps + w * (after.speed_mps - before.speed_mps)
+            return Belief(mean, before.cov if w < 0.5 else after.cov, speed,
+                          min(t_s - before.t_s, after.t_s - t_s))
+        pose = before if before is not None else after
+        assert pose is not None
+        return Belief(pose.at(t_s), pose.cov, pose.speed_mps, pose.age_s(t_s))
 
-        ``target``: predicted target position ``[2]`` and its covariance ``[2, 2]`` for the
-        gate (None: no gate, e.g. before a track exists)."""
+    def _belief_for_radar(self, index: int, t_s: float) -> Belief | None:
+        """The belief a radar return at ``t_s`` is fused with: reports around it at most
+        ``2 pose_tolerance_s`` apart, or one within ``pose_tolerance_s``; else None."""
+        b = self.belief_at(index, t_s)
+        if b is None or b.age_s > self.config.pose_tolerance_s + _EPS_S:
+            return None
+        return b
+
+    def instants(self, t_k: float, members: list[int],
+                 target_at: Callable[[float], tuple[FloatArray, FloatArray] | None]
+                 | None = None) -> list[FusionInstant]:
+        """The fusion instants up to ``t_k − horizon_s`` not fused yet, in time order.
+
+        ``target_at(t)``: the predicted target position ``[2]`` and its covariance ``[2, 2]``
+        at ``t`` for the gate (None, or returning None: no gate, e.g. before a track)."""
         c = self.config
-        prev = self.last_step_s
-        self.last_step_s = t_s
-        out: list[RadarObservation] = []
-        seen: set[int] = set()
+        t_f = round(t_k - c.horizon_s, 6)
+        start = self.fused_s if self.fused_s is not None else t_f - max(c.horizon_s, c.dt_s)
+        self.last_step_s = t_k if self.last_step_s is None else max(self.last_step_s, t_k)
+        if t_f <= start + _EPS_S:
+            return []
+        self.fused_s = t_f
+        radar_at: dict[float, list[tuple[int, RadarFix]]] = {}
+        times: set[float] = set()
         for i, v in sorted(self.vehicles.items()):
-            due = [r for r in v.radar if r.t_s <= t_s + _EPS_S]
-            v.radar = [r for r in v.radar if r.t_s > t_s + _EPS_S]
-            for r in due:
-                if r.t_s < t_s - c.late_window_s - _EPS_S:
+            keep = []
+            for r in v.radar:
+                if r.t_s > t_f + _EPS_S:
+                    keep.append(r)
+                elif r.t_s <= start + _EPS_S:
                     self.counters.radar_stale_dropped += 1
                     self.verdicts.append((i, r, "stale"))
-                    continue
-                if i not in members:
+                elif i not in members:
                     self.counters.radar_not_member += 1
                     self.verdicts.append((i, r, "not_member"))
-                    continue
-                pose = self._pose_near(v, r.t_s)
-                if pose is None:
+                else:
+                    radar_at.setdefault(r.t_s, []).append((i, r))
+            v.radar = keep
+            if i in members:
+                times.update(p.t_s for p in v.poses if start + _EPS_S < p.t_s <= t_f + _EPS_S)
+        out = []
+        for t in sorted(times | set(radar_at)):
+            beliefs = {i: b for i in members if (b := self.belief_at(i, t)) is not None}
+            target = target_at(t) if target_at is not None else None
+            obs = []
+            for i, r in radar_at.get(t, []):
+                b = self._belief_for_radar(i, t)
+                if b is None:
                     self.counters.radar_no_pose += 1
                     self.verdicts.append((i, r, "no_pose"))
-                    continue
-                mean = pose.at(r.t_s)
-                if target is not None and not self._inside_gate(mean, pose.cov, r, target):
+                elif target is not None and not self._inside_gate(b.mean, b.cov, r, target):
                     self.counters.radar_gated += 1
                     self.verdicts.append((i, r, "gated"))
-                    continue
-                late = prev is not None and r.t_s <= prev + _EPS_S
-                if late:
-                    self.counters.radar_late_used += 1
-                self.counters.radar_used += 1
-                self.verdicts.append((i, r, "used_late" if late else "used"))
-                out.append(RadarObservation(r.z, mean, pose.cov, i))
-                seen.add(i)
-        return out, seen
+                else:
+                    self.counters.radar_used += 1
+                    self.counters.radar_late_used += int(r.after_step)
+                    self.verdicts.append((i, r, "used_late" if r.after_step else "used"))
+                    obs.append(RadarObservation(r.z, b.mean, b.cov, i))
+            out.append(FusionInstant(t, obs, beliefs))
+        return out
 
     def take_verdicts(self) -> list[tuple[int, RadarFix, str]]:
         """What became of each radar return decided since the last call: ``(UAV index,

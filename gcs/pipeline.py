@@ -108,6 +108,10 @@ class TrackingPipeline:
         self.ukf: TargetUKF | None = None
         self.initializer = TrackInitializer(scenario.tracker)
         self.last_seen_s: float | None = None
+        self.filter_t_s: float | None = None  # the last fusion instant
+        self.fuse_time_s = 0.0  # wall seconds fusing since the last step
+        # the target estimate at the last step's time: mean [5], cov [5, 5]
+        self.estimate: tuple[FloatArray, FloatArray] | None = None
         self.last_formation: FormationResult | None = None
         self.warm: dict[int, FloatArray] = {}
         # the inputs commanded at the last step, flown until this one
@@ -126,13 +130,6 @@ class TrackingPipeline:
             return IpoptTracker(self.problem)  # type: ignore[return-value]
         raise ValueError(f"unknown controller {name!r} (cilqg or ipopt)")
 
-    def set_uav_motion(self, on: bool) -> None:
-        """Switch the target filter's UAV motion states (``tracker.uav_motion_coupling``) for
-        the tracks started or restored from now on."""
-        tracker = self.scenario.tracker.model_copy(update={"uav_motion_coupling": on})
-        self.scenario = self.scenario.model_copy(update={"tracker": tracker})
-        self.initializer = TrackInitializer(tracker)
-
     def forget_uav(self, index: int) -> None:
         """A UAV left the formation: drop its warm start (its navigation states go with the
         next step's fusion)."""
@@ -141,11 +138,11 @@ class TrackingPipeline:
     def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float) -> None:
         """Resume a track from a stored estimate (a restarted ground station)."""
         self.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, mean, cov)
-        self.last_seen_s = t_s
+        self.last_seen_s = self.filter_t_s = t_s
         self.frame = None
 
-    def _join_frame(self, ids: list[int],
-                    uav_beliefs: dict[int, tuple[FloatArray, FloatArray]]) -> FloatArray | None:
+    def _join_frame(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+                    mean: FloatArray, cov: FloatArray) -> FloatArray | None:
         """The formation frame the swarm already flies, when a track starts (or is restored).
 
         The frame that puts the current formation's slots nearest the UAVs (:func:`fit_frame`),
@@ -155,7 +152,6 @@ class TrackingPipeline:
         the new track's heading error times the range (0.1 rad × 100 m = 10 m) and every UAV
         would chase the jump. ``None`` (start from the estimate) otherwise.
         """
-        assert self.ukf is not None
         if not ids or self.scenario.formation.reference_smoothing_s <= 0.0:
             return None
         cfg = self.scenario.formation
@@ -167,7 +163,6 @@ class TrackingPipeline:
         offsets = reference_states(np.zeros(5), float(params[0]), float(params[1]),
                                    float(params[2]), alt)[:, :2]
         positions = np.array([uav_beliefs[i][0][:2] for i in ids])
-        mean, cov = self.ukf.mean, self.ukf.cov
         # one UAV fixes no heading: the estimate's
         fit, rms = fit_frame(positions, offsets, float(mean[2]) if len(ids) < 2 else None)
         sigma_xy = float(np.sqrt(np.max(np.linalg.eigvalsh(cov[:2, :2]))))
@@ -176,6 +171,17 @@ class TrackingPipeline:
                 or heading_off > 3 * float(np.sqrt(cov[2, 2])) + 0.1):
             return None
         return np.array([fit[0], fit[1], fit[2], mean[3], mean[4]])
+
+    def target_at(self, t_s: float) -> tuple[FloatArray, FloatArray] | None:
+        """The target's position ``[2]`` at ``t_s``, moved at constant velocity from the last
+        fusion instant, and its covariance ``[2, 2]`` then (the radar gate's prediction;
+        None before a track)."""
+        if self.ukf is None:
+            return None
+        m = self.ukf.state
+        dt = 0.0 if self.filter_t_s is None else t_s - self.filter_t_s
+        xy = m[:2] + m[3] * dt * np.array([np.cos(m[2]), np.sin(m[2])])
+        return xy, self.ukf.state_cov[:2, :2].copy()
 
     def prepare(self, count: int) -> None:
         """Build what a swarm of ``count`` UAVs (and of ``count − 1``, re-formed after a loss)
@@ -195,12 +201,51 @@ class TrackingPipeline:
              uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
              flown_speeds: dict[int, float] | None = None,
              belief_ages_s: dict[int, float] | None = None) -> StepOutput:
-        """:meth:`decide`, then every command through the altitude envelope
+        """A step whose every sample is of ``t_s`` (the offline loop, lockstep): one fusion
+        instant (:meth:`fuse`) and the step's commands (:meth:`command`)."""
+        self.fuse(t_s, observations, {i: b[0] for i, b in uav_beliefs.items()}, flown_speeds,
+                  belief_ages_s)
+        return self.command(t_s, uav_beliefs, dt_s)
+
+    def fuse(self, t_s: float, observations: list[RadarObservation],
+             beliefs: dict[int, FloatArray], flown_speeds: dict[int, float] | None = None,
+             belief_ages_s: dict[int, float] | None = None) -> None:
+        """The target filter at one fusion instant ``t_s`` (at or after the last one's):
+        predicted from the last instant, then updated with the radar ``observations`` and,
+        with UAV motion, the beliefs that are reports of ``t_s`` (``belief_ages_s`` 0, or
+        none given: all are).
+
+        ``beliefs``: each member's believed state ``[5]`` at ``t_s``; ``flown_speeds``: the
+        speed each UAV flew up to ``t_s`` where its navigation reports one, the others taken
+        to have flown the speed commanded at the last step (the filter's UAV motion model,
+        :class:`planner.target_ukf.TargetUKF`). Before a track exists the instant goes to
+        the track's initialiser."""
+        t0 = time.perf_counter()
+        if observations:
+            self.last_seen_s = t_s if self.last_seen_s is None else max(self.last_seen_s, t_s)
+        speeds = {i: float(c[0]) for i, c in self.last_commands.items()}
+        speeds.update(flown_speeds or {})
+        if self.ukf is None:
+            self.initializer.add(t_s, observations, beliefs, speeds, belief_ages_s)
+            if self.initializer.ready:
+                self.ukf = self.initializer.start_filter(self.scenario.radar)
+                self.filter_t_s = t_s
+        else:
+            last = t_s if self.filter_t_s is None else self.filter_t_s
+            if t_s - last > 1e-9:
+                self.ukf.predict(t_s - last, speeds, beliefs)
+            self.filter_t_s = max(t_s, last)
+            self.ukf.update(observations, beliefs, belief_ages_s)
+        self.fuse_time_s += time.perf_counter() - t0
+
+    def command(self, t_s: float, uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+                dt_s: float) -> StepOutput:
+        """:meth:`plan`, then every command through the altitude envelope
         (:func:`planner.envelope.guard_pitch_rate`) and the separation guard
         (:func:`planner.separation.guard_separation`): whatever the estimate and the solver
         do, no UAV is commanded out of the band, nor two towards each other inside
         ``formation.separation_min_m``."""
-        out = self.decide(t_s, observations, uav_beliefs, dt_s, flown_speeds, belief_ages_s)
+        out = self.plan(t_s, uav_beliefs, dt_s)
         for i, u in out.commands.items():
             if i not in uav_beliefs:
                 continue
@@ -227,34 +272,16 @@ class TrackingPipeline:
         self.separation_interventions += len(out.separated)
         return out
 
-    def decide(self, t_s: float, observations: list[RadarObservation],
-               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], dt_s: float,
-               flown_speeds: dict[int, float] | None = None,
-               belief_ages_s: dict[int, float] | None = None) -> StepOutput:
-        """One control step at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the formation).
-
-        ``flown_speeds``: the speed each UAV flew up to ``t_s`` where its navigation reports
-        one; the others are taken to have flown the speed commanded at the last step (the
-        target filter's UAV motion model, :class:`planner.target_ukf.TargetUKF`).
-        ``belief_ages_s``: how far each belief was extrapolated from its last report (none:
-        all are reports of ``t_s``)."""
-        t0 = time.perf_counter()
-        if observations:
-            self.last_seen_s = t_s
-        speeds = {i: float(c[0]) for i, c in self.last_commands.items()}
-        speeds.update(flown_speeds or {})
-        beliefs = {i: b[0] for i, b in uav_beliefs.items()}
-        if self.ukf is None:
-            self.initializer.add(t_s, observations, beliefs, speeds, belief_ages_s)
-            if self.initializer.ready:
-                self.ukf = self.initializer.start_filter(self.scenario.radar)
-        else:
-            self.ukf.predict(dt_s, speeds, beliefs)
-            self.ukf.update(observations, beliefs, belief_ages_s)
+    def plan(self, t_s: float, uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+             dt_s: float) -> StepOutput:
+        """Formation and control at sim time ``t_s`` for the UAVs in ``uav_beliefs`` (the
+        formation; each belief at ``t_s``), from the target estimate predicted from the last
+        fusion instant to ``t_s``; ``dt_s`` is the time since the last step."""
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
-        out = StepOutput({}, {}, None, None, None, ukf_time_s=t1 - t0)
+        out = StepOutput({}, {}, None, None, None)
         if self.ukf is None:
+            out.ukf_time_s, self.fuse_time_s = self.fuse_time_s, 0.0
             # no track yet: keep flying as initialised (straight and level at the start speed)
             for i in ids:
                 uavs = self.scenario.uavs
@@ -266,15 +293,19 @@ class TrackingPipeline:
             self.ukf.drop_sensor(gone)
         lost_after = self.scenario.tracker.lost_after_s
         out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
-        out.target_mean, out.target_cov = self.ukf.mean, self.ukf.cov
-        joined = self._join_frame(ids, uav_beliefs) if self.frame is None else None
+        ahead = 0.0 if self.filter_t_s is None else t_s - self.filter_t_s
+        mean, cov = self.estimate = self.ukf.predicted(ahead)
+        t2 = time.perf_counter()
+        out.ukf_time_s, self.fuse_time_s = self.fuse_time_s + t2 - t1, 0.0
+        out.target_mean, out.target_cov = mean, cov
+        joined = self._join_frame(ids, uav_beliefs, mean, cov) if self.frame is None else None
         if joined is not None:
             self.frame = joined  # fitted at t_s: already where the swarm is now
         else:
             form_cfg = self.scenario.formation
-            self.frame = smooth_frame(self.frame, self.ukf.mean, dt_s,
+            self.frame = smooth_frame(self.frame, mean, dt_s,
                                       form_cfg.reference_smoothing_s,
-                                      float(np.sqrt(max(self.ukf.cov[2, 2], 0.0))),
+                                      float(np.sqrt(max(cov[2, 2], 0.0))),
                                       form_cfg.reference_heading_sigma_rad,
                                       form_cfg.reference_heading_rate_max_radps)
         target = self.frame
@@ -302,8 +333,8 @@ class TrackingPipeline:
         out.formation = form
         # references never lead out of the altitude envelope (the guard is the last check)
         refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
-        t2 = time.perf_counter()
-        out.formation_time_s = t2 - t1
+        t3 = time.perf_counter()
+        out.formation_time_s = t3 - t2
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                                     for o in self.obstacles if o.height_m >= float(np.min(alt))],

@@ -21,13 +21,13 @@ Clock modes (chosen from the vehicles' SWARMTRACK_SIM_STEP ``lockstep`` flag):
 
 Per step: formation members = vehicles heard within the silence timeout (a silent one leaves,
 a returning one rejoins, and each joining one is asked to slow the state streams the fusion
-does not read, ``stream_rates_hz``), their beliefs and the step's radar (aligned by timestamp, late
-ones
-within the window used, stale ones dropped, outliers gated) go to
-:meth:`gcs.pipeline.TrackingPipeline.step`; each command ``[V, φ̇, β̇]`` becomes a velocity +
-yaw-rate setpoint via :func:`gcs.links.boundary.uav_input_to_ned`, at the belief with its pitch
-led by ``pitch_lead_s · φ̇`` (a velocity setpoint carries no pitch rate; the vehicle's pitch
-loop follows the flight-path angle of the velocity). Then the lifecycle
+does not read, ``stream_rates_hz``); every report and radar return is fused at its own time on
+the fusion horizon (the radar's latency behind the step, plus ``realtime_horizon_s`` in real
+time; late ones within it fused in order, older ones dropped, outliers gated) and the
+estimate predicted to the step (:mod:`gcs.control_step`); each command ``[V, φ̇, β̇]``
+becomes a velocity + yaw-rate setpoint via :func:`gcs.links.boundary.uav_input_to_ned`, at
+the belief with its pitch led by ``pitch_lead_s · φ̇`` (a velocity setpoint carries no pitch
+rate; the vehicle's pitch loop follows the flight-path angle of the velocity). Then the lifecycle
 (:mod:`gcs.lifecycle`) arms / enters OFFBOARD as needed, and the step is recorded
 (:mod:`gcs.mission`). At the end (duration reached) or on :meth:`GroundStation.stop` every
 vehicle is switched to hold (AUTO.LOITER) or RTL.
@@ -107,6 +107,9 @@ class StationConfig:
     discover_timeout_s: float = 10.0  # wall
     lag_timeout_s: float = 0.5  # wall
     realtime_grace_s: float = 0.03  # wall
+    # the fusion horizon behind the step in real time: radar latency (to 40 ms), link jitter
+    # (the fault tests' 50 ms) and one report interval of a 10 Hz stream
+    realtime_horizon_s: float = 0.2
     pitch_lead_s: float = 0.5
     stream_rates_hz: dict[str, float] = field(default_factory=lambda: dict(QUIET_STREAMS_HZ))
     fusion: FusionConfig = field(default_factory=FusionConfig)
@@ -281,11 +284,13 @@ class GroundStation:
         try:
             await self.open()
             await self._discover()
+            # samples are fused on a horizon behind the step (gcs.fusion), the estimate
+            # predicted to it: the radar's latency in lockstep, where nothing else is late;
+            # in real time also the links' delays and jitter
+            horizon = self.scenario.radar.latency_s[1]
             if self.mode != "lockstep":
-                # real-time beliefs are extrapolated between reports, so they fix no UAV
-                # motion (planner.target_ukf.FIX_MAX_AGE_S; on a lossy link such fixes made
-                # the estimate worse): the errors-alone filter, without the states' cost
-                self.pipeline.set_uav_motion(False)
+                horizon += self.config.realtime_horizon_s
+            self.fusion.config = replace(self.fusion.config, horizon_s=horizon)
             self.pipeline.prepare(len(self.links))
             # what is built so far (modules, CasADi functions, the swarm's) lives as long as
             # the process: a full collection over it took 34–72 ms, most of a control tick
@@ -544,7 +549,8 @@ class GroundStation:
             "radar_used": c.radar_used, "radar_late_used": c.radar_late_used,
             "radar_stale_dropped": c.radar_stale_dropped, "radar_gated": c.radar_gated,
             "radar_no_pose": c.radar_no_pose, "clock_resets": c.clock_resets,
-            "odometry_rejected": c.odometry_rejected,
+            "odometry_rejected": c.odometry_rejected, "odometry_late": c.odometry_late,
+            "radar_received": c.radar_received,
             "envelope_interventions": self.pipeline.envelope_interventions,
             "separation_interventions": self.pipeline.separation_interventions,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),

@@ -169,12 +169,12 @@ def view_of(station: GroundStation) -> StationView:
             reference_enu_m=ref, health=None if uav is None else uav.health(),
             silent_s=None if silent is None else round(silent, 3), stale=stale,
             operator_goal=st.released[i].value if i in st.released else None))
-    ukf = st.pipeline.ukf
+    est = None if st.pipeline.ukf is None else st.pipeline.estimate
     target = TargetView(
-        tracking=ukf is not None, lost=ukf is None or st.target_lost,
-        t_s=None if ukf is None else st.last_step_t_s,
-        mean=None if ukf is None else np.array(ukf.mean, float),
-        cov=None if ukf is None else np.array(ukf.cov, float),
+        tracking=est is not None, lost=est is None or st.target_lost,
+        t_s=None if est is None else st.last_step_t_s,
+        mean=None if est is None else np.array(est[0], float),
+        cov=None if est is None else np.array(est[1], float),
         truth=None if st.truth_target_latest is None else (
             st.truth_target_latest[0], np.array(st.truth_target_latest[1], float)))
     p = st.pipeline

@@ -122,6 +122,18 @@ class RadarConfig(_Model):
     rate_hz: Rate_hz = 10.0
     range_var_m2: Variance = 0.01
     angle_var_rad2: Variance = 0.0003
+    # the emulators': when the first measurement is taken (then every 1 / rate_hz), and the
+    # sensor latency, drawn uniformly from [min, max] per measurement, before it is sent
+    phase_s: TimeConstant_s = 0.0
+    latency_s: tuple[TimeConstant_s, TimeConstant_s] = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _latency_range(self) -> RadarConfig:
+        if self.latency_s[0] > self.latency_s[1]:
+            raise ValueError("latency_s must be [min, max] with min <= max")
+        if self.latency_s[1] > 1.0:
+            raise ValueError("latency_s above 1 s is no radar this station can fuse")
+        return self
 
 
 class NavigationConfig(_Model):
@@ -132,6 +144,8 @@ class NavigationConfig(_Model):
     sigma_vertical_m: Noise = 1.5
     sigma_pitch_rad: AngleMargin_rad = math.radians(0.5)
     sigma_yaw_rad: AngleMargin_rad = math.radians(0.5)
+    # the emulators' ODOMETRY stream (the navigation unit's reports), until a GCS changes it
+    report_rate_hz: Rate_hz = 10.0
 
 
 class AirframeConfig(_Model):
@@ -158,6 +172,9 @@ class UavConfig(_Model):
     initial_speed_mps: PositiveSpeed_mps = 20.0
     initial_yaw_rad: Angle_rad = 0.0
     initial_pitch_rad: Angle_rad = 0.0
+    # the emulator's clock: booted this long before the world's start (its time_usec and
+    # time_boot_ms run ahead of the world's time by as much)
+    clock_offset_s: TimeConstant_s = 0.0
 
 
 class ObstacleConfig(_Model):

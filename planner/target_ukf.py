@@ -267,6 +267,20 @@ class TargetUKF:
         self.state = np.concatenate([new_t, blocks.ravel()])
         self.state_cov = 0.5 * (cov + cov.T)
 
+    def predicted(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """The target's mean ``[5]`` and covariance ``[5, 5]`` ``dt_s`` ahead, the filter
+        unchanged: the target marginal of :meth:`predict` (its model reads no UAV state),
+        for a control step ahead of the fusion horizon."""
+        if dt_s <= 0.0:
+            return self.mean, self.cov
+        w = self._w(5)
+        mean_t, cov_t = self.state[:5], self.state_cov[:5, :5]
+        chi = sigma_points(mean_t, cov_t, w)
+        q_t = target_process_noise(mean_t, dt_s, self.tracker.accel_std_mps2,
+                                   self.tracker.turn_accel_std_radps2)
+        mean, cov, _ = unscented_transform(target_step(chi, dt_s), w, q_t, TARGET_ANGLE_IDX)
+        return mean, cov
+
     def _block_constants(self, dt_s: float) -> tuple[float, FloatArray, FloatArray]:
         """``φ`` and fresh copies of the UAV blocks' Jacobian and process noise ``[m, b, b]``
         with their constant parts filled in (cached per ``dt_s`` until a block comes or

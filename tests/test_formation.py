@@ -191,7 +191,6 @@ def test_fit_frame_recovers_the_frame_a_formation_flies() -> None:
 
 def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:
     from gcs.pipeline import TrackingPipeline
-    from planner.target_ukf import TargetUKF
 
     s = load_scenario("scenarios/paper.toml")
     pipe = TrackingPipeline(s)
@@ -202,18 +201,17 @@ def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:
     beliefs = {i: (slots[i], np.eye(5)) for i in range(3)}
     # a new track 3 m off with its heading 0.08 rad off (σ 0.1 rad)
     est = truth + np.array([3.0, -1.0, 0.08, 1.0, 0.0])
-    pipe.ukf = TargetUKF(s.tracker, s.radar, est, np.diag([9.0, 9.0, 0.01, 1.0, 1e-4]))
-    frame = pipe._join_frame([0, 1, 2], beliefs)
+    cov = np.diag([9.0, 9.0, 0.01, 1.0, 1e-4])
+    frame = pipe._join_frame([0, 1, 2], beliefs, est, cov)
     assert frame is not None
     np.testing.assert_allclose(frame[:3], truth[:3], atol=1e-6)
     np.testing.assert_allclose(frame[3:], est[3:])
     # a swarm out of formation: start from the estimate
     scattered = {i: (slots[i] + np.array([0.0, 30.0 * i, 0, 0, 0]), np.eye(5)) for i in range(3)}
-    assert pipe._join_frame([0, 1, 2], scattered) is None
+    assert pipe._join_frame([0, 1, 2], scattered, est, cov) is None
     # a frame the estimate rules out (heading 0.5 rad away, σ 0.1): the estimate
-    pipe.ukf = TargetUKF(s.tracker, s.radar, truth + np.array([0, 0, 0.5, 0, 0]),
-                         np.diag([9.0, 9.0, 0.01, 1.0, 1e-4]))
-    assert pipe._join_frame([0, 1, 2], beliefs) is None
+    assert pipe._join_frame([0, 1, 2], beliefs, truth + np.array([0, 0, 0.5, 0, 0]),
+                            cov) is None
 
 
 def test_smooth_frame_passes_a_steady_turn_and_bounds_the_heading_catch_up() -> None:

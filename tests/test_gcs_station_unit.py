@@ -42,22 +42,63 @@ def _fusion() -> Fusion:
     return Fusion(FusionConfig(dt_s=0.1), NAV)
 
 
-def test_radar_is_aligned_to_its_step_late_used_stale_dropped() -> None:
+def test_lockstep_fuses_one_instant_per_step_with_the_reports_as_fixes() -> None:
     f = _fusion()
     for t in (0.0, 0.1, 0.2):
         f.on_message(0, odometry(t, 0.0, 2 * t))
     f.on_message(0, radar(0.1, 320.0))
-    f.on_message(0, radar(0.2, 320.0))  # belongs to the next step
-    obs, seen = f.observations(0.1, [0])
-    assert len(obs) == 1 and seen == {0}
-    assert np.allclose(obs[0].uav_mean[:3], [0.0, 0.2, 300.0])  # belief at its own time
-    f.on_message(0, radar(0.05, 320.0))  # of step 0.1, arrives after it was processed
-    obs, _ = f.observations(0.2, [0])
-    assert len(obs) == 2 and f.counters.radar_late_used == 1
-    f.on_message(0, odometry(0.8, 0.0, 1.6))
-    f.on_message(0, radar(0.3, 320.0))  # far too late for step 0.8
-    obs, _ = f.observations(0.8, [0])
-    assert obs == [] and f.counters.radar_stale_dropped == 1
+    f.on_message(0, radar(0.2, 320.0))  # of the next step
+    (inst,) = f.instants(0.1, [0])
+    assert inst.t_s == 0.1 and len(inst.observations) == 1
+    assert np.allclose(inst.observations[0].uav_mean[:3], [0.0, 0.2, 300.0])
+    assert inst.ages_s == {0: 0.0}  # the report of 0.1: a fix
+    (inst,) = f.instants(0.2, [0])
+    assert inst.t_s == 0.2 and len(inst.observations) == 1
+
+
+def _delayed() -> Fusion:
+    return Fusion(FusionConfig(dt_s=0.1, horizon_s=0.2), NAV)
+
+
+def test_late_and_reordered_samples_inside_the_horizon_are_fused_in_time_order() -> None:
+    f = _delayed()
+    for t in (0.0, 0.1, 0.2, 0.3):
+        f.on_message(0, odometry(t, 0.0, 10 * t))
+    assert f.instants(0.3, [0])[-1].t_s == 0.1  # the horizon: 0.2 s behind the step
+    f.on_message(0, radar(0.25, 320.0))  # arrives before an older return
+    f.on_message(0, radar(0.15, 320.0))
+    f.on_message(0, odometry(0.4, 0.0, 4.0))
+    got = f.instants(0.4, [0])
+    assert [i.t_s for i in got] == [0.15, 0.2]  # in time order; 0.25 waits for its turn
+    (obs,) = got[0].observations
+    assert np.allclose(obs.uav_mean[:3], [0.0, 1.5, 300.0])  # interpolated at 0.15
+    assert got[0].ages_s[0] == pytest.approx(0.05)  # between reports: no fix
+    assert got[1].ages_s[0] == 0.0 and got[1].observations == []
+    assert f.counters.radar_late_used == 1  # arrived after the step at 0.3 ran
+    f.on_message(0, radar(0.12, 320.0))  # behind the horizon already fused
+    f.on_message(0, odometry(0.18, 0.0, 1.8))
+    got = f.instants(0.5, [0])
+    assert [i.t_s for i in got] == [0.25, 0.3] and len(got[0].observations) == 1
+    assert f.counters.radar_stale_dropped == 1 and f.counters.odometry_late == 1
+    assert f.counters.radar_late_used == 2
+    assert sorted(v for _, _, v in f.take_verdicts()) == ["stale", "used_late", "used_late"]
+
+
+def test_misaligned_streams_each_sample_fused_at_its_own_time() -> None:
+    """ODOMETRY at 30 Hz from 0.01 s, radar at 10 Hz 0.037 s after the reports' grid."""
+    f = _delayed()
+    odo = [round(0.01 + k / 30, 6) for k in range(40)]
+    rad = [round(0.037 + 0.1 * k, 6) for k in range(12)]
+    for t in sorted(odo + rad):
+        f.on_message(0, odometry(t, 0.0, 10 * t) if t in odo else radar(t, 320.0))
+    got = f.instants(1.0, [0])
+    times = [i.t_s for i in got]
+    assert times == sorted(t for t in set(odo + rad) if 0.6 < t <= 0.8 + 1e-9)
+    for inst in got:
+        is_report = inst.t_s in odo
+        assert (inst.ages_s[0] == 0.0) == is_report
+        assert bool(inst.observations) == (inst.t_s in rad)
+        assert inst.beliefs[0].mean[1] == pytest.approx(10 * inst.t_s)
 
 
 def test_gate_drops_a_fix_far_from_the_track() -> None:
@@ -65,8 +106,8 @@ def test_gate_drops_a_fix_far_from_the_track() -> None:
     f.on_message(0, odometry(0.1, 0.0, 0.0))
     f.on_message(0, radar(0.1, 320.0))
     far = (np.array([5000.0, 0.0]), np.eye(2))
-    obs, _ = f.observations(0.1, [0], far)
-    assert obs == [] and f.counters.radar_gated == 1
+    (inst,) = f.instants(0.1, [0], lambda t: far)
+    assert inst.observations == [] and f.counters.radar_gated == 1
 
 
 def test_silent_vehicle_leaves_and_rejoins_and_clock_resets() -> None:
@@ -83,6 +124,31 @@ def test_silent_vehicle_leaves_and_rejoins_and_clock_resets() -> None:
     assert f.vehicles[1].offset_s == f.now_s
     assert f.members(f.now_s or 0.0) == [0, 1]
     assert f.take_events()[0][1] == "vehicle_clock_reset"
+
+
+def sim_step(step: int, vehicle_t: float) -> M.MAVLink_message:
+    return M.MAVLink_swarmtrack_sim_step_message(int(round(vehicle_t * 1e6)), step, 100000, 0)
+
+
+def test_vehicle_clocks_seconds_apart_are_mapped_by_their_steps() -> None:
+    """Vehicle 1 booted 5 s before the world, vehicle 3 12.25 s: each on the world's clock
+    from its first step, what it sent before moved with it, no reset."""
+    f = _fusion()
+    for k in (1, 2):
+        for index, offset in ((0, 5.0), (1, 0.0), (2, 12.25)):
+            f.on_message(index, odometry(offset + 0.1 * k, 10.0 * index, 0))
+            f.on_message(index, radar(offset + 0.1 * k, 320.0))
+            f.on_message(index, sim_step(k, offset + 0.1 * k))
+    assert f.now_s == pytest.approx(0.2)
+    for index in range(3):
+        assert [p.t_s for p in f.vehicles[index].poses] == [0.1, 0.2]
+    assert [v.offset_s for v in f.vehicles.values()] == [-5.0, 0.0, -12.25]
+    assert f.counters.clock_resets == 0 and f.members(0.2) == [0, 1, 2]
+    got = f.instants(0.1, [0, 1, 2]) + f.instants(0.2, [0, 1, 2])
+    assert [i.t_s for i in got] == [0.1, 0.2]
+    assert all(len(i.observations) == 3 for i in got)
+    kinds = [e[1] for e in f.take_events()]
+    assert kinds == ["vehicle_clock_synced", "vehicle_clock_synced"]
 
 
 def _status(armed: bool, main: int, sub: int = 0) -> VehicleStatus:

@@ -45,7 +45,7 @@ from vehicle_sim.ftp import FtpOp, FtpServer
 from vehicle_sim.link import Endpoint
 from vehicle_sim.mission import MissionProtocol
 from vehicle_sim.params import PARAM_ERROR_DOES_NOT_EXIST, Param, encode_value
-from vehicle_sim.telemetry import FLIGHT_SW_NAME, TelemetryBuilder
+from vehicle_sim.telemetry import FLIGHT_SW_NAME, TelemetryBuilder, sim_step
 from vehicle_sim.vehicle import ACCEPTED, DENIED, UNSUPPORTED, WARNING, Vehicle
 
 AUTOPILOT_COMPONENT_ID = 1
@@ -53,7 +53,8 @@ SETPOINT_WARNING_INTERVAL_S = 1.0
 
 M = mavlink
 #: Telemetry streams and their default rates (Hz) on each link; SET_MESSAGE_INTERVAL changes
-#: them per link. ``telemetry_hz`` scales the fast ones.
+#: them per link. ``telemetry_hz`` sets the fast ones but ODOMETRY, the navigation unit's
+#: reports, whose rate is the scenario's ``navigation.report_rate_hz``.
 SLOW_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
@@ -74,9 +75,11 @@ MISSION_MESSAGES = frozenset({
     M.MAVLINK_MSG_ID_MISSION_ACK})
 
 
-def default_streams_hz(telemetry_hz: float) -> dict[int, float]:
+def default_streams_hz(telemetry_hz: float, odometry_hz: float | None = None) -> dict[int, float]:
     rates = dict(SLOW_STREAMS_HZ)
     rates.update({m: telemetry_hz for m in FAST_STREAMS})
+    if odometry_hz is not None:
+        rates[M.MAVLINK_MSG_ID_ODOMETRY] = odometry_hz
     return rates
 
 
@@ -100,8 +103,9 @@ class VehicleNode:
         self.api = api
         self.gcs = gcs
         self.links = (api, gcs)
+        self._odometry_hz = vehicle.scenario.navigation.report_rate_hz
         for ep in self.links:
-            ep.streams.configure(default_streams_hz(telemetry_hz))
+            ep.streams.configure(default_streams_hz(telemetry_hz, self._odometry_hz))
         self.stats = NodeStats()
         self.on_event = on_event
         self._last_setpoint_warning_s = -math.inf
@@ -126,7 +130,7 @@ class VehicleNode:
         if self._was_down:  # back from a reboot: PX4's default streams again
             self._was_down = False
             for ep in self.links:
-                ep.streams.configure(default_streams_hz(self._telemetry_hz))
+                ep.streams.configure(default_streams_hz(self._telemetry_hz, self._odometry_hz))
         self.flush_events()
         self._mission_news(t_s)
         built: dict[int, mavlink.MAVLink_message | None] = {}  # once for all links
@@ -216,9 +220,12 @@ class VehicleNode:
             return
         self._to_all(self.builder.radar(t_s, measurement))  # type: ignore[arg-type]
 
-    def send_sim_step(self, msg: mavlink.MAVLink_message) -> None:
-        """SWARMTRACK_SIM_STEP on the API link, from the vehicle's simulator component."""
-        self.api.send(msg, src_component=SIM_COMPONENT_ID)
+    def send_sim_step(self, step: int, t_s: float, dt_s: float, lockstep: bool) -> None:
+        """SWARMTRACK_SIM_STEP on the API link, from the vehicle's simulator component, its
+        time on the vehicle's clock (as every message of the vehicle): the step number with
+        ``dt`` gives the world's time, so the station maps this clock exactly."""
+        self.api.send(sim_step(step, t_s - self.vehicle.boot_s, dt_s, lockstep),
+                      src_component=SIM_COMPONENT_ID)
 
     # ------------------------------------------------------------------ input
     def _for_us(self, msg: Any) -> bool:
@@ -246,7 +253,9 @@ class VehicleNode:
             return
         if mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
-                ep.send(M.MAVLink_timesync_message(int(round(t_s * 1e9)), msg.ts1))
+                # tc1 on the vehicle's own clock, as its time_usec fields
+                ep.send(M.MAVLink_timesync_message(
+                    int(round((t_s - self.vehicle.boot_s) * 1e9)), msg.ts1))
             return
         if not self._for_us(msg):
             return

@@ -30,7 +30,7 @@ from vehicle_sim.protocol import AUTOPILOT_COMPONENT_ID, FAST_STREAMS, VehicleNo
 from vehicle_sim.signing import Signing, advance_to_wall_clock
 from vehicle_sim.telemetry import TelemetryBuilder, sim_step
 from vehicle_sim.vehicle import Vehicle
-from vehicle_sim.world import PHYSICS_DT_S, LockstepGate, World
+from vehicle_sim.world import PHYSICS_DT_S, LockstepGate, RadarSample, World
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +82,7 @@ class SimServer:
         self.on_event = on_event
         self.world = World(scenario, options.seed, options.vehicles, options.physics_dt_s)
         self.stats = SimStats()
+        self._radar_waiting: list[RadarSample] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.selector = selectors.DefaultSelector()
@@ -184,9 +185,13 @@ class SimServer:
             node.publish(t)
             if hb_due:  # the latest HEARTBEAT, as sent (repeated while waiting, see below)
                 self._last_heartbeat[node.system_id] = node.builder.heartbeat()
-        for sample in radar:
-            self.nodes[sample.vehicle_index].send_radar(sample.t_s, sample.measurement)
         self.stats.radar_measurements += len(radar)
+        # each return leaves once its sensor latency has passed, stamped when it was taken
+        waiting = self._radar_waiting + radar
+        due = sorted((r for r in waiting if r.send_s <= t + 1e-9), key=lambda r: r.send_s)
+        self._radar_waiting = [r for r in waiting if r.send_s > t + 1e-9]
+        for sample in due:
+            self.nodes[sample.vehicle_index].send_radar(sample.t_s, sample.measurement)
 
     def _publish_step_end(self) -> None:
         """Truth on the simulator channel and SWARMTRACK_SIM_STEP everywhere (step ended)."""
@@ -203,10 +208,9 @@ class SimServer:
             tt["yaw_rad"], tt["speed_mps"], tt["yaw_rate_radps"]))
         for v in w.vehicles:
             self.sim_ep.send(_uav_truth(v, us))
-        step_msg = sim_step(w.step, t, w.dt_s, self.options.lockstep)
         for node in self.nodes:
-            node.send_sim_step(step_msg)
-        self.sim_ep.send(step_msg)
+            node.send_sim_step(w.step, t, w.dt_s, self.options.lockstep)
+        self.sim_ep.send(sim_step(w.step, t, w.dt_s, self.options.lockstep))
         if self._truth_log is not None:
             self._truth_log.write(json.dumps(w.truth_record()) + "\n")
         self.stats.steps = w.step
@@ -220,10 +224,9 @@ class SimServer:
         adds nothing a station that heard the step knew. Radar is never repeated."""
         w = self.world
         t = w.t_s
-        step_msg = sim_step(w.step, t, w.dt_s, True)
         for node in self.nodes:
             if node.vehicle.is_down(t):  # rebooting: silent but for the simulator's step
-                node.send_sim_step(step_msg)
+                node.send_sim_step(w.step, t, w.dt_s, True)
                 continue
             hb = self._last_heartbeat.get(node.system_id) or node.builder.heartbeat()
             for ep in node.links:
@@ -236,8 +239,8 @@ class SimServer:
                     msg = node.build(msg_id, t)
                     if msg is not None:
                         ep.send(msg)
-            node.send_sim_step(step_msg)
-        self.sim_ep.send(step_msg)
+            node.send_sim_step(w.step, t, w.dt_s, True)
+        self.sim_ep.send(sim_step(w.step, t, w.dt_s, True))
 
     def _maintain_signing(self) -> None:
         signing = self.options.signing

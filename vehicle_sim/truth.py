@@ -139,15 +139,17 @@ def target_rng(seed: int) -> np.random.Generator:
 @dataclass
 class UavStreams:
     """UAV ``i``'s streams: process noise ``(1, i, 0)``, navigation error ``(1, i, 1)``, radar
-    ``(1, i, 2)``."""
+    ``(1, i, 2)``, radar latency ``(1, i, 3)`` (its own stream: a latency changes no draw of
+    the others)."""
 
     process: np.random.Generator
     navigation: np.random.Generator
     radar: np.random.Generator
+    latency: np.random.Generator
 
     @classmethod
     def of(cls, seed: int, index: int) -> UavStreams:
-        return cls(*(rng_for(seed, 1, index, k) for k in range(3)))
+        return cls(*(rng_for(seed, 1, index, k) for k in range(4)))
 
 
 def sample_radar(uav_true: FloatArray, target_xy: FloatArray, radar: RadarConfig,

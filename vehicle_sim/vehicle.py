@@ -178,6 +178,7 @@ class Vehicle:
         self.system_id = self.index + 1
         self.airframe = self.scenario.airframe
         self.params = vehicle_params(self.scenario, self.index, self.system_id)
+        self.boot_s = -cfg.clock_offset_s
         self.state = np.array([*cfg.initial_position_m, cfg.initial_pitch_rad,
                                cfg.initial_yaw_rad], dtype=float)
         self.home_m = np.array([cfg.initial_position_m[0], cfg.initial_position_m[1], 0.0])

@@ -10,11 +10,13 @@ the pacing in real-time mode (``speed`` × real time).
 
 Per step: the UAVs' process noise is drawn once and held over the sub-steps (the paper's
 per-ΔT noise, see :mod:`vehicle_sim.vehicle`); each sub-step moves every UAV, sends the
-telemetry that is due and takes the radar measurements that are due (every
-``1 / radar.rate_hz`` s, only inside the field of view and range,
-:func:`vehicle_sim.truth.sample_radar`); at the end of the step the target
-(:class:`vehicle_sim.truth.TargetTruth`) and the navigation errors advance by ``dt_s``. Within a
-step the radar sees the target extrapolated from ``t_k`` along its heading at its speed.
+telemetry that is due and takes the radar measurements that are due (at ``radar.phase_s`` and
+every ``1 / radar.rate_hz`` s after, only inside the field of view and range,
+:func:`vehicle_sim.truth.sample_radar`), each to be sent after its sensor latency (uniform in
+``radar.latency_s``, its own random stream), stamped with the time it was taken; at the end of
+the step the target (:class:`vehicle_sim.truth.TargetTruth`) and the navigation errors advance
+by ``dt_s``. Within a step the radar sees the target extrapolated from ``t_k`` along its
+heading at its speed.
 
 Random streams are independent per entity, drawn from
 ``SeedSequence(seed, spawn_key=...)`` (target ``(0,)``; vehicle i process noise ``(1, i, 0)``,
@@ -76,6 +78,7 @@ class RadarSample:
     vehicle_index: int
     t_s: float
     measurement: FloatArray
+    send_s: float = 0.0  # when the sensor's latency has passed
 
 
 class World:
@@ -94,8 +97,12 @@ class World:
         self.vehicles = [Vehicle(scenario, i, st.process, st.navigation)
                          for i, st in zip(self.indices, streams, strict=True)]
         self._radar_rng = [st.radar for st in streams]
+        self._latency_rng = [st.latency for st in streams]
         self.radar_period_s = 1.0 / scenario.radar.rate_hz
-        self._radar_count = [0 for _ in self.indices]
+        self.radar_phase_s = scenario.radar.phase_s
+        # the first measurement at the phase, or one period in (none at t = 0)
+        first = self.radar_phase_s if self.radar_phase_s > 0 else self.radar_period_s
+        self._radar_due = [first for _ in self.indices]
         self.step = 0
         self.substep = 0
 
@@ -120,15 +127,17 @@ class World:
         radar = self.scenario.radar
         for j, v in enumerate(self.vehicles):
             v.step(self.physics_dt_s, t)
-            due = (self._radar_count[j] + 1) * self.radar_period_s
-            if t + 1e-9 < due:
+            if t + 1e-9 < self._radar_due[j]:
                 continue
-            self._radar_count[j] = int(math.floor((t + 1e-9) / self.radar_period_s))
+            period, phase = self.radar_period_s, self.radar_phase_s
+            self._radar_due[j] = phase + (math.floor((t - phase + 1e-9) / period) + 1) * period
             if v.crashed:
                 continue
             z = sample_radar(v.state, target_xy, radar, self._radar_rng[j])
+            lo, hi = radar.latency_s
+            latency = lo if hi <= lo else float(self._latency_rng[j].uniform(lo, hi))
             if z is not None:
-                out.append(RadarSample(j, t, z))
+                out.append(RadarSample(j, t, z, t + latency))
         return out
 
     def end_step(self) -> None:

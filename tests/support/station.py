@@ -37,9 +37,10 @@ stop = stop_process
 
 def run_station(base: int, duration_s: float, mission_dir: Path | None = None,
                 side: Callable[[GroundStation], Awaitable[None]] | None = None,
-                **kw: Any) -> tuple[GroundStation, dict[str, Any]]:
-    """Run a station for ``duration_s`` of sim time (bounded in wall time)."""
-    sc = scenario()
+                sc: Any = None, **kw: Any) -> tuple[GroundStation, dict[str, Any]]:
+    """Run a station for ``duration_s`` of sim time (bounded in wall time) on the scenario
+    ``sc`` (default the paper's)."""
+    sc = scenario() if sc is None else sc
     config = StationConfig.local(len(sc.uavs), base, duration_s=duration_s,
                                  mission_dir=mission_dir, **kw)
     station = GroundStation(sc, config)
