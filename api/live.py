@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from api.schemas import (
+    CuePublic,
     EllipsePublic,
     FormationPublic,
     LinkPublic,
@@ -45,6 +46,7 @@ from gcs.operator import (
     OperatorCommand,
     Pause,
     Resume,
+    SetCue,
     SetFormation,
     SetObstacles,
     Stop,
@@ -136,6 +138,8 @@ class LiveStation(StationPort):
         self._obstacles = dict(enumerate(self.scenario.obstacles, start=1))
         self._next_obstacle = len(self._obstacles) + 1
         self._cfg = self.scenario.formation
+        tc = self.scenario.target
+        self._cue = (tuple(tc.cue_xy_m or tc.initial_xy_m), tc.cue_sigma_m)
         self._fim: tuple[int, list[list[float | None]] | None] = (-1, None)
         self._built: dict[str, tuple[StationView, Any]] = {}
 
@@ -196,11 +200,11 @@ class LiveStation(StationPort):
             ts, s = t.truth
             truth = TruthPublic(t_s=ts, x_m=float(s[0]), y_m=float(s[1]), heading_rad=float(s[2]))
         if t.mean is None or t.cov is None:
-            return TargetPublic(tracking=False, lost=True, t_s=None, state=None, covariance=None,
-                                position=None, ellipse95=None, truth=truth)
+            return TargetPublic(tracking=False, lost=True, phase=t.phase, t_s=None, state=None,
+                                covariance=None, position=None, ellipse95=None, truth=truth)
         m, c = t.mean, t.cov
         return TargetPublic(
-            tracking=True, lost=t.lost, t_s=t.t_s,
+            tracking=True, lost=t.lost, phase=t.phase, t_s=t.t_s,
             state=TargetState(x_m=float(m[0]), y_m=float(m[1]), heading_rad=float(m[2]),
                               speed_mps=float(m[3]), turn_rate_radps=float(m[4])),
             covariance=matrix(c), position=geodetic(self.scenario, np.array([m[0], m[1], 0.0])),
@@ -292,6 +296,16 @@ class LiveStation(StationPort):
 
     def command_vehicle(self, system_id: int, action: str) -> None:
         self.feed.send(CommandVehicle(system_id, action))  # type: ignore[arg-type]
+
+    def cue(self) -> CuePublic:
+        (x, y), sigma = self._cue
+        searching = self.view.target.phase in ("acquire", "reacquire")
+        return CuePublic(xy_m=(float(x), float(y)), sigma_m=float(sigma), searching=searching)
+
+    def set_cue(self, xy_m: tuple[float, float], sigma_m: float) -> CuePublic:
+        self._cue = (xy_m, sigma_m)
+        self.feed.send(SetCue(xy_m, sigma_m))
+        return self.cue()
 
     def pause(self) -> None:
         self.feed.send(Pause())

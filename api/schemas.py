@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from planner.config import Angle_rad, AngleMargin_rad, Distance_m, Margin_m
+from planner.config import Angle_rad, AngleMargin_rad, Coordinate_m, Distance_m, Margin_m
 
 Coordinate = Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)]
 Matrix = list[list[float | None]]
@@ -118,12 +118,28 @@ class TruthPublic(BaseModel):
 class TargetPublic(BaseModel):
     tracking: bool
     lost: bool
+    phase: str = Field(default="acquire", description="the mission's phase: acquire | assemble "
+                       "| track | reacquire | hold (gcs.phases)")
     t_s: float | None
     state: TargetState | None
     covariance: Matrix | None = Field(description="[5, 5] of x, y, θ, V, ω")
     position: PositionPublic | None
     ellipse95: EllipsePublic | None
     truth: TruthPublic | None = Field(description="simulator truth (evaluation only)")
+
+
+class CueUpdate(_Body):
+    """Where to look for the target until a track is confirmed: a disc of 3 σ about the
+    centre (ENU metres from the scenario's origin)."""
+
+    xy_m: tuple[Coordinate_m, Coordinate_m]
+    sigma_m: Distance_m
+
+
+class CuePublic(BaseModel):
+    xy_m: tuple[float, float]
+    sigma_m: float
+    searching: bool = Field(description="the swarm is sweeping the cue's region now")
 
 
 class TrackPoint(BaseModel):
@@ -267,5 +283,6 @@ class MissionMetrics(BaseModel):
 
 class HealthPublic(BaseModel):
     status: Literal["ok", "degraded"] = Field(
-        description="degraded while a flying mission is not tracking its target")
+        description="degraded while a flying mission is not in its track phase (acquiring, "
+        "assembling, reacquiring)")
     mission_state: MissionState | None

@@ -121,6 +121,9 @@ class ControlStep:
         self.decode_s = 0.0
         self._note_target(t_k, out)
         self._note_formation(t_k, out)
+        if out.phase is not st.phase:
+            st.event(t_k, "phase_changed", {"from": st.phase.value, "to": out.phase.value})
+            st.phase = out.phase
         await self._service_lifecycles(t_k, members, wait_commands)
         await self._request_streams(wait_commands)
         st.steps += 1

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from gcs.outcome import tracking_figures
+from gcs.phases import PHASE_CODES, Phase
 from planner.config import Scenario
 from planner.envelope import inside_polygon
 from planner.models import radar_measurement, world_from_measurement
@@ -64,15 +66,37 @@ def avoidance_window(a: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray
     return out
 
 
+def track_phase(a: Mapping[str, np.ndarray]) -> np.ndarray:
+    """``[T]`` bool: the steps of the ``track`` phase (:mod:`gcs.phases`; every step of a
+    recording without phases)."""
+    t = np.asarray(a["t_s"])
+    if "phase" not in a or len(np.asarray(a["phase"])) != len(t):
+        return np.ones(len(t), bool)
+    out: np.ndarray = np.asarray(a["phase"], float) == PHASE_CODES[Phase.TRACK]
+    return out
+
+
+def assembly_s(a: Mapping[str, np.ndarray], acquisition_s: float | None) -> float | None:
+    """From acquisition to the first step of the ``track`` phase (None: never reached)."""
+    t = np.asarray(a["t_s"], float)
+    tracking = track_phase(a)
+    if acquisition_s is None or not tracking.any():
+        return None
+    return round(max(float(t[int(np.argmax(tracking))] - t[0]) - acquisition_s, 0.0), 3)
+
+
 def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, Any]:
     """Metrics of issue 3. Tracking error is the UAV's navigation belief against its reference
     (what the controller is asked to track); ``tracking_error_true_*`` uses the true position,
-    which adds the navigation error the ground station cannot see."""
+    which adds the navigation error the ground station cannot see. The accuracy figures are
+    over the ``track`` phase (:func:`track_phase`); ``*_run`` over every step."""
     dt = scenario.scenario.dt_s
-    est_err = np.hypot(*(a["target_est"][:, :2] - a["target_true"][:, :2]).T)
-    trk = np.linalg.norm(a["uav_est"][:, :, :3] - a["reference"][:, :, :3], axis=2)
-    trk_true = np.linalg.norm(a["uav_true"][:, :, :3] - a["reference"][:, :, :3], axis=2)
-    vis = a["visible"].astype(bool)
+    est_run = np.hypot(*(a["target_est"][:, :2] - a["target_true"][:, :2]).T)
+    trk_run = np.linalg.norm(a["uav_est"][:, :, :3] - a["reference"][:, :, :3], axis=2)
+    vis_run = a["visible"].astype(bool)
+    phase = track_phase(a)
+    est_err, trk, vis = est_run[phase], trk_run[phase], vis_run[phase]
+    trk_true = np.linalg.norm(a["uav_true"][phase, :, :3] - a["reference"][phase, :, :3], axis=2)
     pos = a["uav_true"][:, :, :3]
     count = pos.shape[1]
     comm_violation_steps = 0
@@ -95,8 +119,11 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
             clearance = min(clearance, float(np.nanmin(d)))
     solve = a["solve_ms"][np.isfinite(a["solve_ms"])]
     shared = np.hypot(*shared_fix_shift(a["uav_true"], a["uav_est"], a["target_true"][:, :2]).T)
-    shared[~np.isfinite(est_err)] = np.nan
-    avoid = avoidance_window(a, scenario)
+    shared[~np.isfinite(est_run)] = np.nan
+    shared = shared[phase]
+    avoid = avoidance_window(a, scenario)[phase]
+    figures = tracking_figures(a, scenario)
+    enough = min(2, count)
     return {
         "estimation_error_rms_m": round(_rms(est_err), 4),
         "estimation_error_max_m": round(_max(est_err), 4),
@@ -107,7 +134,13 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "tracking_error_max_outside_avoidance_m": round(_max(trk[~avoid]), 4),
         "avoidance_s": round(float(np.sum(avoid)) * dt, 2),
         "tracking_error_true_rms_m": round(_rms(trk_true), 4),
-        "hfov_visible_fraction": round(float(np.mean(np.sum(vis, axis=1) >= min(2, count))), 4),
+        "hfov_visible_fraction": round(float(np.mean(np.sum(vis, axis=1) >= enough)), 4)
+        if len(vis) else 0.0,
+        "estimation_error_rms_run_m": round(_rms(est_run), 4),
+        "estimation_error_max_run_m": round(_max(est_run), 4),
+        "tracking_error_rms_run_m": round(_rms(trk_run), 4),
+        "tracking_error_max_run_m": round(_max(trk_run), 4),
+        "hfov_visible_fraction_run": round(float(np.mean(np.sum(vis_run, axis=1) >= enough)), 4),
         "comm_radius_violation_s": round(comm_violation_steps * dt, 2),
         "min_pair_distance_m": round(min_pair, 3) if np.isfinite(min_pair) else None,
         "min_obstacle_clearance_m": round(clearance, 3) if np.isfinite(clearance) else None,
@@ -121,7 +154,8 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "ground_collisions": int(np.sum(np.any(pos[:, :, 2] <= 0.0, axis=0))),
         "formation_infeasible_s": round(float(np.sum(a["formation"][:, 3] == 0.0)) * dt, 2),
         "geofence_breaches": geofence_breaches(pos, scenario),
-        **tracking_figures(a, scenario),
+        **figures,
+        "assembly_s": assembly_s(a, figures["acquisition_s"]),
     }
 
 

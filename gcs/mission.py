@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.phases import PHASE_CODES
 from gcs.pipeline import StepOutput
 from gcs.records import MissionSnapshot, MissionStore, latest_state, list_missions, rows
 from planner.angles import FloatArray
@@ -85,7 +86,7 @@ class MissionRecorder:
         self.events: list[dict[str, Any]] = []
         self.steps: dict[str, list[Any]] = {k: [] for k in (
             "t_s", "target_est", "target_cov", "uav_est", "reference", "inputs", "visible",
-            "solve_ms", "formation")}
+            "solve_ms", "formation", "phase")}
         self._truth_target: dict[int, FloatArray] = {}
         self._truth_uav: dict[tuple[int, int], FloatArray] = {}
 
@@ -149,6 +150,7 @@ class MissionRecorder:
         s["visible"].append([i in visible for i in range(n)])
         s["solve_ms"].append([out.solve_time_s.get(i, np.nan) * 1e3 for i in range(n)])
         s["formation"].append(out.formation_row)
+        s["phase"].append(PHASE_CODES[out.phase])
         f = out.formation
         if self.store is None or self.mission_id is None:
             return
@@ -200,7 +202,8 @@ class MissionRecorder:
             out.update(target_est=np.zeros((0, 5)), target_cov=np.zeros((0, 5, 5)),
                        uav_est=np.zeros((0, n, 5)), reference=np.zeros((0, n, 5)),
                        inputs=np.zeros((0, n, 3)), visible=np.zeros((0, n)),
-                       solve_ms=np.zeros((0, n)), formation=np.zeros((0, 4)))
+                       solve_ms=np.zeros((0, n)), formation=np.zeros((0, 4)),
+                       phase=np.zeros(0))
         nan5 = np.full(5, np.nan)
         keys = [self._key(t) for t in steps["t_s"]]
         out["target_true"] = np.asarray([self._truth_target.get(k, nan5) for k in keys],

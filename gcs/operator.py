@@ -11,6 +11,8 @@ command              effect at the next step
 ``SetFormation``     the formation configuration (a new mode forgets the last goal;
                      ``fixed`` is flown as asked, its violations reported)
 ``SetObstacles``     the obstacles the formation avoids (the whole list)
+``SetCue``           where to look for the target until a track is confirmed (a sweep in
+                     progress starts again about it)
 ``CommandVehicle``   ``hold`` / ``leave`` (out of the formation, AUTO.LOITER), ``rtl``
                      (out, AUTO.RTL), ``rejoin`` (back in)
 ``Pause``            every vehicle holds; fusion, track and mission clock carry on
@@ -23,6 +25,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
+
+import numpy as np
 
 from gcs.lifecycle import Goal
 from planner.config import FormationConfig, ObstacleConfig
@@ -41,6 +45,12 @@ class SetFormation:
 @dataclass(frozen=True)
 class SetObstacles:
     obstacles: tuple[tuple[int, ObstacleConfig], ...]  # (API id, obstacle)
+
+
+@dataclass(frozen=True)
+class SetCue:
+    xy_m: tuple[float, float]
+    sigma_m: float
 
 
 @dataclass(frozen=True)
@@ -64,7 +74,7 @@ class Stop:
     pass
 
 
-OperatorCommand = SetFormation | SetObstacles | CommandVehicle | Pause | Resume | Stop
+OperatorCommand = SetFormation | SetObstacles | SetCue | CommandVehicle | Pause | Resume | Stop
 
 
 def apply(station: GroundStation, command: OperatorCommand) -> None:
@@ -75,6 +85,9 @@ def apply(station: GroundStation, command: OperatorCommand) -> None:
         station.pipeline.set_obstacles([o for _, o in command.obstacles])
         station.note("obstacles_changed", {"obstacles": [
             {"id": k, **o.model_dump(mode="json")} for k, o in command.obstacles]})
+    elif isinstance(command, SetCue):
+        station.pipeline.set_cue(np.array(command.xy_m, dtype=float), command.sigma_m)
+        station.note("cue_changed", {"xy_m": list(command.xy_m), "sigma_m": command.sigma_m})
     elif isinstance(command, CommandVehicle):
         command_vehicle(station, command.system_id - 1, command.action)
     elif isinstance(command, Pause):
@@ -137,4 +150,4 @@ def resume(station: GroundStation) -> None:
 
 
 __all__ = ["CommandVehicle", "ObstacleConfig", "OperatorCommand", "Pause", "Resume",
-           "SetFormation", "SetObstacles", "Stop", "apply"]
+           "SetCue", "SetFormation", "SetObstacles", "Stop", "apply"]

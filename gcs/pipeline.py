@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
@@ -26,6 +27,13 @@ from planner.formation import (
     smooth_frame,
 )
 from planner.models import clip_input, navigation_covariance
+from planner.search import (
+    FOLLOW_SIGMA_M,
+    SearchRegion,
+    ground_reach_m,
+    search_orbit,
+    sweep_centre,
+)
 from planner.separation import guard_separation
 from planner.standoff import (
     OrbitPlan,
@@ -42,6 +50,18 @@ from planner.unscented import SigmaWeights
 
 # a swarm whose UAVs are within this RMS distance of their slots is flying in formation
 JOIN_RESIDUAL_M = 10.0
+# without a track, the swarm holds its course this long after the start or the last return
+# (returns being confirmed into a track), then sweeps the cue's region
+SEARCH_AFTER_S = 1.0
+
+
+@dataclass
+class _Search:
+    """A sweep in progress: when it began and the orbit the swarm flies."""
+
+    started_s: float
+    plan: OrbitPlan
+    centre_xy_m: FloatArray
 
 
 @dataclass
@@ -63,6 +83,7 @@ class StepOutput:
     # what the optimiser found this step (``formation`` is what is flown: the last feasible
     # one when this is not feasible)
     formation_solved: FormationResult | None = None
+    phase: Phase = Phase.ACQUIRE
 
     @property
     def formation_row(self) -> list[float]:
@@ -112,6 +133,12 @@ class TrackingPipeline:
         self.fuse_time_s = 0.0  # wall seconds fusing since the last step
         # the target estimate at the last step's time: mean [5], cov [5, 5]
         self.estimate: tuple[FloatArray, FloatArray] | None = None
+        self.phase = Phase.ACQUIRE
+        self.first_step_s: float | None = None
+        self.search: _Search | None = None
+        tc = scenario.target
+        self.cue = SearchRegion.of(np.array(tc.cue_xy_m or tc.initial_xy_m, dtype=float),
+                                   tc.cue_sigma_m)
         self.last_formation: FormationResult | None = None
         self.warm: dict[int, FloatArray] = {}
         # the inputs commanded at the last step, flown until this one
@@ -230,6 +257,13 @@ class TrackingPipeline:
             if self.initializer.ready:
                 self.ukf = self.initializer.start_filter(self.scenario.radar)
                 self.filter_t_s = t_s
+                if self.search is not None:
+                    # found by the sweep's 0.36 rad/s turns, which the UAV-motion states
+                    # model badly (see _orbit): errors alone until the swarm is in formation
+                    self._refilter(False)
+            elif (self.last_seen_s is not None and self.initializer.steps
+                  and t_s - self.last_seen_s > self.scenario.tracker.init_window_max_s):
+                self.initializer = TrackInitializer(self.scenario.tracker)  # came to nothing
         else:
             last = t_s if self.filter_t_s is None else self.filter_t_s
             if t_s - last > 1e-9:
@@ -280,65 +314,54 @@ class TrackingPipeline:
         t1 = time.perf_counter()
         ids = sorted(uav_beliefs)
         out = StepOutput({}, {}, None, None, None)
-        if self.ukf is None:
-            out.ukf_time_s, self.fuse_time_s = self.fuse_time_s, 0.0
-            # no track yet: keep flying as initialised (straight and level at the start speed)
+        alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
+        n = self.problem.horizon
+        if self.first_step_s is None:
+            self.first_step_s = t_s
+        region: SearchRegion | None = None
+        if self.ukf is not None:
+            for gone in [s for s in self.ukf.sensors if s not in uav_beliefs]:
+                self.ukf.drop_sensor(gone)
+            lost_after = self.scenario.tracker.lost_after_s
+            out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
+            ahead = 0.0 if self.filter_t_s is None else t_s - self.filter_t_s
+            mean, cov = self.estimate = self.ukf.predicted(ahead)
+            out.target_mean, out.target_cov = mean, cov
+            sigma_xy = float(np.sqrt(max(np.max(np.linalg.eigvalsh(cov[:2, :2])), 0.0)))
+            if out.target_lost and sigma_xy > FOLLOW_SIGMA_M:
+                region = SearchRegion.of(mean[:2], sigma_xy)
+        else:
+            region = self._acquire_region(t_s)
+        t2 = time.perf_counter()
+        out.ukf_time_s, self.fuse_time_s = self.fuse_time_s + t2 - t1, 0.0
+        if region is None and self.ukf is None:
+            # returns are being confirmed into a track (or the mission just began): keep
+            # flying as initialised, straight and level at the start speed
             for i in ids:
                 uavs = self.scenario.uavs
                 u0 = uavs[i].initial_speed_mps if i < len(uavs) else 20.0
                 out.commands[i] = clip_input(np.array([u0, 0.0, 0.0]), self.scenario.airframe)
             self.last_commands.update(out.commands)
+            out.phase = self.phase = next_phase(self.phase, False, False, None)
             return out
-        for gone in [s for s in self.ukf.sensors if s not in uav_beliefs]:
-            self.ukf.drop_sensor(gone)
-        lost_after = self.scenario.tracker.lost_after_s
-        out.target_lost = self.last_seen_s is None or t_s - self.last_seen_s > lost_after
-        ahead = 0.0 if self.filter_t_s is None else t_s - self.filter_t_s
-        mean, cov = self.estimate = self.ukf.predicted(ahead)
-        t2 = time.perf_counter()
-        out.ukf_time_s, self.fuse_time_s = self.fuse_time_s + t2 - t1, 0.0
-        out.target_mean, out.target_cov = mean, cov
-        joined = self._join_frame(ids, uav_beliefs, mean, cov) if self.frame is None else None
-        if joined is not None:
-            self.frame = joined  # fitted at t_s: already where the swarm is now
+        if region is not None:
+            form, refs, urefs, target_xy = self._search(t_s, ids, uav_beliefs, alt, region)
+            out.formation_solved = form
         else:
-            form_cfg = self.scenario.formation
-            self.frame = smooth_frame(self.frame, mean, dt_s,
-                                      form_cfg.reference_smoothing_s,
-                                      float(np.sqrt(max(cov[2, 2], 0.0))),
-                                      form_cfg.reference_heading_sigma_rad,
-                                      form_cfg.reference_heading_rate_max_radps)
-        target = self.frame
-        alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
-        n = self.problem.horizon
-        track = predict_track(target, self.problem.dt_s, n)
-        orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, track, alt)
-        if orbit is not None:
-            form, refs, urefs = orbit
-            out.formation_solved = self.last_solve = form
-        else:
-            form = self.formation.solve(target, alt)
-            out.formation_solved = self.last_solve = form
-            if not form.feasible and self.last_formation is not None and len(
-                    self.last_formation.angles_rad) == len(ids):
-                form = self.last_formation  # keep the last valid formation; the report says why
-            else:
-                self.last_formation = form
-            refs = np.stack([reference_states(x, form.alpha_rad, form.range_m,
-                                              form.rotation_rad, alt)
-                             for x in track])  # [N+1, I, 5]
-            urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m,
-                                               form.rotation_rad, len(ids))
-                              for x in track[:n]])  # [N, I, 3]
+            self.search = None
+            form, refs, urefs = self._formation_references(t_s, dt_s, ids, uav_beliefs, alt,
+                                                           out)
+            target_xy = np.asarray(self.frame, dtype=float)[:2]
         out.formation = form
         # references never lead out of the altitude envelope (the guard is the last check)
         refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
+        self._note_phase(ids, uav_beliefs, refs, region is not None, out)
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                                     for o in self.obstacles if o.height_m >= float(np.min(alt))],
-                                   target[:2])
+                                   target_xy)
         problems = []
         for slot, i in enumerate(ids):
             mean, cov = uav_beliefs[i]
@@ -358,6 +381,108 @@ class TrackingPipeline:
             out.references[i] = refs[0, slot, :]
         self.last_commands.update(out.commands)
         return out
+
+    def set_cue(self, centre_xy_m: FloatArray, sigma_m: float) -> None:
+        """Where to look for the target until a track is confirmed (the operator's cue); a
+        sweep in progress starts again about it."""
+        self.cue = SearchRegion.of(np.asarray(centre_xy_m, dtype=float), sigma_m)
+        if self.ukf is None:
+            self.search = None
+
+    def _acquire_region(self, t_s: float) -> SearchRegion | None:
+        """The region to sweep without a track: the cue's once ``SEARCH_AFTER_S`` passed
+        since the start or the last return (None: hold course meanwhile)."""
+        if self.search is not None:
+            return self.cue
+        last = self.last_seen_s if self.last_seen_s is not None else self.first_step_s
+        if last is not None and t_s - last < SEARCH_AFTER_S:
+            return None
+        return self.cue
+
+    def _search(self, t_s: float, ids: list[int],
+                uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], alt: FloatArray,
+                region: SearchRegion) -> tuple[FormationResult, FloatArray, FloatArray, FloatArray]:
+        """The sweep of ``region`` (:mod:`planner.search`): the orbit planned when the sweep
+        begins (again when the swarm's size changes), its centre stepping over the region one
+        revolution at a time; returns the formation flown, its references, inputs, and the
+        orbit's centre ``[2]``."""
+        sc = self.scenario
+        positions = np.array([uav_beliefs[i][0][:2] for i in ids])
+        if self.search is None or len(self.search.plan.slots) != len(ids):
+            plan = search_orbit(region.centre_xy_m, positions, alt, t_s, sc.airframe,
+                                sc.formation, sc.radar, self.obstacles)
+            started = t_s if self.search is None else self.search.started_s
+            self.search = _Search(started, plan, region.centre_xy_m)
+        plan = self.search.plan
+        reach = ground_reach_m(sc.radar, float(np.max(alt)))
+        centre = sweep_centre(region, self.search.started_s, t_s, plan.radius_m,
+                              plan.rate_radps * plan.radius_m, reach)
+        self.search.centre_xy_m = centre
+        track = np.tile(np.array([centre[0], centre[1], 0.0, 0.0, 0.0]),
+                        (self.problem.horizon + 1, 1))
+        refs, urefs = orbit_references(track, t_s, self.problem.dt_s, plan, plan.radius_m, alt,
+                                       positions)
+        phases = plan.phases(t_s, len(ids))
+        form = FormationResult(2 * np.pi / len(ids), plan.radius_m, float(phases[0]), phases,
+                               orbit_fim_logdet(plan.radius_m, alt, sc.radar), plan.feasible,
+                               plan.violations, 0, "search")
+        return form, refs, urefs, centre
+
+    def _note_phase(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+                    refs: FloatArray, searching: bool, out: StepOutput) -> None:
+        """The step's phase (:func:`gcs.phases.next_phase`) from the members' distance to
+        their slots; entering ``track`` the filter gets back the UAV-motion states a sweep's
+        start had left out (never in a standoff orbit)."""
+        rms = None
+        if not searching and ids:
+            here = np.array([uav_beliefs[i][0][:2] for i in ids])
+            rms = float(np.sqrt(np.mean(np.sum((here - refs[0, :, :2]) ** 2, axis=1))))
+        was = self.phase
+        self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, rms)
+        if self.phase is Phase.TRACK and was is not Phase.TRACK and self.orbit is None:
+            self._refilter(self.scenario.tracker.uav_motion_coupling)
+
+    def _formation_references(self, t_s: float, dt_s: float, ids: list[int],
+                              uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+                              alt: FloatArray, out: StepOutput,
+                              ) -> tuple[FormationResult, FloatArray, FloatArray]:
+        """The formation flown about the target estimate (``out.target_mean``, ``_cov``):
+        the frame carried to the estimate, then the standoff orbit or the abeam formation
+        the optimiser picks; its references ``[N+1, I, 5]`` and inputs ``[N, I, 3]``."""
+        assert out.target_mean is not None and out.target_cov is not None
+        mean, cov = out.target_mean, out.target_cov
+        joined = self._join_frame(ids, uav_beliefs, mean, cov) if self.frame is None else None
+        if joined is not None:
+            self.frame = joined  # fitted at t_s: already where the swarm is now
+        else:
+            form_cfg = self.scenario.formation
+            self.frame = smooth_frame(self.frame, mean, dt_s,
+                                      form_cfg.reference_smoothing_s,
+                                      float(np.sqrt(max(cov[2, 2], 0.0))),
+                                      form_cfg.reference_heading_sigma_rad,
+                                      form_cfg.reference_heading_rate_max_radps)
+        target = self.frame
+        n = self.problem.horizon
+        track = predict_track(target, self.problem.dt_s, n)
+        orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, track, alt)
+        if orbit is not None:
+            form, refs, urefs = orbit
+            out.formation_solved = self.last_solve = form
+            return form, refs, urefs
+        form = self.formation.solve(target, alt)
+        out.formation_solved = self.last_solve = form
+        if not form.feasible and self.last_formation is not None and len(
+                self.last_formation.angles_rad) == len(ids):
+            form = self.last_formation  # keep the last valid formation; the report says why
+        else:
+            self.last_formation = form
+        refs = np.stack([reference_states(x, form.alpha_rad, form.range_m,
+                                          form.rotation_rad, alt)
+                         for x in track])  # [N+1, I, 5]
+        urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m,
+                                           form.rotation_rad, len(ids))
+                          for x in track[:n]])  # [N, I, 3]
+        return form, refs, urefs
 
     def _orbit(self, t_s: float, dt_s: float, ids: list[int],
                uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], track: FloatArray,

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.metrics import AVOIDANCE_SETTLE_S, fence_exits, shared_fix_shift
+from gcs.metrics import AVOIDANCE_SETTLE_S, fence_exits, shared_fix_shift, track_phase
 from planner.config import Scenario
 
 SOLVE_BIN_RATIO = 1.01
@@ -72,6 +72,11 @@ class RunningMetrics:
         self.lost_after_s = scenario.tracker.lost_after_s
         self.steps = 0
         self.est = _Moments()
+        self.est_run = _Moments()
+        self.trk_run = _Moments()
+        self.visible_run_steps = 0
+        self.track_steps = 0
+        self.first_track_t_s: float | None = None
         self.shared = _Moments()
         self.trk = _Moments()
         self.trk_outside = _Moments()
@@ -111,20 +116,28 @@ class RunningMetrics:
         uav_est = np.asarray(a["uav_est"], float)
         uav_true = np.asarray(a["uav_true"], float)
         ref = np.asarray(a["reference"], float)
+        phase = track_phase(a)
+        if self.first_track_t_s is None and phase.any():
+            self.first_track_t_s = float(t[int(np.argmax(phase))])
+        self.track_steps += int(np.sum(phase))
         est_err = np.hypot(*(target_est[:, :2] - target_true[:, :2]).T)
-        self.est.add(est_err)
+        self.est_run.add(est_err)
+        self.est.add(est_err[phase])
         shared = np.hypot(*shared_fix_shift(uav_true, uav_est, target_true[:, :2]).T)
         shared[~np.isfinite(est_err)] = np.nan
-        self.shared.add(shared)
+        self.shared.add(shared[phase])
         trk = np.linalg.norm(uav_est[:, :, :3] - ref[:, :, :3], axis=2)
-        self.trk.add(trk)
-        self.trk_true.add(np.linalg.norm(uav_true[:, :, :3] - ref[:, :, :3], axis=2))
+        self.trk_run.add(trk)
+        self.trk.add(trk[phase])
+        self.trk_true.add(np.linalg.norm(uav_true[phase, :, :3] - ref[phase, :, :3], axis=2))
         avoid = self._avoidance(t, np.asarray(a["formation"], float))
-        self.trk_outside.add(trk[~avoid])
-        self.avoid_steps += int(np.sum(avoid))
+        self.trk_outside.add(trk[~avoid & phase])
+        self.avoid_steps += int(np.sum(avoid & phase))
         vis = np.asarray(a["visible"]).astype(bool)
         count = uav_true.shape[1]
-        self.visible_steps += int(np.sum(np.sum(vis, axis=1) >= min(2, count)))
+        enough = np.sum(vis, axis=1) >= min(2, count)
+        self.visible_run_steps += int(np.sum(enough))
+        self.visible_steps += int(np.sum(enough & phase))
         pos = uav_true[:, :, :3]
         if count >= 2:
             iu = np.triu_indices(count, 1)
@@ -226,7 +239,13 @@ class RunningMetrics:
             "tracking_error_max_outside_avoidance_m": _r(self.trk_outside.maximum()),
             "avoidance_s": round(self.avoid_steps * dt, 2),
             "tracking_error_true_rms_m": _r(self.trk_true.rms()),
-            "hfov_visible_fraction": _r(self.visible_steps / self.steps),
+            "hfov_visible_fraction": _r(self.visible_steps / self.track_steps)
+            if self.track_steps else 0.0,
+            "estimation_error_rms_run_m": _r(self.est_run.rms()),
+            "estimation_error_max_run_m": _r(self.est_run.maximum()),
+            "tracking_error_rms_run_m": _r(self.trk_run.rms()),
+            "tracking_error_max_run_m": _r(self.trk_run.maximum()),
+            "hfov_visible_fraction_run": _r(self.visible_run_steps / self.steps),
             "comm_radius_violation_s": round(self.comm_violation_steps * dt, 2),
             "min_pair_distance_m": _or_none(self.min_pair),
             "min_obstacle_clearance_m": _or_none(self.clearance),
@@ -240,4 +259,6 @@ class RunningMetrics:
             "formation_infeasible_s": round(self.infeasible_steps * dt, 2),
             "geofence_breaches": self.breaches,
             **tracking,
+            "assembly_s": None if self.first_track_t_s is None or self.acquired_t_s is None
+            else round(max(self.first_track_t_s - self.acquired_t_s, 0.0), 3),
         }

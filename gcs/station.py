@@ -72,6 +72,7 @@ from gcs.mission import (
     truth_uav_enu,
 )
 from gcs.outcome import mission_outcome
+from gcs.phases import Phase
 from gcs.pipeline import TrackingPipeline
 from gcs.records import MissionStore, TlogWriter
 from gcs.view import StationView, TrackLog, view_of
@@ -145,6 +146,7 @@ class GroundStation:
         self.mode: str | None = None
         self.members: list[int] = []
         self.target_lost = False
+        self.phase = Phase.ACQUIRE  # the last step's (gcs.phases), events on each change
         self.steps = 0
         self.skipped_ticks = 0
         self.start_t_s: float | None = None
@@ -506,6 +508,8 @@ class GroundStation:
         """Switch every vehicle to the end goal (commands awaited, bounded) and close."""
         reason = self.end_reason or "aborted"
         t = self.clock_s()
+        self.event(t, "phase_changed", {"from": self.phase.value, "to": Phase.HOLD.value})
+        self.phase = self.pipeline.phase = Phase.HOLD
         jobs = []
         for i, lc in self.lifecycles.items():
             lc.set_goal(self.config.end_goal)

@@ -60,6 +60,7 @@ class TargetView:
     mean: FloatArray | None
     cov: FloatArray | None
     truth: tuple[float, FloatArray] | None  # simulator truth (t_s, [x, y, θ, …]), evaluation
+    phase: str = "acquire"  # gcs.phases.Phase
 
 
 @dataclass(frozen=True)
@@ -176,7 +177,8 @@ def view_of(station: GroundStation) -> StationView:
         mean=None if est is None else np.array(est[0], float),
         cov=None if est is None else np.array(est[1], float),
         truth=None if st.truth_target_latest is None else (
-            st.truth_target_latest[0], np.array(st.truth_target_latest[1], float)))
+            st.truth_target_latest[0], np.array(st.truth_target_latest[1], float)),
+        phase=st.pipeline.phase.value)
     p = st.pipeline
     member_list = list(st.members)
     formation = FormationView(

@@ -83,6 +83,10 @@ class TargetConfig(_Model):
     speed_max_mps: PositiveSpeed_mps = 40.0
     # first-order lag of the actual turn rate behind the route's (steering is not instant)
     steering_time_constant_s: TimeConstant_s = 0.0
+    # where the station looks for the target until it has a track (gcs/phases.py): a disc
+    # of 3 cue_sigma_m about cue_xy_m (default: the initial position); the operator can move it
+    cue_xy_m: tuple[Coordinate_m, Coordinate_m] | None = None
+    cue_sigma_m: Distance_m = 50.0
 
 
 class TrackerConfig(_Model):

@@ -15,6 +15,7 @@ import numpy as np
 
 from gcs.metrics import compute_metrics
 from gcs.outcome import mission_outcome
+from gcs.phases import PHASE_CODES
 from gcs.pipeline import TrackingPipeline
 from gcs.records.recording import Recording
 from planner.config import Scenario
@@ -82,6 +83,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
         rec.visible.append(vis)
         rec.solve_ms.append([out.solve_time_s.get(i, np.nan) * 1e3 for i in range(count)])
         rec.formation.append(out.formation_row)
+        rec.phase.append(PHASE_CODES[out.phase])
         if progress is not None:
             progress(t)
     metrics = compute_metrics(rec.arrays(), scenario)

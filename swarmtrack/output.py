@@ -12,6 +12,7 @@ these lines as they come.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -20,9 +21,21 @@ if TYPE_CHECKING:
     from tqdm import tqdm
 
 
+def _strict(value: Any) -> Any:
+    """``value`` with every non-finite float as ``null`` (JSON has no NaN: a figure over no
+    steps, such as the estimation error of a mission that never acquired its target)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
+
+
 def json_line(record: Mapping[str, Any] | list[Any]) -> None:
-    """``record`` as one line of strict JSON on stdout."""
-    sys.stdout.write(json.dumps(record) + "\n")
+    """``record`` as one line of strict JSON on stdout (non-finite figures ``null``)."""
+    sys.stdout.write(json.dumps(_strict(record), allow_nan=False) + "\n")
     sys.stdout.flush()
 
 

@@ -216,3 +216,21 @@ def test_per_vehicle_commands() -> None:
     assert call(app, "POST", "/api/v1/vehicles/9/hold", headers=AUTH).status_code == 404
     assert call(app, "POST", "/api/v1/vehicles/2/selfdestruct", headers=AUTH).status_code == 422
     assert call(app, "POST", "/api/v1/vehicles/2/hold").status_code == 401
+
+
+def test_the_cue_is_read_and_changed_and_a_bad_one_refused() -> None:
+    app, _service, launcher = make_app()
+    cue = {"xy_m": [600.0, -300.0], "sigma_m": 300.0}
+    assert call(app, "PUT", "/api/v1/target/cue", json=cue, headers=AUTH).status_code == 409
+    call(app, "POST", "/api/v1/missions", json={"scenario_name": "paper"}, headers=AUTH)
+    call(app, "POST", "/api/v1/missions/1/start", headers=AUTH)
+    r = call(app, "PUT", "/api/v1/target/cue", json=cue, headers=AUTH)
+    assert r.status_code == 200 and r.json()["xy_m"] == [600.0, -300.0]
+    assert call(app, "GET", "/api/v1/target/cue", headers=AUTH).json()["sigma_m"] == 300.0
+    assert launcher.stations[0].cues == [((600.0, -300.0), 300.0)]
+    for bad in ({"xy_m": [1.0], "sigma_m": 5.0}, {"xy_m": [0.0, 0.0], "sigma_m": -1.0},
+                {"xy_m": [0.0, 0.0], "sigma_m": 5.0, "extra": 1}, {"xy_m": ["a", 0.0],
+                                                                     "sigma_m": 5.0}):
+        assert call(app, "PUT", "/api/v1/target/cue", json=bad, headers=AUTH).status_code == 422
+    assert call(app, "PUT", "/api/v1/target/cue", json=cue).status_code == 401
+    assert len(launcher.stations[0].cues) == 1  # the refused changed nothing

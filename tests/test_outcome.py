@@ -91,9 +91,11 @@ def test_health_is_degraded_while_a_flying_mission_does_not_track() -> None:
     assert call(app, "GET", "/health").json()["status"] == "ok"
     station = launcher.stations[0]
     seen = station.target()
-    station.target = lambda: seen.model_copy(update={"lost": True})  # type: ignore[method-assign]
-    assert call(app, "GET", "/health").json() == {"status": "degraded",
-                                                 "mission_state": "running"}
+    for phase in ("acquire", "assemble", "reacquire"):
+        station.target = (  # type: ignore[method-assign]
+            lambda p=phase: seen.model_copy(update={"phase": p}))
+        assert call(app, "GET", "/health").json() == {"status": "degraded",
+                                                     "mission_state": "running"}
     station.finish("duration")
     mission = call(app, "GET", "/api/v1/missions/1", headers=AUTH).json()
     assert mission["state"] == "done" and mission["outcome"] == "completed"

@@ -83,7 +83,7 @@ def test_write_mission_dir_round_trip(run: tuple[dict[str, Any], dict[str, np.nd
     assert sorted(p.name for p in mission_dir.iterdir() if p.is_file()) == sorted(
         [rp.METRICS, rp.SCENARIO, rp.TIMESERIES])
     assert (mission_dir / rp.SCENARIO).read_bytes() == SCENARIO.read_bytes()
-    assert set(mission.arrays) == set(rp.ARRAYS)
+    assert set(mission.arrays) == set(rp.ARRAYS) | {"phase"}
     for name, value in arrays.items():
         _same(mission.arrays[name], value)
     # strict JSON: no NaN/Infinity literals, every value as written
@@ -222,7 +222,7 @@ def test_visibility_is_the_mission_visibility(figures: dict[str, Figure],
         _same(v, a["visible"][:, i])
     both = _line(fig, "at_least_two")[1]
     _same(both, (a["visible"].sum(axis=1) >= 2).astype(float))
-    assert round(float(both.mean()), 4) == mission.metrics["hfov_visible_fraction"]
+    assert round(float(both.mean()), 4) == mission.metrics["hfov_visible_fraction_run"]
 
 
 def test_solve_time_median_is_the_metrics_median(figures: dict[str, Figure],

@@ -23,7 +23,7 @@ async def health(service: ServiceDep) -> HealthPublic:
     if service.active is not None and service.active.state is MissionState.RUNNING:
         flight = service.active.flight
         target = None if flight is None else flight.target()
-        degraded = target is None or not target.tracking or target.lost
+        degraded = target is None or target.phase != "track"
     return HealthPublic(status="degraded" if degraded else "ok",
                         mission_state=None if active is None else active.state)
 

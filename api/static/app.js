@@ -167,10 +167,10 @@
     $("mission-id").textContent = m ? m.id : "–";
     $("mission-name").textContent = m ? m.name : "";
     // a running mission that is not tracking, and an ended one that did not complete, say so
-    const tracking = state.target && state.target.tracking && !state.target.lost;
+    const tracking = state.target && state.target.phase === "track";
     const shown = !m ? "" : m.outcome ? m.outcome : (m.state === "running" && !tracking ? "degraded" : m.state);
     $("mission-state").textContent = !m ? "–" : m.outcome && m.outcome !== m.state ? m.state + " (" + m.outcome + ")" :
-      shown === "degraded" ? "running (target not tracked)" : m.state;
+      shown === "degraded" ? "running (" + (state.target ? state.target.phase : "target not tracked") + ")" : m.state;
     $("mission-state").dataset.state = shown;
     $("mission-time").textContent = m && m.mission_time_s !== null ? fmt(m.mission_time_s, 1) + " / " + fmt(m.duration_s, 0) + " s" : "";
     const acts = m ? m.actions : [];
@@ -195,7 +195,7 @@
     const t = state.target;
     dl("target", t && t.state ? [["x, y (m)", fmt(t.state.x_m, 1) + ", " + fmt(t.state.y_m, 1)], ["V (m/s)", fmt(t.state.speed_mps, 2)],
       ["heading (rad)", fmt(t.state.heading_rad, 3)], ["95 % ellipse (m)", t.ellipse95 ? fmt(t.ellipse95.semi_major_m, 2) + " × " + fmt(t.ellipse95.semi_minor_m, 2) : "–"],
-      ["lost", fmt(t.lost)], ["error vs truth (m)", t.truth ? fmt(Math.hypot(t.state.x_m - t.truth.x_m, t.state.y_m - t.truth.y_m), 2) : "–"]] : [["tracking", "no"]]);
+      ["phase", t.phase], ["lost", fmt(t.lost)], ["error vs truth (m)", t.truth ? fmt(Math.hypot(t.state.x_m - t.truth.x_m, t.state.y_m - t.truth.y_m), 2) : "–"]] : [["tracking", "no"], ["phase", t ? t.phase : "–"]]);
   }
 
   async function metricsLoop() {

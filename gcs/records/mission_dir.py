@@ -55,6 +55,8 @@ ARRAYS: dict[str, tuple[int | str, ...]] = {
     "solve_ms": ("I",),
     "formation": (4,),
 }
+# checked when present: missions recorded before the phases (gcs.phases) have none
+OPTIONAL_ARRAYS: dict[str, tuple[int | str, ...]] = {"phase": ()}
 
 class MissionError(ValueError):
     """A mission directory that cannot be read; the message names the file and the reason."""
@@ -151,7 +153,8 @@ def _check_arrays(arrays: Mapping[str, np.ndarray], scenario: Scenario, where: s
         raise MissionError(f"{where}: t_s must be a non-empty 1-D array, got shape "
                            f"{arrays['t_s'].shape}")
     count = len(scenario.uavs)
-    for name, trailing in ARRAYS.items():
+    for name, trailing in [*ARRAYS.items(), *((n, d) for n, d in OPTIONAL_ARRAYS.items()
+                                              if n in arrays and arrays[n].size)]:
         want = (steps, *(count if d == "I" else d for d in trailing))
         if arrays[name].shape != want:
             raise MissionError(f"{where}: {name} has shape {arrays[name].shape}, expected "

@@ -29,6 +29,7 @@ class Recording:
     visible: list[Any] = field(default_factory=list)  # [T, I] bool
     solve_ms: list[Any] = field(default_factory=list)  # [T, I]
     formation: list[Any] = field(default_factory=list)  # [T, 4]: α, R, δ, feasible
+    phase: list[Any] = field(default_factory=list)  # [T]: gcs.phases.PHASE_CODES
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}

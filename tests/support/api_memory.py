@@ -18,6 +18,7 @@ import numpy as np
 from api.app import create_app
 from api.live import ellipse95
 from api.schemas import (
+    CuePublic,
     FormationPublic,
     LinkPublic,
     ObstaclePublic,
@@ -54,6 +55,7 @@ class MemoryStation:
         self._next = len(self._obstacles) + 1
         self.history: list[tuple[float, np.ndarray]] = []
         self.vehicle_commands: list[tuple[int, str]] = []
+        self.cues: list[tuple[tuple[float, float], float]] = []
 
     def advance(self, dt_s: float) -> None:
         self.t_s += dt_s
@@ -80,7 +82,7 @@ class MemoryStation:
     def target(self) -> TargetPublic:
         cov = np.diag([4.0, 1.0, 0.01, 0.1, 0.001])
         return TargetPublic(
-            tracking=True, lost=False, t_s=self.t_s,
+            tracking=True, lost=False, phase="track", t_s=self.t_s,
             state=TargetState(x_m=20.0 * self.t_s, y_m=0.0, heading_rad=0.0, speed_mps=20.0,
                               turn_rate_radps=0.0), covariance=cov.tolist(), position=None,
             ellipse95=ellipse95(cov[:2, :2]), truth=None)
@@ -128,6 +130,14 @@ class MemoryStation:
 
     def command_vehicle(self, system_id: int, action: str) -> None:
         self.vehicle_commands.append((system_id, action))
+
+    def cue(self) -> CuePublic:
+        xy, sigma = self.cues[-1] if self.cues else (self.scenario.target.initial_xy_m, 50.0)
+        return CuePublic(xy_m=(float(xy[0]), float(xy[1])), sigma_m=sigma, searching=False)
+
+    def set_cue(self, xy_m: tuple[float, float], sigma_m: float) -> CuePublic:
+        self.cues.append((xy_m, sigma_m))
+        return self.cue()
 
     def mission_time_s(self) -> float | None:
         return self.t_s

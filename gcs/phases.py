@@ -1,0 +1,53 @@
+"""A mission's phase, a pure decision each control step (docs/station.md#phases).
+
+==============  =========================================================================
+phase           the swarm
+==============  =========================================================================
+``acquire``     has no track: holds its course while returns are being confirmed into one,
+                else sweeps the cue's region (:mod:`planner.search`)
+``assemble``    has a track and flies to its slots; the track phase begins once the
+                members stand within ``ASSEMBLED_M`` (RMS) of them
+``track``       tracks in formation; back to ``assemble`` if the members end up farther
+                than ``DISASSEMBLED_M`` from their slots (a late vehicle joined far away)
+``reacquire``   lost the track (no fix for ``tracker.lost_after_s``): follows its prediction
+                while that is certain, then sweeps the predicted region; a fix resumes
+                ``assemble`` (or ``track`` if still in slots)
+``hold``        the mission ended: every vehicle to its end goal
+==============  =========================================================================
+
+Codes (``PHASE_CODES``) are what the recordings store, one per step.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class Phase(StrEnum):
+    ACQUIRE = "acquire"
+    ASSEMBLE = "assemble"
+    TRACK = "track"
+    REACQUIRE = "reacquire"
+    HOLD = "hold"
+
+
+PHASES = tuple(p.value for p in Phase)
+PHASE_CODES = {p: k for k, p in enumerate(Phase)}
+ASSEMBLED_M = 10.0
+DISASSEMBLED_M = 30.0
+
+
+def next_phase(phase: Phase, tracked: bool, lost: bool, slot_rms_m: float | None) -> Phase:
+    """The phase after ``phase`` for a step with (``tracked``) or without a track, ``lost``
+    or not, the members ``slot_rms_m`` (RMS) from their slots (None: no slots)."""
+    if phase is Phase.HOLD:
+        return phase
+    if not tracked:
+        return Phase.ACQUIRE
+    if lost:
+        return Phase.REACQUIRE
+    near = slot_rms_m is not None and slot_rms_m <= ASSEMBLED_M
+    if phase is Phase.TRACK:
+        far = slot_rms_m is not None and slot_rms_m > DISASSEMBLED_M
+        return Phase.ASSEMBLE if far else Phase.TRACK
+    return Phase.TRACK if near else Phase.ASSEMBLE
