@@ -36,6 +36,7 @@ from planner.search import (
 )
 from planner.separation import guard_separation
 from planner.standoff import (
+    TURN_FRACTION,
     OrbitPlan,
     orbit_fim_logdet,
     orbit_references,
@@ -377,7 +378,10 @@ class TrackingPipeline:
             out.solve_time_s[i] = times[slot]
             out.results[i] = res
             self.warm[i] = np.concatenate([res.inputs[1:], res.inputs[-1:]])
-            out.commands[i] = clip_input(res.inputs[0], self.scenario.airframe)
+            u = clip_input(res.inputs[0], self.scenario.airframe)
+            if region is not None:
+                u[0] = min(u[0], self._join_speed(uav_beliefs[i][0], target_xy))
+            out.commands[i] = u
             out.references[i] = refs[0, slot, :]
         self.last_commands.update(out.commands)
         return out
@@ -427,6 +431,17 @@ class TrackingPipeline:
                                orbit_fim_logdet(plan.radius_m, alt, sc.radar), plan.feasible,
                                plan.violations, 0, "search")
         return form, refs, urefs, centre
+
+    def _join_speed(self, belief: FloatArray, centre_xy: FloatArray) -> float:
+        """The fastest a UAV may fly towards the search orbit: a turn radius no wider than
+        its distance to the circle, ``V ≤ f β̇_max max(R, d − R)``. Faster, it circled the
+        sweep's 30 m orbit at 112 m for a minute, chasing its slot (never in view, cue
+        500 m off: tests/test_phases.py)."""
+        a = self.scenario.airframe
+        assert self.search is not None
+        r = self.search.plan.radius_m
+        d = float(np.hypot(*(np.asarray(belief[:2], dtype=float) - centre_xy)))
+        return max(TURN_FRACTION * a.yaw_rate_limit_radps * max(r, d - r), a.speed_min_mps)
 
     def _note_phase(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                     refs: FloatArray, searching: bool, out: StepOutput) -> None:

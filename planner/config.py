@@ -130,6 +130,8 @@ class RadarConfig(_Model):
     # sensor latency, drawn uniformly from [min, max] per measurement, before it is sent
     phase_s: TimeConstant_s = 0.0
     latency_s: tuple[TimeConstant_s, TimeConstant_s] = (0.0, 0.0)
+    # the emulators' radar outages, [start, end] in sim seconds: no return is sent
+    outages_s: list[tuple[TimeConstant_s, TimeConstant_s]] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _latency_range(self) -> RadarConfig:
@@ -137,6 +139,8 @@ class RadarConfig(_Model):
             raise ValueError("latency_s must be [min, max] with min <= max")
         if self.latency_s[1] > 1.0:
             raise ValueError("latency_s above 1 s is no radar this station can fuse")
+        if any(a > b for a, b in self.outages_s):
+            raise ValueError("each of outages_s must be [start, end] with start <= end")
         return self
 
 

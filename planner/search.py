@@ -13,10 +13,9 @@ radar looks to the left, into the circle, so over one revolution each beam's wed
 (half-angle ``HFOV/2``, ground reach ``g = √(ρ_max² − h²)``) passes over every point within
 ``g − R`` of the centre;
 with ``I`` UAVs a point waits at most ``2π R / (I W)`` for the next beam. A region wider than
-that reach is swept point by point: the orbit's centre steps outwards along Vogel's spiral
-(``c + s√k [cos kφ, sin kφ]``, ``s`` = ``SEARCH_OVERLAP`` of the reach ``g − R``, ``φ`` the
-golden angle) one revolution per point, and starts again from the centre once the disc is
-covered.
+that reach is swept point by point: the orbit's centre steps over a triangular lattice that
+covers the disc with discs of ``SEARCH_OVERLAP (g − R)``, from the middle outwards, one
+revolution per point, and starts again from the centre once the disc is covered.
 """
 
 from __future__ import annotations
@@ -31,8 +30,7 @@ from planner.config import AirframeConfig, FormationConfig, ObstacleConfig, Rada
 from planner.standoff import SPEED_MARGIN_MPS, TURN_FRACTION, OrbitPlan, plan_orbit
 
 SEARCH_SIGMAS = 3.0
-SEARCH_OVERLAP = 0.8
-GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
+SEARCH_OVERLAP = 0.9
 # a lost track whose predicted position is this certain is followed in formation, not searched
 FOLLOW_SIGMA_M = 30.0
 
@@ -60,13 +58,17 @@ def sweep_centres(region: SearchRegion, orbit_radius_m: float, reach_m: float) -
     cover = max(reach_m - orbit_radius_m, 1.0)
     if region.radius_m <= cover:
         return region.centre_xy_m[None, :].copy()
-    # Vogel's spiral: point k at ρ = s √k holds an area π s² of the disc, less than the
-    # π (g − R)² one orbit sweeps, so the sweeps overlap and leave no gap
-    step = SEARCH_OVERLAP * cover
-    count = int((region.radius_m / step) ** 2) + 1
-    k = np.arange(count)
-    rho, a = step * np.sqrt(k), k * GOLDEN_ANGLE_RAD
-    out: FloatArray = region.centre_xy_m + np.stack([rho * np.cos(a), rho * np.sin(a)], axis=1)
+    # a triangular lattice of spacing a covers the plane with discs of radius a / √3: with
+    # a = √3 · SEARCH_OVERLAP · (g − R) every point lies in some orbit's reach
+    a = math.sqrt(3.0) * SEARCH_OVERLAP * cover
+    n = int(math.ceil((region.radius_m + cover) / a)) + 1
+    i, j = np.meshgrid(np.arange(-n, n + 1), np.arange(-n, n + 1))
+    lattice = np.stack([a * (i + 0.5 * j), a * (math.sqrt(3.0) / 2) * j], axis=-1).reshape(-1, 2)
+    rho = np.hypot(*lattice.T)
+    keep = rho < region.radius_m + cover
+    # from the middle outwards, each ring counter-clockwise
+    order = np.lexsort((np.arctan2(lattice[keep, 1], lattice[keep, 0]), np.round(rho[keep], 3)))
+    out: FloatArray = region.centre_xy_m + lattice[keep][order]
     return out
 
 

@@ -64,6 +64,8 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
         obs, vis = [], []
         for i, u in enumerate(uavs):
             z = sample_radar(u.state, target.xy_m, scenario.radar, radar_rngs[i])
+            if any(a <= t <= b for a, b in scenario.radar.outages_s):
+                z = None  # the emulators' outage (vehicle_sim.world), drawn all the same
             vis.append(z is not None)
             if z is not None:
                 obs.append(RadarObservation(z, est[i], nav_cov, i))

@@ -13,9 +13,9 @@ per-ΔT noise, see :mod:`vehicle_sim.vehicle`); each sub-step moves every UAV, s
 telemetry that is due and takes the radar measurements that are due (at ``radar.phase_s`` and
 every ``1 / radar.rate_hz`` s after, only inside the field of view and range,
 :func:`vehicle_sim.truth.sample_radar`), each to be sent after its sensor latency (uniform in
-``radar.latency_s``, its own random stream), stamped with the time it was taken; at the end of
-the step the target (:class:`vehicle_sim.truth.TargetTruth`) and the navigation errors advance
-by ``dt_s``. Within a step the radar sees the target extrapolated from ``t_k`` along its
+``radar.latency_s``, its own random stream; none inside ``radar.outages_s``), stamped with the
+time it was taken; at the end of the step the target (:class:`vehicle_sim.truth.TargetTruth`)
+and the navigation errors advance by ``dt_s``. Within a step the radar sees the target extrapolated from ``t_k`` along its
 heading at its speed.
 
 Random streams are independent per entity, drawn from
@@ -134,6 +134,8 @@ class World:
             if v.crashed:
                 continue
             z = sample_radar(v.state, target_xy, radar, self._radar_rng[j])
+            if any(a <= t <= b for a, b in radar.outages_s):
+                z = None  # drawn all the same: an outage changes no later draw
             lo, hi = radar.latency_s
             latency = lo if hi <= lo else float(self._latency_rng[j].uniform(lo, hi))
             if z is not None:
