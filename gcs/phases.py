@@ -5,10 +5,11 @@ phase           the swarm
 ==============  =========================================================================
 ``acquire``     has no track: holds its course while returns are being confirmed into one,
                 else sweeps the cue's region (:mod:`planner.search`)
-``assemble``    has a track and flies to its slots; the track phase begins once the
-                members stand within ``ASSEMBLED_M`` (RMS) of them
+``assemble``    has a track and flies to its slots; the track phase begins once every
+                member stands within ``ASSEMBLED_M`` of its slot
 ``track``       tracks in formation; back to ``assemble`` if the members end up farther
-                than ``DISASSEMBLED_M`` from their slots (a late vehicle joined far away)
+                than ``DISASSEMBLED_M`` (RMS) from their slots (a late vehicle joined far
+                away)
 ``reacquire``   lost the track (no fix for ``tracker.lost_after_s``): follows its prediction
                 while that is certain, then sweeps the predicted region; a fix resumes
                 ``assemble`` (or ``track`` if still in slots)
@@ -20,6 +21,8 @@ Codes (``PHASE_CODES``) are what the recordings store, one per step.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from enum import StrEnum
 
 
@@ -37,17 +40,20 @@ ASSEMBLED_M = 10.0
 DISASSEMBLED_M = 30.0
 
 
-def next_phase(phase: Phase, tracked: bool, lost: bool, slot_rms_m: float | None) -> Phase:
+def next_phase(phase: Phase, tracked: bool, lost: bool,
+               slot_errors_m: Sequence[float] | None) -> Phase:
     """The phase after ``phase`` for a step with (``tracked``) or without a track, ``lost``
-    or not, the members ``slot_rms_m`` (RMS) from their slots (None: no slots)."""
+    or not, each member ``slot_errors_m`` from its slot (None: no slots)."""
     if phase is Phase.HOLD:
         return phase
     if not tracked:
         return Phase.ACQUIRE
     if lost:
         return Phase.REACQUIRE
-    near = slot_rms_m is not None and slot_rms_m <= ASSEMBLED_M
+    errors = [float(e) for e in slot_errors_m or ()]
+    near = bool(errors) and max(errors) <= ASSEMBLED_M
     if phase is Phase.TRACK:
-        far = slot_rms_m is not None and slot_rms_m > DISASSEMBLED_M
+        far = bool(errors) and math.sqrt(sum(e * e for e in errors) / len(errors)) > (
+            DISASSEMBLED_M)
         return Phase.ASSEMBLE if far else Phase.TRACK
     return Phase.TRACK if near else Phase.ASSEMBLE

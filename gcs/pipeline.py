@@ -448,12 +448,12 @@ class TrackingPipeline:
         """The step's phase (:func:`gcs.phases.next_phase`) from the members' distance to
         their slots; entering ``track`` the filter gets back the UAV-motion states a sweep's
         start had left out (never in a standoff orbit)."""
-        rms = None
+        errors = None
         if not searching and ids:
-            here = np.array([uav_beliefs[i][0][:2] for i in ids])
-            rms = float(np.sqrt(np.mean(np.sum((here - refs[0, :, :2]) ** 2, axis=1))))
+            here = np.array([uav_beliefs[i][0][:3] for i in ids])
+            errors = np.linalg.norm(here - refs[0, :, :3], axis=1).tolist()  # height too
         was = self.phase
-        self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, rms)
+        self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, errors)
         if self.phase is Phase.TRACK and was is not Phase.TRACK and self.orbit is None:
             self._refilter(self.scenario.tracker.uav_motion_coupling)
 

@@ -1,5 +1,5 @@
-"""Mission phases and the search (issue 15), offline: the pure decision, the sweep's geometry,
-and whole missions that acquire, lose and reacquire their target."""
+"""Mission phases and the search (issue 15), offline: the pure decision, the sweep's geometry
+and a new cue (whole missions: tests/test_phases_missions.py)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from gcs.phases import ASSEMBLED_M, DISASSEMBLED_M, PHASE_CODES, Phase, next_phase
+from gcs.phases import ASSEMBLED_M, DISASSEMBLED_M, Phase, next_phase
 from gcs.pipeline import TrackingPipeline
-from planner.config import load_scenario, resolve_scenario_path, with_overrides
+from planner.config import load_scenario, resolve_scenario_path
 from planner.search import (
     SearchRegion,
     ground_reach_m,
@@ -19,7 +19,6 @@ from planner.search import (
     sweep_centre,
     sweep_centres,
 )
-from swarmtrack.offline import simulate
 
 pytestmark = pytest.mark.unit
 
@@ -27,24 +26,25 @@ PAPER = load_scenario(resolve_scenario_path("paper"))
 A, S, T, R, H = Phase.ACQUIRE, Phase.ASSEMBLE, Phase.TRACK, Phase.REACQUIRE, Phase.HOLD
 
 
-@pytest.mark.parametrize(("phase", "tracked", "lost", "rms", "expected"), [
+@pytest.mark.parametrize(("phase", "tracked", "lost", "errors", "expected"), [
     (A, False, False, None, A),
-    (A, True, False, ASSEMBLED_M + 1, S),
-    (A, True, False, ASSEMBLED_M - 1, T),
-    (S, True, False, ASSEMBLED_M + 1, S),
-    (S, True, False, ASSEMBLED_M, T),
-    (T, True, False, DISASSEMBLED_M - 1, T),  # hysteresis: a spike is no re-assembly
-    (T, True, False, DISASSEMBLED_M + 1, S),
-    (T, True, True, 2.0, R),
+    (A, True, False, [1.0, ASSEMBLED_M + 1], S),  # every member in its slot, not the mean
+    (A, True, False, [ASSEMBLED_M - 1] * 3, T),
+    (S, True, False, [ASSEMBLED_M + 1], S),
+    (S, True, False, [ASSEMBLED_M, 0.0], T),
+    (T, True, False, [DISASSEMBLED_M - 1] * 3, T),  # hysteresis: a spike is no re-assembly
+    (T, True, False, [0.0, 0.0, 1.5 * DISASSEMBLED_M], T),  # RMS 0.87 of the limit
+    (T, True, False, [DISASSEMBLED_M + 1] * 3, S),
+    (T, True, True, [2.0], R),
     (R, True, True, None, R),
-    (R, True, False, 3.0, T),
-    (R, True, False, 50.0, S),
-    (H, True, False, 1.0, H),
+    (R, True, False, [3.0], T),
+    (R, True, False, [50.0], S),
+    (H, True, False, [1.0], H),
     (H, False, False, None, H),
 ])
-def test_next_phase(phase: Phase, tracked: bool, lost: bool, rms: float | None,
+def test_next_phase(phase: Phase, tracked: bool, lost: bool, errors: list[float] | None,
                     expected: Phase) -> None:
-    assert next_phase(phase, tracked, lost, rms) is expected
+    assert next_phase(phase, tracked, lost, errors) is expected
 
 
 @pytest.mark.parametrize("radius_m", [100.0, 900.0, 1500.0, 4000.0])
@@ -83,55 +83,6 @@ def test_the_search_orbit_is_flyable_and_keeps_the_link() -> None:
     seen = {tuple(sweep_centre(region, 5.0, 5.0 + k * rev + 1.0, plan.radius_m, speed, reach))
             for k in range(len(sweep_centres(region, plan.radius_m, reach)))}
     assert len(seen) == len(sweep_centres(region, plan.radius_m, reach))  # one per revolution
-
-
-def _phases(rec_phase: list[float], t: list[float]) -> list[tuple[float, str]]:
-    names = {code: p.value for p, code in PHASE_CODES.items()}
-    out = []
-    for k, code in enumerate(rec_phase):
-        if not out or out[-1][1] != names[int(code)]:
-            out.append((round(t[k], 1), names[int(code)]))
-    return out
-
-
-def test_a_target_600_m_off_cued_300_m_wrong_is_found_then_tracked() -> None:
-    sc = with_overrides(PAPER, ["target.initial_xy_m=[0.0, -700.0]",
-                                "target.cue_xy_m=[212.0, -912.0]", "target.cue_sigma_m=300.0"])
-    metrics, rec = simulate(sc, duration_s=90.0)
-    phases = _phases(rec.phase, rec.t_s)
-    print("far target:", phases, {k: metrics[k] for k in (
-        "acquisition_s", "assembly_s", "estimation_error_rms_m", "tracking_error_rms_m",
-        "min_pair_distance_m", "tracked_fraction")})
-    assert [p for _, p in phases] == ["acquire", "assemble", "track"]
-    assert metrics["outcome"] == "completed"
-    assert metrics["acquisition_s"] < 40.0 and metrics["assembly_s"] < 30.0
-    assert metrics["estimation_error_rms_m"] <= 2.0
-    assert metrics["tracking_error_rms_m"] <= 3.0
-    assert metrics["min_pair_distance_m"] >= sc.formation.separation_min_m
-    assert metrics["tracking_error_rms_run_m"] > metrics["tracking_error_rms_m"]  # the sweep
-
-
-def test_a_10_s_radar_blackout_is_lost_then_reacquired() -> None:
-    sc = with_overrides(PAPER, ["radar.outages_s=[[30.0, 40.0]]"])
-    metrics, rec = simulate(sc, duration_s=60.0)
-    phases = _phases(rec.phase, rec.t_s)
-    assert [p for _, p in phases] == ["acquire", "track", "reacquire", "track"]
-    lost_at, back_at = phases[2][0], phases[3][0]
-    assert lost_at == pytest.approx(30.0 + sc.tracker.lost_after_s, abs=0.3)
-    assert 40.0 <= back_at <= 42.0
-    assert metrics["outcome"] == "completed_with_losses" and metrics["lost_events"] == 1
-    assert metrics["estimation_error_max_m"] <= 4.0
-
-
-def test_a_target_never_in_view_is_searched_for_at_the_cue() -> None:
-    sc = with_overrides(PAPER, ["target.initial_xy_m=[30000.0, 30000.0]",
-                                "target.cue_xy_m=[500.0, 500.0]", "target.cue_sigma_m=50.0"])
-    metrics, rec = simulate(sc, duration_s=60.0)
-    assert metrics["outcome"] == "target_not_acquired" and metrics["acquisition_s"] is None
-    assert {p for _, p in _phases(rec.phase, rec.t_s)} == {"acquire"}
-    end = np.asarray(rec.uav_true)[-1, :, :2]
-    assert np.all(np.hypot(*(end - [500.0, 500.0]).T) < 100.0)  # sweeping about the cue
-    assert metrics["min_pair_distance_m"] >= sc.formation.separation_min_m
 
 
 def test_a_new_cue_restarts_the_sweep_about_it() -> None:

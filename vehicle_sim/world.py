@@ -15,8 +15,8 @@ every ``1 / radar.rate_hz`` s after, only inside the field of view and range,
 :func:`vehicle_sim.truth.sample_radar`), each to be sent after its sensor latency (uniform in
 ``radar.latency_s``, its own random stream; none inside ``radar.outages_s``), stamped with the
 time it was taken; at the end of the step the target (:class:`vehicle_sim.truth.TargetTruth`)
-and the navigation errors advance by ``dt_s``. Within a step the radar sees the target extrapolated from ``t_k`` along its
-heading at its speed.
+and the navigation errors advance by ``dt_s``. Within a step the radar sees the target
+extrapolated from ``t_k`` along its heading at its speed.
 
 Random streams are independent per entity, drawn from
 ``SeedSequence(seed, spawn_key=...)`` (target ``(0,)``; vehicle i process noise ``(1, i, 0)``,
