@@ -12,11 +12,17 @@ Mission clock
     world's time ``k·dt``, so ``offset_i = k·dt − time_usec`` whatever its clock (booted
     seconds before the world, or rebooted), and what it sent before is moved onto the
     mission clock with it. Otherwise the first vehicle heard sets the clock (``offset = 0``,
-    so mission time is the world's time and a restarted ground station continues on it),
-    and a vehicle whose time is more than ``clock_jump_s`` off the mission clock — a
+    so mission time is the world's time and a restarted ground station continues on it).
+    Another vehicle without SIM_STEP (a PX4 autopilot, its clock counting from its own boot)
+    is mapped through the station's monotonic clock: with ``a`` a message's arrival time, the
+    least ``a − t_vehicle`` seen (the least-delayed message) estimates each clock against the
+    station's, ``offset_i = min(a − t_i) − min(a − t_ref) + offset_ref`` — NTP's and
+    TIMESYNC's minimum-delay filter, here on every timestamped message, so it errs by the
+    difference of the two links' least delays (exact for equal links). Without arrival
+    times, a vehicle whose time is more than ``clock_jump_s`` off the mission clock — a
     vehicle that rebooted (its ``time_usec`` restarts at 0), or a late joiner on another
-    clock — gets ``offset = now − t_vehicle`` and an event. ``now_s`` is the latest mission
-    time heard.
+    clock — gets ``offset = now − t_vehicle`` and an event; a reboot (time behind by that
+    much) always resets the mapping. ``now_s`` is the latest mission time heard.
 
 Delayed fusion horizon
     Samples are fused at their own timestamps, in time order, on a horizon ``horizon_s``
@@ -189,6 +195,7 @@ class VehicleStream:
     lockstep: bool = False
     odometry_rejected: int = 0
     synced: bool = False  # its offset comes from its SWARMTRACK_SIM_STEP
+    least_lag_s: float | None = None  # least (arrival − its time) seen, station clock
 
     @property
     def system_id(self) -> int:
@@ -206,6 +213,7 @@ class Fusion:
         self.counters = FusionCounters()
         self.last_step_s: float | None = None
         self.fused_s: float | None = None  # the fusion horizon reached so far
+        self.reference: int | None = None  # the vehicle whose clock set the mission clock
         self.events: list[tuple[float | None, str, dict[str, Any]]] = []
         self.verdicts: list[tuple[int, RadarFix, str]] = []
 
@@ -216,18 +224,23 @@ class Fusion:
             v = self.vehicles[index] = VehicleStream(index)
         return v
 
-    def to_mission(self, index: int, vehicle_t_s: float) -> float:
-        """Map vehicle ``index``'s timestamp to mission time (re-basing after a reboot)."""
+    def to_mission(self, index: int, vehicle_t_s: float, arrival_s: float | None = None) -> float:
+        """Map vehicle ``index``'s timestamp to mission time (re-basing after a reboot);
+        ``arrival_s``: when the message arrived, on the station's monotonic clock."""
         v = self.stream(index)
         if self.now_s is None:
             self.now_s = vehicle_t_s
             v.offset_s = 0.0
+            self.reference = index
+        if arrival_s is not None:
+            self._map_by_arrival(index, v, vehicle_t_s, arrival_s)
         t = vehicle_t_s + v.offset_s
         jump = self.config.clock_jump_s
         # behind: a reboot (even of a synced clock); ahead: a late joiner on its own clock
         if t < self.now_s - jump or (t > self.now_s + jump and not v.synced
                                       and not self._alone(index)):
             v.synced = False
+            v.least_lag_s = None
             v.offset_s = self.now_s - vehicle_t_s
             if v.last_t_s is None:  # its first message: another clock, not a reset
                 self.events.append((self.now_s, "vehicle_clock_synced",
@@ -249,6 +262,32 @@ class Fusion:
         self.now_s = t if self.now_s is None else max(self.now_s, t)
         return t
 
+    def _map_by_arrival(self, index: int, v: VehicleStream, vehicle_t_s: float,
+                        arrival_s: float) -> None:
+        """The minimum-delay estimate of an unsynced vehicle's offset (module docstring)."""
+        lag = arrival_s - vehicle_t_s
+        v.least_lag_s = lag if v.least_lag_s is None else min(v.least_lag_s, lag)
+        ref = self.vehicles.get(self.reference) if self.reference is not None else None
+        if v.synced or ref is None or index == self.reference or ref.least_lag_s is None:
+            return
+        want = round(v.least_lag_s - ref.least_lag_s + ref.offset_s, 6)
+        if v.last_t_s is None:
+            v.offset_s = want
+        elif abs(want - v.offset_s) >= _EPS_S:
+            self._move(v, want)
+
+    def _move(self, v: VehicleStream, offset_s: float) -> None:
+        """Vehicle ``v`` onto ``offset_s``, what it already sent moved by the change."""
+        delta = offset_s - v.offset_s
+        v.offset_s = offset_s
+        v.poses = [replace(p, t_s=round(p.t_s + delta, 6)) for p in v.poses]
+        for r in v.radar:
+            r.t_s = round(r.t_s + delta, 6)
+        if v.last_t_s is not None:
+            v.last_t_s = round(v.last_t_s + delta, 6)
+        heard = [u.last_t_s for u in self.vehicles.values() if u.last_t_s is not None]
+        self.now_s = max(heard) if heard else None
+
     def _alone(self, index: int) -> bool:
         """No vehicle but ``index`` has been heard (its clock is the mission's)."""
         return all(i == index or v.last_t_s is None for i, v in self.vehicles.items())
@@ -264,18 +303,12 @@ class Fusion:
         if abs(delta) > self.config.clock_jump_s:
             self.events.append((self.now_s, "vehicle_clock_synced",
                                 {"system_id": v.system_id, "offset_s": round(offset_s, 6)}))
-        v.offset_s = offset_s
-        v.poses = [replace(p, t_s=round(p.t_s + delta, 6)) for p in v.poses]
-        for r in v.radar:
-            r.t_s = round(r.t_s + delta, 6)
-        if v.last_t_s is not None:
-            v.last_t_s = round(v.last_t_s + delta, 6)
-        heard = [u.last_t_s for u in self.vehicles.values() if u.last_t_s is not None]
-        self.now_s = max(heard) if heard else None
+        self._move(v, offset_s)
 
     # -- input ------------------------------------------------------------------------------
-    def on_message(self, index: int, msg: Any) -> str | None:
-        """Take one message of UAV ``index``; returns its type if it was used."""
+    def on_message(self, index: int, msg: Any, arrival_s: float | None = None) -> str | None:
+        """Take one message of UAV ``index`` (``arrival_s``: when it arrived, on the
+        station's monotonic clock); returns its type if it was used."""
         kind = msg.get_type()
         if kind == "ODOMETRY":
             try:
@@ -288,7 +321,7 @@ class Fusion:
                                         {"system_id": v.system_id, "reason": str(err)}))
                 v.odometry_rejected += 1
                 return None
-            t = self.to_mission(index, pose.time_s)
+            t = self.to_mission(index, pose.time_s, arrival_s)
             cov = self.default_nav_cov if pose.covariance is None else pose.covariance
             vel = np.zeros(3) if pose.velocity_mps is None else pose.velocity_mps
             v = self.stream(index)
@@ -300,7 +333,7 @@ class Fusion:
             while len(v.poses) > 2 and v.poses[0].t_s < keep_after:
                 v.poses.pop(0)
         elif kind == "SWARMTRACK_RADAR":
-            t = self.to_mission(index, float(msg.time_usec) * 1e-6)
+            t = self.to_mission(index, float(msg.time_usec) * 1e-6, arrival_s)
             self.counters.radar_received += 1
             z = np.array([msg.range_m, msg.azimuth_rad, msg.elevation_rad], dtype=float)
             if np.all(np.isfinite(z)):
@@ -312,7 +345,7 @@ class Fusion:
         elif kind == "SWARMTRACK_SIM_STEP":
             vehicle_t = float(msg.time_usec) * 1e-6
             self.sync(index, round(int(msg.step) * int(msg.dt_usec) * 1e-6 - vehicle_t, 6))
-            t = self.to_mission(index, vehicle_t)
+            t = self.to_mission(index, vehicle_t, arrival_s)
             v = self.stream(index)
             v.step, v.step_t_s, v.lockstep = int(msg.step), t, bool(msg.lockstep)
         else:

@@ -15,6 +15,9 @@
 - In real time (speed 1), for 3 UAVs (``realtime_*``) and 24 (``realtime_24_uavs_*``):
   latency from a radar message's arrival to the step's last setpoint leaving (p50, p99), the
   control ticks skipped because a step ran late, and the control steps run.
+- Accuracy, real time beside lockstep (``accuracy_*``): the 3-UAV swarm flown for the same
+  ``realtime_s`` of the same seed both ways, estimation RMS / max and tracking RMS over the
+  track phase, and the real-time estimation RMS as a ratio of lockstep's.
 Wall-clock times here are figures only; the station decides on sim time.
 """
 
@@ -153,7 +156,26 @@ def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
         with _swarm_file(count) as path:
             sc = load_scenario(path)
             station, summary, _ = _run(sc, path, count, realtime_s, lockstep=False)
+            if count == 3:
+                _, locked, _ = _run(sc, path, count, realtime_s, lockstep=True)
+                out.update(_accuracy(summary, locked))
         out.update(_latency(station, summary, prefix))
         if count == sizes[-1]:
             break  # sizes == (3,): one real-time run
+    return out
+
+
+ACCURACY = ("estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
+            "acquisition_s")
+
+
+def _accuracy(realtime: dict[str, Any], lockstep: dict[str, Any]) -> dict[str, Any]:
+    """The same mission in real time and in lockstep, side by side (``accuracy_*``)."""
+    out: dict[str, Any] = {}
+    for name in ACCURACY:
+        out[f"accuracy_realtime_{name}"] = realtime.get(name)
+        out[f"accuracy_lockstep_{name}"] = lockstep.get(name)
+    rt, ls = realtime.get("estimation_error_rms_m"), lockstep.get("estimation_error_rms_m")
+    out["accuracy_estimation_rms_realtime_over_lockstep"] = (
+        round(rt / ls, 3) if rt is not None and ls else None)
     return out

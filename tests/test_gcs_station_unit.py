@@ -151,6 +151,30 @@ def test_vehicle_clocks_seconds_apart_are_mapped_by_their_steps() -> None:
     assert kinds == ["vehicle_clock_synced", "vehicle_clock_synced"]
 
 
+def test_autopilot_clocks_without_steps_are_mapped_by_the_least_delayed_message() -> None:
+    """PX4 autopilots count from their own boot and send no SWARMTRACK_SIM_STEP: clocks 1.3 s
+    ahead and 0.8 s behind (inside the 2 s jump rule, so never re-offset by it) are put on
+    the mission clock within a millisecond by the arrival times (5–30 ms of link delay, 30 s
+    of ODOMETRY at 10 Hz)."""
+    rng = np.random.default_rng(3)
+    f = _fusion()
+    offsets = (0.0, 1.3, -0.8)
+    for k in range(1, 300):
+        world = 10.0 + 0.1 * k
+        for index, off in enumerate(offsets):
+            arrival = 500.0 + world + rng.uniform(0.005, 0.030)
+            f.on_message(index, odometry(world + off, 10.0 * index, 0.0), arrival)
+    for index, off in enumerate(offsets):
+        assert f.vehicles[index].offset_s == pytest.approx(-off, abs=1e-3)
+        assert f.vehicles[index].poses[-1].t_s == pytest.approx(39.9, abs=1e-3)
+    assert f.counters.clock_resets == 0
+    blind = _fusion()  # the same without arrival times: 1.3 s off, unnoticed
+    for k in range(1, 10):
+        for index, off in enumerate(offsets):
+            blind.on_message(index, odometry(10.0 + 0.1 * k + off, 0.0, 0.0))
+    assert blind.vehicles[1].poses[-1].t_s == pytest.approx(10.9 + 1.3)  # world 10.9
+
+
 def _status(armed: bool, main: int, sub: int = 0) -> VehicleStatus:
     return VehicleStatus(armed, (main, sub), False)
 
