@@ -40,6 +40,19 @@ ASSEMBLED_M = 10.0
 DISASSEMBLED_M = 30.0
 
 
+def phase_spans(t_s: Sequence[float], codes: Sequence[float]) -> list[tuple[str, float, float]]:
+    """The recorded phases as ``(phase, first step's time, last step's time)``, in order."""
+    names = {k: p.value for p, k in PHASE_CODES.items()}
+    spans: list[tuple[str, float, float]] = []
+    for t, code in zip(t_s, codes, strict=True):
+        name = names.get(int(code), "unknown")
+        if spans and spans[-1][0] == name:
+            spans[-1] = (name, spans[-1][1], float(t))
+        else:
+            spans.append((name, float(t), float(t)))
+    return spans
+
+
 def next_phase(phase: Phase, tracked: bool, lost: bool,
                slot_errors_m: Sequence[float] | None) -> Phase:
     """The phase after ``phase`` for a step with (``tracked``) or without a track, ``lost``

@@ -26,6 +26,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from gcs.phases import phase_spans
 from gcs.records.mission_dir import (
     ARRAYS,
     METRICS,
@@ -493,6 +494,9 @@ def render_html(mission: Mission, figures: Mapping[str, str]) -> str:
         ("formation mode", s.formation.mode),
         ("controller", s.control.controller),
     ]
+    if "phase" in a and len(a["phase"]) == len(a["t_s"]):
+        facts.append(("phases", ", ".join(f"{p} {t0:g}–{t1:g} s" for p, t0, t1
+                                          in phase_spans(a["t_s"].tolist(), a["phase"].tolist()))))
     fact_rows = "\n".join(f"<tr><th>{esc(k)}</th><td>{esc(v)}</td></tr>" for k, v in facts)
     figs = "\n".join(
         f'<figure><img src="{esc(path)}" alt="{esc(name)}">'

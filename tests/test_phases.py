@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from gcs.phases import ASSEMBLED_M, DISASSEMBLED_M, Phase, next_phase
+from gcs.phases import (
+    ASSEMBLED_M,
+    DISASSEMBLED_M,
+    PHASE_CODES,
+    Phase,
+    next_phase,
+    phase_spans,
+)
 from gcs.pipeline import TrackingPipeline
 from planner.config import load_scenario, resolve_scenario_path
 from planner.search import (
@@ -83,6 +90,14 @@ def test_the_search_orbit_is_flyable_and_keeps_the_link() -> None:
     seen = {tuple(sweep_centre(region, 5.0, 5.0 + k * rev + 1.0, plan.radius_m, speed, reach))
             for k in range(len(sweep_centres(region, plan.radius_m, reach)))}
     assert len(seen) == len(sweep_centres(region, plan.radius_m, reach))  # one per revolution
+
+
+def test_phase_spans_read_a_recording() -> None:
+    codes = [PHASE_CODES[p] for p in (A, A, S, T, T, R, T, H)]
+    t = [0.1 * k for k in range(1, 9)]
+    assert [(p, round(a, 1), round(b, 1)) for p, a, b in phase_spans(t, codes)] == [
+        ("acquire", 0.1, 0.2), ("assemble", 0.3, 0.3), ("track", 0.4, 0.5),
+        ("reacquire", 0.6, 0.6), ("track", 0.7, 0.7), ("hold", 0.8, 0.8)]
 
 
 def test_a_new_cue_restarts_the_sweep_about_it() -> None:

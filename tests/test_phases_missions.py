@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.phases import PHASE_CODES
+from gcs.phases import phase_spans
 from planner.config import load_scenario, resolve_scenario_path, with_overrides
 from swarmtrack.offline import simulate
 
@@ -16,12 +16,7 @@ PAPER = load_scenario(resolve_scenario_path("paper"))
 
 
 def _phases(rec_phase: list[float], t: list[float]) -> list[tuple[float, str]]:
-    names = {code: p.value for p, code in PHASE_CODES.items()}
-    out = []
-    for k, code in enumerate(rec_phase):
-        if not out or out[-1][1] != names[int(code)]:
-            out.append((round(t[k], 1), names[int(code)]))
-    return out
+    return [(round(t0, 1), name) for name, t0, _ in phase_spans(t, rec_phase)]
 
 
 def test_a_target_600_m_off_cued_300_m_wrong_is_found_then_tracked() -> None:
