@@ -325,6 +325,9 @@ class Fusion:
             cov = self.default_nav_cov if pose.covariance is None else pose.covariance
             vel = np.zeros(3) if pose.velocity_mps is None else pose.velocity_mps
             v = self.stream(index)
+            k = bisect_left(v.poses, t - _EPS_S, key=lambda p: p.t_s)
+            if k < len(v.poses) and v.poses[k].t_s <= t + _EPS_S:
+                return str(kind)  # a repeat (a lockstep world resends its step's telemetry)
             if self.fused_s is not None and t <= self.fused_s + _EPS_S:
                 self.counters.odometry_late += 1
             insort(v.poses, Pose(t, pose.state, cov, vel, pose.yaw_rate_rad_s or 0.0),

@@ -6,7 +6,8 @@ phase           the swarm
 ``acquire``     has no track: holds its course while returns are being confirmed into one,
                 else sweeps the cue's region (:mod:`planner.search`)
 ``assemble``    has a track and flies to its slots; the track phase begins once every
-                member stands within ``ASSEMBLED_M`` of its slot
+                member stands within ``ASSEMBLED_M`` of its slot (its distance, height
+                included, plus 30 m per radian of heading error)
 ``track``       tracks in formation; back to ``assemble`` if the members end up farther
                 than ``DISASSEMBLED_M`` (RMS) from their slots (a late vehicle joined far
                 away)

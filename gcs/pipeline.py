@@ -51,6 +51,10 @@ from planner.unscented import SigmaWeights
 
 # a swarm whose UAVs are within this RMS distance of their slots is flying in formation
 JOIN_RESIDUAL_M = 10.0
+# the share of its spare speed (V_max − V_target) a UAV closes on its slot with when assembling
+ASSEMBLY_SPARE_FRACTION = 0.8
+# a UAV's heading error counts this much towards its distance from its slot (0.33 rad: 10 m)
+SLOT_HEADING_M_PER_RAD = 30.0
 # without a track, the swarm holds its course this long after the start or the last return
 # (returns being confirmed into a track), then sweeps the cue's region
 SEARCH_AFTER_S = 1.0
@@ -137,6 +141,7 @@ class TrackingPipeline:
         self.phase = Phase.ACQUIRE
         self.first_step_s: float | None = None
         self.search: _Search | None = None
+        self.assembly: dict[int, FloatArray] = {}  # each UAV's offset from its slot
         tc = scenario.target
         self.cue = SearchRegion.of(np.array(tc.cue_xy_m or tc.initial_xy_m, dtype=float),
                                    tc.cue_sigma_m)
@@ -359,6 +364,9 @@ class TrackingPipeline:
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
+        if region is None:
+            self._assemble(ids, uav_beliefs, refs, dt_s, out)
+            refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)  # the offsets' too
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                                     for o in self.obstacles if o.height_m >= float(np.min(alt))],
@@ -443,6 +451,40 @@ class TrackingPipeline:
         d = float(np.hypot(*(np.asarray(belief[:2], dtype=float) - centre_xy)))
         return max(TURN_FRACTION * a.yaw_rate_limit_radps * max(r, d - r), a.speed_min_mps)
 
+    def _assemble(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
+                  refs: FloatArray, dt_s: float, out: StepOutput) -> None:
+        """In the ``assemble`` phase each UAV's references ``refs [N+1, I, 5]`` start where
+        it is and reach its slot at a closing speed the airframe can fly: 0.8 of the speed
+        it has to spare over the target's, at least ``formation.range_rate_max_mps`` (half
+        of it lost a target found by the sweep while the swarm flew to its slots). Each
+        UAV's offset from its slot is taken when the phase begins (or the UAV joins) and
+        shrinks by that speed per second, along the horizon too, into the track phase until
+        it is gone (the phase changes at 10 m: clearing it then would jump the reference).
+        Without it the references jumped 30 m at a real-time start and CILQG flew the gap
+        at 45 and 10 m/s by turns for 15 s (tight turns, seed 11)."""
+        if out.phase not in (Phase.ASSEMBLE, Phase.TRACK):
+            self.assembly.clear()
+            return
+        a, f = self.scenario.airframe, self.scenario.formation
+        v_t = 0.0 if out.target_mean is None else abs(float(out.target_mean[3]))
+        rate = max(f.range_rate_max_mps, ASSEMBLY_SPARE_FRACTION * (a.speed_max_mps - v_t))
+        steps = np.arange(refs.shape[0])[:, None] * self.problem.dt_s * rate  # [N+1, 1]
+        for slot, i in enumerate(ids):
+            if i in self.assembly:
+                self.assembly[i] = _shrunk(self.assembly[i], rate * dt_s)
+            elif out.phase is Phase.ASSEMBLE:
+                here = np.asarray(uav_beliefs[i][0][:3], dtype=float)
+                self.assembly[i] = here - refs[0, slot, :3]
+            else:
+                continue
+            off = self.assembly[i]
+            norm = float(np.linalg.norm(off))
+            if norm == 0.0:  # in its slot: the track phase's references from here on
+                del self.assembly[i]
+                continue
+            left = np.clip(norm - steps, 0.0, None) / norm  # [N+1, 1]
+            refs[:, slot, :3] += left * off[None, :]
+
     def _note_phase(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                     refs: FloatArray, searching: bool, out: StepOutput) -> None:
         """The step's phase (:func:`gcs.phases.next_phase`) from the members' distance to
@@ -450,8 +492,12 @@ class TrackingPipeline:
         start had left out (never in a standoff orbit)."""
         errors = None
         if not searching and ids:
-            here = np.array([uav_beliefs[i][0][:3] for i in ids])
-            errors = np.linalg.norm(here - refs[0, :, :3], axis=1).tolist()  # height too
+            here = np.array([uav_beliefs[i][0] for i in ids])
+            # height counts, and heading: a UAV crossing its slot on another course is not
+            # in it (it overshot by 25 m after a real-time start, still in the track phase)
+            heading = np.abs(wrap_angle(here[:, 4] - refs[0, :, 4]))
+            errors = (np.linalg.norm(here[:, :3] - refs[0, :, :3], axis=1)
+                      + SLOT_HEADING_M_PER_RAD * heading).tolist()
         was = self.phase
         self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, errors)
         if self.phase is Phase.TRACK and was is not Phase.TRACK and self.orbit is None:
@@ -566,3 +612,9 @@ class TrackingPipeline:
             np.stack([p[2] for p in problems]), np.tile(obstacles, (len(problems), 1, 1)), warm)
         share = (time.perf_counter() - ts) / len(problems)
         return results, [share] * len(problems)
+
+
+def _shrunk(offset: FloatArray, by_m: float) -> FloatArray:
+    """``offset`` shortened by ``by_m`` towards zero (zero once shorter)."""
+    norm = float(np.linalg.norm(offset))
+    return offset * (max(norm - by_m, 0.0) / norm) if norm > 0.0 else offset

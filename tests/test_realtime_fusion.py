@@ -17,7 +17,7 @@ import pytest
 
 from planner.config import scenario_to_toml
 from swarmtrack.launch import free_base_port, launch_sim
-from tests.support.station import events, run_station, scenario
+from tests.support.station import run_station, scenario
 
 pytestmark = pytest.mark.integration
 
@@ -49,7 +49,9 @@ def test_misaligned_rates_latencies_and_clocks_track_in_real_time(tmp_path: Path
     assert summary["mode"] == "realtime" and summary["outcome"] == "completed"
     # every clock on the world's: the steps span the mission, none skipped wholesale
     assert summary["control_steps"] >= 0.9 * DURATION_S / sc.scenario.dt_s
-    assert len(events(station, "vehicle_clock_synced")) >= 2
+    for index, offset in enumerate(OFFSETS_S):  # each clock mapped by its steps, exactly
+        v = station.fusion.vehicles[index]
+        assert v.synced and v.offset_s == pytest.approx(-offset, abs=1e-6)
     assert station.pipeline.ukf is not None and station.pipeline.ukf._motion
     # the returns fused at their own times, nearly all of them
     assert summary["radar_used"] >= 0.95 * summary["radar_received"] - 30
