@@ -338,6 +338,8 @@ class TrackingPipeline:
                 region = SearchRegion.of(mean[:2], sigma_xy)
         else:
             region = self._acquire_region(t_s)
+        if not ids:
+            region = None  # nobody to sweep with (every vehicle silent or released)
         t2 = time.perf_counter()
         out.ukf_time_s, self.fuse_time_s = self.fuse_time_s + t2 - t1, 0.0
         if region is None and self.ukf is None:

@@ -114,3 +114,13 @@ def test_a_new_cue_restarts_the_sweep_about_it() -> None:
     out = pipe.command(1.6, beliefs, 0.1)
     assert out.phase is Phase.ACQUIRE and out.formation is not None
     assert np.allclose(pipe.search.centre_xy_m, [900.0, 900.0])
+
+
+def test_no_members_no_sweep_and_no_crash() -> None:
+    """Every vehicle silent or released while acquiring: nothing to command (a sweep of no
+    UAVs divided by zero)."""
+    pipe = TrackingPipeline(PAPER)
+    for k in range(30):
+        pipe.fuse(0.1 * k, [], {})
+        out = pipe.command(0.1 * k, {}, 0.1)
+    assert out.phase is Phase.ACQUIRE and out.commands == {} and pipe.search is None
