@@ -297,9 +297,15 @@ class Fusion:
         SWARMTRACK_SIM_STEP), moving what it already sent by the change."""
         v = self.stream(index)
         delta = offset_s - v.offset_s
-        v.synced = True
         if abs(delta) < _EPS_S:
+            v.synced = True
             return
+        if abs(delta) > self.config.clock_jump_s and self.last_step_s is not None:
+            # steps ran on the mission clock, and this vehicle's world is another one (an
+            # emulator process restarted at step 0): it stays on the clock the jump rule gave
+            v.synced = False
+            return
+        v.synced = True
         if abs(delta) > self.config.clock_jump_s:
             self.events.append((self.now_s, "vehicle_clock_synced",
                                 {"system_id": v.system_id, "offset_s": round(offset_s, 6)}))

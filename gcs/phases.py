@@ -7,7 +7,9 @@ phase           the swarm
                 else sweeps the cue's region (:mod:`planner.search`)
 ``assemble``    has a track and flies to its slots; the track phase begins once every
                 member stands within ``ASSEMBLED_M`` of its slot (its distance, height
-                included, plus 30 m per radian of heading error)
+                included, plus 30 m per radian of heading error), or once the assembly's
+                references have reached the slots (a formation the swarm cannot hold to
+                10 m, Table 2's case 4, still gets a track phase)
 ``track``       tracks in formation; back to ``assemble`` if the members end up farther
                 than ``DISASSEMBLED_M`` (RMS) from their slots (a late vehicle joined far
                 away)
@@ -55,9 +57,10 @@ def phase_spans(t_s: Sequence[float], codes: Sequence[float]) -> list[tuple[str,
 
 
 def next_phase(phase: Phase, tracked: bool, lost: bool,
-               slot_errors_m: Sequence[float] | None) -> Phase:
+               slot_errors_m: Sequence[float] | None, assembled: bool = False) -> Phase:
     """The phase after ``phase`` for a step with (``tracked``) or without a track, ``lost``
-    or not, each member ``slot_errors_m`` from its slot (None: no slots)."""
+    or not, each member ``slot_errors_m`` from its slot (None: no slots); ``assembled``:
+    the assembly's references have reached the slots (what error is left is tracking)."""
     if phase is Phase.HOLD:
         return phase
     if not tracked:
@@ -70,4 +73,4 @@ def next_phase(phase: Phase, tracked: bool, lost: bool,
         far = bool(errors) and math.sqrt(sum(e * e for e in errors) / len(errors)) > (
             DISASSEMBLED_M)
         return Phase.ASSEMBLE if far else Phase.TRACK
-    return Phase.TRACK if near else Phase.ASSEMBLE
+    return Phase.TRACK if near or (assembled and phase is Phase.ASSEMBLE) else Phase.ASSEMBLE

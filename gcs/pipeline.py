@@ -142,6 +142,7 @@ class TrackingPipeline:
         self.first_step_s: float | None = None
         self.search: _Search | None = None
         self.assembly: dict[int, FloatArray] = {}  # each UAV's offset from its slot
+        self.assembled = False  # every assembly offset has reached the slot
         tc = scenario.target
         self.cue = SearchRegion.of(np.array(tc.cue_xy_m or tc.initial_xy_m, dtype=float),
                                    tc.cue_sigma_m)
@@ -466,6 +467,7 @@ class TrackingPipeline:
         at 45 and 10 m/s by turns for 15 s (tight turns, seed 11)."""
         if out.phase not in (Phase.ASSEMBLE, Phase.TRACK):
             self.assembly.clear()
+            self.assembled = False
             return
         a, f = self.scenario.airframe, self.scenario.formation
         v_t = 0.0 if out.target_mean is None else abs(float(out.target_mean[3]))
@@ -481,11 +483,14 @@ class TrackingPipeline:
                 continue
             off = self.assembly[i]
             norm = float(np.linalg.norm(off))
-            if norm == 0.0:  # in its slot: the track phase's references from here on
-                del self.assembly[i]
-                continue
-            left = np.clip(norm - steps, 0.0, None) / norm  # [N+1, 1]
-            refs[:, slot, :3] += left * off[None, :]
+            if norm > 0.0:
+                left = np.clip(norm - steps, 0.0, None) / norm  # [N+1, 1]
+                refs[:, slot, :3] += left * off[None, :]
+        # every member's references in its slot: the assembly is over, the next step tracks
+        self.assembled = out.phase is Phase.ASSEMBLE and all(
+            i in self.assembly and not np.any(self.assembly[i]) for i in ids)
+        if out.phase is Phase.TRACK:  # in its slot: the track phase's references from here on
+            self.assembly = {i: o for i, o in self.assembly.items() if np.any(o)}
 
     def _note_phase(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                     refs: FloatArray, searching: bool, out: StepOutput) -> None:
@@ -501,7 +506,8 @@ class TrackingPipeline:
             errors = (np.linalg.norm(here[:, :3] - refs[0, :, :3], axis=1)
                       + SLOT_HEADING_M_PER_RAD * heading).tolist()
         was = self.phase
-        self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, errors)
+        self.phase = out.phase = next_phase(was, self.ukf is not None, out.target_lost, errors,
+                                            self.assembled)
         if self.phase is Phase.TRACK and was is not Phase.TRACK and self.orbit is None:
             self._refilter(self.scenario.tracker.uav_motion_coupling)
 

@@ -323,7 +323,8 @@ class GroundStation:
                 self.event(None, "vehicle_statustext", {
                     "system_id": index + 1, "severity": int(msg.severity), "text": text})
             else:
-                self.fusion.on_message(index, msg, t0)
+                # arrival times map clocks only in real time (lockstep's sim time is not wall)
+                self.fusion.on_message(index, msg, t0 if self.mode == "realtime" else None)
                 if kind == "SWARMTRACK_RADAR":
                     self.control.note_radar(self.clock_s(), t0)
                 elif kind == "SWARMTRACK_SIM_STEP" and self.mode is None and msg.lockstep:

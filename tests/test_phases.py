@@ -49,9 +49,17 @@ A, S, T, R, H = Phase.ACQUIRE, Phase.ASSEMBLE, Phase.TRACK, Phase.REACQUIRE, Pha
     (H, True, False, [1.0], H),
     (H, False, False, None, H),
 ])
-def test_next_phase(phase: Phase, tracked: bool, lost: bool, errors: list[float] | None,
-                    expected: Phase) -> None:
+def test_next_phase(phase: Phase, tracked: bool, lost: bool,
+                                      errors: list[float] | None, expected: Phase) -> None:
     assert next_phase(phase, tracked, lost, errors) is expected
+
+
+def test_an_assembly_whose_references_reached_the_slots_ends_in_track() -> None:
+    """A formation the swarm cannot hold to 10 m (Table 2's case 4) still gets a track
+    phase once the assembly's references are in the slots."""
+    assert next_phase(S, True, False, [25.0, 3.0], assembled=True) is T
+    assert next_phase(A, True, False, [25.0, 3.0], assembled=True) is S  # first, assemble
+    assert next_phase(R, True, False, [25.0], assembled=True) is S
 
 
 @pytest.mark.parametrize("radius_m", [100.0, 900.0, 1500.0, 4000.0])
