@@ -18,7 +18,10 @@ Mission clock
     least ``a − t_vehicle`` seen (the least-delayed message) estimates each clock against the
     station's, ``offset_i = min(a − t_i) − min(a − t_ref) + offset_ref`` — NTP's and
     TIMESYNC's minimum-delay filter, here on every timestamped message, so it errs by the
-    difference of the two links' least delays (exact for equal links). Without arrival
+    difference of the two links' least delays (exact for equal links; the station gives
+    arrival times in real time only, where sim time runs with the wall). Once steps have run,
+    a SIM_STEP that would move a vehicle by more than ``clock_jump_s`` comes from another
+    world (an emulator restarted at step 0) and is not followed. Without arrival
     times, a vehicle whose time is more than ``clock_jump_s`` off the mission clock — a
     vehicle that rebooted (its ``time_usec`` restarts at 0), or a late joiner on another
     clock — gets ``offset = now − t_vehicle`` and an event; a reboot (time behind by that
