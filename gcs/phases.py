@@ -7,9 +7,9 @@ phase           the swarm
                 else sweeps the cue's region (:mod:`planner.search`)
 ``assemble``    has a track and flies to its slots; the track phase begins once every
                 member stands within ``ASSEMBLED_M`` of its slot (its distance, height
-                included, plus 30 m per radian of heading error), or once the assembly's
-                references have reached the slots (a formation the swarm cannot hold to
-                10 m, Table 2's case 4, still gets a track phase)
+                included, plus 30 m per radian of heading error), or 10 s after the
+                assembly's references reached the slots (a formation the swarm cannot hold
+                to 10 m, Table 2's case 4, still gets a track phase)
 ``track``       tracks in formation; back to ``assemble`` if the members end up farther
                 than ``DISASSEMBLED_M`` (RMS) from their slots (a late vehicle joined far
                 away)

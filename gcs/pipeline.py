@@ -53,6 +53,8 @@ from planner.unscented import SigmaWeights
 JOIN_RESIDUAL_M = 10.0
 # the share of its spare speed (V_max − V_target) a UAV closes on its slot with when assembling
 ASSEMBLY_SPARE_FRACTION = 0.8
+# once the assembly's references are in the slots, the track phase begins within this long
+ASSEMBLY_SETTLE_S = 10.0
 # a UAV's heading error counts this much towards its distance from its slot (0.33 rad: 10 m)
 SLOT_HEADING_M_PER_RAD = 30.0
 # without a track, the swarm holds its course this long after the start or the last return
@@ -142,7 +144,8 @@ class TrackingPipeline:
         self.first_step_s: float | None = None
         self.search: _Search | None = None
         self.assembly: dict[int, FloatArray] = {}  # each UAV's offset from its slot
-        self.assembled = False  # every assembly offset has reached the slot
+        self.assembled = False  # every assembly offset has reached the slot and settled
+        self.assembly_done_s: float | None = None
         tc = scenario.target
         self.cue = SearchRegion.of(np.array(tc.cue_xy_m or tc.initial_xy_m, dtype=float),
                                    tc.cue_sigma_m)
@@ -368,7 +371,7 @@ class TrackingPipeline:
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
         if region is None:
-            self._assemble(ids, uav_beliefs, refs, dt_s, out)
+            self._assemble(t_s, ids, uav_beliefs, refs, dt_s, out)
             refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)  # the offsets' too
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
@@ -454,8 +457,9 @@ class TrackingPipeline:
         d = float(np.hypot(*(np.asarray(belief[:2], dtype=float) - centre_xy)))
         return max(TURN_FRACTION * a.yaw_rate_limit_radps * max(r, d - r), a.speed_min_mps)
 
-    def _assemble(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
-                  refs: FloatArray, dt_s: float, out: StepOutput) -> None:
+    def _assemble(self, t_s: float, ids: list[int],
+                  uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], refs: FloatArray,
+                  dt_s: float, out: StepOutput) -> None:
         """In the ``assemble`` phase each UAV's references ``refs [N+1, I, 5]`` start where
         it is and reach its slot at a closing speed the airframe can fly: 0.8 of the speed
         it has to spare over the target's, at least ``formation.range_rate_max_mps`` (half
@@ -467,7 +471,7 @@ class TrackingPipeline:
         at 45 and 10 m/s by turns for 15 s (tight turns, seed 11)."""
         if out.phase not in (Phase.ASSEMBLE, Phase.TRACK):
             self.assembly.clear()
-            self.assembled = False
+            self.assembled, self.assembly_done_s = False, None
             return
         a, f = self.scenario.airframe, self.scenario.formation
         v_t = 0.0 if out.target_mean is None else abs(float(out.target_mean[3]))
@@ -486,9 +490,15 @@ class TrackingPipeline:
             if norm > 0.0:
                 left = np.clip(norm - steps, 0.0, None) / norm  # [N+1, 1]
                 refs[:, slot, :3] += left * off[None, :]
-        # every member's references in its slot: the assembly is over, the next step tracks
-        self.assembled = out.phase is Phase.ASSEMBLE and all(
+        # every member's references in its slot for ASSEMBLY_SETTLE_S: the assembly is over,
+        # what error is left is tracking error (the UAVs that can close it have by then)
+        done = out.phase is Phase.ASSEMBLE and all(
             i in self.assembly and not np.any(self.assembly[i]) for i in ids)
+        if not done:
+            self.assembly_done_s = None
+        elif self.assembly_done_s is None:
+            self.assembly_done_s = t_s
+        self.assembled = done and t_s - (self.assembly_done_s or t_s) >= ASSEMBLY_SETTLE_S
         if out.phase is Phase.TRACK:  # in its slot: the track phase's references from here on
             self.assembly = {i: o for i, o in self.assembly.items() if np.any(o)}
 

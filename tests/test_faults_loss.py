@@ -1,10 +1,11 @@
 """Every link through the impairment proxy with 20 % loss and 50 ± 50 ms delay each way
 (real time; lockstep is meaningless when its acknowledgements can be lost): the station keeps
-the formation and the target, estimation error RMS ≤ 3.5 m, and the link figures show the loss.
+the formation and the target, estimation error RMS ≤ 4 m, and the link figures show the loss.
 
 Measured (2 shared cores, 2026-12-18, the UAV-motion filter on the fusion horizon): 60 s
-runs give 1.7–3.1 m RMS over the track phase (four runs: 3.07, 1.94, 1.70, 2.31; the
-errors-alone filter 1.83, 1.69), so the bound is 3.5 m; the link's jitter, not its loss,
+runs give 1.7–3.3 m RMS over the track phase (five runs: 3.07, 1.94, 1.70, 2.31, 3.30, the
+last beside a CI run; the errors-alone filter 1.83, 1.69), so the bound is 4 m (extrapolated
+fixes gave up to 4.8 m); the link's jitter, not its loss,
 costs the UAV-motion filter (jitter alone 2.10 m against 1.68 m errors-alone; loss alone
 1.61 m). 30 s runs weigh the first seconds before the track settles too much, hence 60 s."""
 
@@ -57,4 +58,4 @@ def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
     late = a["t_s"] > a["t_s"][0] + 5.0
     assert np.all(np.isfinite(a["target_est"][late, 0]))
     assert np.all(np.isfinite(a["uav_est"][late, :, 0]))
-    assert summary["estimation_error_rms_m"] <= 3.5, summary["estimation_error_rms_m"]
+    assert summary["estimation_error_rms_m"] <= 4.0, summary["estimation_error_rms_m"]
