@@ -307,7 +307,8 @@ class TrackingPipeline:
                           for o in self.obstacles if o.height_m >= lowest]).reshape(-1, 3)
         turned = guard_separation(means, {i: out.commands[i] for i in means},
                                   self.scenario.formation.separation_min_m,
-                                  self.scenario.airframe, obstacles=walls)
+                                  self.scenario.airframe, obstacles=walls,
+                                  covariances={i: uav_beliefs[i][1] for i in means})
         for i, u in turned.items():
             out.commands[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)

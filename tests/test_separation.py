@@ -82,3 +82,49 @@ def test_random_encounters_keep_the_minimum_and_never_make_things_worse() -> Non
         assert kept >= min(free, D_MIN) - 0.5, (states, commands, kept, free)
     assert unguarded_conflicts >= 10  # the cases do test something
 
+
+
+def _fly_believed(states: list[list[float]], commands: list[list[float]],
+                  errors: np.ndarray, cov: np.ndarray | None,
+                  seconds: float = 12.0, dt: float = 0.1) -> float:
+    """As :func:`_fly`, guarded, but the guard sees each UAV where its navigation says
+    (truth plus a bias ``errors [I, 3]``, as a Gauss–Markov error over its 10 s correlation
+    time), with covariance ``cov`` (none: it takes the beliefs as exact). The smallest true
+    pair distance over the flight."""
+    s = {i: np.array(x, dtype=float) for i, x in enumerate(states)}
+    closest = np.inf
+    for _ in range(int(round(seconds / dt))):
+        c = {i: np.array(commands[i], dtype=float) for i in s}
+        believed = {i: s[i] + np.r_[errors[i], 0.0, 0.0] for i in s}
+        covs = None if cov is None else {i: cov for i in s}
+        c.update(guard_separation(believed, c, D_MIN, AF, covariances=covs))
+        for i in s:
+            s[i] = uav_step(s[i], clip_input(c[i], AF), dt)
+        p = np.stack([s[i][:3] for i in sorted(s)])
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(s)) * 1e9
+        closest = min(closest, float(d.min()))
+    return closest
+
+
+def test_navigation_error_is_kept_out_of_the_minimum() -> None:
+    """The guard sees beliefs, not truth (stress stop-and-go, seed 1: a pair 16.0 m apart by
+    its beliefs passed 12.5 m apart). 200 seeded head-on-to-crossing pairs, each belief off by
+    a draw of the paper's navigation error (σ 1 m across, 1.5 m up): given the beliefs'
+    covariance, no pair passes inside 15 m; taking the beliefs as exact, some do."""
+    rng = np.random.default_rng(161)
+    cov = np.diag([1.0, 1.0, 2.25])
+    worst_exact, worst_cov = np.inf, np.inf
+    for _ in range(200):
+        a = rng.uniform(-np.pi, np.pi)
+        gap = rng.uniform(150.0, 300.0)
+        other = np.array([gap * np.cos(a), gap * np.sin(a)])
+        # flying at each other, off by up to 0.3 rad: head-on to crossing
+        b0 = a + rng.uniform(-0.3, 0.3)
+        b1 = a + np.pi + rng.uniform(-0.3, 0.3)
+        states = [[0.0, 0.0, 300.0, 0.0, b0], [*other, 300.0 + rng.uniform(-3, 3), 0.0, b1]]
+        commands = [[rng.uniform(15, 45), 0.0, 0.0] for _ in range(2)]
+        errors = rng.normal(0.0, np.sqrt(np.diag(cov)), (2, 3))
+        worst_exact = min(worst_exact, _fly_believed(states, commands, errors, None))
+        worst_cov = min(worst_cov, _fly_believed(states, commands, errors, cov))
+    assert worst_cov >= D_MIN, worst_cov
+    assert worst_exact < D_MIN - 1.0, worst_exact  # the cases do test the covariance
