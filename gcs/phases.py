@@ -39,7 +39,7 @@ class Phase(StrEnum):
 
 PHASES = tuple(p.value for p in Phase)
 PHASE_CODES = {p: k for k, p in enumerate(Phase)}
-ASSEMBLED_M = 10.0
+ASSEMBLED_M = 5.0
 DISASSEMBLED_M = 30.0
 
 

@@ -55,6 +55,9 @@ JOIN_RESIDUAL_M = 10.0
 ASSEMBLY_SPARE_FRACTION = 0.8
 # once the assembly's references are in the slots, the track phase begins within this long
 ASSEMBLY_SETTLE_S = 10.0
+# the separation guard's margin for navigation error is at most this share of the formation's
+# separation margin (planner.separation: slots at the planned spacing are no conflict)
+GUARD_MARGIN_SHARE = 0.8
 # a UAV's heading error counts this much towards its distance from its slot (0.33 rad: 10 m)
 SLOT_HEADING_M_PER_RAD = 30.0
 # without a track, the swarm holds its course this long after the start or the last return
@@ -308,7 +311,9 @@ class TrackingPipeline:
         turned = guard_separation(means, {i: out.commands[i] for i in means},
                                   self.scenario.formation.separation_min_m,
                                   self.scenario.airframe, obstacles=walls,
-                                  covariances={i: uav_beliefs[i][1] for i in means})
+                                  covariances={i: uav_beliefs[i][1] for i in means},
+                                  margin_cap_m=GUARD_MARGIN_SHARE
+                                  * self.scenario.formation.separation_margin_m)
         for i, u in turned.items():
             out.commands[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)

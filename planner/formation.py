@@ -60,6 +60,32 @@ def formation_angles(alpha_rad: float, rotation_rad: float, count: int) -> Float
     return rotation_rad + slot_offsets(count) * alpha_rad
 
 
+def slot_bearings(alpha_rad: float, range_m: float, rotation_rad: float, offsets: FloatArray,
+                  speed_mps: float, turn_rate_radps: float) -> tuple[FloatArray, FloatArray]:
+    r"""The target's bearing from each slot's boresight, ``b_i [I]``, and its derivatives
+    ``∂b_i/∂(α, R, δ) [I, 3]``, for a formation turning with the target.
+
+    A slot at ``a_i = δ + c_i α`` moves with body velocity ``[V + ωR cos a, ωR sin a]`` (see
+    :func:`reference_inputs`), so a UAV holding it flies the course
+
+    .. math:: ψ_i = \operatorname{atan2}(ωR \sin a_i,\ V + ωR \cos a_i)
+
+    off the target's heading, and its side-looking radar sees the target at ``b_i = a_i − ψ_i``
+    (``a_i`` when straight). In a turn towards the formation's side (``ω < 0``) both outer
+    slots' bearings grow: at 30 m/s, 0.12 rad/s, R = 100 m and α = 0.5 by 0.29 rad, past the
+    paper's 0.52 rad half field of view (stress tight turns).
+    """
+    a = rotation_rad + np.asarray(offsets, float) * alpha_rad
+    wr = turn_rate_radps * range_m
+    u, w = wr * np.sin(a), speed_mps + wr * np.cos(a)
+    q = np.maximum(u * u + w * w, 1e-12)
+    dpsi_da = wr * (speed_mps * np.cos(a) + wr) / q
+    dpsi_dr = turn_rate_radps * speed_mps * np.sin(a) / q
+    db_da = 1.0 - dpsi_da
+    jac = np.stack([db_da * offsets, -dpsi_dr, db_da], axis=1)
+    return a - np.arctan2(u, w), jac
+
+
 def reference_states(target_mean: FloatArray, alpha_rad: float, range_m: float,
                      rotation_rad: float, altitudes_m: FloatArray) -> FloatArray:
     """Reference states ``s̄_i`` ``[I, 5]`` for a target belief mean ``[x, y, θ, V, ω]``."""
@@ -226,13 +252,16 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
     jacs: list[list[float]] = []
     names: list[str] = []
     half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
-    if count == 1:
-        vals += [half - delta, half + delta]
-        jacs += [[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]
-    else:
-        vals += [half - alpha - delta, half - alpha + delta]
-        jacs += [[-1.0, 0.0, -1.0], [-1.0, 0.0, 1.0]]
-    names += ["hfov", "hfov"]
+    offs = slot_offsets(count)
+    # |b_i| ≤ half in the estimate's turn and straight on: a target that turns may straighten
+    # at any moment (in a turn away from the formation's side the bearings shrink, and a
+    # formation spread or rotated into that room jumped back when the turn ended)
+    for turn in dict.fromkeys((float(preview[0, 4]), 0.0)):
+        bearing, d_bearing = slot_bearings(alpha, rng, delta, offs, float(preview[0, 3]), turn)
+        for b, db in zip(bearing, d_bearing, strict=True):
+            vals += [half - b, half + b]
+            jacs += [list(-db), list(db)]
+            names += ["hfov", "hfov"]
     if count >= 2:
         lim = cfg.comm_radius_m - cfg.comm_margin_m
         vals.append(lim - 2 * rng * np.sin(alpha))
@@ -243,7 +272,6 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
         jacs.append([2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0])
         names.append("separation")
     if obstacles:
-        offs = slot_offsets(count)
         a = delta + offs * alpha  # [I]
         th = preview[:, 2][:, None]  # [P, 1]
         c, s = np.cos(th), np.sin(th)
@@ -487,11 +515,17 @@ class FormationOptimizer:
             # obstacle's margin; the far preview is a forecast that moves with the turn-rate
             # estimate, so a step that leaves it no worse is taken at the configured rate
             # rather than jumping the formation (and every reference) to meet it at once
-            floor = np.minimum(-FEASIBILITY_TOL, constraints(self.previous).values)
+            prev = constraints(self.previous)
+            floor = np.minimum(-FEASIBILITY_TOL, prev.values)
             prev_near = near_constraints(self.previous)
             floor_near = np.where([n.startswith("obstacle") for n in prev_near.names],
                                   -FEASIBILITY_TOL,
                                   np.minimum(-FEASIBILITY_TOL, prev_near.values))
+            # the field of view moves with the turn-rate estimate, step by step: it is met at
+            # the configured rates, never by a jump (paper_obstacles, seed 1: a formation at
+            # the bound jumped 5 m on the estimate's noise, the tracking maximum 3.1 → 5.4 m)
+            floor = np.where([n == "hfov" for n in prev.names], -np.inf, floor)
+            floor_near = np.where([n == "hfov" for n in prev_near.names], -np.inf, floor_near)
 
             start = self.previous
 

@@ -2,33 +2,39 @@
 
 Each UAV's belief mean ``s_i = [x, y, z, φ, β]`` and command ``u_i = [V, φ̇, β̇]`` predict
 
-    s_i(t_k) = uav_step^k(s_i, u_i),   t_k = k Δ,  k = 0 … K,  K Δ = ``horizon_s``
+    s_i(t_k) = arc^k(s_i, u_i),   t_k = k Δ,  k = 0 … K,  K Δ = ``horizon_s``
 
-(pitch held within ``±φ_max``). Pair ``(i, j)`` conflicts when its predicted distance
-``d_ij(t_k)`` falls below
+(the UAV model's exact arcs under held commands, pitch within ``±φ_max``; between samples
+the pair's relative motion is taken as straight). A pair's clearance along two paths is
 
-    d_min + c σ_ij,   σ_ij² = eᵀ (P_i + P_j) e   (``c`` = ``confidence``, 3)
+    min_t  d_ij(t) − d_min − b − c σ_ij(t),   σ_ij² = eᵀ (P_i + P_j) e
 
-at some ``k ≥ 1`` and that minimum is closer than now (the pair is closing), ``e`` the unit
-vector between the two at the predicted closest approach and ``P [3 × 3]`` the beliefs'
-position covariances: the means are navigation estimates, and a pair predicted to pass at
-exactly ``d_min`` passes closer half of the time (stress stop-and-go, seed 1: 16.0 m apart by
-their beliefs, 12.5 m in truth). A pair already inside and separating is left alone. A
-choice's clearance is the smallest ``d_ij(t_k) − d_min − c σ_ij(t_k)`` over ``k ≥ 1`` between
-the pair and from either to every other UAV. The worst conflicting pair gets, jointly, the
-two commands — each of the yaw rates ``{β̇_i, 0, ±β̇_max/4, ±β̇_max/2, ±3β̇_max/4, ±β̇_max}``
-times the speeds ``{V_i, V_min, V_max}`` — nearest the commanded ones,
+(``c`` = ``confidence``, 3; ``e`` the unit vector between the two; ``P [3 × 3]`` the beliefs'
+position covariances; ``b`` = ``MODEL_BUFFER_M``; the margin ``b + c σ`` at most
+``margin_cap_m``, which the station sets to 80 % of the formation's own separation margin:
+slots planned ``d_min`` plus that margin apart must not be conflicts in themselves): the means
+are navigation estimates, and a pair predicted to pass at exactly ``d_min`` passes closer
+half of the time (stress
+stop-and-go, seed 1: 16.0 m apart by their beliefs, 12.5 m in truth). A closing pair whose
+clearance under the commands is negative is a conflict, the worst first; a pair already
+inside and separating is left alone. A conflict keeps its commands while a way out remains
+after one more prediction step of them (``Δ``, two or more control periods): some pair of
+the candidates below, flown from there, of clearance ≥ 0 — a backup-set safety filter
+(Gurriet et al., 2018), which acts at the last safe moment instead of whenever held commands
+would meet (in the stress tight turns, held commands 3 s ahead put neighbours 25 m apart into
+conflict 172 times, and the guard's bang-bang answers cost 0.6 m of tracking RMS). Otherwise
+the pair gets, jointly, the two commands — each of the yaw rates ``{β̇_i, 0, ±β̇_max/4,
+±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}`` — nearest the
+commanded ones,
 
     |ΔV / (V_max − V_min)|² + |Δβ̇ / β̇_max|²  summed over the two,
 
-among those whose clearance is not negative (a safety filter's least intervention: the
-guard's first version took the most distant pair of choices, and in the stress gap its
-turns cost 8 m of tracking RMS); if none has, the two of the largest clearance. Then the
-next worst pair, up to one pass per UAV. Pitch is never changed
-(the altitude envelope owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a
-closing pair at the paper's speeds; the guard acts only inside ``d_min + c σ`` (4.2 m beyond
-``d_min`` at the paper's 1 m navigation error), so formations flown as planned (neighbours
-``d_min + formation.separation_margin_m`` apart, 5 m) rarely meet it.
+among those of clearance ≥ 0 between the pair and from either to every other UAV (a safety
+filter's least intervention: the guard's first version took the most distant pair of
+choices, and in the stress gap its turns cost 8 m of tracking RMS); if none has, the two of
+the largest clearance. Then the next conflict. Pitch is never changed (the altitude envelope
+owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a closing pair at the
+paper's speeds.
 """
 
 from __future__ import annotations
@@ -37,11 +43,36 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.config import AirframeConfig
-from planner.models import uav_step
 
 HORIZON_S = 3.0
 STEP_S = 0.25
 CONFIDENCE = 3.0
+# the predictor flies exact arcs, the model's Euler steps of 0.1 s lag them in a turn (1.35 m
+# in 1.5 s at 45 m/s and 0.4 rad/s): the choices keep this much more
+MODEL_BUFFER_M = 2.0
+
+
+def arc_step(s: FloatArray, u: FloatArray, h_s: float, pitch_limit_rad: float) -> FloatArray:
+    """The UAV model flown ``h_s`` exactly under a held command (a circular arc: the chord
+    ``V h sinc(β̇h/2)`` along the mid-step heading), the pitch limited to ``±pitch_limit_rad``;
+    ``s [..., 5]``, ``u [..., 3]``. :func:`planner.models.uav_step` is Euler's step of the same
+    model: at 45 m/s and 0.4 rad/s, 0.25 s steps of it fly 6 m off the arc in 3 s, the truth's
+    finer steps do not."""
+    s = np.asarray(s, dtype=float)
+    u = np.asarray(u, dtype=float)
+    v, rate_phi, rate_beta = u[..., 0], u[..., 1], u[..., 2]
+    phi = np.clip(s[..., 3] + rate_phi * h_s, -pitch_limit_rad, pitch_limit_rad)
+    phi_mid = 0.5 * (s[..., 3] + phi)
+    half = 0.5 * rate_beta * h_s
+    chord = v * h_s * np.sinc(half / np.pi) * np.cos(phi_mid)
+    mid = s[..., 4] + half
+    out = s.copy()
+    out[..., 0] += chord * np.cos(mid)
+    out[..., 1] += chord * np.sin(mid)
+    out[..., 2] += v * h_s * np.sin(phi_mid)
+    out[..., 3] = phi
+    out[..., 4] = s[..., 4] + 2.0 * half
+    return out
 
 
 def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: float,
@@ -50,8 +81,7 @@ def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: 
     s = np.asarray(means, dtype=float).copy()
     out = [s[..., :3].copy()]
     for _ in range(int(round(horizon_s / step_s))):
-        s = uav_step(s, commands, step_s)
-        s[..., 3] = np.clip(s[..., 3], -pitch_limit_rad, pitch_limit_rad)
+        s = arc_step(s, commands, step_s, pitch_limit_rad)
         out.append(s[..., :3].copy())
     return np.stack(out)
 
@@ -65,15 +95,22 @@ def _candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
 
 
 def _clearance(pa: FloatArray, pb: FloatArray, cov_ab: FloatArray, d_min_m: float,
-               confidence: float) -> FloatArray:
-    """``[...]``: the smallest ``d − d_min − c σ`` over ``k ≥ 1`` of paths ``pa``, ``pb``
-    ``[K+1, ..., 3]`` (broadcast), ``cov_ab [..., 3, 3]`` the pairs' summed position
-    covariances."""
-    gap = pb[1:] - pa[1:]
+               confidence: float, first: int = 0, cap_m: float = np.inf) -> FloatArray:
+    """``[...]``: the smallest ``d − d_min − c σ`` over ``t ≥ t_first`` of paths ``pa``,
+    ``pb`` ``[K+1, ..., 3]`` (broadcast), ``cov_ab [..., 3, 3]`` the pairs' summed position
+    covariances. Between two samples the pair's relative motion is taken as straight, and
+    its closest point on that segment counts: a head-on pair closing at 50 m/s moves 12.5 m
+    between samples 0.25 s apart, and samples alone missed a pass 12.2 m apart."""
+    g0, g1 = pb[first:-1] - pa[first:-1], pb[first + 1:] - pa[first + 1:]
+    dg = g1 - g0
+    t = np.clip(-np.sum(g0 * dg, axis=-1) / np.maximum(np.sum(dg * dg, axis=-1), 1e-12),
+                0.0, 1.0)
+    gap = g0 + t[..., None] * dg
     d = np.linalg.norm(gap, axis=-1)
     q = np.einsum("...a,...ab,...b->...", gap, cov_ab, gap)
     sigma = np.sqrt(np.clip(q, 0.0, None)) / np.maximum(d, 1e-9)
-    return np.asarray((d - d_min_m - confidence * sigma).min(axis=0))
+    margin = np.minimum(confidence * sigma + MODEL_BUFFER_M, cap_m)
+    return np.asarray((d - d_min_m - margin).min(axis=0))
 
 
 def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArray],
@@ -81,10 +118,12 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
                      horizon_s: float = HORIZON_S,
                      obstacles: FloatArray | None = None,
                      covariances: dict[int, FloatArray] | None = None,
-                     confidence: float = CONFIDENCE) -> dict[int, FloatArray]:
+                     confidence: float = CONFIDENCE,
+                     margin_cap_m: float = np.inf) -> dict[int, FloatArray]:
     """The commands that had to change to keep every pair at least ``d_min_m`` apart (see
     above; ``covariances``: each belief's ``[5 × 5]`` or ``[3 × 3]`` covariance, position
-    first; none: the means are exact); UAVs without a command keep flying as their belief
+    first; none: the means are exact; ``margin_cap_m``: the most the margin beyond ``d_min_m``
+    may be); UAVs without a command keep flying as their belief
     says (straight on). A choice whose path enters one of ``obstacles [K, 3]`` (``x, y,
     radius``, those the UAVs cannot overfly) is never taken while another stays out: turning
     away from a UAV must not fly into a wall."""
@@ -101,54 +140,88 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
     scale = np.array([airframe.speed_max_mps - airframe.speed_min_mps, 1.0,
                       airframe.yaw_rate_limit_radps])
     changed: dict[int, FloatArray] = {}
-    for _ in range(len(ids)):
-        conflict = _worst_conflict(ids, paths, cov, d_min_m, confidence)
+    kept: set[tuple[int, int]] = set()
+    others = {i: [k for k in ids if k != i] for i in ids}
+
+    def score(i: int, j: int, pi: FloatArray, pj: FloatArray, first: int = 0) -> FloatArray:
+        """``[Ci, Cj]``: the clearance of every pair of paths ``pi [K+1, Ci, 3]``, ``pj``,
+        between i and j and from either to the UAVs on their paths, from sample ``first``
+        on; into a wall: −1e6."""
+        out = _clearance(pi[:, :, None, :], pj[:, None, :, :], cov[i] + cov[j], d_min_m,
+                         confidence, first, margin_cap_m)
+        for k in (k for k in others[i] if k != j):
+            other = paths[k][:, None, :]
+            out = np.minimum(out, np.minimum(
+                _clearance(pi, other, cov[i] + cov[k], d_min_m, confidence, first,
+                           margin_cap_m)[:, None],
+                _clearance(pj, other, cov[j] + cov[k], d_min_m, confidence, first,
+                           margin_cap_m)[None, :]))
+        if obstacles is not None and len(obstacles):
+            inside = (_enters(pi, obstacles)[:, None] | _enters(pj, obstacles)[None, :])
+            out = np.where(inside, out - 1e6, out)
+        return np.asarray(out)
+
+    for _ in range(len(ids) * (len(ids) - 1) // 2):
+        conflict = _worst_conflict(ids, paths, cov, d_min_m, confidence, kept, margin_cap_m)
         if conflict is None:
             break
         i, j = conflict
         ci, cj = _candidates(cmd[i], airframe), _candidates(cmd[j], airframe)
+        if np.max(score(i, j, _escapes(means[i], cmd[i], ci, lim, horizon_s),
+                        _escapes(means[j], cmd[j], cj, lim, horizon_s))) >= 0.0:
+            kept.add(conflict)  # after one more step of the commands, a way out remains
+            continue
         pi = predict_positions(np.broadcast_to(means[i], (len(ci), 5)), ci, lim, horizon_s)
         pj = predict_positions(np.broadcast_to(means[j], (len(cj), 5)), cj, lim, horizon_s)
-        # every pair of choices [Ci, Cj]: between i and j, and from either to the UAVs that
-        # keep their commands
-        score = _clearance(pi[:, :, None, :], pj[:, None, :, :], cov[i] + cov[j], d_min_m,
-                           confidence)
-        for k in (k for k in ids if k not in (i, j)):
-            other = paths[k][:, None, :]
-            score = np.minimum(score, np.minimum(
-                _clearance(pi, other, cov[i] + cov[k], d_min_m, confidence)[:, None],
-                _clearance(pj, other, cov[j] + cov[k], d_min_m, confidence)[None, :]))
-        if obstacles is not None and len(obstacles):
-            inside = (_enters(pi, obstacles)[:, None] | _enters(pj, obstacles)[None, :])
-            score = np.where(inside, score - 1e6, score)
+        now = score(i, j, pi, pj)
         cost = (((ci - cmd[i]) / scale) ** 2).sum(axis=1)[:, None] \
             + (((cj - cmd[j]) / scale) ** 2).sum(axis=1)[None, :]
-        if np.any(score >= 0.0):
-            a, b = np.unravel_index(int(np.argmin(np.where(score >= 0.0, cost, np.inf))),
-                                    score.shape)
-        else:
-            a, b = np.unravel_index(int(np.argmax(score)), score.shape)
-            if score[a, b] <= score[0, 0] + 1e-9:
-                break  # nothing does better than the commands: leave them
+        if np.any(now >= 0.0):
+            a, b = np.unravel_index(int(np.argmin(np.where(now >= 0.0, cost, np.inf))),
+                                    now.shape)
+        else:  # the largest clearance; on ties (the pair inside now), what opens it most
+            ahead = score(i, j, pi, pj, first=1)
+            ahead = np.where(now >= now.max() - 1e-6, ahead, -np.inf)
+            a, b = np.unravel_index(int(np.argmax(ahead)), now.shape)
+            if now[a, b] <= now[0, 0] + 1e-9:
+                kept.add(conflict)  # nothing does better than the commands: leave them
+                continue
         for k, c, path, choice in ((i, ci, pi, a), (j, cj, pj, b)):
             if choice:
                 cmd[k], paths[k] = c[choice], path[:, choice, :]
                 changed[k] = cmd[k]
+        kept.add(conflict)
     return changed
 
 
+def _escapes(mean: FloatArray, command: FloatArray, candidates: FloatArray, pitch_limit_rad: float,
+             horizon_s: float) -> FloatArray:
+    """``[K+1, C, 3]``: the command flown for one prediction step (``STEP_S``, two or more
+    control periods), then each candidate to the horizon, on the same time grid as
+    :func:`predict_positions`."""
+    first = arc_step(np.asarray(mean, dtype=float), command, STEP_S, pitch_limit_rad)
+    rest = predict_positions(np.broadcast_to(first, (len(candidates), 5)), candidates,
+                             pitch_limit_rad, horizon_s - STEP_S)
+    here = np.broadcast_to(np.asarray(mean, dtype=float)[:3], (1, len(candidates), 3))
+    return np.concatenate([here, rest])
+
+
 def _worst_conflict(ids: list[int], paths: dict[int, FloatArray], cov: dict[int, FloatArray],
-                    d_min_m: float, confidence: float) -> tuple[int, int] | None:
-    """The closing pair of the most negative clearance (see above), all pairs at once."""
+                    d_min_m: float, confidence: float, settled: set[tuple[int, int]],
+                    cap_m: float) -> tuple[int, int] | None:
+    """The closing pair of the most negative clearance (see above), all pairs at once, but
+    those already ``settled``."""
     p = np.stack([paths[i] for i in ids], axis=1)  # [K+1, I, 3]
     c = np.stack([cov[i] for i in ids])  # [I, 3, 3]
     a, b = np.triu_indices(len(ids), 1)
     d = np.linalg.norm(p[:, b] - p[:, a], axis=2)  # [K+1, P]
     closing = d[1:].min(axis=0) < d[0]
+    if settled:
+        closing &= np.array([(ids[x], ids[y]) not in settled for x, y in zip(a, b, strict=True)])
     if not np.any(closing):
         return None
     a, b = a[closing], b[closing]
-    clear = _clearance(p[:, a], p[:, b], c[a] + c[b], d_min_m, confidence)
+    clear = _clearance(p[:, a], p[:, b], c[a] + c[b], d_min_m, confidence, 0, cap_m)
     worst = int(np.argmin(clear))
     return (ids[a[worst]], ids[b[worst]]) if clear[worst] < 0.0 else None
 

@@ -16,8 +16,10 @@ from planner.formation import (
     predict_track,
     reference_inputs,
     reference_states,
+    slot_bearings,
     slot_offsets,
 )
+from planner.models import target_step
 
 pytestmark = pytest.mark.unit
 
@@ -262,3 +264,58 @@ def test_slots_keep_a_margin_above_the_minimum_separation() -> None:
     assert not r.feasible and "separation" in r.violations
     r, gap = solve(60.0, 5.0)
     assert r.feasible and gap >= 20.0 - 1e-3
+
+
+@pytest.mark.parametrize("turn", [0.0, 0.05, -0.05, -0.12, 0.12])
+def test_slot_bearings_are_the_target_seen_from_slots_flown_through_a_turn(turn: float) -> None:
+    """The bearing is checked against the geometry, not its formula: each slot's course from
+    two positions of the slot 1 ms apart on the target's turning path, its boresight 90° left
+    of that course, the target's direction from the slot against it. Straight, the bearing is
+    the slot angle; turning towards the formation (ω < 0), both outer bearings grow."""
+    x = np.array([10.0, -20.0, 0.4, 30.0, turn])
+    alpha, rng, delta = 0.45, 90.0, 0.05
+    offs = slot_offsets(3)
+    b, _ = slot_bearings(alpha, rng, delta, offs, x[3], x[4])
+    h = 1e-3
+    now = reference_states(x, alpha, rng, delta, ALT)
+    nxt = reference_states(target_step(x, h), alpha, rng, delta, ALT)
+    course = np.arctan2(nxt[:, 1] - now[:, 1], nxt[:, 0] - now[:, 0])
+    seen = np.arctan2(x[1] - now[:, 1], x[0] - now[:, 0])
+    expected = (seen - course - math.pi / 2 + math.pi) % (2 * math.pi) - math.pi
+    np.testing.assert_allclose(b, expected, atol=2e-4)
+    a = delta + offs * alpha
+    if turn == 0.0:
+        np.testing.assert_allclose(b, a, atol=1e-12)
+    if turn < 0.0:
+        assert abs(b[0]) > abs(a[0]) and abs(b[1]) > abs(a[1])
+
+
+def test_slot_bearing_jacobian_matches_finite_differences() -> None:
+    offs = slot_offsets(3)
+    p = np.array([0.4, 80.0, 0.07])
+    _, jac = slot_bearings(*p, offs, 25.0, -0.1)
+    for k, step in enumerate([1e-7, 1e-5, 1e-7]):
+        e = np.zeros(3)
+        e[k] = step
+        fd = (slot_bearings(*(p + e), offs, 25.0, -0.1)[0]
+              - slot_bearings(*(p - e), offs, 25.0, -0.1)[0]) / (2 * step)
+        np.testing.assert_allclose(jac[:, k], fd, rtol=1e-6, atol=1e-8)
+
+
+def test_a_turn_towards_the_formation_narrows_it_to_keep_the_target_in_view() -> None:
+    """At 30 m/s in a 0.12 rad/s turn towards its side the formation's optimum keeps every
+    slot's bearing inside the half field of view less its margin; straight, the same
+    optimiser spreads wider."""
+    s = load_scenario("scenarios/paper.toml")
+    half = 0.5 * s.radar.hfov_rad - s.formation.hfov_margin_rad
+    spreads = {}
+    for turn in (0.0, -0.12):
+        opt = FormationOptimizer(s.formation, s.radar, 4, 0.1)
+        x = np.array([0.0, 0.0, 0.0, 30.0, turn])
+        opt.solve(x, ALT)
+        r = opt.goal_result(x, ALT)
+        assert r.feasible, r.violations
+        b, _ = slot_bearings(r.alpha_rad, r.range_m, r.rotation_rad, slot_offsets(3), 30.0, turn)
+        assert np.all(np.abs(b) <= half + 1e-6), b
+        spreads[turn] = r.alpha_rad
+    assert spreads[-0.12] < spreads[0.0] - 0.05

@@ -2,8 +2,7 @@
 ``scenarios/stress/``: the envelope holds whatever the target does (altitude, separation,
 obstacles, infeasibility reported), and the standoff orbits meet their aims. What is not met
 yet is asserted at what the runs give and said in docs/design.md#standoff: stop-and-go's
-estimation RMS (2.2 m against 2 m) and the S-curve and tight turns' visibility (0.95 against
-0.97)."""
+estimation RMS (2.4 m against 2 m)."""
 
 from __future__ import annotations
 
@@ -59,8 +58,9 @@ def scenario_dt(runs: dict[str, tuple[Any, dict[str, Any]]]) -> float:
 
 
 def test_turns_and_obstacles(runs: dict[str, tuple[Any, dict[str, Any]]]) -> None:
+    # issue 16's aim; 0.941-0.953 before the field of view counted the slots' courses in turns
     for name in ("s_curve", "tight_turns"):
-        assert runs[name][1]["hfov_visible_fraction"] >= 0.93, name  # aim 0.97: not met yet
+        assert runs[name][1]["hfov_visible_fraction"] >= 0.97, name
     scenario, near = runs["obstacles_near"]
     assert near["min_obstacle_clearance_m"] >= scenario.formation.obstacle_margin_m
     scenario, gap = runs["gap"]
