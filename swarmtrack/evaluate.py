@@ -81,8 +81,8 @@ STRESS_CONFIGURATIONS: tuple[Configuration, ...] = tuple(
         ("stop_and_go", "standoff: estimation RMS ≤ 2 m, ≥ 2 UAVs see ≥ 90 %, never lost"),
         ("parked", "standoff: estimation RMS ≤ 2 m, ≥ 2 UAVs see ≥ 90 %, never lost"),
         ("slow_12", "abeam just above V_min: tracked, envelope held"),
-        ("s_curve", "≥ 2 UAVs see ≥ 97 % (not met yet)"),
-        ("tight_turns", "≥ 2 UAVs see ≥ 97 % (not met yet)"),
+        ("s_curve", "≥ 2 UAVs see ≥ 97 %"),
+        ("tight_turns", "≥ 2 UAVs see ≥ 97 %"),
         ("obstacles_near", "slots clear of the obstacles, pairs ≥ 15 m"),
         ("gap", "infeasible formation reported; no collision; pairs ≥ 15 m"),
     ))
