@@ -60,13 +60,21 @@ def formation_angles(alpha_rad: float, rotation_rad: float, count: int) -> Float
     return rotation_rad + slot_offsets(count) * alpha_rad
 
 
+def slot_velocity(angles_rad: FloatArray, range_m: float, speed_mps: float,
+                  turn_rate_radps: float) -> tuple[FloatArray, FloatArray]:
+    """Body velocity ``(forward, left) [I]`` of slots at ``a_i`` in a formation moving with
+    the target: ``[V + ωR cos a, ωR sin a]``."""
+    wr = turn_rate_radps * range_m
+    return speed_mps + wr * np.cos(angles_rad), wr * np.sin(angles_rad)
+
+
 def slot_bearings(alpha_rad: float, range_m: float, rotation_rad: float, offsets: FloatArray,
                   speed_mps: float, turn_rate_radps: float) -> tuple[FloatArray, FloatArray]:
     r"""The target's bearing from each slot's boresight, ``b_i [I]``, and its derivatives
     ``∂b_i/∂(α, R, δ) [I, 3]``, for a formation turning with the target.
 
-    A slot at ``a_i = δ + c_i α`` moves with body velocity ``[V + ωR cos a, ωR sin a]`` (see
-    :func:`reference_inputs`), so a UAV holding it flies the course
+    A slot at ``a_i = δ + c_i α`` moves with body velocity ``[V + ωR cos a, ωR sin a]``
+    (:func:`slot_velocity`), so a UAV holding it flies the course
 
     .. math:: ψ_i = \operatorname{atan2}(ωR \sin a_i,\ V + ωR \cos a_i)
 
@@ -77,7 +85,7 @@ def slot_bearings(alpha_rad: float, range_m: float, rotation_rad: float, offsets
     """
     a = rotation_rad + np.asarray(offsets, float) * alpha_rad
     wr = turn_rate_radps * range_m
-    u, w = wr * np.sin(a), speed_mps + wr * np.cos(a)
+    w, u = slot_velocity(a, range_m, speed_mps, turn_rate_radps)
     q = np.maximum(u * u + w * w, 1e-12)
     dpsi_da = wr * (speed_mps * np.cos(a) + wr) / q
     dpsi_dr = turn_rate_radps * speed_mps * np.sin(a) / q
@@ -136,9 +144,9 @@ def reference_inputs(target_mean: FloatArray, alpha_rad: float, range_m: float,
     A point fixed at ``d = [R sin a, −R cos a]`` in the target's frame moves with body velocity
     ``[V + ωR cos a, ωR sin a]``; its speed is the reference speed, its turn rate ``ω``.
     """
-    v, w = float(target_mean[3]), float(target_mean[4])
+    w = float(target_mean[4])
     a = formation_angles(alpha_rad, rotation_rad, count)
-    speed = np.hypot(v + w * range_m * np.cos(a), w * range_m * np.sin(a))
+    speed = np.hypot(*slot_velocity(a, range_m, float(target_mean[3]), w))
     return np.stack([speed, np.zeros(count), np.full(count, w)], axis=1)
 
 

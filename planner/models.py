@@ -68,6 +68,29 @@ def uav_step(s: ArrayLike, u: ArrayLike, dt_s: float) -> FloatArray:
     return out
 
 
+def arc_step(s: FloatArray, u: FloatArray, h_s: float, pitch_limit_rad: float) -> FloatArray:
+    """The UAV model flown ``h_s`` exactly under a held command (a circular arc: the chord
+    ``V h sinc(β̇h/2)`` along the mid-step heading), the pitch limited to ``±pitch_limit_rad``;
+    ``s [..., 5]``, ``u [..., 3]``. :func:`uav_step` is Euler's step of the same
+    model: at 45 m/s and 0.4 rad/s, 0.25 s steps of it fly 6 m off the arc in 3 s, the truth's
+    finer steps do not."""
+    s = np.asarray(s, dtype=float)
+    u = np.asarray(u, dtype=float)
+    v, rate_phi, rate_beta = u[..., 0], u[..., 1], u[..., 2]
+    phi = np.clip(s[..., 3] + rate_phi * h_s, -pitch_limit_rad, pitch_limit_rad)
+    phi_mid = 0.5 * (s[..., 3] + phi)
+    half = 0.5 * rate_beta * h_s
+    chord = v * h_s * np.sinc(half / np.pi) * np.cos(phi_mid)
+    mid = s[..., 4] + half
+    out = s.copy()
+    out[..., 0] += chord * np.cos(mid)
+    out[..., 1] += chord * np.sin(mid)
+    out[..., 2] += v * h_s * np.sin(phi_mid)
+    out[..., 3] = phi
+    out[..., 4] = s[..., 4] + 2.0 * half
+    return out
+
+
 def target_truth_step(st: ArrayLike, ut: ArrayLike, dt_s: float) -> FloatArray:
     """Paper's target model: ``sᵗ + f(sᵗ) uᵗ ΔT``; ``sᵗ: [..., 3]``, ``uᵗ: [..., 2]``."""
     st = np.asarray(st, dtype=float)
