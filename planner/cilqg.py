@@ -58,6 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.angles import FloatArray, wrap_angle
+from planner.backward_pass import compiled_backward_pass, numpy_backward_pass
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU, TrackingProblem
 
@@ -80,50 +81,6 @@ class ControlResult:
 #: how far (in barrier scales, ``F``) a step may ask an input past its bound before it is
 #: box-kept; ``math.inf``: never
 BOX_TRIGGER = 10.0
-
-
-def keep_in_box(k: FloatArray, gain: FloatArray, quu: FloatArray, qu: FloatArray,
-                qux: FloatArray, u_nom: FloatArray, lo: FloatArray, hi: FloatArray,
-                slack: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """The step ``k [M, 3]``, ``K [M, 3, 20]`` of each UAV whose ``u_nom + k`` passes
-    ``[lo − slack, hi + slack]``, replaced by the box-kept one (module docstring); the others
-    are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``, ``qux [M, 3, 20]``,
-    ``u_nom [M, 3]``."""
-    box_lo, box_hi = lo - slack, hi + slack
-    target = u_nom + k
-    passing = (target > box_hi) | (target < box_lo)
-    if not passing.any():
-        return k, gain
-    rows = np.flatnonzero(passing.any(axis=1))
-    k, gain = k.copy(), gain.copy()
-    newton, pas, un, h, q = k[rows], passing[rows], u_nom[rows], quu[rows], qu[rows]
-    free = ~pas
-    k_c = np.where(pas, _towards(un, newton, lo, hi), 0.0)
-    both = free[:, :, None] & free[:, None, :]
-    h_inv = np.linalg.inv(np.where(both, h, 0.0) + np.eye(NU) * pas[:, None, :])
-    r = np.where(free, q + np.einsum("mij,mj->mi", h, k_c), 0.0)
-    step = k_c - np.einsum("mij,mj->mi", h_inv, r)
-    kept = np.where(free, _towards(un, step, box_lo, box_hi), k_c)
-    model = np.einsum("mi,mi->m", kept, q) + 0.5 * np.einsum(
-        "mi,mij,mj->m", kept, h, kept)
-    rise = model > 0.0
-    if rise.any():  # the Newton step, scaled into the trigger box: a descent of the model
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(newton > 0, (box_hi - un) / newton,
-                            np.where(newton < 0, (box_lo - un) / newton, np.inf))
-        scale = np.clip(np.min(room, axis=1), 0.0, 1.0)[:, None]
-        kept = np.where(rise[:, None], scale * newton, kept)
-    k[rows] = kept
-    gain[rows] = np.where(rise[:, None, None], gain[rows],
-                          -h_inv @ np.where(free[:, :, None], qux[rows], 0.0))
-    return k, gain
-
-
-def _towards(u: FloatArray, step: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
-    """``step`` cut so that ``u + step`` stays in ``[lo, hi]``, and never reversed: an input
-    already outside stays where it is rather than move against ``step``."""
-    cut = np.clip(u + step, lo, hi) - u
-    return np.where(cut * step < 0.0, 0.0, cut)
 
 
 def align_reference_yaw(b0: FloatArray, b_ref: FloatArray) -> FloatArray:
@@ -186,8 +143,12 @@ class CILQG:
     """Belief-space iLQG for several UAVs' tracking problems in one vectorised pass."""
 
     def __init__(self, problem: TrackingProblem, max_iterations: int | None = None,
-                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER) -> None:
+                 tolerance: float = 1e-3, box_trigger: float = BOX_TRIGGER,
+                 compiled: bool = True) -> None:
+        """``compiled``: the backward pass in C when it builds (else, and with ``False``, in
+        NumPy; the results are equal to round-off)."""
         self.problem = problem
+        self._backward = (compiled and compiled_backward_pass()) or numpy_backward_pass
         self.max_iterations = max_iterations or problem.control.max_iterations
         self.tolerance = tolerance
         self.box_slack = box_trigger * problem.input_scale
@@ -303,7 +264,6 @@ class CILQG:
         beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
         active = np.ones(m, bool)
         converged = np.zeros(m, bool)
-        eye = np.eye(NU)
         lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
         a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
         b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
@@ -312,33 +272,9 @@ class CILQG:
         hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
         vx = term[1].T.copy()  # [M, 20]
         vxx = term[2].reshape(NB, m, NB).transpose(1, 0, 2).copy()
-        k = np.zeros((m, n, NU))
-        gain = np.zeros((m, n, NU, NB))
-        d1, d2 = np.zeros(m), np.zeros(m)
-        ok = np.ones(m, bool)
         ab_all = np.concatenate([a_all, b_all], axis=3)  # [M, N, 20, 23]: ∂F/∂(b, u)
-        for j in range(n - 1, -1, -1):
-            # Q_x, Q_u and the blocks Q_xx, Q_ux, Q_uu of one [23, 23] product
-            ab = ab_all[:, j]
-            q = grads[:, j] + np.einsum("mij,mi->mj", ab, vx)
-            qq = hess[:, j] + ab.transpose(0, 2, 1) @ (vxx @ ab)
-            qx, qu = q[:, :NB], q[:, NB:]
-            qxx, qux = qq[:, :NB, :NB], qq[:, NB:, :NB]
-            quu = qq[:, NB:, NB:] + mu[:, None, None] * eye
-            ok &= _positive_definite(quu)
-            quu = np.where(ok[:, None, None], quu, eye)  # a failed UAV's pass is discarded
-            quu_inv = np.linalg.inv(quu)
-            kk, kg = keep_in_box(-np.einsum("mij,mj->mi", quu_inv, qu), -quu_inv @ qux, quu,
-                                 qu, qux, u[:, j], lo, hi, self.box_slack)
-            k[:, j], gain[:, j] = kk, kg
-            quu_k = np.einsum("mij,mj->mi", quu, kk)
-            d1 += np.einsum("mi,mi->m", kk, qu)
-            d2 += 0.5 * np.einsum("mi,mi->m", kk, quu_k)
-            # V_x = Q_x + Kᵀ(Q_uu k + Q_u) + Q_uxᵀ k, V_xx = Q_xx + Kᵀ(Q_uu K + Q_ux) + Q_uxᵀ K
-            vx = qx + np.einsum("mij,mi->mj", kg, quu_k + qu) + np.einsum("mij,mi->mj", qux, kk)
-            vxx = (qxx + kg.transpose(0, 2, 1) @ (quu @ kg + qux)
-                   + qux.transpose(0, 2, 1) @ kg)
-            vxx = 0.5 * (vxx + vxx.transpose(0, 2, 1))
+        g = self._backward(ab_all, grads, hess, vx, vxx, mu, u, lo, hi, self.box_slack)
+        k, gain, d1, d2, ok = g.k, g.gain, g.d1, g.d2, g.ok
         failed = active & ~ok
         mu[failed] = np.maximum(mu[failed] * 10.0, 1e-4)
         active &= ~(failed & (mu > 1e8))
@@ -385,19 +321,3 @@ class CILQG:
         converged |= small
         active &= ~small
         return _Iteration(beliefs, u, cost, mu, converged, active)
-
-
-def _positive_definite(a: FloatArray) -> np.ndarray:
-    """Whether each ``a [M, k, k]`` admits a Cholesky factor (the one-UAV solver's test)."""
-    try:
-        np.linalg.cholesky(a)
-        return np.ones(a.shape[0], bool)
-    except np.linalg.LinAlgError:
-        out = np.ones(a.shape[0], bool)
-        for i in range(a.shape[0]):
-            try:
-                np.linalg.cholesky(a[i])
-            except np.linalg.LinAlgError:
-                out[i] = False
-        return out
-

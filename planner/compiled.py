@@ -1,11 +1,13 @@
-"""Compiled CasADi functions, built once per machine and cached.
+"""Compiled C, built once per machine and cached: CasADi functions and CILQG's backward pass.
 
 CasADi's virtual machine evaluates the belief dynamics' Jacobian in about 250 µs; the same
-function as generated C is 3–4× faster. The C source is generated, compiled with the system C
-compiler and loaded with ``casadi.external``; the library is cached under
-``$SWARMTRACK_CACHE`` (default ``~/.cache/swarmtrack``) by a hash of its source, so it is built
-once (about 10 s). This cache is the only file access in ``planner``. Without a C compiler the
-interpreted function is returned and the result is the same, only slower.
+function as generated C is 3–4× faster. The C source is generated (or, for the backward pass,
+shipped as ``planner/backward_pass.c``), compiled with the system C compiler and loaded
+(``casadi.external``, ``ctypes``); the library is cached under ``$SWARMTRACK_CACHE`` (default
+``~/.cache/swarmtrack``) by a hash of its source, so it is built once (about 10 s for the
+Jacobian). This cache and the shipped C source are the only file access in ``planner``.
+Without a C compiler the interpreted function (the NumPy pass) is used and the result is the
+same, only slower.
 """
 
 from __future__ import annotations
@@ -28,20 +30,16 @@ def cache_dir() -> Path:
     return Path(os.environ.get("SWARMTRACK_CACHE", Path.home() / ".cache" / "swarmtrack"))
 
 
-def compiled(fn: ca.Function) -> ca.Function:
-    """``fn`` as compiled C when a compiler is available, else ``fn`` itself."""
+def shared_library(name: str, source: bytes, flags: tuple[str, ...] = CFLAGS) -> Path | None:
+    """The C ``source`` built as a shared library under :func:`cache_dir` (once: the file name
+    holds a hash of the source, the flags and CasADi's version), or ``None`` without a C
+    compiler or when the build fails. ``SWARMTRACK_CFLAGS`` replaces ``flags``."""
     cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
     if cc is None or os.environ.get("SWARMTRACK_NO_COMPILE"):
-        return fn
-    name = fn.name()
-    with tempfile.TemporaryDirectory() as tmp:
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        gen.add(fn)
-        gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_bytes()
-    flags = os.environ.get("SWARMTRACK_CFLAGS", " ".join(CFLAGS)).split()
+        return None
+    chosen = os.environ.get("SWARMTRACK_CFLAGS", " ".join(flags)).split()
     digest = hashlib.sha256(source + str(ca.CasadiMeta.version()).encode()
-                            + " ".join(flags).encode()).hexdigest()[:16]
+                            + " ".join(chosen).encode()).hexdigest()[:16]
     target = cache_dir() / f"{name}_{digest}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -49,12 +47,24 @@ def compiled(fn: ca.Function) -> ca.Function:
             c_file = Path(tmp, f"{name}.c")
             c_file.write_bytes(source)
             tmp_so = Path(tmp, target.name)
-            result = subprocess.run([cc, *flags, "-fPIC", "-shared", str(c_file), "-o",
-                                     str(tmp_so)], capture_output=True, check=False)
+            result = subprocess.run([cc, *chosen, "-fPIC", "-shared", str(c_file), "-o",
+                                     str(tmp_so), "-lm"], capture_output=True, check=False)
             if result.returncode != 0:
-                return fn
+                return None
             # atomic publish, so parallel test processes never load a half-written library
             staged = target.with_suffix(f".{os.getpid()}.tmp")
             shutil.copyfile(tmp_so, staged)
             os.replace(staged, target)
-    return ca.external(name, str(target))
+    return target
+
+
+def compiled(fn: ca.Function) -> ca.Function:
+    """``fn`` as compiled C when a compiler is available, else ``fn`` itself."""
+    name = fn.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(fn)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_bytes()
+    target = shared_library(name, source)
+    return fn if target is None else ca.external(name, str(target))

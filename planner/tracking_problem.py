@@ -39,10 +39,23 @@ _PITCH_SCALE = 0.01
 BARRIER_CLIP = 5.0
 
 
-def _barrier(c: ca.SX, q1: float, q2: float) -> ca.SX:
+def _layout(sizes: dict[str, int]) -> dict[str, slice]:
+    out, at = {}, 0
+    for key, size in sizes.items():
+        out[key], at = slice(at, at + size), at + size
+    return out
+
+
+#: the layout of the cost parameters ``θ`` (:attr:`TrackingProblem.cost_parameters`)
+THETA = _layout({"w": NB, "w_u": NU, "w_n": NB, "u_min": NU, "u_max": NU, "pitch_limit": 1,
+                 "clearance": 1, "margin": 1, "q1": 1, "q2": 1})
+N_THETA = THETA["q2"].stop
+
+
+def _barrier(c: ca.SX, q1: ca.SX | ca.DM, q2: ca.SX | ca.DM) -> ca.SX:
     """``q1 e^{q2 c}``, continued linearly beyond ``c = BARRIER_CLIP`` so that a deep violation
     still has a gradient pointing out (a clipped exponential would go flat there)."""
-    top = q1 * np.exp(q2 * BARRIER_CLIP)
+    top = q1 * ca.exp(q2 * BARRIER_CLIP)
     return ca.if_else(c <= BARRIER_CLIP, q1 * ca.exp(q2 * ca.fmin(c, BARRIER_CLIP)),
                       top * (1.0 + q2 * (c - BARRIER_CLIP)))
 
@@ -155,23 +168,74 @@ class TrackingProblem:
         p_post = 0.5 * (p_post + p_post.T)
         return _pack(m, p_post)
 
-    def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX) -> ca.SX:
-        lo, hi = self.input_bounds
+    @cached_property
+    def cost_parameters(self) -> FloatArray:
+        """The costs' and constraints' numbers as one vector ``θ [54]`` (layout in
+        :data:`THETA`), so that one compiled cost serves every scenario."""
         c = self.control
-        rows = [(u - ca.DM(hi)) / ca.DM(_INPUT_SCALE), (ca.DM(lo) - u) / ca.DM(_INPUT_SCALE)]
-        lim = self.airframe.pitch_limit_rad
+        w, wu, wn = self.weights
+        lo, hi = self.input_bounds
+        return np.concatenate([w, wu, wn, lo, hi, [
+            self.airframe.pitch_limit_rad, c.obstacle_clearance_m, c.obstacle_sigma_margin,
+            c.barrier_q1, c.barrier_q2]])
+
+    def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX,
+                              theta: ca.SX | None = None) -> ca.SX:
+        t = ca.DM(self.cost_parameters) if theta is None else theta
+        lo, hi = t[THETA["u_min"]], t[THETA["u_max"]]
+        lim, clearance, margin = (t[THETA[k]] for k in ("pitch_limit", "clearance", "margin"))
+        rows = [(u - hi) / ca.DM(_INPUT_SCALE), (lo - u) / ca.DM(_INPUT_SCALE)]
         rows.append(ca.vertcat(b[3] - lim, -lim - b[3]) / _PITCH_SCALE)
         mean, cov = _unpack(b)
         sigma = ca.sqrt(ca.fmax(0.5 * (cov[0, 0] + cov[1, 1]), 1e-12))
         for k in range(P_MAX):
             ox, oy, r = obstacles[k, 0], obstacles[k, 1], obstacles[k, 2]
             dist = ca.sqrt((mean[0] - ox) ** 2 + (mean[1] - oy) ** 2 + 1e-9)
-            rows.append(r + c.obstacle_clearance_m + c.obstacle_sigma_margin * sigma - dist)
+            rows.append(r + clearance + margin * sigma - dist)
         return ca.vertcat(*rows)
 
     @cached_property
     def n_constraints(self) -> int:
         return 8 + P_MAX
+
+    def _cost_functions(self, theta: ca.SX | None) -> dict[str, ca.Function]:
+        """``stage``, ``terminal`` and ``constraints`` with ``θ`` as their last input (``theta``
+        a symbol) or with this problem's numbers in it (``None``)."""
+        b = ca.SX.sym("b", NB)
+        u = ca.SX.sym("u", NU)
+        bref = ca.SX.sym("bref", NB)
+        uref = ca.SX.sym("uref", NU)
+        obs = ca.SX.sym("obs", P_MAX, 3)
+        t = ca.DM(self.cost_parameters) if theta is None else theta
+        w, wu, wn = t[THETA["w"]], t[THETA["w_u"]], t[THETA["w_n"]]
+        q1, q2 = t[THETA["q1"]], t[THETA["q2"]]
+        db, du = b - bref, u - uref
+        track = ca.sum1(w * db**2) + ca.sum1(wu * du**2)
+        cons = self._symbolic_constraints(b, u, obs, theta)
+        expo = _barrier(cons, q1, q2)
+        barrier = ca.sum1(expo)
+        stage = track + barrier
+        z = ca.vertcat(b, u)
+        jc = ca.jacobian(cons, z)
+        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (docs/design.md#cilqg), exact
+        # tracking Hessian
+        hess = ca.diag(ca.vertcat(2 * w, 2 * wu)) + jc.T @ ca.diag(q2**2 * expo) @ jc
+        grad = ca.gradient(stage, z)
+        term = ca.sum1(wn * db**2)
+        # the terminal belief has no input; its barrier uses the reference input
+        cons_n = self._symbolic_constraints(b, uref, obs, theta)
+        expo_n = _barrier(cons_n, q1, q2)
+        term_full = term + ca.sum1(expo_n)
+        jn = ca.jacobian(cons_n, b)
+        hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(q2**2 * expo_n) @ jn
+        extra = [] if theta is None else [theta]
+        return {
+            "stage": ca.Function("stage", [b, u, bref, uref, obs, *extra],
+                                 [stage, grad, hess, track]),
+            "terminal": ca.Function("terminal", [b, bref, uref, obs, *extra],
+                                    [term_full, ca.gradient(term_full, b), hess_n, term]),
+            "constraints": ca.Function("constraints", [b, u, obs, *extra], [cons]),
+        }
 
     @cached_property
     def functions(self) -> dict[str, ca.Function]:
@@ -179,38 +243,8 @@ class TrackingProblem:
         Jacobians of the dynamics are in :attr:`horizon_functions`, compiled)."""
         b = ca.SX.sym("b", NB)
         u = ca.SX.sym("u", NU)
-        bref = ca.SX.sym("bref", NB)
-        uref = ca.SX.sym("uref", NU)
-        obs = ca.SX.sym("obs", P_MAX, 3)
-        w, wu, wn = (ca.DM(x) for x in self.weights)
-        c = self.control
-        nxt = self._symbolic_dynamics(b, u)
-        db, du = b - bref, u - uref
-        track = ca.sum1(w * db**2) + ca.sum1(wu * du**2)
-        cons = self._symbolic_constraints(b, u, obs)
-        expo = _barrier(cons, c.barrier_q1, c.barrier_q2)
-        barrier = ca.sum1(expo)
-        stage = track + barrier
-        z = ca.vertcat(b, u)
-        jc = ca.jacobian(cons, z)
-        # Gauss–Newton barrier Hessian q1 q2² e^{q2 F} ∇F ∇Fᵀ (docs/design.md#cilqg), exact
-        # tracking Hessian
-        hess = ca.diag(ca.vertcat(2 * w, 2 * wu)) + jc.T @ ca.diag(c.barrier_q2**2 * expo) @ jc
-        grad = ca.gradient(stage, z)
-        term = ca.sum1(wn * db**2)
-        # the terminal belief has no input; its barrier uses the reference input
-        cons_n = self._symbolic_constraints(b, uref, obs)
-        expo_n = _barrier(cons_n, c.barrier_q1, c.barrier_q2)
-        term_full = term + ca.sum1(expo_n)
-        jn = ca.jacobian(cons_n, b)
-        hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(c.barrier_q2**2 * expo_n) @ jn
-        return {
-            "dynamics": ca.Function("dynamics", [b, u], [nxt]),
-            "stage": ca.Function("stage", [b, u, bref, uref, obs], [stage, grad, hess, track]),
-            "terminal": ca.Function("terminal", [b, bref, uref, obs],
-                                    [term_full, ca.gradient(term_full, b), hess_n, term]),
-            "constraints": ca.Function("constraints", [b, u, obs], [cons]),
-        }
+        return {"dynamics": ca.Function("dynamics", [b, u], [self._symbolic_dynamics(b, u)]),
+                **self._cost_functions(None)}
 
     @cached_property
     def horizon_functions(self) -> dict[str, ca.Function]:
@@ -222,10 +256,10 @@ class TrackingProblem:
 
     @cached_property
     def stage_functions(self) -> dict[str, ca.Function]:
-        """One stage's compiled ``dynamics (b, u) -> b'`` and ``linearise (b, u) -> (b', A,
-        B)``, and the interpreted ``stage`` and ``terminal`` costs, each unmapped.
+        """One stage's compiled ``dynamics (b, u) -> b'``, ``linearise (b, u) -> (b', A, B)``,
+        ``stage`` and ``terminal`` costs, each unmapped.
 
-        The Jacobian is compiled once for every scenario: ``ΔT``, ``Σ_m`` and ``R`` are its
+        Each is compiled once for every scenario: ``ΔT``, ``Σ_m``, ``R`` and ``θ`` are its
         inputs rather than constants (see :mod:`planner.compiled`).
         """
         b = ca.SX.sym("b", NB)
@@ -234,21 +268,34 @@ class TrackingProblem:
         qm = ca.SX.sym("input_cov", 3, 3)
         rn = ca.SX.sym("nav_cov", 5, 5)
         nxt = self._symbolic_dynamics(b, u, dt, qm, rn)
-        generic = ca.Function("swarmtrack_belief_linearise_v1", [b, u, dt, qm, rn],
-                              [ca.cse(x) for x in (nxt, ca.jacobian(nxt, b), ca.jacobian(nxt, u))])
+        # reverse mode, one sweep per output: 39 k instructions against forward mode's 61 k
+        # (1.5× faster compiled); the result is [∂F/∂(b, u)]ᵀ [23, 20]
+        jac_t = ca.jtimes(nxt, ca.vertcat(b, u), ca.DM.eye(NB), True)
+        generic = ca.Function("swarmtrack_belief_linearise_v2", [b, u, dt, qm, rn],
+                              list(ca.cse([nxt, jac_t])))
         lin = _compiled_generic(generic)
         bb = ca.SX.sym("b", NB)
         uu = ca.SX.sym("u", NU)
+        nxt_b, jac_tb = lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))
         bound = ca.Function("linearise_bound", [bb, uu],
-                            lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov)))
+                            [nxt_b, jac_tb[:NB, :].T, jac_tb[NB:, :].T])
         dyn_generic = ca.Function("swarmtrack_belief_dynamics_v1", [b, u, dt, qm, rn],
                                   [ca.cse(nxt)])
         dyn = _compiled_generic(dyn_generic)
         dyn_bound = ca.Function("dynamics_bound", [bb, uu],
                                 [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov),
                                      ca.DM(self.nav_cov))])
-        return {"linearise": bound, "dynamics": dyn_bound, "stage": self.functions["stage"],
-                "terminal": self.functions["terminal"]}
+        generic_costs = self._cost_functions(ca.SX.sym("theta", N_THETA))
+        theta = ca.DM(self.cost_parameters)
+        bound_costs = {}
+        for key, name in (("stage", "swarmtrack_stage_cost_v1"),
+                          ("terminal", "swarmtrack_terminal_cost_v1")):
+            fn = generic_costs[key]
+            cost = _compiled_generic(ca.Function(name, fn.sx_in(), fn.call(fn.sx_in())))
+            args = [ca.SX.sym(f"a{i}", fn.size1_in(i), fn.size2_in(i))
+                    for i in range(fn.n_in() - 1)]
+            bound_costs[key] = ca.Function(f"{key}_bound", args, cost(*args, theta))
+        return {"linearise": bound, "dynamics": dyn_bound, **bound_costs}
 
     def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
              u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:

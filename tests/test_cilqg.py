@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner.cilqg import CILQG, keep_in_box
+from planner.backward_pass import keep_in_box
+from planner.cilqg import CILQG
 from planner.config import load_scenario
 from planner.models import navigation_covariance
 from planner.tracking_problem import TrackingProblem, obstacle_array

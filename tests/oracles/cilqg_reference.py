@@ -9,12 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 from planner.angles import FloatArray
+from planner.backward_pass import keep_in_box
 from planner.cilqg import (
     BOX_TRIGGER,
     ControlResult,
     align_reference_yaw,
     fallback_result,
-    keep_in_box,
 )
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU, TrackingProblem
