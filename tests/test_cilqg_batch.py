@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from planner.backward_pass import NB, NU, NZ, compiled_backward_pass, numpy_backward_pass
 from planner.cilqg import CILQG
 from planner.tracking_problem import TrackingProblem, obstacle_array
 from tests.oracles.cilqg_reference import ReferenceCILQG
@@ -99,3 +100,63 @@ def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # 
     n = problem.horizon
     # per pass: linearise, stage, terminal, and up to 8 line-search rollouts of N + 2 calls
     assert calls["n"] <= (n + 2) + 1 + passes * (3 + 8 * (n + 2)) + 2
+
+
+def _pass_inputs(seed: int):  # type: ignore[no-untyped-def]
+    """A backward pass's inputs for 6 UAVs over 4 stages: random (some steps passing their
+    box), the closed-form case whose kept step raises the model (UAV 4's last stage) and a
+    ``Q_uu`` that is not positive definite (UAV 5's stage 1)."""
+    rng = np.random.default_rng(seed)
+    m, n = 6, 4
+    ab = rng.normal(0.0, 0.3, (m, n, NB, NZ)) + np.eye(NB, NZ)
+    root = rng.normal(size=(m, n, NZ, NZ))
+    hess = 0.05 * root @ root.transpose(0, 1, 3, 2) + np.eye(NZ)
+    grads = rng.normal(0.0, 2.0, (m, n, NZ))
+    vr = rng.normal(size=(m, NB, NB))
+    vxx = 0.1 * vr @ vr.transpose(0, 2, 1) + np.eye(NB)
+    vx = rng.normal(size=(m, NB))
+    mu = np.full(m, 1e-6)
+    lo, hi, slack = -np.full(3, 0.5), np.full(3, 0.5), np.full(3, 1.0)
+    u_nom = rng.uniform(-0.6, 0.6, (m, n, NU))
+    vx[4], vxx[4] = 0.0, 0.0
+    hess[4, n - 1, NB:, NB:] = [[1.0, 0.9, 0.0], [0.9, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    hess[4, n - 1, NB:, :NB] = hess[4, n - 1, :NB, NB:] = 0.0
+    grads[4, n - 1, NB:] = [-1.0, -0.5, 0.0]
+    u_nom[4, n - 1] = [0.6, 0.0, 0.0]
+    hess[5, 1, NB:, NB:] = -1e4 * np.eye(NU)
+    return ab, grads, hess, vx, vxx, mu, u_nom, lo, hi, slack
+
+
+def test_the_compiled_backward_pass_equals_numpy() -> None:
+    compiled = compiled_backward_pass()
+    if compiled is None:
+        pytest.skip("no C compiler: CILQG runs the NumPy pass")
+    for seed in range(5):
+        args = _pass_inputs(seed)
+        ref, got = numpy_backward_pass(*args), compiled(*args)
+        np.testing.assert_array_equal(got.ok, ref.ok)
+        assert not got.ok[5] and got.ok[:5].all()
+        passing = np.abs(args[6] + ref.k) > 1e-9
+        assert passing.any()
+        ok = ref.ok
+        for name in ("k", "gain", "d1", "d2"):
+            np.testing.assert_allclose(getattr(got, name)[ok], getattr(ref, name)[ok],
+                                       rtol=1e-10, atol=1e-12, err_msg=name)
+        # the rising case took the scaled Newton step: its input 0 at the trigger box
+        assert args[6][4, -1, 0] + got.k[4, -1, 0] == pytest.approx(1.5)
+
+
+def test_the_numpy_and_compiled_solvers_agree(problem: TrackingProblem) -> None:  # noqa: F811
+    rng = np.random.default_rng(11)
+    cases = _instances(problem, 6, 12)
+    for i in range(4):
+        b0, b_ref, u_ref = tracking_instance(problem, rng.normal(0.0, [8.0, 8.0, 2.0, 0.03, 0.2]))
+        cases.append((b0, b_ref, u_ref, obstacle_array([], b0[:2]), None if i % 2 else u_ref))
+    stacked = [np.stack([c[k] for c in cases]) for k in range(4)]
+    warm = np.stack([w if w is not None else ur for _, _, ur, _, w in cases])
+    got = CILQG(problem).solve_many(*stacked, warm)
+    ref = CILQG(problem, compiled=False).solve_many(*stacked, warm)
+    for g, e in zip(got, ref, strict=True):
+        assert (g.iterations, g.converged) == (e.iterations, e.converged)
+        np.testing.assert_allclose(g.inputs, e.inputs, rtol=1e-9, atol=1e-11)
+        assert g.cost == pytest.approx(e.cost, rel=1e-10)
