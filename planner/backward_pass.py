@@ -33,8 +33,8 @@ from planner.compiled import shared_library
 
 NB, NU = 20, 3
 NZ = NB + NU
-# the loops want the vectoriser, which GCC runs from -O2
-C_FLAGS = ("-O2",)
+# the loops want the vectoriser: GCC 12 at -O2 is 3× slower here (its cheap cost model)
+C_FLAGS = ("-O3",)
 
 
 @dataclass(frozen=True)

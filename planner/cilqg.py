@@ -133,7 +133,7 @@ class _Mapped:
     def __init__(self, problem: TrackingProblem, m: int) -> None:
         f = problem.stage_functions
         n = problem.horizon
-        self.dyn = BufferedFunction(f["dynamics"].map(m))
+        self.forward = BufferedFunction(problem.forward_pass.map(m))
         self.lin = BufferedFunction(f["linearise"].map(m * n))
         self.stage = BufferedFunction(f["stage"].map(m * n))
         self.term = BufferedFunction(f["terminal"].map(m))
@@ -177,21 +177,18 @@ class CILQG:
 
     def _rollout(self, f: _Mapped, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
                  k: FloatArray, gain: FloatArray, step: FloatArray, b_ref: FloatArray,
-                 u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+                 u_ref: FloatArray, obs_m: FloatArray,
                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)`` for every UAV;
-        returns beliefs ``[M, N+1, 20]``, inputs ``[M, N, 3]`` and costs ``[M]``."""
+        """``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)`` for every UAV in
+        one compiled call (:attr:`TrackingProblem.forward_pass`); returns beliefs
+        ``[M, N+1, 20]``, inputs ``[M, N, 3]`` and costs ``[M]``."""
         m, n = u_nom.shape[:2]
-        beliefs = np.zeros((m, n + 1, NB))
-        inputs = np.zeros((m, n, NU))
-        beliefs[:, 0] = b0
-        for j in range(n):
-            inputs[:, j] = (u_nom[:, j] + step[:, None] * k[:, j]
-                            + np.einsum("mij,mj->mi", gain[:, j], beliefs[:, j] - b_nom[:, j]))
-            beliefs[:, j + 1] = f.dyn(beliefs[:, j].T, inputs[:, j].T)[0].T
-        stage, term = self._costs(f, beliefs, inputs, b_ref, u_ref, obs_k, obs_m)
-        cost = stage[0].reshape(m, n).sum(axis=1) + term[0].ravel()
-        return beliefs, inputs, cost
+        out = f.forward(b0.T, u_nom.reshape(m * n, NU).T, b_nom[:, :n].reshape(m * n, NB).T,
+                        k.reshape(m * n, NU).T, gain.transpose(2, 0, 1, 3).reshape(NU, -1),
+                        step, b_ref.reshape(m * (n + 1), NB).T, u_ref.reshape(m * n, NU).T,
+                        obs_m)
+        return (np.array(out[0].T).reshape(m, n + 1, NB), np.array(out[1].T).reshape(m, n, NU),
+                np.array(out[2]).ravel())
 
     def solve_many(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
                    obstacles: FloatArray, warm_start: FloatArray | None = None,
@@ -212,7 +209,7 @@ class CILQG:
         u = np.clip(np.asarray(start, float), lo, hi)
         zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
         beliefs, u, cost = self._rollout(f, b0, u, np.zeros((m, n + 1, NB)), zero_k, zero_gain,
-                                         np.zeros(m), b_ref, u_ref, obs_k, obs_m)
+                                         np.zeros(m), b_ref, u_ref, obs_m)
         mu = np.full(m, 1e-6)
         active = np.isfinite(cost)
         converged = np.zeros(m, bool)
@@ -295,12 +292,12 @@ class CILQG:
             idx = np.flatnonzero(pending)
             if idx.size == m:
                 nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
-                                           obs_k, obs_m)
+                                           obs_m)
             else:
-                sub_m, sub_k = _obstacle_columns(obs[idx], n)
+                sub_m, _ = _obstacle_columns(obs[idx], n)
                 nb, nu, nc = self._rollout(self._functions(idx.size), b0[idx], u[idx],
                                            beliefs[idx], k[idx], gain[idx], step[idx],
-                                           b_ref[idx], u_ref[idx], sub_k, sub_m)
+                                           b_ref[idx], u_ref[idx], sub_m)
             exp_red = -(step[idx] * d1[idx] + step[idx] * step[idx] * d2[idx])
             ok_trial = np.isfinite(nc) & (cost[idx] - nc >= 0.1 * exp_red)
             take = idx[ok_trial]

@@ -453,8 +453,17 @@ class FormationOptimizer:
         bounds = [(0.0, alpha_hi), (cfg.range_min_m, cfg.range_max_m), (-half, half)]
         lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
 
+        last: dict[bytes, Constraint] = {}
+
         def constraints(p: FloatArray) -> Constraint:
-            return formation_constraints(p, count, cfg, self.radar, preview, taus, obstacles, slew)
+            # SLSQP asks for the values and the Jacobian at the same point one after the
+            # other: each evaluation gives both, so it is kept for the second call
+            key = np.asarray(p, float).tobytes()
+            if key not in last:
+                last.clear()
+                last[key] = formation_constraints(p, count, cfg, self.radar, preview, taus,
+                                                  obstacles, slew)
+            return last[key]
 
         def objective(p: FloatArray) -> tuple[float, FloatArray]:
             val, grad, _ = fim_logdet(p, track, alt, self.radar)
@@ -486,6 +495,7 @@ class FormationOptimizer:
         if not feasible and len(taus) > self.horizon + 1:
             # the far preview is a forecast; if it cannot be met, keep the present clear
             preview, taus = self._preview(target_mean, horizon_only=True)
+            last.clear()  # the constraints changed with the preview
             candidates += [run(c[0]) for c in list(candidates)] + [run(default)]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
         if not feasible:

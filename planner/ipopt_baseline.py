@@ -6,23 +6,47 @@ belief dynamics CILQG uses, the objective is the same cost (tracking plus barrie
 bounds are variable bounds, and pitch and obstacle clearance of every predicted belief are hard
 constraints ``c ≤ 0``. The NLP is built once; each solve passes ``b_0``, the references and the
 obstacles as parameters, starts from the warm start, and prints nothing.
+
+``compiled=True`` gives IPOPT the NLP's functions (objective, constraints and their
+derivatives, the Lagrangian's Hessian) as generated C, built once per machine and cached
+(:mod:`planner.compiled`); CasADi's virtual machine evaluates them otherwise. The iterates are
+the same to round-off: only the evaluation is faster.
 """
 
 from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from planner.angles import FloatArray
 from planner.cilqg import ControlResult, align_reference_yaw
+from planner.compiled import shared_library
 from planner.tracking_problem import NB, NU, P_MAX, TrackingProblem
+
+
+def _compiled_nlp(solver: ca.Function) -> Path | None:
+    """The NLP's functions of ``solver`` (its oracle and the derivatives IPOPT calls) as a
+    cached shared library, or ``None`` without a C compiler."""
+    name = "swarmtrack_tracking_nlp"
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    gen.add(solver.oracle())
+    for fn in solver.get_function():
+        gen.add(solver.get_function(fn))
+    with tempfile.TemporaryDirectory() as tmp:
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_bytes()
+    return shared_library(name, source)
 
 
 class IpoptTracker:
     """IPOPT on :class:`TrackingProblem`, with the :class:`planner.cilqg.CILQG` interface."""
 
     def __init__(self, problem: TrackingProblem, max_iterations: int = 200,
-                 tolerance: float = 1e-8) -> None:
+                 tolerance: float = 1e-8, compiled: bool = False) -> None:
         self.problem = problem
         n = problem.horizon
         f = problem.functions
@@ -50,6 +74,12 @@ class IpoptTracker:
                 "ipopt.max_iter": max_iterations, "ipopt.tol": tolerance,
                 "ipopt.warm_start_init_point": "yes"}
         self.solver = ca.nlpsol("tracking_ipopt", "ipopt", nlp, opts)
+        self.compiled = False
+        if compiled:
+            library = _compiled_nlp(self.solver)
+            if library is not None:
+                self.solver = ca.nlpsol("tracking_ipopt", "ipopt", str(library), opts)
+                self.compiled = True
         lo, hi = problem.input_bounds
         self._lbx = np.tile(lo, n)
         self._ubx = np.tile(hi, n)

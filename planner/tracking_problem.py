@@ -297,6 +297,45 @@ class TrackingProblem:
             bound_costs[key] = ca.Function(f"{key}_bound", args, cost(*args, theta))
         return {"linearise": bound, "dynamics": dyn_bound, **bound_costs}
 
+    @cached_property
+    def forward_pass(self) -> ca.Function:
+        """CILQG's forward pass over the horizon as one compiled function (docs/design.md#cilqg):
+        ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)``, and the cost.
+
+        ``(b0 [20], ū [3, N], b̄ [20, N], k [3, N], K [3, 20N], λ, b_ref [20, N+1],
+        u_ref [3, N], obstacles [P_MAX, 3]) -> (beliefs [20, N+1], inputs [3, N], cost)``,
+        with ``K_j`` the columns ``20j … 20j+19`` of ``K``. Compiled once per machine and
+        horizon, its numbers as inputs like :attr:`stage_functions`."""
+        n = self.horizon
+        dt = ca.SX.sym("dt")
+        qm = ca.SX.sym("input_cov", 3, 3)
+        rn = ca.SX.sym("nav_cov", 5, 5)
+        theta = ca.SX.sym("theta", N_THETA)
+        costs = self._cost_functions(theta)
+        b0 = ca.SX.sym("b0", NB)
+        u_nom, b_nom = ca.SX.sym("u_nom", NU, n), ca.SX.sym("b_nom", NB, n)
+        k, gain, step = ca.SX.sym("k", NU, n), ca.SX.sym("K", NU, NB * n), ca.SX.sym("step")
+        b_ref, u_ref = ca.SX.sym("b_ref", NB, n + 1), ca.SX.sym("u_ref", NU, n)
+        obs = ca.SX.sym("obs", P_MAX, 3)
+        b, beliefs, inputs, cost = b0, [b0], [], ca.SX(0)
+        for j in range(n):
+            u = (u_nom[:, j] + step * k[:, j]
+                 + gain[:, NB * j:NB * (j + 1)] @ (b - b_nom[:, j]))
+            cost += costs["stage"](b, u, b_ref[:, j], u_ref[:, j], obs, theta)[0]
+            b = self._symbolic_dynamics(b, u, dt, qm, rn)
+            beliefs.append(b)
+            inputs.append(u)
+        cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, theta)[0]
+        args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs]
+        outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
+        generic = _compiled_generic(ca.Function(f"swarmtrack_forward_pass_n{n}_v1",
+                                                [*args, dt, qm, rn, theta], outs))
+        bound = [ca.SX.sym(f"a{i}", a.shape[0], a.shape[1]) for i, a in enumerate(args)]
+        fn: ca.Function = ca.Function(
+            "forward_pass", bound, generic(*bound, self.dt_s, ca.DM(self.input_cov),
+                                           ca.DM(self.nav_cov), ca.DM(self.cost_parameters)))
+        return fn
+
     def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
              u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:
         """``(total cost with barriers, tracking cost alone)`` of a trajectory.

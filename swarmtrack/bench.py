@@ -121,20 +121,32 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
     c_times, c_costs = run(CILQG(pipeline.problem), cilqg_items)
     b_times = run_batch(cilqg_items)
     i_times, i_costs = run(IpoptTracker(pipeline.problem), problems[:ipopt_problems])
+    # the best IPOPT we can build: its NLP as generated C, compiled outside the timed loop
+    compiled_ipopt = IpoptTracker(pipeline.problem, compiled=True)
+    ic_times, _ = run(compiled_ipopt, problems[:ipopt_problems])
     n = min(len(i_costs), len(c_costs))
     gap = (c_costs[:n] - i_costs[:n]) / np.maximum(1.0, np.abs(i_costs[:n]))
+    c_med, b_med = float(np.median(c_times)), float(np.median(b_times))
+    i_med, ic_med = float(np.median(i_times)), float(np.median(ic_times))
     out: dict[str, Any] = {
         "problems": len(cilqg_items), "ipopt_problems": len(i_times),
-        "cilqg_median_ms": round(float(np.median(c_times)), 3),
+        "cilqg_median_ms": round(c_med, 3),
         "cilqg_p99_ms": round(float(np.percentile(c_times, 99)), 3),
-        "ipopt_median_ms": round(float(np.median(i_times)), 3),
+        "ipopt_median_ms": round(i_med, 3),
         "ipopt_p99_ms": round(float(np.percentile(i_times, 99)), 3),
-        "speedup_median": round(float(np.median(i_times) / np.median(c_times)), 1),
+        "ipopt_compiled_median_ms": round(ic_med, 3),
+        "ipopt_compiled_p99_ms": round(float(np.percentile(ic_times, 99)), 3),
+        "ipopt_compiled": compiled_ipopt.compiled,
+        "speedup_median": round(i_med / c_med, 1),
+        "speedup_vs_compiled_ipopt_median": round(ic_med / c_med, 1),
         # the pipeline's path: a step's UAVs solved together, time per UAV
-        "cilqg_batched_per_uav_median_ms": round(float(np.median(b_times)), 3),
+        "cilqg_batched_per_uav_median_ms": round(b_med, 3),
         "cilqg_batched_per_uav_p99_ms": round(float(np.percentile(b_times, 99)), 3),
+        "speedup_batched_median": round(i_med / b_med, 1),
+        "speedup_batched_vs_compiled_ipopt_median": round(ic_med / b_med, 1),
         "cilqg_cost_gap_median": float(np.median(gap)),
-        "ipopt_backend": "CasADi SX virtual machine, exact Hessian, warm-started",
+        "ipopt_backend": "exact Hessian, warm-started; CasADi's SX virtual machine, and the "
+                         "NLP as generated C (-O1)",
     }
     if full_run:
         metrics, _ = simulate(s)

@@ -84,7 +84,7 @@ def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # 
         # every mapped set, the whole swarm's and those of the UAVs still iterating
         f = make(m)
         if not getattr(f, "counted", False):
-            for name in ("dyn", "lin", "stage", "term"):
+            for name in ("forward", "lin", "stage", "term"):
                 fn = getattr(f, name)
 
                 def counted(*a, _fn=fn):  # type: ignore[no-untyped-def]
@@ -97,9 +97,9 @@ def test_batch_runs_the_swarm_in_one_pass(problem: TrackingProblem) -> None:  # 
     res = solver.solve_many(np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
                             np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]))
     passes = max(r.iterations for r in res)
-    n = problem.horizon
-    # per pass: linearise, stage, terminal, and up to 8 line-search rollouts of N + 2 calls
-    assert calls["n"] <= (n + 2) + 1 + passes * (3 + 8 * (n + 2)) + 2
+    # the first rollout; per pass linearise, stage, terminal and up to 8 line-search
+    # rollouts of one call each; the final costs
+    assert calls["n"] <= 1 + passes * (3 + 8) + 2
 
 
 def _pass_inputs(seed: int):  # type: ignore[no-untyped-def]
