@@ -296,6 +296,11 @@ class RunConfig(_Model):
     min_tracked_fraction: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.9
 
 
+#: swarm size bound: MAVLink system ids leave room for it, and it bounds what a hostile
+#: scenario costs (the target filter's state grows as 5 + 10·I, its covariance as the square)
+MAX_UAVS = 128
+
+
 class Scenario(_Model):
     scenario: RunConfig = Field(default_factory=RunConfig)
     target: TargetConfig = Field(default_factory=TargetConfig)
@@ -307,7 +312,7 @@ class Scenario(_Model):
     control: ControlConfig = Field(default_factory=ControlConfig)
     origin: GeodeticOrigin = Field(default_factory=GeodeticOrigin)
     envelope: EnvelopeConfig = Field(default_factory=EnvelopeConfig)
-    uavs: list[UavConfig] = Field(min_length=1, max_length=64)
+    uavs: list[UavConfig] = Field(min_length=1, max_length=MAX_UAVS)
     obstacles: list[ObstacleConfig] = Field(default_factory=list, max_length=256)
 
     @model_validator(mode="after")

@@ -54,8 +54,8 @@ def configure(args: argparse.Namespace) -> int:
 
 
 def add_bench_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "api-load",
-                                          "faults"])
+    p.add_argument("what", choices=["estimation", "control", "sim", "e2e", "scaling",
+                                          "api-load", "faults"])
     p.add_argument("--json", action="store_true")
     p.add_argument("--repeats", type=int, default=2000, help="timed repetitions")
     p.add_argument("--repeat-unloaded", action="store_true",
@@ -75,6 +75,7 @@ def bench(args: argparse.Namespace) -> int:
         import importlib
 
         mod = {"sim": "swarmtrack.bench_sim", "e2e": "swarmtrack.bench_e2e",
+               "scaling": "swarmtrack.bench_scaling",
                "api_load": "swarmtrack.bench_api_load",
                "faults": "swarmtrack.bench_faults"}[name]
         try:
@@ -91,6 +92,9 @@ def bench(args: argparse.Namespace) -> int:
         result = fn()
     if args.json:
         output.json_line(result)
+    elif "rows" in result:  # one row per case (bench scaling)
+        output.text(output.columns(result.pop("rows")))
+        output.table(result)
     else:
         output.table(result)
     return 0

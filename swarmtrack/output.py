@@ -46,6 +46,16 @@ def table(values: Mapping[str, Any], width: int = 28) -> None:
     sys.stdout.flush()
 
 
+def columns(rows: list[Mapping[str, Any]]) -> str:
+    """Rows of equal keys as a plain-text table, one header line and one line per row."""
+    keys = list(rows[0]) if rows else []
+    cells = [[str(r.get(k, "")) for k in keys] for r in rows]
+    widths = [max([len(k)] + [len(c[i]) for c in cells]) for i, k in enumerate(keys)]
+    lines = ["  ".join(k.rjust(w) for k, w in zip(keys, widths, strict=True))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join(lines)
+
+
 def text(content: str) -> None:
     """``content`` on stdout as it is (a newline added if it has none)."""
     sys.stdout.write(content if content.endswith("\n") else content + "\n")
