@@ -2,8 +2,9 @@
 # image for both (docker-compose.yml runs it as each service).
 FROM python:3.11-slim
 
-# gcc: CasADi's generated C for the CILQG Jacobians is compiled once (planner/compiled.py);
-# without a compiler the interpreted functions give the same results 3-4x slower.
+# gcc: CILQG's generated C (Jacobians, costs, forward pass) and its C backward pass are compiled
+# once (planner/compiled.py); without a compiler the interpreted functions and NumPy give the
+# same results several times slower.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends gcc libc6-dev \
     && rm -rf /var/lib/apt/lists/*

@@ -44,14 +44,14 @@ static void inverse3(const double a[NU][NU], double out[NU][NU]) {
     out[2][2] = (a[0][0] * a[1][1] - a[0][1] * a[1][0]) * s;
 }
 
-/* step cut so that u + step stays in [lo, hi], never reversed (cilqg._towards) */
+/* step cut so that u + step stays in [lo, hi], never reversed (backward_pass._towards) */
 static double towards(double u, double step, double lo, double hi) {
     double t = u + step;
     double cut = (t < lo ? lo : (t > hi ? hi : t)) - u;
     return cut * step < 0.0 ? 0.0 : cut;
 }
 
-/* cilqg.keep_in_box for one UAV's stage: k [NU], gain [NU][NB] replaced in place */
+/* backward_pass.keep_in_box for one UAV's stage: k [NU], gain [NU][NB] replaced in place */
 static void keep_in_box(double k[NU], double gain[NU][NB], const double quu[NU][NU],
                         const double qu[NU], const double qux[NU][NB], const double un[NU],
                         const double lo[NU], const double hi[NU], const double slack[NU]) {
@@ -108,6 +108,9 @@ static void keep_in_box(double k[NU], double gain[NU][NB], const double quu[NU][
         }
     }
 }
+
+/* the sizes compiled in, checked by the loader against planner's */
+int swarmtrack_backward_pass_sizes(void) { return NB * 100 + NU; }
 
 /* Shapes (C order): ab [M, N, NB, NZ], grads [M, N, NZ], hess [M, N, NZ, NZ], vx [M, NB] and
  * vxx [M, NB, NB] (the terminal value, overwritten), mu [M], u_nom [M, N, NU], lo, hi, slack

@@ -1,8 +1,9 @@
 """CILQG's backward pass for ``M`` UAVs: compiled C (``planner/backward_pass.c``) or NumPy.
 
-From the terminal value ``V_x [M, 20]``, ``V_xx [M, 20, 20]``, for ``j = N−1 … 0`` with
-``AB_j = [A_j | B_j] [M, 20, 23]``, the stage gradient ``g_j [M, 23]`` and Hessian
-``H_j [M, 23, 23]``:
+:mod:`planner.cilqg`'s backward pass and box-kept step (its docstring gives the why), written
+with ``AB = [A | B]``: from the terminal value ``V_x [M, 20]``, ``V_xx [M, 20, 20]``, for
+``j = N−1 … 0`` with ``AB_j = [A_j | B_j] [M, 20, 23]``, the stage gradient ``g_j [M, 23]``
+and Hessian ``H_j [M, 23, 23]``:
 
 .. math::
     q = g + AB^T V_x,\\ QQ = H + AB^T V_{xx} AB,\\ Q_{uu} = QQ_{uu} + μI,\\
@@ -30,8 +31,8 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.compiled import shared_library
+from planner.tracking_problem import NB, NU
 
-NB, NU = 20, 3
 NZ = NB + NU
 # the loops want the vectoriser: GCC 12 at -O2 is 3× slower here (its cheap cost model)
 C_FLAGS = ("-O3",)
@@ -87,8 +88,8 @@ def keep_in_box(k: FloatArray, gain: FloatArray, quu: FloatArray, qu: FloatArray
                 qux: FloatArray, u_nom: FloatArray, lo: FloatArray, hi: FloatArray,
                 slack: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The step ``k [M, 3]``, ``K [M, 3, 20]`` of each UAV whose ``u_nom + k`` passes
-    ``[lo − slack, hi + slack]``, replaced by the box-kept one (module docstring); the others
-    are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``, ``qux [M, 3, 20]``,
+    ``[lo − slack, hi + slack]``, replaced by the box-kept one (:mod:`planner.cilqg`); the
+    others are returned as they came. ``quu [M, 3, 3]``, ``qu [M, 3]``, ``qux [M, 3, 20]``,
     ``u_nom [M, 3]``."""
     box_lo, box_hi = lo - slack, hi + slack
     target = u_nom + k
@@ -156,9 +157,15 @@ class CompiledBackwardPass:
                  vxx: FloatArray, mu: FloatArray, u_nom: FloatArray, lo: FloatArray,
                  hi: FloatArray, slack: FloatArray) -> Gains:
         m, n = u_nom.shape[:2]
+        shapes = ((ab, (m, n, NB, NZ)), (grads, (m, n, NZ)), (hess, (m, n, NZ, NZ)),
+                  (vx, (m, NB)), (vxx, (m, NB, NB)), (mu, (m,)), (u_nom, (m, n, NU)),
+                  (lo, (NU,)), (hi, (NU,)), (slack, (NU,)))
+        for x, shape in shapes:  # the C loops trust these sizes
+            if np.shape(x) != shape:
+                raise ValueError(f"backward pass: an input of shape {np.shape(x)}, not {shape}")
         inputs = [np.ascontiguousarray(x, dtype=float) for x in (ab, grads, hess)]
-        # the C pass overwrites the value function in place: its own copies
-        value = [np.array(vx, dtype=float), np.array(vxx, dtype=float)]
+        # the C pass overwrites the value function in place: its own C-ordered copies
+        value = [np.array(vx, dtype=float, order="C"), np.array(vxx, dtype=float, order="C")]
         rest = [np.ascontiguousarray(x, dtype=float) for x in (mu, u_nom, lo, hi, slack)]
         k = np.empty((m, n, NU))
         gain = np.empty((m, n, NU, NB))
@@ -176,5 +183,8 @@ def compiled_backward_pass() -> CompiledBackwardPass | None:
     if "c" not in _LOADED:
         source = resources.files("planner").joinpath("backward_pass.c").read_bytes()
         path = shared_library("swarmtrack_backward_pass_v1", source, C_FLAGS)
-        _LOADED["c"] = None if path is None else CompiledBackwardPass(ctypes.CDLL(str(path)))
+        library = None if path is None else ctypes.CDLL(str(path))
+        if library is not None and library.swarmtrack_backward_pass_sizes() != NB * 100 + NU:
+            library = None  # built for other sizes: the NumPy pass
+        _LOADED["c"] = None if library is None else CompiledBackwardPass(library)
     return _LOADED["c"]

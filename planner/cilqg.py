@@ -43,9 +43,10 @@ Every UAV's problem is solved in one vectorised pass (:class:`CILQG`; one UAV is
 one). Each UAV keeps its own regularisation ``μ_m``, line-search step ``λ_m``, iteration count
 and stopping decision, so each result equals the one-UAV algorithm's (the reference
 implementation in ``tests/oracles/cilqg_reference.py``; tested to round-off). What is shared is
-the work: one call of each CasADi function per pass for every UAV and stage (dynamics mapped
-over ``M``, Jacobians and stage costs over ``M·N``), and the backward pass as stacked NumPy
-products ``[M, 20, 20]``.
+the work, each a compiled call for every UAV at once: per pass the Jacobians and the stage
+costs over ``M·N`` stages, the backward pass (:mod:`planner.backward_pass`, C or NumPy), and
+per line-search trial the forward pass with its cost
+(:attr:`~planner.tracking_problem.TrackingProblem.forward_pass`, mapped over ``M``).
 
 Shapes: ``b0 [M, 20]``, ``b_ref [M, N+1, 20]``, ``u_ref [M, N, 3]``,
 ``obstacles [M, P_MAX, 3]``, ``warm_start [M, N, 3]``.
@@ -118,13 +119,17 @@ class _Iteration:
     active: np.ndarray
 
 
-def _obstacle_columns(obs: FloatArray, n: int) -> tuple[FloatArray, FloatArray]:
-    """``obstacles [M, P_MAX, 3]`` as the mapped functions take them: per UAV ``[P_MAX, 3M]``
-    and per stage ``[P_MAX, 3MN]``."""
+def _obstacle_columns(obs: FloatArray) -> FloatArray:
+    """``obstacles [M, P_MAX, 3]`` as the functions mapped over ``M`` UAVs take them:
+    ``[P_MAX, 3M]``."""
     m, p, _ = obs.shape
-    obs_m = obs.transpose(1, 0, 2).reshape(p, 3 * m)
-    obs_k = np.broadcast_to(obs[:, None], (m, n, p, 3)).transpose(2, 0, 1, 3).reshape(p, 3 * m * n)
-    return obs_m, obs_k
+    return obs.transpose(1, 0, 2).reshape(p, 3 * m)
+
+
+def _obstacle_stage_columns(obs: FloatArray, n: int) -> FloatArray:
+    """The same for the functions mapped over ``M·N`` stages: ``[P_MAX, 3MN]``."""
+    m, p, _ = obs.shape
+    return np.broadcast_to(obs[:, None], (m, n, p, 3)).transpose(2, 0, 1, 3).reshape(p, 3 * m * n)
 
 
 class _Mapped:
@@ -204,7 +209,7 @@ class CILQG:
                           for i in range(m)])
         u_ref = np.asarray(u_ref, float)
         obs = np.asarray(obstacles, float)
-        obs_m, obs_k = _obstacle_columns(obs, n)
+        obs_m, obs_k = _obstacle_columns(obs), _obstacle_stage_columns(obs, n)
         start = warm_start if warm_start is not None else u_ref
         u = np.clip(np.asarray(start, float), lo, hi)
         zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
@@ -256,7 +261,7 @@ class CILQG:
         iterating; the arrays are theirs (copies), updated and returned."""
         m, n = u.shape[:2]
         f = self._functions(m)
-        obs_m, obs_k = _obstacle_columns(obs, n)
+        obs_m, obs_k = _obstacle_columns(obs), _obstacle_stage_columns(obs, n)
         lo, hi = self.problem.input_bounds
         beliefs, u, cost, mu = beliefs.copy(), u.copy(), cost.copy(), mu.copy()
         active = np.ones(m, bool)
@@ -294,7 +299,7 @@ class CILQG:
                 nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
                                            obs_m)
             else:
-                sub_m, _ = _obstacle_columns(obs[idx], n)
+                sub_m = _obstacle_columns(obs[idx])
                 nb, nu, nc = self._rollout(self._functions(idx.size), b0[idx], u[idx],
                                            beliefs[idx], k[idx], gain[idx], step[idx],
                                            b_ref[idx], u_ref[idx], sub_m)

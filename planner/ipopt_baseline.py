@@ -8,38 +8,21 @@ constraints ``c ≤ 0``. The NLP is built once; each solve passes ``b_0``, the r
 obstacles as parameters, starts from the warm start, and prints nothing.
 
 ``compiled=True`` gives IPOPT the NLP's functions (objective, constraints and their
-derivatives, the Lagrangian's Hessian) as generated C, built once per machine and cached
-(:mod:`planner.compiled`); CasADi's virtual machine evaluates them otherwise. The iterates are
+derivatives, the Lagrangian's Hessian) as generated C, built once per machine and set of the
+scenario's numbers (they are constants in it) and cached (:mod:`planner.compiled`); CasADi's
+virtual machine evaluates them otherwise. The iterates are
 the same to round-off: only the evaluation is faster.
 """
 
 from __future__ import annotations
-
-import os
-import tempfile
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from planner.angles import FloatArray
 from planner.cilqg import ControlResult, align_reference_yaw
-from planner.compiled import shared_library
+from planner.compiled import generated_library
 from planner.tracking_problem import NB, NU, P_MAX, TrackingProblem
-
-
-def _compiled_nlp(solver: ca.Function) -> Path | None:
-    """The NLP's functions of ``solver`` (its oracle and the derivatives IPOPT calls) as a
-    cached shared library, or ``None`` without a C compiler."""
-    name = "swarmtrack_tracking_nlp"
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    gen.add(solver.oracle())
-    for fn in solver.get_function():
-        gen.add(solver.get_function(fn))
-    with tempfile.TemporaryDirectory() as tmp:
-        gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_bytes()
-    return shared_library(name, source)
 
 
 class IpoptTracker:
@@ -76,7 +59,9 @@ class IpoptTracker:
         self.solver = ca.nlpsol("tracking_ipopt", "ipopt", nlp, opts)
         self.compiled = False
         if compiled:
-            library = _compiled_nlp(self.solver)
+            # the oracle and the derivatives IPOPT calls, found by name when loaded
+            library = generated_library("swarmtrack_tracking_nlp", [
+                self.solver.oracle(), *map(self.solver.get_function, self.solver.get_function())])
             if library is not None:
                 self.solver = ca.nlpsol("tracking_ipopt", "ipopt", str(library), opts)
                 self.compiled = True

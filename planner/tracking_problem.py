@@ -20,6 +20,7 @@ same objective and their costs can be compared directly.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -168,6 +169,13 @@ class TrackingProblem:
         p_post = 0.5 * (p_post + p_post.T)
         return _pack(m, p_post)
 
+    @property
+    def _sigma_tag(self) -> str:
+        """The unscented scaling ``(α, β, κ)`` is written into the compiled belief functions:
+        their names carry it, so one process never mixes two scalings' functions."""
+        key = repr((float(self.ukf_alpha), float(self.ukf_beta), float(self.ukf_kappa)))
+        return hashlib.sha256(key.encode()).hexdigest()[:8]
+
     @cached_property
     def cost_parameters(self) -> FloatArray:
         """The costs' and constraints' numbers as one vector ``θ [54]`` (layout in
@@ -271,16 +279,16 @@ class TrackingProblem:
         # reverse mode, one sweep per output: 39 k instructions against forward mode's 61 k
         # (1.5× faster compiled); the result is [∂F/∂(b, u)]ᵀ [23, 20]
         jac_t = ca.jtimes(nxt, ca.vertcat(b, u), ca.DM.eye(NB), True)
-        generic = ca.Function("swarmtrack_belief_linearise_v2", [b, u, dt, qm, rn],
-                              list(ca.cse([nxt, jac_t])))
+        generic = ca.Function(f"swarmtrack_belief_linearise_v2_{self._sigma_tag}",
+                              [b, u, dt, qm, rn], list(ca.cse([nxt, jac_t])))
         lin = _compiled_generic(generic)
         bb = ca.SX.sym("b", NB)
         uu = ca.SX.sym("u", NU)
         nxt_b, jac_tb = lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))
         bound = ca.Function("linearise_bound", [bb, uu],
                             [nxt_b, jac_tb[:NB, :].T, jac_tb[NB:, :].T])
-        dyn_generic = ca.Function("swarmtrack_belief_dynamics_v1", [b, u, dt, qm, rn],
-                                  [ca.cse(nxt)])
+        dyn_generic = ca.Function(f"swarmtrack_belief_dynamics_v1_{self._sigma_tag}",
+                                  [b, u, dt, qm, rn], [ca.cse(nxt)])
         dyn = _compiled_generic(dyn_generic)
         dyn_bound = ca.Function("dynamics_bound", [bb, uu],
                                 [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov),
@@ -328,8 +336,9 @@ class TrackingProblem:
         cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, theta)[0]
         args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs]
         outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
-        generic = _compiled_generic(ca.Function(f"swarmtrack_forward_pass_n{n}_v1",
-                                                [*args, dt, qm, rn, theta], outs))
+        generic = _compiled_generic(ca.Function(
+            f"swarmtrack_forward_pass_n{n}_v1_{self._sigma_tag}", [*args, dt, qm, rn, theta],
+            outs))
         bound = [ca.SX.sym(f"a{i}", a.shape[0], a.shape[1]) for i, a in enumerate(args)]
         fn: ca.Function = ca.Function(
             "forward_pass", bound, generic(*bound, self.dt_s, ca.DM(self.input_cov),
@@ -365,7 +374,8 @@ _GENERIC: dict[str, ca.Function] = {}
 
 
 def _compiled_generic(fn: ca.Function) -> ca.Function:
-    """One compiled copy per process of the scenario-independent Jacobian."""
+    """One compiled copy per process of a function whose name says everything written into
+    it (the scenario's numbers are its inputs)."""
     from planner.compiled import compiled
 
     if fn.name() not in _GENERIC:

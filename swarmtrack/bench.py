@@ -76,7 +76,9 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
                   ) -> dict[str, Any]:
     """CILQG and IPOPT on the same 3-UAV control problems, logged from the offline loop on the
     paper's scenario (20 s), each solver warm-started from its own previous solution per UAV;
-    then the offline 500 s scenario's wall time with CILQG."""
+    IPOPT both interpreted and with its NLP compiled (built once per machine before it is
+    timed: about 110 s on a fresh one); then the offline 500 s scenario's wall time with
+    CILQG."""
     from gcs.pipeline import TrackingPipeline
     from planner.cilqg import CILQG
     from planner.ipopt_baseline import IpoptTracker
@@ -145,8 +147,9 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
         "speedup_batched_median": round(i_med / b_med, 1),
         "speedup_batched_vs_compiled_ipopt_median": round(ic_med / b_med, 1),
         "cilqg_cost_gap_median": float(np.median(gap)),
-        "ipopt_backend": "exact Hessian, warm-started; CasADi's SX virtual machine, and the "
-                         "NLP as generated C (-O1)",
+        "ipopt_backend": "exact Hessian, warm-started; CasADi's SX virtual machine, and "
+                         + ("the NLP as generated C (-O1)" if compiled_ipopt.compiled else
+                            "again interpreted: no C compiler, the compiled rows are not"),
     }
     if full_run:
         metrics, _ = simulate(s)

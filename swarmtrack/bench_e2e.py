@@ -1,20 +1,21 @@
 """``swarmtrack bench e2e``: the ground station against emulators over UDP on 127.0.0.1.
 
-- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
-  paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
+- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12, 24 and 48 UAVs:
+  the paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
   (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
   the rate of the control steps, from the first step's setpoints to the last's
   (``sim_s_per_wall_s``); ``run_sim_s_per_wall_s`` divides the sim time by the whole run's
   wall time instead (``wall_s``: sockets, discovery, the functions built for the swarm, the
   end's hold commands; the figure of earlier versions), and ``startup_s`` is the wall time to
   the first step's setpoints.
-- The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24-UAV run
-  (``step_24_uavs_*``): ``decode`` (the station's handling of the step's messages after the
-  link decoded them: frame swap, fusion), ``ukf``, ``formation``, ``cilqg`` (all UAVs),
-  ``encode`` (setpoint conversion, packing, sending).
-- In real time (speed 1), for 3 UAVs (``realtime_*``) and 24 (``realtime_24_uavs_*``):
-  latency from a radar message's arrival to the step's last setpoint leaving (p50, p99), the
-  control ticks skipped because a step ran late, and the control steps run.
+- The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24- and 48-UAV runs
+  (``step_24_uavs_*``, ``step_48_uavs_*``): ``decode`` (the station's handling of the step's
+  messages after the link decoded them: frame swap, fusion), ``ukf``, ``formation``,
+  ``cilqg`` (all UAVs), ``encode`` (setpoint conversion, packing, sending).
+- In real time (speed 1), for 3 UAVs (``realtime_*``), 24 (``realtime_24_uavs_*``) and 48
+  (``realtime_48_uavs_*``): latency from a radar message's arrival to the step's last
+  setpoint leaving (p50, p99), the control ticks skipped because a step ran late, and the
+  control steps run.
 - Accuracy, real time beside lockstep (``accuracy_*``): the 3-UAV swarm flown for the same
   ``realtime_s`` of the same seed both ways, estimation RMS / max and tracking RMS over the
   track phase, and the real-time estimation RMS as a ratio of lockstep's.
@@ -39,7 +40,9 @@ from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
 from planner.formation import slot_offsets
 
-SWARM_SIZES = (3, 6, 12, 24)
+SWARM_SIZES = (3, 6, 12, 24, 48)
+#: the swarms also flown in real time (those of SWARM_SIZES present, and the largest)
+REALTIME_SIZES = (3, 24)
 
 
 def swarm_scenario_text(count: int, base: str = "paper") -> str:
@@ -149,10 +152,12 @@ def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
             "estimation_error_rms_m")
         if count == sizes[0]:
             out.update(_split(station))
-        elif count == sizes[-1]:
+        elif count in REALTIME_SIZES or count == sizes[-1]:
             out.update(_split(station, f"step_{count}_uavs"))
-    # real time (10 Hz of sim time per wall second): the paper's swarm, then the largest
-    for count, prefix in ((3, "realtime"), (sizes[-1], f"realtime_{sizes[-1]}_uavs")):
+    # real time (10 Hz of sim time per wall second): the paper's swarm, 24 UAVs, the largest
+    realtime = sorted({3, sizes[-1], *(c for c in REALTIME_SIZES if c in sizes)})
+    for count in realtime:
+        prefix = "realtime" if count == 3 else f"realtime_{count}_uavs"
         with _swarm_file(count) as path:
             sc = load_scenario(path)
             station, summary, _ = _run(sc, path, count, realtime_s, lockstep=False)
@@ -160,8 +165,6 @@ def bench_e2e(sim_s: float = 20.0, sizes: tuple[int, ...] = SWARM_SIZES,
                 _, locked, _ = _run(sc, path, count, realtime_s, lockstep=True)
                 out.update(_accuracy(summary, locked))
         out.update(_latency(station, summary, prefix))
-        if count == sizes[-1]:
-            break  # sizes == (3,): one real-time run
     return out
 
 

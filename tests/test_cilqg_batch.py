@@ -112,6 +112,7 @@ def _pass_inputs(seed: int):  # type: ignore[no-untyped-def]
     root = rng.normal(size=(m, n, NZ, NZ))
     hess = 0.05 * root @ root.transpose(0, 1, 3, 2) + np.eye(NZ)
     grads = rng.normal(0.0, 2.0, (m, n, NZ))
+    grads[:, :, NB:] *= 4.0  # Newton steps of several units: some pass the box (±1.5)
     vr = rng.normal(size=(m, NB, NB))
     vxx = 0.1 * vr @ vr.transpose(0, 2, 1) + np.eye(NB)
     vx = rng.normal(size=(m, NB))
@@ -136,9 +137,9 @@ def test_the_compiled_backward_pass_equals_numpy() -> None:
         ref, got = numpy_backward_pass(*args), compiled(*args)
         np.testing.assert_array_equal(got.ok, ref.ok)
         assert not got.ok[5] and got.ok[:5].all()
-        passing = np.abs(args[6] + ref.k) > 1e-9
-        assert passing.any()
         ok = ref.ok
+        # some random stages were box-kept: an input clamped to its bound ±0.5
+        assert np.isclose(np.abs(args[6] + ref.k)[ok], 0.5, rtol=0.0, atol=1e-12).any()
         for name in ("k", "gain", "d1", "d2"):
             np.testing.assert_allclose(getattr(got, name)[ok], getattr(ref, name)[ok],
                                        rtol=1e-10, atol=1e-12, err_msg=name)
@@ -160,3 +161,23 @@ def test_the_numpy_and_compiled_solvers_agree(problem: TrackingProblem) -> None:
         assert (g.iterations, g.converged) == (e.iterations, e.converged)
         np.testing.assert_allclose(g.inputs, e.inputs, rtol=1e-9, atol=1e-11)
         assert g.cost == pytest.approx(e.cost, rel=1e-10)
+
+
+def test_the_compiled_backward_pass_takes_any_memory_layout_and_refuses_wrong_shapes() -> None:
+    compiled = compiled_backward_pass()
+    if compiled is None:
+        pytest.skip("no C compiler: CILQG runs the NumPy pass")
+    args = list(_pass_inputs(1))
+    ref = numpy_backward_pass(*args)
+    strided = list(args)
+    strided[0] = np.concatenate([args[0], args[0]], axis=3)[..., ::2][..., :NZ]  # a view
+    strided[0][...] = args[0]
+    strided[4] = np.asfortranarray(args[4])
+    strided[6] = np.asfortranarray(args[6])
+    got = compiled(*strided)
+    np.testing.assert_allclose(got.k[ref.ok], ref.k[ref.ok], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got.gain[ref.ok], ref.gain[ref.ok], rtol=1e-10, atol=1e-12)
+    wrong = list(args)
+    wrong[7] = np.zeros(2)
+    with pytest.raises(ValueError, match="shape"):
+        compiled(*wrong)
