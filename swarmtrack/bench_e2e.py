@@ -1,19 +1,19 @@
 """``swarmtrack bench e2e``: the ground station against emulators over UDP on 127.0.0.1.
 
-- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12, 24 and 48 UAVs:
-  the paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
+- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
+  paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
   (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
   the rate of the control steps, from the first step's setpoints to the last's
   (``sim_s_per_wall_s``); ``run_sim_s_per_wall_s`` divides the sim time by the whole run's
   wall time instead (``wall_s``: sockets, discovery, the functions built for the swarm, the
   end's hold commands; the figure of earlier versions), and ``startup_s`` is the wall time to
   the first step's setpoints.
-- The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24- and 48-UAV runs
-  (``step_24_uavs_*``, ``step_48_uavs_*``): ``decode`` (the station's handling of the step's
-  messages after the link decoded them: frame swap, fusion), ``ukf``, ``formation``,
-  ``cilqg`` (all UAVs), ``encode`` (setpoint conversion, packing, sending).
-- In real time (speed 1), for 3 UAVs (``realtime_*``), 24 (``realtime_24_uavs_*``) and 48
-  (``realtime_48_uavs_*``): latency from a radar message's arrival to the step's last
+- The per-step wall-time split of the 3-UAV run (``step_*``) and of the 24-UAV run
+  (``step_24_uavs_*``; and of the largest, given more ``sizes``): ``decode`` (the station's
+  handling of the step's messages after the link decoded them: frame swap, fusion), ``ukf``,
+  ``formation``, ``cilqg`` (all UAVs), ``encode`` (setpoint conversion, packing, sending).
+- In real time (speed 1), for 3 UAVs (``realtime_*``), 24 (``realtime_24_uavs_*``) and the
+  largest of ``sizes``: latency from a radar message's arrival to the step's last
   setpoint leaving (p50, p99), the control ticks skipped because a step ran late, and the
   control steps run.
 - Accuracy, real time beside lockstep (``accuracy_*``): the 3-UAV swarm flown for the same
@@ -40,7 +40,9 @@ from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
 from planner.formation import slot_offsets
 
-SWARM_SIZES = (3, 6, 12, 24, 48)
+# 48 is out of reach over UDP: PX4's layout (vehicle k on 14540 + k, its local end on
+# 14580 + k) holds 40 vehicles before the two ranges meet
+SWARM_SIZES = (3, 6, 12, 24)
 #: the swarms also flown in real time (those of SWARM_SIZES present, and the largest)
 REALTIME_SIZES = (3, 24)
 
