@@ -3,6 +3,7 @@ believed position a measurement of truth plus navigation error (planner.target_u
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -204,3 +205,52 @@ def test_an_extrapolated_belief_counts_for_less() -> None:
         ukf.update([], {0: shifted}, {0: age})
         moved[age] = float(np.linalg.norm(ukf.state[10:13] + ukf.state[5:8] - before))
     assert moved[0.5] < 0.9 * moved[0.0], moved
+
+
+@pytest.mark.parametrize("coupling", [True, False])
+def test_the_prediction_equals_the_dense_transform(coupling: bool) -> None:
+    """:meth:`TargetUKF.predict` applies ``F = blockdiag(A, F_1, …, F_m)`` block by block; the
+    dense ``F P Fᵀ + Q`` over every state (``A`` the target's statistical linearisation,
+    ``F_k`` and ``Q_k`` the UAV blocks' Jacobian and noise) gives the same mean and covariance
+    to round-off, on a covariance with every block coupled."""
+    from planner.models import target_process_noise, target_step
+    from planner.unscented import SigmaWeights, residuals, sigma_points, unscented_transform
+
+    s = _scenario(coupling)
+    x0 = np.array([10.0, -5.0, 0.4, 18.0, 0.05])
+    ukf = _filter(s, x0)
+    nav_cov = navigation_covariance(s.navigation)
+    uavs = {i: np.array([-60.0 + 40.0 * i, -90.0 + 5 * i, 300.0 + i, 0.02 * i, 0.3 - 0.1 * i])
+            for i in range(4)}
+    ukf.update([RadarObservation(radar_measurement(u, x0[:2]), u, nav_cov, i)
+                for i, u in uavs.items()], uavs)
+    rng = np.random.default_rng(3)
+    n = len(ukf.state)
+    mix = 0.02 * rng.standard_normal((n, n))
+    ukf.state_cov = ukf.state_cov + mix @ mix.T  # every block coupled to every other
+    before = copy.deepcopy(ukf)
+    speeds = {i: 20.0 + i for i in uavs}
+    ends = {i: u + np.array([1.0, 2.0, 0.0, 0.01, 0.04]) for i, u in uavs.items()}
+    ukf.predict(DT, speeds, ends)
+
+    w = SigmaWeights.merwe(5, s.tracker.ukf_alpha, s.tracker.ukf_beta, s.tracker.ukf_kappa)
+    p0 = before.state_cov
+    chi = sigma_points(before.state[:5], p0[:5, :5], w)
+    q_t = target_process_noise(before.state[:5], DT, s.tracker.accel_std_mps2,
+                               s.tracker.turn_accel_std_radps2)
+    mean_t, cov_t, dev = unscented_transform(target_step(chi, DT), w, q_t, (2,))
+    dx = residuals(chi, before.state[:5], (2,))
+    a_t = ((dev * w.wc[:, None]).T @ dx) @ np.linalg.inv(p0[:5, :5])
+    blocks, f, q = before._block_step(DT, speeds, ends)
+    big_f = np.zeros((n, n))
+    big_q = np.zeros((n, n))
+    big_f[:5, :5] = a_t
+    b = f.shape[1]
+    for k in range(len(uavs)):
+        sl = slice(5 + b * k, 5 + b * (k + 1))
+        big_f[sl, sl], big_q[sl, sl] = f[k], q[k]
+    dense = big_f @ p0 @ big_f.T + big_q
+    dense[:5, :5] = cov_t  # the target's own block is the transform's, noise included
+    np.testing.assert_allclose(ukf.state, np.concatenate([mean_t, blocks.ravel()]),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ukf.state_cov, dense, rtol=1e-9, atol=1e-9 * np.abs(dense).max())
