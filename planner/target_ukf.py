@@ -461,7 +461,8 @@ class TargetUKF:
 def _rows_by_blocks(f: FloatArray, x: FloatArray) -> FloatArray:
     """``F X`` for ``F = blockdiag(f_1, …, f_m)``, ``f [m, b, b]``, ``x [m b, k]``: ``[m b, k]``."""
     m, b, _ = f.shape
-    return np.matmul(f, x.reshape(m, b, -1)).reshape(m * b, -1)
+    out: FloatArray = np.matmul(f, x.reshape(m, b, -1)).reshape(m * b, -1)
+    return out
 
 
 def _direction(attitude: FloatArray) -> FloatArray:
