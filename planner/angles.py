@@ -18,7 +18,8 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     .. math:: \\operatorname{wrap}(a) = a - 2π \\lceil (a - π) / 2π \\rceil
     """
     a = np.asarray(angle_rad, dtype=float)
-    return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
+    out: FloatArray = a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
+    return out
 
 
 def circular_weighted_mean(angles_rad: ArrayLike, weights: ArrayLike,

@@ -189,7 +189,7 @@ def smooth_frame(frame: FloatArray | None, target_mean: FloatArray, dt_s: float,
     pred[3:] = x[3:]
     pred = target_step(pred, dt_s)
     gain = min(1.0, dt_s / time_constant_s)
-    out = pred + gain * (x - pred)
+    out: FloatArray = pred + gain * (x - pred)
     if heading_sigma_rad > heading_sigma_ref_rad > 0.0:
         gain *= (heading_sigma_ref_rad / heading_sigma_rad) ** 2
     correction = gain * float(wrap_angle(x[2] - pred[2]))

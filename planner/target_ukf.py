@@ -596,4 +596,5 @@ def _midway(start: FloatArray, end: FloatArray | None) -> FloatArray:
     if end is None:
         return start
     e = np.asarray(end, float)[3:5]
-    return start + 0.5 * np.array([e[0] - start[0], float(wrap_angle(e[1] - start[1]))])
+    out: FloatArray = start + 0.5 * np.array([e[0] - start[0], float(wrap_angle(e[1] - start[1]))])
+    return out

@@ -117,7 +117,8 @@ def bench_control(repeats: int = 2000, ipopt_problems: int = 150, full_run: bool
                                     u_ref if warm is None else warm)
             times.append((time.perf_counter() - t0) / count)
             warm = np.stack([np.concatenate([r.inputs[1:], r.inputs[-1:]]) for r in res])
-        return np.asarray(times) * 1e3
+        out: np.ndarray = np.asarray(times) * 1e3
+        return out
 
     cilqg_items = problems[: max(repeats, ipopt_problems)]
     c_times, c_costs = run(CILQG(pipeline.problem), cilqg_items)
