@@ -40,9 +40,8 @@ from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
 from planner.formation import slot_offsets
 
-# 48 is out of reach over UDP: PX4's layout (vehicle k on 14540 + k, its local end on
-# 14580 + k) holds 40 vehicles before the two ranges meet
-SWARM_SIZES = (3, 6, 12, 24)
+#: beyond 10 the emulators fly on the spread layout (vehicle_sim.ports: PortLayout.for_swarm)
+SWARM_SIZES = (3, 6, 12, 24, 48)
 #: the swarms also flown in real time (those of SWARM_SIZES present, and the largest)
 REALTIME_SIZES = (3, 24)
 
@@ -96,13 +95,14 @@ def _swarm_file(count: int) -> Iterator[Path]:
 def _run(scenario: Scenario, scenario_path: Path, count: int, sim_s: float,
          lockstep: bool) -> tuple[GroundStation, dict[str, Any], float]:
     from swarmtrack.launch import free_base_port, launch_sim
+    from vehicle_sim.ports import PortLayout
 
     base = free_base_port(count)
-    extra = ["--duration", str(sim_s + 5), "--gcs-port", str(base + 200)]
+    extra = ["--duration", str(sim_s + 5)]
     extra += ["--lockstep", "--lockstep-timeout", "30"] if lockstep else ["--speed", "1"]
     config = StationConfig.local(count, base, duration_s=sim_s, discover_timeout_s=20.0)
     station = GroundStation(scenario, config)
-    with launch_sim(str(scenario_path), base, extra):
+    with launch_sim(str(scenario_path), base, extra, ports=PortLayout.for_swarm(count, base)):
         wall0 = time.perf_counter()
         summary = asyncio.run(station.run())
         wall = time.perf_counter() - wall0

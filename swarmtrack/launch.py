@@ -53,17 +53,15 @@ def _udp_free(host: str, port: int) -> bool:
 
 
 def busy_ports(base_port: int, n_vehicles: int, host: str = "127.0.0.1") -> list[int]:
-    """The UDP ports of the layout at ``base_port`` (:meth:`PortLayout.from_base`) for
+    """The UDP ports of the layout at ``base_port`` (:meth:`PortLayout.for_swarm`) for
     ``n_vehicles`` that something else holds now."""
-    lay = PortLayout.from_base(base_port, host)
-    ports = [lay.gcs_port, lay.sim_port, lay.sim_listen_port]
-    for k in range(n_vehicles):
-        ports += [lay.api_port + k, lay.api_listen_port + k, lay.gcs_listen_port + k]
-    return [p for p in ports if not _udp_free(host, p)]
+    lay = PortLayout.for_swarm(n_vehicles, base_port, host)
+    return [p for p in lay.ports(n_vehicles) if not _udp_free(host, p)]
 
 
 def free_base_port(n_vehicles: int, host: str = "127.0.0.1", tries: int = 200) -> int:
-    """A base port ``B`` whose layout (:meth:`PortLayout.from_base`) is free for ``n_vehicles``."""
+    """A base port ``B`` whose layout (:meth:`PortLayout.for_swarm`) is free for
+    ``n_vehicles``."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(tries):
         b = rng.randrange(20000, 55000, 50)
@@ -117,10 +115,15 @@ def _pump(stream: IO[str], out: queue.Queue[dict[str, Any]]) -> None:
 
 @contextlib.contextmanager
 def launch_sim(scenario: str, base_port: int, extra: list[str] | None = None,
-               host: str = "127.0.0.1", start_timeout_s: float = 20.0) -> Iterator[SimProcess]:
-    """Run the scenario's emulators in a subprocess for the duration of the ``with`` block."""
+               host: str = "127.0.0.1", start_timeout_s: float = 20.0,
+               ports: PortLayout | None = None) -> Iterator[SimProcess]:
+    """Run the scenario's emulators in a subprocess for the duration of the ``with`` block,
+    on PX4's layout at ``base_port`` or on ``ports`` (:meth:`PortLayout.for_swarm` for a
+    swarm of more than 10)."""
+    layout = ports or PortLayout.from_base(base_port, host)
     cmd = [sys.executable, "-m", "swarmtrack", "sim", scenario, "--json", "--base-port",
-           str(base_port), "--host", host, *(extra or [])]
+           str(base_port), "--host", host, *(layout.arguments() if ports else []),
+           *(extra or [])]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -134,7 +137,7 @@ def launch_sim(scenario: str, base_port: int, extra: list[str] | None = None,
             _, err = proc.communicate(timeout=5)
             raise SimLaunchError(f"simulator did not start: {' '.join(cmd)}\n{err}")
         info = json.loads(line)
-        sim = SimProcess(proc, info, PortLayout.from_base(base_port, host))
+        sim = SimProcess(proc, info, layout)
         threading.Thread(target=_pump, args=(proc.stdout, sim.events), daemon=True).start()
         yield sim
     finally:

@@ -33,6 +33,7 @@ from swarmtrack import output
 from swarmtrack.arguments import add_set_arg, scenario_from
 from swarmtrack.launch import busy_ports, free_base_port, tcp_port_free
 from swarmtrack.report import MissionError, write_report
+from vehicle_sim.ports import PortLayout
 
 STOP_TIMEOUT_S = 20.0
 
@@ -145,11 +146,14 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.base_port is None:
         base = free_base_port(n)
-    elif not 1024 <= args.base_port <= 65535 - 200:
-        output.error("run", f"--base-port {args.base_port}: must be within 1024..65335")
-        return 2
     else:
         base = args.base_port
+        ports = PortLayout.for_swarm(n, base).ports(n)
+        if not (1024 <= min(ports) and max(ports) <= 65535):
+            shift = PortLayout.for_swarm(n, 0).ports(n)
+            output.error("run", f"--base-port {base}: the layout of {n} vehicles needs it "
+                         f"within {1024 - min(shift)}..{65535 - max(shift)}")
+            return 2
         busy = busy_ports(base, n)
         if busy:
             output.error("run", f"--base-port {base}: ports {busy} are in use")
@@ -169,7 +173,9 @@ def run(args: argparse.Namespace) -> int:
     env["SWARMTRACK_API_TOKEN"] = token
     env["PYTHONUNBUFFERED"] = "1"
     py = sys.executable
+    # PX4's layout up to 10 vehicles; beyond, it runs into itself and is spread
     sim_cmd = [py, "-m", "swarmtrack", "sim", str(path), "--base-port", str(base),
+               *PortLayout.for_swarm(n, base).arguments(),
                "--duration", str(duration + 60.0), "--out", str(mission_dir / "sim")]
     sim_cmd += (["--lockstep", "--lockstep-timeout", "30"] if args.lockstep
                 else ["--speed", str(args.speed)])

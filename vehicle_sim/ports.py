@@ -14,8 +14,12 @@ The simulator channel (truth and lockstep clock, system ``SIM_SYSTEM_ID``) sends
 
 ``base_port = B`` shifts the whole layout: API ``B + k`` / ``B + 40 + k``, GCS ``B + 10`` /
 ``B + 4030 + k``, simulator ``B − 20`` / ``B − 19`` (B = 14540 gives the defaults). As in
-PX4, more than 10 vehicles make API send ports run into the GCS port; give explicit ports
-then. Like PX4, each link also sends to the last address that sent it a valid message, so
+PX4, more than 10 vehicles make API send ports run into the GCS port, and more than 40 run
+them into the API listen ports. :meth:`PortLayout.for_swarm` keeps PX4's layout up to 10
+vehicles and beyond spreads it (:meth:`PortLayout.spread`: API ``B + k`` / ``B + W + k``, GCS
+``B + 2W`` / ``B + 4030 + k`` with ``W = max(40, n)`` rounded up to 10), for up to
+``MAX_SPREAD_VEHICLES``; :meth:`PortLayout.arguments` gives it to ``swarmtrack sim`` as
+explicit ports. Like PX4, each link also sends to the last address that sent it a valid message, so
 clients that do not bind the well-known port still get answers.
 
 ``bind_host`` (default: ``host``) is the address the sockets bind: in a container network the
@@ -25,9 +29,14 @@ once to an address by the caller).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 DEFAULT_BASE_PORT = 14540
+#: vehicles PX4's layout holds before vehicle 10's API send port is the GCS port (B + 10)
+PX4_LAYOUT_VEHICLES = 10
+#: the spread layout's GCS listen ports (B + 4030 + k) stay above its other ports up to this
+MAX_SPREAD_VEHICLES = 1000
 
 
 @dataclass(frozen=True)
@@ -46,6 +55,39 @@ class PortLayout:
                   bind_host: str | None = None) -> PortLayout:
         b = base_port
         return cls(host, b, b + 40, b + 10, b + 4030, b - 20, b - 19, bind_host)
+
+    @classmethod
+    def spread(cls, n_vehicles: int, base_port: int = DEFAULT_BASE_PORT,
+               host: str = "127.0.0.1", bind_host: str | None = None) -> PortLayout:
+        """PX4's layout with room for ``n_vehicles``: the API listen ports ``W`` above the
+        send ports and the GCS port ``2W`` above ``B`` (``W = max(40, n)``, rounded up to 10)."""
+        if not 0 < n_vehicles <= MAX_SPREAD_VEHICLES:
+            raise ValueError(f"{n_vehicles} vehicles: the spread layout holds 1 to "
+                             f"{MAX_SPREAD_VEHICLES}")
+        b, w = base_port, 10 * math.ceil(max(40, n_vehicles) / 10)
+        return cls(host, b, b + w, b + 2 * w, b + 4030, b - 20, b - 19, bind_host)
+
+    @classmethod
+    def for_swarm(cls, n_vehicles: int, base_port: int = DEFAULT_BASE_PORT,
+                  host: str = "127.0.0.1", bind_host: str | None = None) -> PortLayout:
+        """PX4's layout (:meth:`from_base`) for up to ``PX4_LAYOUT_VEHICLES`` vehicles, where
+        it has no collision, else :meth:`spread`."""
+        if n_vehicles <= PX4_LAYOUT_VEHICLES:
+            return cls.from_base(base_port, host, bind_host)
+        return cls.spread(n_vehicles, base_port, host, bind_host)
+
+    def ports(self, n_vehicles: int) -> list[int]:
+        """Every UDP port the layout uses for vehicles ``0 … n_vehicles − 1``."""
+        out = [self.gcs_port, self.sim_port, self.sim_listen_port]
+        for k in range(n_vehicles):
+            out += [self.api_port + k, self.api_listen_port + k, self.gcs_listen_port + k]
+        return out
+
+    def arguments(self) -> list[str]:
+        """The layout as ``swarmtrack sim`` options (explicit ports, host aside)."""
+        return ["--api-port", str(self.api_port), "--api-listen-port", str(self.api_listen_port),
+                "--gcs-port", str(self.gcs_port), "--gcs-listen-port", str(self.gcs_listen_port),
+                "--sim-port", str(self.sim_port), "--sim-listen-port", str(self.sim_listen_port)]
 
     @property
     def local_host(self) -> str:
