@@ -78,6 +78,7 @@ from gcs.records import MissionStore, TlogWriter
 from gcs.view import StationView, TrackLog, view_of
 from planner.angles import FloatArray
 from planner.config import Scenario
+from swarmlink import SIM_SYSTEM_ID
 from swarmlink.signing import secret
 
 log = logging.getLogger(__name__)
@@ -221,7 +222,8 @@ class GroundStation:
                                                                        link_id=200)
             self.sim_link = await GcsLink.open(c.sim_url, clock=self.clock_s,
                                                expected_systems=(), signing=signing,
-                                               heartbeat_period_s=None)
+                                               heartbeat_period_s=None,
+                                               unrouted_systems=(SIM_SYSTEM_ID,))
             self._attach(self.sim_link)
             sub = self.sim_link.subscribe_unrouted(*TRUTH_MESSAGES, maxsize=8192)
             self._tasks.append(asyncio.create_task(self._consume_truth(sub), name="gcs-truth"))

@@ -67,6 +67,30 @@ def test_discovers_vehicles_and_reports_conflicts() -> None:
     asyncio.run(run())
 
 
+def test_the_simulators_system_is_passed_on_unrouted_not_reported() -> None:
+    """The truth channel's link expects no vehicle; the simulator's own HEARTBEAT and messages
+    there are no conflict and no undiscovered traffic (every e2e run warned of one)."""
+    async def run() -> None:
+        transport = MockTransport()
+        link = _link(transport, expected_systems=(), unrouted_systems=(250,))
+        unrouted = link.subscribe_unrouted("HEARTBEAT", "ATTITUDE")
+        sim = FakeVehicle(250, address=("10.0.0.5", 5))
+        transport.inject(sim.heartbeat(), sim.address)
+        transport.inject(sim.packet(sim.codec.factory.attitude_encode(0, 0, 0, 0, 0, 0, 0)),
+                         sim.address)
+        stranger = FakeVehicle(7, address=("10.0.0.7", 7))
+        transport.inject(stranger.heartbeat(), stranger.address)
+        await _settle()
+        assert not link.vehicles
+        assert link.conflict_count("unexpected_system") == 1  # the stranger only
+        assert link.undiscovered_messages == 0
+        got = [(await unrouted.get(timeout_s=1.0)).get_type() for _ in range(2)]
+        assert got == ["HEARTBEAT", "ATTITUDE"]
+        await link.close()
+
+    asyncio.run(run())
+
+
 def test_telemetry_heartbeat_age_and_mode() -> None:
     async def run() -> None:
         clock = FakeClock(10.0)

@@ -10,7 +10,9 @@ sender's address. Then it is a *conflict* — counted in :attr:`conflicts`, the 
 when a message claims a known system id from another address (``address``), when a vehicle
 outside ``expected_systems`` announces itself (``unexpected_system``), or when someone uses the
 GCS's own system id (``own_system_id``). Messages from systems not yet discovered are counted in
-``undiscovered_messages`` and dropped.
+``undiscovered_messages`` and dropped. Systems in ``unrouted_systems`` (the simulator's, on its
+truth channel) are neither discovered nor counted: their messages go to the unrouted
+subscribers only.
 
 Re-binding: a known vehicle heard from a new address moves there (a :class:`Rebind` in
 :attr:`rebinds`) once its old address has fallen silent — for ``rebind_signed_silence_s``
@@ -84,6 +86,7 @@ class GcsLink:
         command_retries: int = 3, rebind_silence_s: float = 3.0,
         rebind_signed_silence_s: float = 1.5,
         wall_clock: Callable[[], float] = time.monotonic,
+        unrouted_systems: Iterable[int] = (),
     ) -> None:
         self.transport = transport
         # silence is measured in wall seconds: the link's clock (the mission's) stops when
@@ -96,6 +99,7 @@ class GcsLink:
                               signing=signing, stream=transport.is_stream)
         self.clock = clock
         self.expected_systems = None if expected_systems is None else frozenset(expected_systems)
+        self.unrouted_systems = frozenset(unrouted_systems)
         self.heartbeat_period_s = heartbeat_period_s
         self.timesync_period_s = timesync_period_s
         self.command_timeout_s = command_timeout_s
@@ -242,6 +246,8 @@ class GcsLink:
                 return None
             vehicle.last_heard_wall_s = self.wall_clock()
             return vehicle
+        if sysid in self.unrouted_systems:
+            return None
         if sysid == self.codec.system_id:
             self._conflict("own_system_id", sysid, peer, None, t_s)
             return None
