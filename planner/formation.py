@@ -38,6 +38,7 @@ from scipy.optimize import minimize
 
 from planner.angles import FloatArray, wrap_angle
 from planner.config import FormationConfig, ObstacleConfig, RadarConfig
+from planner.fastcall import BufferedFunction
 from planner.models import target_step
 
 FEASIBILITY_TOL = 1e-6
@@ -48,11 +49,18 @@ def slot_offsets(count: int) -> FloatArray:
     """Offsets ``c_i`` in units of α: ``[count]``, outer first, negative before positive."""
     if count < 1:
         raise ValueError("a formation needs at least one UAV")
+    return _slot_offsets(count).copy()
+
+
+@lru_cache(maxsize=256)
+def _slot_offsets(count: int) -> FloatArray:
+    # cached: the formation's constraints ask for it at every SLSQP evaluation (44 µs a call)
     if count == 1:
         return np.zeros(1)
     c = np.linspace(-1.0, 1.0, count)
     order = sorted(range(count), key=lambda k: (-round(float(abs(c[k])), 12), float(c[k])))
-    return c[order]
+    out: FloatArray = c[order]
+    return out
 
 
 def formation_angles(alpha_rad: float, rotation_rad: float, count: int) -> FloatArray:
@@ -235,10 +243,16 @@ def _fim_function(count: int, points: int, range_var: float, angle_var: float) -
 def fim_logdet(params: FloatArray, track: FloatArray, altitudes_m: FloatArray,
                radar: RadarConfig) -> tuple[float, FloatArray, FloatArray]:
     """``(log det FIM, gradient [3] w.r.t. (α, R, δ), FIM [2, 2])`` over the track ``[P, ≥3]``."""
-    fn = _fim_function(len(altitudes_m), track.shape[0], radar.range_var_m2, radar.angle_var_rad2)
-    val, grad, fim = fn(np.asarray(params, float), np.asarray(track[:, :3], float),
-                        np.asarray(altitudes_m, float))
-    return float(val), np.asarray(grad, float).ravel(), np.asarray(fim, float)
+    fn = _fim_buffered(len(altitudes_m), track.shape[0], radar.range_var_m2,
+                       radar.angle_var_rad2)
+    val, grad, fim = fn(params, np.asarray(track, float)[:, :3], altitudes_m)
+    return float(val[0, 0]), grad.ravel().copy(), fim.copy()
+
+
+@lru_cache(maxsize=64)
+def _fim_buffered(count: int, points: int, range_var: float, angle_var: float) -> BufferedFunction:
+    # through CasADi's buffers: a plain call's conversions were a third of its cost
+    return BufferedFunction(_fim_function(count, points, range_var, angle_var))
 
 
 @dataclass(frozen=True)
@@ -256,29 +270,30 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
     """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g
     ≥ 0`` is feasible)."""
     alpha, rng, delta = (float(v) for v in params)
-    vals: list[float] = []
-    jacs: list[list[float]] = []
     names: list[str] = []
     half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
     offs = slot_offsets(count)
     # |b_i| ≤ half in the estimate's turn and straight on: a target that turns may straighten
     # at any moment (in a turn away from the formation's side the bearings shrink, and a
     # formation spread or rotated into that room jumped back when the turn ended)
+    rows: list[FloatArray] = []
+    row_jacs: list[FloatArray] = []
     for turn in dict.fromkeys((float(preview[0, 4]), 0.0)):
         bearing, d_bearing = slot_bearings(alpha, rng, delta, offs, float(preview[0, 3]), turn)
-        for b, db in zip(bearing, d_bearing, strict=True):
-            vals += [half - b, half + b]
-            jacs += [list(-db), list(db)]
-            names += ["hfov", "hfov"]
+        # per slot, the rows half − b_i and half + b_i
+        rows.append(np.stack([half - bearing, half + bearing], axis=1).ravel())
+        row_jacs.append(np.stack([-d_bearing, d_bearing], axis=1).reshape(-1, 3))
+    names += ["hfov"] * sum(len(r) for r in rows)
     if count >= 2:
         lim = cfg.comm_radius_m - cfg.comm_margin_m
-        vals.append(lim - 2 * rng * np.sin(alpha))
-        jacs.append([-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0])
-        names.append("comm_radius")
         half_gap = alpha / (count - 1)
-        vals.append(2 * rng * np.sin(half_gap) - cfg.separation_min_m - cfg.separation_margin_m)
-        jacs.append([2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0])
-        names.append("separation")
+        rows.append(np.array([
+            lim - 2 * rng * np.sin(alpha),
+            2 * rng * np.sin(half_gap) - cfg.separation_min_m - cfg.separation_margin_m]))
+        row_jacs.append(np.array([
+            [-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0],
+            [2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0]]))
+        names += ["comm_radius", "separation"]
     if obstacles:
         a = delta + offs * alpha  # [I]
         th = preview[:, 2][:, None]  # [P, 1]
@@ -298,12 +313,11 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
             d_da = nx * dux_da + ny * duy_da
             d_r = nx * dux_dr + ny * duy_dr
             # one row per UAV slot: its worst preview point (keeps the problem small)
-            for i in range(count):
-                j = int(np.argmin(g[:, i]))
-                vals.append(float(g[j, i]))
-                jacs.append([float(d_da[j, i] * offs[i]), float(d_r[j, i]), float(d_da[j, i])])
-                names.append(f"obstacle_{k}")
-    return Constraint(np.asarray(vals), np.asarray(jacs).reshape(-1, 3), tuple(names))
+            j, i = np.argmin(g, axis=0), np.arange(count)
+            rows.append(g[j, i])
+            row_jacs.append(np.stack([d_da[j, i] * offs, d_r[j, i], d_da[j, i]], axis=1))
+            names += [f"obstacle_{k}"] * count
+    return Constraint(np.concatenate(rows), np.concatenate(row_jacs), tuple(names))
 
 
 @dataclass(frozen=True)
