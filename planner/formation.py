@@ -281,8 +281,11 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
     for turn in dict.fromkeys((float(preview[0, 4]), 0.0)):
         bearing, d_bearing = slot_bearings(alpha, rng, delta, offs, float(preview[0, 3]), turn)
         # per slot, the rows half − b_i and half + b_i
-        rows.append(np.stack([half - bearing, half + bearing], axis=1).ravel())
-        row_jacs.append(np.stack([-d_bearing, d_bearing], axis=1).reshape(-1, 3))
+        row, jac = np.empty(2 * count), np.empty((2 * count, 3))
+        row[0::2], row[1::2] = half - bearing, half + bearing
+        jac[0::2], jac[1::2] = -d_bearing, d_bearing
+        rows.append(row)
+        row_jacs.append(jac)
     names += ["hfov"] * sum(len(r) for r in rows)
     if count >= 2:
         lim = cfg.comm_radius_m - cfg.comm_margin_m
@@ -349,6 +352,10 @@ class FormationResult:
         }
 
 
+#: solves between second starts from the default configuration (:meth:`FormationOptimizer.solve`)
+DEFAULT_START_EVERY = 10
+
+
 @dataclass
 class FormationOptimizer:
     """Chooses ``(α, R, δ)`` each step; remembers the last solution for warm start and rates."""
@@ -361,10 +368,15 @@ class FormationOptimizer:
     previous: FloatArray | None = None
     goal: FloatArray | None = None
     preview_step_s: float = 1.0
+    #: the default configuration is a second start every this many solves (and whenever the
+    #: warm start finds nothing feasible); see :meth:`solve`
+    default_start_every: int = DEFAULT_START_EVERY
+    solves: int = 0
 
     def reset(self) -> None:
         self.previous = None
         self.goal = None
+        self.solves = 0
 
     def prepare(self, count: int) -> None:
         """Build the ``log det`` FIM function of a ``count``-UAV swarm now rather than in the
@@ -452,6 +464,12 @@ class FormationOptimizer:
         concave in ``R``); the applied configuration then moves towards the goal at the
         configured rates, unless that rate-limited step would itself be infeasible, in which
         case the goal is applied at once.
+
+        The second start runs every ``default_start_every`` solves, and at once when the warm
+        start ends infeasible: from one step to the next the optimum moves by what the target
+        moved, and the warm start follows it. On the shipped scenarios run every step, the two
+        starts met to 2e-11 in every solve but the gap's (38 of 820 there, where the default
+        won twice), and the second start was 40 % of the formation's time.
         """
         if self.cfg.mode == "fixed":
             return self.fixed(target_mean, altitudes_m)
@@ -495,11 +513,18 @@ class FormationOptimizer:
 
         default = np.array([alpha_hi, cfg.range_max_m, 0.0])
         starts = [self.goal] if self.goal is not None else []
-        if self.goal is None or np.max(np.abs(self.goal - default)) > 1e-6:
+        wide = self.goal is None or self.solves % max(1, self.default_start_every) == 0
+        self.solves += 1
+        distinct = self.goal is None or np.max(np.abs(self.goal - default)) > 1e-6
+        if wide and distinct:
             starts.append(default)
         candidates = [run(x0) for x0 in starts]
         iters = sum(c[3] for c in candidates)
         feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
+        if not feasible and not wide and distinct:
+            candidates.append(run(default))
+            iters += candidates[-1][3]
+            feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
         if not feasible:
             for r in (cfg.range_min_m, 0.5 * (cfg.range_min_m + cfg.range_max_m)):
                 for d in (0.5 * half, -0.5 * half):

@@ -319,3 +319,27 @@ def test_a_turn_towards_the_formation_narrows_it_to_keep_the_target_in_view() ->
         assert np.all(np.abs(b) <= half + 1e-6), b
         spreads[turn] = r.alpha_rad
     assert spreads[-0.12] < spreads[0.0] - 0.05
+
+
+@pytest.mark.parametrize("scenario", ["paper", "paper_obstacles"])
+def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: str) -> None:
+    """The default configuration as a second start every 10th solve (and whenever the warm
+    start ends infeasible) picks the same configuration, step by step, as running it at every
+    solve: over 40 s of a target turning both ways past the scenario's obstacles."""
+    s = load_scenario(f"scenarios/{scenario}.toml")
+    every, sparse = (FormationOptimizer(s.formation, s.radar, 4, 0.1,
+                                        obstacles=list(s.obstacles), default_start_every=k)
+                     for k in (1, 10))
+    rng = np.random.default_rng(5)
+    x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    two_starts = 0
+    for k in range(400):
+        x[4] = 0.06 * math.sin(2 * math.pi * k / 200)  # left and right turns of 10 s
+        x = target_step(x, 0.1)
+        estimate = x + rng.normal(0.0, [0.5, 0.5, 0.01, 0.2, 0.002])
+        a, b = every.solve(estimate, ALT), sparse.solve(estimate, ALT)
+        two_starts += a.iterations > b.iterations
+        assert a.feasible == b.feasible
+        np.testing.assert_allclose([b.alpha_rad, b.range_m, b.rotation_rad],
+                                   [a.alpha_rad, a.range_m, a.rotation_rad], atol=1e-8)
+    assert two_starts > 100  # the second start was skipped (where it differs from the first)
