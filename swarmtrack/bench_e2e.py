@@ -1,6 +1,7 @@
 """``swarmtrack bench e2e``: the ground station against emulators over UDP on 127.0.0.1.
 
-- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12 and 24 UAVs: the
+- Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12, 24 and 48 UAVs
+  (beyond 10 on the spread port layout, :meth:`vehicle_sim.ports.PortLayout.for_swarm`): the
   paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
   (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
   the rate of the control steps, from the first step's setpoints to the last's
