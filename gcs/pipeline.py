@@ -365,6 +365,7 @@ class TrackingPipeline:
         if region is not None:
             form, refs, urefs, target_xy = self._search(t_s, ids, uav_beliefs, alt, region)
             out.formation_solved = form
+            self.formation.unsolved()
         else:
             self.search = None
             form, refs, urefs = self._formation_references(t_s, dt_s, ids, uav_beliefs, alt,
@@ -553,6 +554,7 @@ class TrackingPipeline:
         if orbit is not None:
             form, refs, urefs = orbit
             out.formation_solved = self.last_solve = form
+            self.formation.unsolved()
             return form, refs, urefs
         form = self.formation.solve(target, alt)
         out.formation_solved = self.last_solve = form

@@ -242,7 +242,10 @@ def _fim_function(count: int, points: int, range_var: float, angle_var: float) -
 
 def fim_logdet(params: FloatArray, track: FloatArray, altitudes_m: FloatArray,
                radar: RadarConfig) -> tuple[float, FloatArray, FloatArray]:
-    """``(log det FIM, gradient [3] w.r.t. (α, R, δ), FIM [2, 2])`` over the track ``[P, ≥3]``."""
+    """``(log det FIM, gradient [3] w.r.t. (α, R, δ), FIM [2, 2])`` over the track ``[P, ≥3]``.
+
+    Not thread-safe: one set of CasADi buffers per swarm size serves the process (the station
+    plans on one thread)."""
     fn = _fim_buffered(len(altitudes_m), track.shape[0], radar.range_var_m2,
                        radar.angle_var_rad2)
     val, grad, fim = fn(params, np.asarray(track, float)[:, :3], altitudes_m)
@@ -372,11 +375,20 @@ class FormationOptimizer:
     #: warm start finds nothing feasible); see :meth:`solve`
     default_start_every: int = DEFAULT_START_EVERY
     solves: int = 0
+    # the last solve's swarm size and configuration (None after a step without a solve): a
+    # change brings the second start back at once
+    _setup: tuple[Any, ...] | None = None
 
     def reset(self) -> None:
         self.previous = None
         self.goal = None
         self.solves = 0
+        self._setup = None
+
+    def unsolved(self) -> None:
+        """A step planned without a solve (an orbit, a search): the next solve takes the
+        second start too, its warm start being older than a step."""
+        self._setup = None
 
     def prepare(self, count: int) -> None:
         """Build the ``log det`` FIM function of a ``count``-UAV swarm now rather than in the
@@ -465,11 +477,13 @@ class FormationOptimizer:
         configured rates, unless that rate-limited step would itself be infeasible, in which
         case the goal is applied at once.
 
-        The second start runs every ``default_start_every`` solves, and at once when the warm
-        start ends infeasible: from one step to the next the optimum moves by what the target
-        moved, and the warm start follows it. On the shipped scenarios run every step, the two
-        starts met to 2e-11 in every solve but the gap's (38 of 820 there, where the default
-        won twice), and the second start was 40 % of the formation's time.
+        The second start runs every ``default_start_every`` solves, at once when the warm
+        start ends infeasible, and at the first solve after the swarm's size or the
+        configuration changed or a step went unsolved (an orbit, a hold): from one solve to the
+        next the optimum moves by what the target moved, and the warm start follows it. Run
+        every step on the shipped scenarios, the two starts met to 2e-11 in every solve but 38
+        of the gap's 820 (whose metrics, seeds 1 and 2, are the same either way), and the
+        second start was 40 % of the formation's time.
         """
         if self.cfg.mode == "fixed":
             return self.fixed(target_mean, altitudes_m)
@@ -513,8 +527,10 @@ class FormationOptimizer:
 
         default = np.array([alpha_hi, cfg.range_max_m, 0.0])
         starts = [self.goal] if self.goal is not None else []
-        wide = self.goal is None or self.solves % max(1, self.default_start_every) == 0
+        wide = (self.goal is None or (count, self.cfg) != self._setup
+                or self.solves % max(1, self.default_start_every) == 0)
         self.solves += 1
+        self._setup = (count, self.cfg)
         distinct = self.goal is None or np.max(np.abs(self.goal - default)) > 1e-6
         if wide and distinct:
             starts.append(default)

@@ -257,8 +257,9 @@ class TargetUKF:
         # (einsum over the [m, b, m, b] blocks took 4 ms of 5.6 at 48 UAVs)
         fp_ut = _rows_by_blocks(f, self.state_cov[5:, :5])
         fp_uu = _rows_by_blocks(f, self.state_cov[5:, 5:])
-        new_uu = _rows_by_blocks(f, fp_uu.T)
-        new_uu.reshape(m, self._bs, m, self._bs)[np.arange(m), :, np.arange(m), :] += q
+        uu4 = _rows_by_blocks(f, fp_uu.T).reshape(m, self._bs, m, self._bs)
+        uu4[np.arange(m), :, np.arange(m), :] += q
+        new_uu = uu4.reshape(m * self._bs, m * self._bs)
         cov = np.empty_like(self.state_cov)
         cov[:5, :5] = new_cov_t
         cov[:5, 5:] = a_t @ fp_ut.T

@@ -34,7 +34,8 @@ def swarm_scenario(base: Scenario, n_vehicles: int, spacing_m: float = 40.0) -> 
 
 
 def _cpu_per_sim_second(scenario: Scenario, sim_s: float) -> float:
-    ports = PortLayout.from_base(free_base_port(len(scenario.uavs)))
+    n = len(scenario.uavs)
+    ports = PortLayout.for_swarm(n, free_base_port(n))
     options = SimOptions(seed=1, duration_s=sim_s, speed=1e9, ports=ports)
     server = SimServer(scenario, options)
     try:
@@ -47,8 +48,8 @@ def _cpu_per_sim_second(scenario: Scenario, sim_s: float) -> float:
 
 def lockstep_rate(scenario: Scenario, n_steps: int = 300) -> float:
     """Lockstep steps per second of wall time with a client acknowledging every step."""
-    base = free_base_port(len(scenario.uavs))
-    ports = PortLayout.from_base(base)
+    n = len(scenario.uavs)
+    ports = PortLayout.for_swarm(n, free_base_port(n))
     client = MavClient(ports.sim_port)
     options = SimOptions(seed=1, duration_s=n_steps * scenario.scenario.dt_s, lockstep=True,
                          lockstep_timeout_s=5.0, ports=ports)

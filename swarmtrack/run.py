@@ -58,7 +58,8 @@ def add_run_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--api-port", type=int, default=8000, metavar="P",
                         help="API and dashboard port on 127.0.0.1 (default 8000; 0: any)")
     parser.add_argument("--base-port", type=int, default=None, metavar="B",
-                        help="the PX4 SITL port layout's base (default: a free range)")
+                        help="the port layout's base: PX4 SITL's up to 10 vehicles, spread "
+                             "beyond (docs/emulators.md; default: a free range)")
     parser.add_argument("--json", action="store_true", help="print the final metrics as JSON")
 
 

@@ -321,25 +321,65 @@ def test_a_turn_towards_the_formation_narrows_it_to_keep_the_target_in_view() ->
     assert spreads[-0.12] < spreads[0.0] - 0.05
 
 
-@pytest.mark.parametrize("scenario", ["paper", "paper_obstacles"])
+@pytest.mark.parametrize("scenario", ["paper", "paper_obstacles", "stress/gap"])
 def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: str) -> None:
     """The default configuration as a second start every 10th solve (and whenever the warm
     start ends infeasible) picks the same configuration, step by step, as running it at every
-    solve: over 40 s of a target turning both ways past the scenario's obstacles."""
+    solve: over 40 s of a target turning both ways past the scenario's obstacles (the gap's
+    from 600 m before it on its straight route, where no formation fits beside it)."""
     s = load_scenario(f"scenarios/{scenario}.toml")
     every, sparse = (FormationOptimizer(s.formation, s.radar, 4, 0.1,
                                         obstacles=list(s.obstacles), default_start_every=k)
                      for k in (1, 10))
     rng = np.random.default_rng(5)
-    x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
-    two_starts = 0
+    x = np.array([1400.0 if scenario == "stress/gap" else 0.0, 0.0, 0.0, 20.0, 0.0])
+    infeasible = two_starts = 0
     for k in range(400):
-        x[4] = 0.06 * math.sin(2 * math.pi * k / 200)  # left and right turns of 10 s
+        # left and right turns of 10 s; the gap's route is straight past its obstacle
+        x[4] = 0.0 if scenario == "stress/gap" else 0.06 * math.sin(2 * math.pi * k / 200)
         x = target_step(x, 0.1)
         estimate = x + rng.normal(0.0, [0.5, 0.5, 0.01, 0.2, 0.002])
         a, b = every.solve(estimate, ALT), sparse.solve(estimate, ALT)
         two_starts += a.iterations > b.iterations
         assert a.feasible == b.feasible
+        infeasible += not a.feasible
         np.testing.assert_allclose([b.alpha_rad, b.range_m, b.rotation_rad],
                                    [a.alpha_rad, a.range_m, a.rotation_rad], atol=1e-8)
     assert two_starts > 100  # the second start was skipped (where it differs from the first)
+    assert (infeasible > 0) == (scenario == "stress/gap")
+
+
+def test_the_second_start_returns_when_the_swarm_or_its_setting_changes(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Between its every-10th solves the default start still runs after a new configuration
+    (an operator's PATCH), a new swarm size, or a step planned without a solve (an orbit)."""
+    import planner.formation as formation
+
+    runs: list[int] = []
+    real = formation.minimize
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        runs[-1] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(formation, "minimize", counted)
+    s, cfg = _paper()
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1, default_start_every=1000)
+    # turning towards the formation's side: the optimum narrows off the default (α_max, R_max, 0)
+    x = np.array([0.0, 0.0, 0.0, 20.0, -0.08])
+
+    def starts(alt: np.ndarray = ALT) -> int:
+        runs.append(0)
+        assert opt.solve(x, alt).feasible
+        x[0] += 2.0
+        return runs[-1]
+
+    assert starts() == 1  # the first solve starts from the default alone
+    assert starts() == 1 and starts() == 1  # then the warm start alone
+    opt.cfg = cfg.model_copy(update={"range_max_m": 105.0})
+    assert starts() == 2
+    assert starts() == 1
+    opt.unsolved()
+    assert starts() == 2
+    assert starts() == 1
+    assert starts(ALT[:2]) == 2  # a UAV left
