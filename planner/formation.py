@@ -395,7 +395,7 @@ class FormationOptimizer:
         first step that needs it (0.1–0.2 s of CasADi construction at 24 UAVs)."""
         if count > 0:
             points = predict_track(np.zeros(5), self.dt_s, self.horizon).shape[0]
-            _fim_function(count, points, self.radar.range_var_m2, self.radar.angle_var_rad2)
+            _fim_buffered(count, points, self.radar.range_var_m2, self.radar.angle_var_rad2)
 
     def _relevant_obstacles(self, target_mean: FloatArray,
                             altitudes_m: FloatArray) -> list[ObstacleConfig]:
@@ -479,7 +479,7 @@ class FormationOptimizer:
 
         The second start runs every ``default_start_every`` solves, at once when the warm
         start ends infeasible, and at the first solve after the swarm's size or the
-        configuration changed or a step went unsolved (an orbit, a hold): from one solve to the
+        configuration changed or a step went unsolved (an orbit, a search): from one solve to the
         next the optimum moves by what the target moved, and the warm start follows it. Run
         every step on the shipped scenarios, the two starts met to 2e-11 in every solve but 38
         of the gap's 820 (whose metrics, seeds 1 and 2, are the same either way), and the

@@ -122,8 +122,7 @@ def launch_sim(scenario: str, base_port: int, extra: list[str] | None = None,
     swarm of more than 10)."""
     layout = ports or PortLayout.from_base(base_port, host)
     cmd = [sys.executable, "-m", "swarmtrack", "sim", scenario, "--json", "--base-port",
-           str(base_port), "--host", host, *(layout.arguments() if ports else []),
-           *(extra or [])]
+           str(base_port), "--host", host, *layout.arguments(), *(extra or [])]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None

@@ -150,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         base = args.base_port
         ports = PortLayout.for_swarm(n, base).ports(n)
-        if not (1024 <= min(ports) and max(ports) <= 65535):
+        if not 1024 <= min(ports) <= max(ports) <= 65535:
             shift = PortLayout.for_swarm(n, 0).ports(n)
             output.error("run", f"--base-port {base}: the layout of {n} vehicles needs it "
                          f"within {1024 - min(shift)}..{65535 - max(shift)}")
@@ -174,9 +174,11 @@ def run(args: argparse.Namespace) -> int:
     env["SWARMTRACK_API_TOKEN"] = token
     env["PYTHONUNBUFFERED"] = "1"
     py = sys.executable
-    # PX4's layout up to 10 vehicles; beyond, it runs into itself and is spread
+    # PX4's layout up to 10 vehicles; beyond, it runs into itself and is spread (the
+    # station needs only the base: vehicle k sends to B + k either way)
+    layout = PortLayout.for_swarm(n, base)
     sim_cmd = [py, "-m", "swarmtrack", "sim", str(path), "--base-port", str(base),
-               *PortLayout.for_swarm(n, base).arguments(),
+               *layout.arguments(),
                "--duration", str(duration + 60.0), "--out", str(mission_dir / "sim")]
     sim_cmd += (["--lockstep", "--lockstep-timeout", "30"] if args.lockstep
                 else ["--speed", str(args.speed)])
