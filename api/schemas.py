@@ -43,7 +43,7 @@ class LinkPublic(BaseModel):
     rejected_frames: int = Field(default=0, description="frames refused on this link, any sender")
     rejected_by_reason: dict[str, int] = Field(
         default_factory=dict, description="garbage, bad_crc, truncated, malformed, unsigned, "
-        "bad_signature, unknown_message, conflict (another address claiming the vehicle)")
+        "bad_signature, replay, unknown_message, conflict (another address claiming the vehicle)")
 
 
 class PositionPublic(BaseModel):

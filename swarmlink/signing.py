@@ -5,11 +5,23 @@ pymavlink's generated ``MAVLink.check_signature`` records a frame's timestamp fo
 makes every later genuine frame of that stream look replayed and silences the link. This
 check verifies the HMAC first and only then applies the timestamp rules (monotonic per
 stream; a new stream at most one minute behind our clock) and records the timestamp.
+
+Reordering. The spec rejects a frame whose timestamp is not above its stream's last one, so a
+datagram overtaken by a later one is lost as a "replay": under 50 ± 50 ms of link jitter that
+is a fifth to a half of a vehicle's telemetry. A parser given a *replay window* ``W``
+(``replay_window_10us``, 0 by default: the spec) accepts, besides every timestamp above the
+stream's highest ``t_max``, one in ``(t_max − W, t_max)`` that it has not accepted before —
+the anti-replay window of IPsec (RFC 4303 §3.4.3) and DTLS (RFC 6347 §4.1.2.6). A replayed
+frame either repeats an accepted timestamp or is older than the window: both are refused
+(``replays`` counts them apart from bad signatures). The station parses with a window, since it
+fuses telemetry on a delayed horizon in time order anyway; the emulators keep the spec, as PX4
+does: for them an overtaken setpoint is stale.
 """
 
 from __future__ import annotations
 
 import hashlib
+import heapq
 import struct
 import types
 from pathlib import Path
@@ -32,14 +44,41 @@ def check_signature(mav: Any, msgbuf: bytearray, src_system: int, src_component:
     timestamp = tlow + (thigh << 32)
     stream_key = (msgbuf[-13], src_system, src_component)
     last = signing.stream_timestamps.get(stream_key)
-    if last is not None:
-        if timestamp <= last:
+    window = getattr(signing, "replay_window_10us", 0)
+    recent: dict[tuple[int, int, int], Any] | None = getattr(signing, "recent_timestamps", None)
+    if last is not None and timestamp <= last:
+        seen = recent.get(stream_key) if recent is not None else None
+        if timestamp <= last - window or seen is None or timestamp in seen[1]:
+            _count_replay(signing)
             return False
-    elif timestamp + 6000 * 1000 < signing.timestamp:
+        heapq.heappush(seen[0], timestamp)
+        seen[1].add(timestamp)
+        return True
+    if last is None and timestamp + 6000 * 1000 < signing.timestamp:
+        _count_replay(signing)
         return False
     signing.stream_timestamps[stream_key] = timestamp
     signing.timestamp = max(signing.timestamp, timestamp)
+    if window > 0 and recent is not None:
+        heap, stamps = recent.setdefault(stream_key, ([], set()))
+        heapq.heappush(heap, timestamp)
+        stamps.add(timestamp)
+        while heap[0] <= timestamp - window:
+            stamps.discard(heapq.heappop(heap))
     return True
+
+
+def _count_replay(signing: Any) -> None:
+    signing.replays = getattr(signing, "replays", 0) + 1
+
+
+def allow_reordering(mav: Any, window_s: float,
+                     recent: dict[tuple[int, int, int], Any] | None = None) -> Any:
+    """Give ``mav``'s signature check a replay window of ``window_s`` (see the module
+    docstring); parsers that share their ``stream_timestamps`` must share ``recent`` too."""
+    mav.signing.replay_window_10us = int(round(window_s * 1e5))
+    mav.signing.recent_timestamps = {} if recent is None else recent
+    return mav
 
 
 def harden(mav: Any) -> Any:

@@ -1,6 +1,15 @@
 """Every link through the impairment proxy with 20 % loss and 50 ± 50 ms delay each way
-(real time; lockstep is meaningless when its acknowledgements can be lost): the station keeps
-the formation and the target, estimation error RMS ≤ 4 m, and the link figures show the loss.
+(real time; lockstep is meaningless when its acknowledgements can be lost), signed as
+``swarmtrack run`` signs: the station keeps the formation and the target, estimation error
+RMS ≤ 4 m, and the link figures show the loss.
+
+Signed, the jitter's reordering used to cost more than the loss: the spec's strict timestamp
+rule refused every frame overtaken by a later one (about 900 per vehicle in 60 s, 45 % of the
+telemetry with the loss), the swarm never tracked the target (83 returns received, 16 used,
+estimation NaN; commit 3baa16f). The station now takes reordered frames within a replay
+window (``SigningConfig.replay_window_s``, :mod:`swarmlink.signing`): 1.74 m RMS, 1198 returns
+used, 0–23 replays per vehicle (frames the proxy, which shares the station's event loop, held
+past the window while a step ran).
 
 Measured (2 shared cores, 2026-12-18, the UAV-motion filter on the fusion horizon): 60 s
 runs give 1.7–3.3 m RMS over the track phase (five runs: 3.07, 1.94, 1.70, 2.31, 3.30, the
@@ -18,6 +27,7 @@ import pytest
 
 from swarmtrack.impair import Impairment
 from tests.support.faults import launch_proxied_sim, proxied_base_port, run_impaired
+from tests.support.links import KEY
 from tests.support.station import events
 
 pytestmark = pytest.mark.integration
@@ -29,8 +39,11 @@ LOSSY = Impairment(loss=0.2, delay_s=0.05, jitter_s=0.05)
 @pytest.mark.slow
 def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
     base = proxied_base_port()
-    with launch_proxied_sim(base):
-        station, summary, proxy = run_impaired(base, LOSSY, DURATION_S, tmp_path)
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_text(KEY.hex())
+    with launch_proxied_sim(base, ["--signing-key", str(key_file)]):
+        station, summary, proxy = run_impaired(base, LOSSY, DURATION_S, tmp_path / "mission",
+                                               signing_key=KEY)
     print("loss/jitter run:", {k: summary[k] for k in (
         "estimation_error_rms_m", "estimation_error_max_m", "tracking_error_rms_m",
         "hfov_visible_fraction", "radar_used", "radar_late_used", "control_steps")})
@@ -50,7 +63,10 @@ def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
         assert uav is not None
         health = uav.health()
         assert health.loss_fraction > 0.15, health
-        assert health.rejected_frames == 0 and health.conflicts == 0, health
+        reasons = dict(health.rejected_by_reason)
+        # signed throughout; reordered frames taken, not refused as replays
+        assert health.rejected_frames == reasons["replay"] and health.conflicts == 0, health
+        assert reasons["replay"] < 0.03 * health.packets_received, health
     # tracking continued: nobody left the formation, the target was never lost
     assert not events(station, "vehicle_left_formation")
     assert not events(station, "target_lost")

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
+
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as dialect
 
-from gcs.links.codec import MavCodec, SigningConfig
+from gcs.links.codec import MavCodec, SigningConfig, signing_clock_10us
 from tests.support.links import KEY
 
 pytestmark = pytest.mark.unit
@@ -97,7 +100,7 @@ def test_signed_accepted_unsigned_and_forged_rejected_when_required() -> None:
     assert rx.unpack(_hb(forged_tx), ("10.0.0.9", 1)) == []
     assert rx.unpack(frame, PEER) == []  # replay: same timestamp again
     r = rx.rejections()
-    assert r.unsigned == 1 and r.bad_signature == 2
+    assert r.unsigned == 1 and r.bad_signature == 1 and r.replay == 1
 
 
 def test_unsigned_accepted_when_signing_optional_and_outgoing_still_signed() -> None:
@@ -118,3 +121,49 @@ def test_signing_timestamp_never_goes_backwards() -> None:
         stamps.append(int.from_bytes(frame[-12:-6], "little"))
     assert stamps == sorted(stamps) and len(set(stamps)) == 3
     assert stamps[-1] == 5000
+
+
+def _signed_stream(n: int, step_10us: int = 3334) -> list[bytes]:
+    """``n`` heartbeats of one signed vehicle, 33.34 ms apart on its signing clock."""
+    ticks = itertools.count(signing_clock_10us()(), step_10us)
+    tx = _vehicle(signing=SigningConfig(KEY, link_id=1, timestamp_10us=lambda: next(ticks)))
+    return [_hb(tx) for _ in range(n)]
+
+
+def test_signed_frames_reordered_by_jitter_are_all_taken_and_each_only_once() -> None:
+    # 30 Hz frames, each delayed 0-100 ms (the loss test's jitter): a third or more arrive
+    # after a later one, and the spec's strict check refused every one of them
+    rng = np.random.default_rng(3)
+    frames = _signed_stream(300)
+    arrival = np.arange(300) * 0.0333 + rng.uniform(0.0, 0.1, 300)
+    order = np.argsort(arrival)
+    overtaken = sum(int(np.any(order[:j] > order[j])) for j in range(300))
+    assert overtaken > 60
+    strict = MavCodec(dialect, signing=SigningConfig(KEY, replay_window_s=0.0))
+    assert sum(len(strict.unpack(frames[i], PEER)) for i in order) == 300 - overtaken
+    assert strict.rejections().replay == overtaken and strict.rejections().bad_signature == 0
+    rx = MavCodec(dialect, signing=SigningConfig(KEY))
+    assert sum(len(rx.unpack(frames[i], PEER)) for i in order) == 300
+    # every one replayed, from its address or another, in any order: refused, as replays
+    again = sum(len(rx.unpack(frames[i], peer)) for i in rng.permutation(300)
+                for peer in (PEER, ("10.0.0.7", 5)))
+    assert again == 0 and rx.rejections().replay == 600
+
+
+def test_a_signed_frame_older_than_the_window_is_a_replay() -> None:
+    frames = _signed_stream(40)  # 33.34 ms apart: 15 of them span 0.5001 s
+    rx = MavCodec(dialect, signing=SigningConfig(KEY))
+    assert len(rx.unpack(frames[39], PEER)) == 1
+    taken = [len(rx.unpack(frames[i], PEER)) for i in range(39)]
+    # inside the window (t > t_max − 0.5 s): frames 25..38; frame 24 is 0.5001 s older
+    assert taken == [0] * 25 + [1] * 14
+    assert rx.rejections().replay == 25
+
+
+def test_the_replay_window_is_bounded_in_memory() -> None:
+    frames = _signed_stream(3000, step_10us=100)  # 1 ms apart, 3 s
+    rx = MavCodec(dialect, signing=SigningConfig(KEY))
+    for f in frames:
+        rx.unpack(f, PEER)
+    ((heap, stamps),) = rx._recent_timestamps.values()
+    assert len(heap) == len(stamps) == 500  # the window's 0.5 s, not the stream's 3 s

@@ -29,7 +29,7 @@ def test_a_signed_frame_replayed_from_another_address_is_rejected() -> None:
     frame = _hb(tx)
     assert len(rx.unpack(frame, ("10.0.0.2", 14580))) == 1
     assert rx.unpack(frame, ("10.9.9.9", 18570)) == []  # the same frame, another port
-    assert rx.rejections().bad_signature == 1
+    assert rx.rejections().replay == 1 and rx.rejections().bad_signature == 0
     assert len(rx.unpack(_hb(tx), ("10.9.9.9", 18570))) == 1  # a fresh frame is fine
 
 

@@ -13,6 +13,8 @@ Signing (MAVLink 2): the signing timestamp counts 10 µs since 2015-01-01 as the
 is taken once from the wall clock when the codec is built and advanced from a monotonic clock
 afterwards (and by pymavlink by one per signed packet), so it never goes backwards. With
 ``require_signed`` every unsigned or badly signed incoming frame is rejected and counted.
+Incoming signed frames may arrive reordered by up to ``replay_window_s`` (0.5 s; each
+timestamp once, :mod:`swarmlink.signing`): the station fuses them on its delayed horizon.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 from gcs.links.dialect import default_dialect
 from gcs.links.transport import Address
 from swarmlink.px4 import SIGNING_EPOCH_UNIX_S
-from swarmlink.signing import harden, secret
+from swarmlink.signing import allow_reordering, harden, secret
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, the usual GCS component
@@ -48,6 +50,9 @@ class SigningConfig:
     secret_key: bytes
     link_id: int = 0
     require_signed: bool = True
+    # a signed frame overtaken by a later one is still taken within this window (RFC 4303's
+    # anti-replay window): 50 ± 50 ms of jitter otherwise loses a fifth to a half of them
+    replay_window_s: float = 0.5
     timestamp_10us: Callable[[], int] = field(default_factory=signing_clock_10us)
 
     def __post_init__(self) -> None:
@@ -56,6 +61,8 @@ class SigningConfig:
             raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(self.secret_key)}")
         if not 0 <= self.link_id <= 255:
             raise ValueError(f"link_id must be 0..255, got {self.link_id}")
+        if not 0.0 <= self.replay_window_s <= 60.0:
+            raise ValueError(f"replay_window_s must be 0..60 s, got {self.replay_window_s}")
 
 
 @dataclass
@@ -67,7 +74,8 @@ class Rejections:
     truncated: int = 0        # frame cut short at the end of a datagram
     malformed: int = 0        # bad length, incompat flags or payload
     unsigned: int = 0         # unsigned frame while signing is required
-    bad_signature: int = 0    # signed frame whose signature/timestamp does not check
+    bad_signature: int = 0    # signed frame whose signature does not check
+    replay: int = 0           # well signed, but its timestamp was taken before or is too old
     unknown_message: int = 0  # well-formed frame of a message id outside the dialect
 
     @property
@@ -113,6 +121,7 @@ class MavCodec:
         # signing timestamps per (link id, system, component) across every peer's parser: a
         # signed frame replayed from another address is as old as from the first one
         self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self._recent_timestamps: dict[tuple[int, int, int], Any] = {}
         self._encoder = self._new_mav()
         if signing is not None:
             self._encoder.signing.sign_outgoing = True
@@ -134,6 +143,7 @@ class MavCodec:
             mav.signing.link_id = self.signing.link_id
             mav.signing.stream_timestamps = self._stream_timestamps
             mav.signing.timestamp = self.signing.timestamp_10us()
+            allow_reordering(mav, self.signing.replay_window_s, self._recent_timestamps)
             if not self.signing.require_signed:
                 mav.signing.allow_unsigned_callback = lambda _mav, _msgid: True
         return mav
@@ -162,6 +172,7 @@ class MavCodec:
             self._rejections.move_to_end(peer)
         counts = Rejections()
         out: list[Any] = []
+        replays = getattr(parser.signing, "replays", 0)
         for msg in parser.parse_buffer(data) or ():
             if isinstance(msg, self.dialect.MAVLink_bad_data):
                 self._count_bad(counts, msg)
@@ -169,6 +180,11 @@ class MavCodec:
                 counts.unknown_message += 1
             else:
                 out.append(msg)
+        replays = getattr(parser.signing, "replays", 0) - replays
+        if replays:
+            moved = min(replays, counts.bad_signature)
+            counts.bad_signature -= moved
+            counts.replay += moved
         if not self.stream and parser.buf_len() > 0:
             counts.truncated += 1
             parser.buf = bytearray()
