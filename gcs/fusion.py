@@ -150,12 +150,16 @@ class RadarFix:
 @dataclass(frozen=True)
 class Belief:
     """A UAV's believed state ``mean [5]`` (ENU) at an instant, its covariance, the speed it
-    flew, and ``age_s``: how far it is from a report of the navigation unit (0: the report)."""
+    flew, ``age_s``: how far it is from a report of the navigation unit (0: the report), and
+    ``spread_s``: the variance, in seconds of the navigation error's random walk, of the true
+    report about this one — ``(t − t_a)(t_b − t)/(t_b − t_a)`` between reports at ``t_a``,
+    ``t_b`` (a Brownian bridge), the age beyond the last, 0 for a report."""
 
     mean: FloatArray
     cov: FloatArray
     speed_mps: float
     age_s: float
+    spread_s: float = 0.0
 
 
 @dataclass
@@ -405,10 +409,11 @@ class Fusion:
                 wrap_angle(after.mean[4] - before.mean[4]))))
             speed = before.speed_mps + w * (after.speed_mps - before.speed_mps)
             return Belief(mean, before.cov if w < 0.5 else after.cov, speed,
-                          min(t_s - before.t_s, after.t_s - t_s))
+                          min(t_s - before.t_s, after.t_s - t_s),
+                          (t_s - before.t_s) * (after.t_s - t_s) / (after.t_s - before.t_s))
         pose = before if before is not None else after
         assert pose is not None
-        return Belief(pose.at(t_s), pose.cov, pose.speed_mps, pose.age_s(t_s))
+        return Belief(pose.at(t_s), pose.cov, pose.speed_mps, pose.age_s(t_s), pose.age_s(t_s))
 
     def _belief_for_radar(self, index: int, t_s: float) -> Belief | None:
         """The belief a radar return at ``t_s`` is fused with: reports around it at most
@@ -467,7 +472,7 @@ class Fusion:
                     self.counters.radar_used += 1
                     self.counters.radar_late_used += int(r.after_step)
                     self.verdicts.append((i, r, "used_late" if r.after_step else "used"))
-                    obs.append(RadarObservation(r.z, b.mean, b.cov, i))
+                    obs.append(RadarObservation(r.z, b.mean, b.cov, i, b.spread_s))
             out.append(FusionInstant(t, obs, beliefs))
         return out
 

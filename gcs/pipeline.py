@@ -137,6 +137,9 @@ class TrackingPipeline:
             np.array([scenario.uavs[0].initial_speed_mps, 0.0, 0.0]), c.dt_s, self.input_cov,
             self.nav_cov, SigmaWeights.merwe(5))
         self.ukf: TargetUKF | None = None
+        # the reported speeds are the navigation units' at each interval's end, the flown
+        # ones unknown between (TargetUKF.predict): the real-time station's case
+        self.speeds_at_ends = False
         self.initializer = TrackInitializer(scenario.tracker)
         self.last_seen_s: float | None = None
         self.filter_t_s: float | None = None  # the last fusion instant
@@ -280,7 +283,7 @@ class TrackingPipeline:
         else:
             last = t_s if self.filter_t_s is None else self.filter_t_s
             if t_s - last > 1e-9:
-                self.ukf.predict(t_s - last, speeds, beliefs)
+                self.ukf.predict(t_s - last, speeds, beliefs, self.speeds_at_ends)
             self.filter_t_s = max(t_s, last)
             self.ukf.update(observations, beliefs, belief_ages_s)
         self.fuse_time_s += time.perf_counter() - t0

@@ -295,6 +295,8 @@ class GroundStation:
             if self.mode != "lockstep":
                 horizon += self.config.realtime_horizon_s
             self.fusion.config = replace(self.fusion.config, horizon_s=horizon)
+            # in real time a setpoint takes effect inside a report interval, not at its start
+            self.pipeline.speeds_at_ends = self.mode != "lockstep"
             self.pipeline.prepare(len(self.links))
             # what is built so far (modules, CasADi functions, the swarm's) lives as long as
             # the process: a full collection over it took 34–72 ms, most of a control tick

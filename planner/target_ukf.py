@@ -107,13 +107,17 @@ class RadarObservation:
     """One radar measurement with the belief of the UAV that made it.
 
     ``z: [3]`` = range (m), azimuth, elevation (rad, body frame); ``uav_mean: [5]``,
-    ``uav_cov: [5, 5]`` the navigation belief at the measurement time.
+    ``uav_cov: [5, 5]`` the navigation belief at the measurement time; ``pose_spread_s``: 0
+    when ``uav_mean`` is the navigation unit's report of that time, else how far the report
+    would lie from it, as seconds of the navigation error's random walk (the station's
+    interpolation between reports; see :func:`pose_spread_var`).
     """
 
     z: FloatArray
     uav_mean: FloatArray
     uav_cov: FloatArray
     sensor_id: int = 0
+    pose_spread_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,7 @@ class TargetUKF:
         # per sensor, the believed state and commanded speed the next prediction starts from
         self._last_belief: dict[int, FloatArray] = {}
         self._last_speed: dict[int, float] = {}
+        self._reported_speed: dict[int, float] = {}  # at the last interval's end (real time)
         self._weights: dict[int, SigmaWeights] = {}
         self._layouts: dict[tuple[int, tuple[int | None, ...]], _Layout] = {}
         self._constants: tuple[float, FloatArray, FloatArray] | None = None
@@ -224,7 +229,8 @@ class TargetUKF:
         return slice(13 + self._bs * k, 15 + self._bs * k)
 
     def predict(self, dt_s: float, speeds: Mapping[int, float] | None = None,
-                beliefs: Mapping[int, FloatArray] | None = None) -> None:
+                beliefs: Mapping[int, FloatArray] | None = None,
+                speeds_at_ends: bool = False) -> None:
         """Propagate by ``dt_s``: the target through its random-walk model, each navigation
         error through its Gauss–Markov decay and (with UAV motion) each UAV's true position
         through its model at ``speeds[id]``, the speed it flew over this interval (a sensor
@@ -232,6 +238,16 @@ class TargetUKF:
         when ``beliefs`` (UAV id → believed state ``[5]`` at its end) say where it ended: the
         start's attitude alone cuts every turn short (at the 0.4 rad/s of an orbit, 4 cm a
         step, which the wind and error states took up as a 20 m bias of the target).
+
+        ``speeds_at_ends``: ``speeds`` are what the navigation units reported at the
+        interval's end, not the speed flown over it — in real time a setpoint takes effect at
+        an unknown moment inside the interval. The interval then flies the mean of the speeds
+        reported at its two ends, with the variance ``(ΔV ΔT)²/12`` along the flight direction
+        of a change at a uniformly unknown moment: the real-time station's speed commands
+        change by 1.2–3.6 m/s a step (RMS; 11 m/s at the 99th percentile under loss and
+        jitter), 0.06–0.18 m a step against the model's 0.011 m, and the believed-position
+        fixes' NIS rose to 1.7 per degree of freedom. In lockstep and offline a command holds
+        over the whole interval and the reported speed is the flown one.
 
         The target (5 states) takes the unscented transform; its cross-covariances follow
         the transform's statistical linearisation ``A = C_{x'x} P_{xx}^{-1}``. The UAV blocks
@@ -252,7 +268,7 @@ class TargetUKF:
             return
         dx = residuals(chi, mean_t, TARGET_ANGLE_IDX)
         a_t = np.linalg.solve(cov_t.T, ((dev * w.wc[:, None]).T @ dx).T).T
-        blocks, f, q = self._block_step(dt_s, speeds or {}, beliefs or {})
+        blocks, f, q = self._block_step(dt_s, speeds or {}, beliefs or {}, speeds_at_ends)
         # F P Fᵀ with F = blockdiag(f): F applied to the rows twice, as m small products
         # (einsum over the [m, b, m, b] blocks took 4 ms of 5.6 at 48 UAVs)
         fp_ut = _rows_by_blocks(f, self.state_cov[5:, :5])
@@ -305,7 +321,7 @@ class TargetUKF:
         return phi, f.copy(), q.copy()
 
     def _block_step(self, dt_s: float, speeds: Mapping[int, float],
-                    ends: Mapping[int, FloatArray],
+                    ends: Mapping[int, FloatArray], speeds_at_ends: bool = False,
                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Every UAV block's mean moved by ``dt_s`` ``[m, b]``, its Jacobian ``[m, b, b]`` and
         process noise ``[m, b, b]`` (see :meth:`predict`)."""
@@ -315,6 +331,15 @@ class TargetUKF:
         phi, f, q = self._block_constants(dt_s)
         if self._motion:
             v = np.array([speeds.get(sid, self._last_speed[sid]) for sid in self.sensors])
+            change = np.zeros(m)
+            if speeds_at_ends:
+                start = np.array([self._reported_speed.get(sid, float(ve))
+                                  for sid, ve in zip(self.sensors, v, strict=True)])
+                change = v - start
+                v = 0.5 * (v + start)
+                for sid in self.sensors:
+                    if sid in speeds:
+                        self._reported_speed[sid] = float(speeds[sid])
             for sid, speed in zip(self.sensors, v, strict=True):
                 self._last_speed[sid] = float(speed)
             believed = np.stack([_midway(self._last_belief[sid][3:5], ends.get(sid))
@@ -330,7 +355,8 @@ class TargetUKF:
             f[:, pos, 3] = -vdt * np.stack([-sp * cy, -sp * sy, cp], axis=1)
             f[:, pos, 4] = -vdt * np.stack([-cp * sy, cp * cy, np.zeros(m)], axis=1)
             u = _direction(believed)
-            q[:, pos, pos] = dt_s**2 * (t.uav_speed_std_mps**2 * u[:, :, None] * u[:, None, :]
+            along = t.uav_speed_std_mps**2 + change**2 / 12.0
+            q[:, pos, pos] = dt_s**2 * (along[:, None, None] * u[:, :, None] * u[:, None, :]
                                         + t.uav_motion_slack_mps**2 * np.eye(POS_DIM))
         blocks[:, :NAV_DIM] *= phi
         return blocks, f, q
@@ -378,6 +404,7 @@ class TargetUKF:
         self._constants_key = None
         self._last_belief.pop(sensor_id, None)
         self._last_speed.pop(sensor_id, None)
+        self._reported_speed.pop(sensor_id, None)
 
     def update(self, observations: Sequence[RadarObservation],
                beliefs: Mapping[int, FloatArray] | None = None,
@@ -416,7 +443,11 @@ class TargetUKF:
             used[:, 1] = zs[0, :, 0] * np.cos(zs[0, :, 2]) >= OVERHEAD_HORIZONTAL_M
             report.azimuth_dropped = int(np.sum(~used[:, 1]))
             rows = lay.rows(used, self._meas_var)
-            z_hat, s_cov, dz = unscented_transform(zs[:, used], w, rows.r_cov, rows.angle_idx)
+            r_cov = rows.r_cov
+            if any(o.pose_spread_s > 0.0 for o in observations):
+                spread = pose_spread_var(observations, self.tracker.nav_correlation_time_s)
+                r_cov = r_cov + np.diag(spread[used])
+            z_hat, s_cov, dz = unscented_transform(zs[:, used], w, r_cov, rows.angle_idx)
             dx = residuals(chi, self.state[lay.sub], TARGET_ANGLE_IDX)
             c_sub = (dx * w.wc[:, None]).T @ dz
             if len(lay.sub) == n:
@@ -457,6 +488,41 @@ class TargetUKF:
         report.used = len(observations)
         report.dof = len(innov)
         return report
+
+
+def pose_spread_var(observations: Sequence[RadarObservation], tau_s: float) -> FloatArray:
+    """``[m, 3]``: the variance each measurement gains because its UAV's pose is not a report
+    of its time but lies ``b`` = ``pose_spread_s`` from one.
+
+    The navigation error is Gauss–Markov with stationary variances ``r`` (``uav_cov``'s
+    diagonal) and correlation time ``τ``: over short gaps a random walk of intensity
+    ``q = 2 r / τ`` per second, so the report differs from the interpolated pose by variance
+    ``q b`` per component. Seen along the line of sight (elevation ``ε``, slant range ``ρ``):
+
+        σ²_ρ = b (q_h cos²ε + q_z sin²ε),   σ²_az = b (q_h / (ρ cos ε)² + q_β),
+        σ²_el = b ((q_h sin²ε + q_z cos²ε) / ρ² + q_φ)
+
+    The range is what it matters for: at the paper's 0.1 m of range noise, a pose halfway
+    through a lost report (b = 0.05 s) adds about 0.02 m² to its 0.01 m² variance. The
+    effect on the estimate is small at the paper's figures (a synthetic 30 % of lost reports
+    moved neither RMS nor NEES; the real-time station's returns between reports have NIS 1.02
+    per degree of freedom with it): what made that filter overconfident was the speed
+    changing inside an interval (:meth:`TargetUKF.predict`, ``speeds_at_ends``).
+    """
+    out = np.zeros((len(observations), 3))
+    for k, o in enumerate(observations):
+        b = o.pose_spread_s
+        if b <= 0.0:
+            continue
+        q = 2.0 * np.diag(np.asarray(o.uav_cov, float)) / tau_s
+        q_h, q_z = 0.5 * (q[0] + q[1]), q[2]
+        rho = max(float(o.z[0]), 1.0)
+        ce2, se2 = np.cos(o.z[2]) ** 2, np.sin(o.z[2]) ** 2
+        out[k] = b * np.array([
+            q_h * ce2 + q_z * se2,
+            q_h / max(rho**2 * ce2, OVERHEAD_HORIZONTAL_M**2) + q[4],
+            (q_h * se2 + q_z * ce2) / rho**2 + q[3]])
+    return out
 
 
 def _rows_by_blocks(f: FloatArray, x: FloatArray) -> FloatArray:

@@ -1,22 +1,24 @@
 """Every link through the impairment proxy with 20 % loss and 50 ± 50 ms delay each way
 (real time; lockstep is meaningless when its acknowledgements can be lost), signed as
 ``swarmtrack run`` signs: the station keeps the formation and the target, estimation error
-RMS ≤ 4 m, and the link figures show the loss.
+RMS ≤ 2 m over the track phase, and the link figures show the loss.
 
-Signed, the jitter's reordering used to cost more than the loss: the spec's strict timestamp
-rule refused every frame overtaken by a later one (about 900 per vehicle in 60 s, 45 % of the
-telemetry with the loss), the swarm never tracked the target (83 returns received, 16 used,
-estimation NaN; commit 3baa16f). The station now takes reordered frames within a replay
-window (``SigningConfig.replay_window_s``, :mod:`swarmlink.signing`): 1.74 m RMS, 1198 returns
-used, 0–23 replays per vehicle (frames the proxy, which shares the station's event loop, held
-past the window while a step ran).
+Measured (2 shared cores, 2026-12-22, commit of this docstring): 1.33 and 1.43 m signed,
+1.22, 1.40 and 1.29 m unsigned (issue 15's aim: 1.5 m); NIS 1.08–1.10 per degree of
+freedom. Two causes were found on the way there:
 
-Measured (2 shared cores, 2026-12-18, the UAV-motion filter on the fusion horizon): 60 s
-runs give 1.7–3.3 m RMS over the track phase (five runs: 3.07, 1.94, 1.70, 2.31, 3.30, the
-last beside a CI run; the errors-alone filter 1.83, 1.69), so the bound is 4 m (extrapolated
-fixes gave up to 4.8 m); the link's jitter, not its loss,
-costs the UAV-motion filter (jitter alone 2.10 m against 1.68 m errors-alone; loss alone
-1.61 m). 30 s runs weigh the first seconds before the track settles too much, hence 60 s."""
+- Signed, the jitter's reordering cost more than the loss: the spec's strict timestamp rule
+  refused every frame overtaken by a later one (about 900 per vehicle in 60 s), and the swarm
+  never tracked the target (83 returns received, 16 used; commit 3baa16f). The station now
+  takes reordered frames within a replay window (``SigningConfig.replay_window_s``,
+  :mod:`swarmlink.signing`); a few frames per vehicle still arrive past it (the proxy shares
+  the station's event loop, and holds them while a step runs).
+- The filter took each report's speed as the speed flown over the interval before it. In
+  real time a setpoint takes effect inside the interval, and the station's speed commands
+  change by 3.6 m/s a step (RMS) under this impairment: the believed-position fixes were
+  0.1 m off at 0.011 m of modelled noise (NIS 1.65), and RMS was 1.7–3.3 m over runs.
+  ``TargetUKF.predict(speeds_at_ends=True)``, the real-time station's reading, fixed it.
+"""
 
 from __future__ import annotations
 
@@ -74,4 +76,4 @@ def test_tracking_through_loss_and_jitter(tmp_path: Path) -> None:
     late = a["t_s"] > a["t_s"][0] + 5.0
     assert np.all(np.isfinite(a["target_est"][late, 0]))
     assert np.all(np.isfinite(a["uav_est"][late, :, 0]))
-    assert summary["estimation_error_rms_m"] <= 4.0, summary["estimation_error_rms_m"]
+    assert summary["estimation_error_rms_m"] <= 2.0, summary["estimation_error_rms_m"]

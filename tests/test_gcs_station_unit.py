@@ -73,6 +73,8 @@ def test_late_and_reordered_samples_inside_the_horizon_are_fused_in_time_order()
     (obs,) = got[0].observations
     assert np.allclose(obs.uav_mean[:3], [0.0, 1.5, 300.0])  # interpolated at 0.15
     assert got[0].ages_s[0] == pytest.approx(0.05)  # between reports: no fix
+    # the report it stands for lies a Brownian bridge from it: (t − t_a)(t_b − t)/(t_b − t_a)
+    assert obs.pose_spread_s == pytest.approx(0.05 * 0.05 / 0.1)
     assert got[1].ages_s[0] == 0.0 and got[1].observations == []
     assert f.counters.radar_late_used == 1  # arrived after the step at 0.3 ran
     f.on_message(0, radar(0.12, 320.0))  # behind the horizon already fused
@@ -80,6 +82,7 @@ def test_late_and_reordered_samples_inside_the_horizon_are_fused_in_time_order()
     got = f.instants(0.5, [0])
     assert [i.t_s for i in got] == [0.25, 0.3] and len(got[0].observations) == 1
     assert f.counters.radar_stale_dropped == 1 and f.counters.odometry_late == 1
+    assert got[0].observations[0].pose_spread_s == pytest.approx(0.025)  # 0.2 and 0.3 around
     assert f.counters.radar_late_used == 2
     assert sorted(v for _, _, v in f.take_verdicts()) == ["stale", "used_late", "used_late"]
 

@@ -18,7 +18,7 @@ from planner.models import (
     target_process_noise,
     target_step,
 )
-from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
+from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer, pose_spread_var
 from planner.uav_belief import belief_step, pack_belief, predict_belief, unpack_belief
 from planner.unscented import SigmaWeights, repair_covariance, sigma_points, unscented_transform
 from tests.oracles.filterpy_target import target_mean, target_residual
@@ -325,3 +325,33 @@ def test_steps_before_the_first_fix_do_not_stretch_the_window() -> None:
     assert late.steps == init.steps
     np.testing.assert_array_equal(late.start_filter(s.radar).state,
                                   init.start_filter(s.radar).state)
+
+
+def test_a_pose_between_reports_adds_the_navigation_errors_bridge_variance() -> None:
+    """The emulators' Gauss–Markov navigation error, a report lost between two kept ones
+    0.2 s apart: the lost report's position about the interpolated one has, along a line of
+    sight at −60° elevation, the variance :func:`pose_spread_var` adds to the range
+    (Monte Carlo over 20,000 draws against the closed form, within 5 %), and its pitch the
+    one added to the elevation."""
+    nav = load_scenario("scenarios/paper.toml").navigation
+    err = NavigationError(nav, np.random.default_rng(11))
+    residual = []
+    for _ in range(20_000):
+        a = err.error.copy()
+        err.step(0.1)
+        mid = err.error.copy()
+        err.step(0.1)
+        residual.append(mid - 0.5 * (a + err.error))
+    r = np.array(residual)
+    elev = -math.pi / 3
+    los = np.array([math.cos(elev), 0.0, math.sin(elev)])
+    cov = navigation_covariance(nav)
+    obs = RadarObservation(np.array([350.0, math.pi / 2, elev]), np.zeros(5), cov, 0,
+                           pose_spread_s=0.1 * 0.1 / 0.2)
+    added = pose_spread_var([obs], nav.correlation_time_s)[0]
+    assert float(np.var(r[:, :3] @ los)) == pytest.approx(added[0], rel=0.05)
+    position_part = (cov[0, 0] * math.sin(elev) ** 2 + cov[2, 2] * math.cos(elev) ** 2) / 350.0**2
+    pitch_part = added[2] - 2.0 / nav.correlation_time_s * 0.05 * position_part
+    assert float(np.var(r[:, 3])) == pytest.approx(pitch_part, rel=0.05)
+    exact = RadarObservation(obs.z, obs.uav_mean, cov, 0)
+    assert not np.any(pose_spread_var([exact], nav.correlation_time_s))
