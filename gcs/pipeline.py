@@ -16,7 +16,7 @@ from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
-from planner.envelope import altitude_band, guard_pitch_rate
+from planner.envelope import altitude_band, clear_of_obstacles, guard_pitch_rate
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
@@ -383,10 +383,13 @@ class TrackingPipeline:
         if region is None:
             self._assemble(t_s, ids, uav_beliefs, refs, dt_s, out)
             refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)  # the offsets' too
+        in_the_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
+                      for o in self.obstacles if o.height_m >= float(np.min(alt))]
+        # ...nor into an obstacle's margin (a formation that does not fit leaves slots there)
+        refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way,
+                                           self.scenario.formation.obstacle_margin_m)
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
-        obstacles = obstacle_array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
-                                    for o in self.obstacles if o.height_m >= float(np.min(alt))],
-                                   target_xy)
+        obstacles = obstacle_array(in_the_way, target_xy)
         problems = []
         for slot, i in enumerate(ids):
             mean, cov = uav_beliefs[i]

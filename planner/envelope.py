@@ -1,4 +1,5 @@
-"""The altitude envelope: a last check on every commanded input, whatever the estimate does.
+"""The altitude envelope: a last check on every commanded input, whatever the estimate does;
+and the references' clamps into the envelope and out of the obstacles' margins.
 
 Band ``[lo, hi]`` = the scenario's ``[envelope]`` limits, each ``margin_m`` inside. With the
 belief's altitude ``z``, pitch ``φ``, the flown speed ``V`` and the commanded pitch rate
@@ -70,3 +71,29 @@ def inside_polygon(xy: FloatArray, polygon: FloatArray) -> np.ndarray:
             crosses = ((y1 > y) != (y2 > y)) & (x < x1 + (y - y1) * (x2 - x1) / (y2 - y1))
         inside ^= crosses
     return inside
+
+
+def clear_of_obstacles(xy: FloatArray, obstacles: list[tuple[float, float, float]],
+                       clearance_m: float) -> FloatArray:
+    """``xy [..., 2]`` with each point inside an obstacle's disk of radius ``r + clearance_m``
+    moved radially out to its edge (``obstacles``: ``(x, y, r)``; twice over, so that a point
+    pushed from one disk into another's comes out of both where they do not overlap).
+
+    The references' clamp: a formation that does not fit (the stress gap) leaves a slot in an
+    obstacle's margin, and CILQG's barrier at ``r + obstacle_clearance_m`` is soft — a
+    reference 20 m inside pulls against it with ``w d²`` and wins by 1–2 m (clearance 4.4 m
+    with the 10 m margin, issue 16 allows 5). Out of the margin, the pull and the barrier
+    agree."""
+    out = np.array(xy, dtype=float, copy=True)
+    for _ in range(2):
+        for ox, oy, r in obstacles:
+            d = out - np.array([ox, oy])
+            dist = np.hypot(d[..., 0], d[..., 1])
+            edge = r + clearance_m
+            inside = dist < edge
+            if not np.any(inside):
+                continue
+            unit = np.where(dist[..., None] > 1e-9, d / np.maximum(dist, 1e-9)[..., None],
+                            np.array([1.0, 0.0]))
+            out[inside] = np.array([ox, oy]) + unit[inside] * edge
+    return out

@@ -10,7 +10,7 @@ import pytest
 
 from gcs.outcome import EXIT_FAILED, exit_code_of, mission_outcome
 from planner.config import load_scenario, with_overrides
-from planner.envelope import HORIZON_S, altitude_band, guard_pitch_rate
+from planner.envelope import HORIZON_S, altitude_band, clear_of_obstacles, guard_pitch_rate
 from swarmtrack.offline import simulate
 
 pytestmark = pytest.mark.unit
@@ -120,3 +120,22 @@ def test_references_are_clamped_into_the_band() -> None:
     ref = rec.arrays()["reference"][:, :, 2]
     flown = ref[np.isfinite(ref)]
     assert flown.size > 0 and np.all(flown <= altitude_band(sc)[1] + 1e-9)
+
+
+def test_references_are_moved_out_of_an_obstacles_margin_radially() -> None:
+    """Closed forms: a point inside ``r + clearance`` goes to the edge along the ray from the
+    centre, one outside stays, one at the centre leaves along +x."""
+    obstacles = [(0.0, 0.0, 30.0), (100.0, 0.0, 20.0)]
+    pts = np.array([[10.0, 0.0], [0.0, -35.0], [60.0, 0.0], [100.0, 25.0], [0.0, 0.0]])
+    out = clear_of_obstacles(pts, obstacles, 10.0)
+    np.testing.assert_allclose(out[0], [40.0, 0.0])
+    np.testing.assert_allclose(out[1], [0.0, -40.0])
+    np.testing.assert_allclose(out[2], [60.0, 0.0])  # outside both margins: stays
+    np.testing.assert_allclose(out[3], [100.0, 30.0])
+    np.testing.assert_allclose(np.hypot(*out[4]), 40.0)
+    # [N+1, I, 2] arrays keep their shape; nothing inside any margin afterwards
+    grid = np.stack(np.meshgrid(np.linspace(-60, 160, 23), np.linspace(-60, 60, 13)), -1)
+    moved = clear_of_obstacles(grid, obstacles, 10.0)
+    assert moved.shape == grid.shape
+    for ox, oy, r in obstacles:
+        assert np.all(np.hypot(moved[..., 0] - ox, moved[..., 1] - oy) >= r + 10.0 - 1e-6)

@@ -65,7 +65,9 @@ def test_turns_and_obstacles(runs: dict[str, tuple[Any, dict[str, Any]]]) -> Non
     assert near["min_obstacle_clearance_m"] >= scenario.formation.obstacle_margin_m
     scenario, gap = runs["gap"]
     assert gap["formation_infeasible_s"] > 0  # nothing fits beside it: said, not hidden
-    assert gap["min_obstacle_clearance_m"] > 0  # outside the obstacle (its margin: not yet)
+    # issue 16: never inside an obstacle's margin by more than half of it (4.4 m of the 10 m
+    # margin before the references were clamped out of it; 6.5 m after)
+    assert gap["min_obstacle_clearance_m"] >= 0.5 * scenario.formation.obstacle_margin_m
 
 
 @pytest.mark.parametrize("seed", [2, 3])
@@ -75,5 +77,7 @@ def test_the_gap_is_flown_without_a_collision_on_other_seeds(seed: int) -> None:
     path into an obstacle while another stays out."""
     scenario, m = _run("gap", seed)
     assert m["collisions"] == 0 and m["outcome"] != "failed", m
-    assert m["min_obstacle_clearance_m"] > 0 and m["formation_infeasible_s"] > 0
+    assert m["formation_infeasible_s"] > 0
+    # 4.5 / 5.3 m of the 10 m margin before the references were clamped out of it; 7.3 / 7.6
+    assert m["min_obstacle_clearance_m"] >= 0.5 * scenario.formation.obstacle_margin_m, m
     assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m
