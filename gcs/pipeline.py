@@ -122,7 +122,7 @@ class TrackingPipeline:
         self.nav_cov = navigation_covariance(scenario.navigation)
         self.problem = TrackingProblem(scenario.control, a, self.input_cov, self.nav_cov,
                                        scenario.tracker.ukf_alpha, scenario.tracker.ukf_beta,
-                                       scenario.tracker.ukf_kappa)
+                                       scenario.tracker.ukf_kappa, self.altitude_band)
         name = controller or scenario.control.controller
         self.controller_name = name
         self.solver = self._make_solver(name)

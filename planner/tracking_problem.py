@@ -8,9 +8,11 @@ Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, ho
   expected navigation update — the same computation as :func:`planner.uav_belief.belief_step`,
   written here in CasADi symbols so that both solvers get exact derivatives.
 - Stage cost ``ℓ = (b − b̄)ᵀ W (b − b̄) + (u − ū)ᵀ W_u (u − ū)``, terminal ``(b − b̄)ᵀ W_N (b − b̄)``.
-- Constraints ``c(b, u) ≤ 0``, each scaled to a natural unit: input bounds, pitch bounds, and
+- Constraints ``c(b, u) ≤ 0``, each scaled to a natural unit: input bounds, pitch bounds,
   obstacle clearance of the belief,
-  ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``.
+  ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``,
+  and the altitude envelope ``z − z_hi ≤ 0``, ``z_lo − z ≤ 0`` (``altitude_band_m``, the
+  scenario's band inside its margin; :mod:`planner.envelope` keeps the last check).
 
 CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (docs/design.md#cilqg); IPOPT keeps
 ``c ≤ 0``
@@ -37,6 +39,7 @@ FAR_AWAY_M = 1.0e7
 # constraint scales: 1 m/s of speed, 0.02 rad/s of rate, 0.01 rad of pitch, 1 m of clearance
 _INPUT_SCALE = np.array([1.0, 0.02, 0.02])
 _PITCH_SCALE = 0.01
+_ALTITUDE_SCALE = 1.0  # m, as the obstacles' clearance
 BARRIER_CLIP = 5.0
 
 
@@ -49,8 +52,8 @@ def _layout(sizes: dict[str, int]) -> dict[str, slice]:
 
 #: the layout of the cost parameters ``θ`` (:attr:`TrackingProblem.cost_parameters`)
 THETA = _layout({"w": NB, "w_u": NU, "w_n": NB, "u_min": NU, "u_max": NU, "pitch_limit": 1,
-                 "clearance": 1, "margin": 1, "q1": 1, "q2": 1})
-N_THETA = THETA["q2"].stop
+                 "clearance": 1, "margin": 1, "q1": 1, "q2": 1, "altitude": 2})
+N_THETA = THETA["altitude"].stop
 
 
 def _barrier(c: ca.SX, q1: ca.SX | ca.DM, q2: ca.SX | ca.DM) -> ca.SX:
@@ -109,6 +112,8 @@ class TrackingProblem:
     ukf_alpha: float = 1.0
     ukf_beta: float = 2.0
     ukf_kappa: float = 0.0
+    # (z_lo, z_hi), m: the envelope's band; the default is no band
+    altitude_band_m: tuple[float, float] = (-1.0e6, 1.0e6)
 
     @property
     def horizon(self) -> int:
@@ -178,14 +183,14 @@ class TrackingProblem:
 
     @cached_property
     def cost_parameters(self) -> FloatArray:
-        """The costs' and constraints' numbers as one vector ``θ [54]`` (layout in
+        """The costs' and constraints' numbers as one vector ``θ [56]`` (layout in
         :data:`THETA`), so that one compiled cost serves every scenario."""
         c = self.control
         w, wu, wn = self.weights
         lo, hi = self.input_bounds
         return np.concatenate([w, wu, wn, lo, hi, [
             self.airframe.pitch_limit_rad, c.obstacle_clearance_m, c.obstacle_sigma_margin,
-            c.barrier_q1, c.barrier_q2]])
+            c.barrier_q1, c.barrier_q2], self.altitude_band_m])
 
     def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX,
                               theta: ca.SX | None = None) -> ca.SX:
@@ -200,11 +205,13 @@ class TrackingProblem:
             ox, oy, r = obstacles[k, 0], obstacles[k, 1], obstacles[k, 2]
             dist = ca.sqrt((mean[0] - ox) ** 2 + (mean[1] - oy) ** 2 + 1e-9)
             rows.append(r + clearance + margin * sigma - dist)
+        band = t[THETA["altitude"]]
+        rows.append(ca.vertcat(mean[2] - band[1], band[0] - mean[2]) / _ALTITUDE_SCALE)
         return ca.vertcat(*rows)
 
     @cached_property
     def n_constraints(self) -> int:
-        return 8 + P_MAX
+        return 10 + P_MAX
 
     def _cost_functions(self, theta: ca.SX | None) -> dict[str, ca.Function]:
         """``stage``, ``terminal`` and ``constraints`` with ``θ`` as their last input (``theta``
@@ -296,8 +303,8 @@ class TrackingProblem:
         generic_costs = self._cost_functions(ca.SX.sym("theta", N_THETA))
         theta = ca.DM(self.cost_parameters)
         bound_costs = {}
-        for key, name in (("stage", "swarmtrack_stage_cost_v1"),
-                          ("terminal", "swarmtrack_terminal_cost_v1")):
+        for key, name in (("stage", "swarmtrack_stage_cost_v2"),
+                          ("terminal", "swarmtrack_terminal_cost_v2")):
             fn = generic_costs[key]
             cost = _compiled_generic(ca.Function(name, fn.sx_in(), fn.call(fn.sx_in())))
             args = [ca.SX.sym(f"a{i}", fn.size1_in(i), fn.size2_in(i))
@@ -337,7 +344,7 @@ class TrackingProblem:
         args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs]
         outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
         generic = _compiled_generic(ca.Function(
-            f"swarmtrack_forward_pass_n{n}_v1_{self._sigma_tag}", [*args, dt, qm, rn, theta],
+            f"swarmtrack_forward_pass_n{n}_v2_{self._sigma_tag}", [*args, dt, qm, rn, theta],
             outs))
         bound = [ca.SX.sym(f"a{i}", a.shape[0], a.shape[1]) for i, a in enumerate(args)]
         fn: ca.Function = ca.Function(

@@ -240,3 +240,30 @@ def test_ipopt_respects_the_hard_constraints(problem: TrackingProblem, ipopt) ->
     assert np.max(ipopt.constraint_values(res.beliefs, res.inputs, obs)) <= 1e-6
     lo, hi = problem.input_bounds
     assert np.all(res.inputs >= lo - 1e-9) and np.all(res.inputs <= hi + 1e-9)
+
+
+def test_the_altitude_envelope_is_one_of_the_problems_constraints() -> None:
+    """Issue 16: CILQG keeps the envelope as a constraint (the pitch guard stays the last
+    check; references are clipped into the band before). A belief 1.5 m above the band's top
+    with its references at the top: without a band CILQG eases down (pitch rate −0.11 rad/s,
+    1.39 m above after the horizon), with one it descends at the pitch-rate limit (−0.21,
+    1.20 m); far inside a band the barrier is nothing (the same cost)."""
+    from dataclasses import replace
+
+    from planner.cilqg import CILQG
+    from tests.support.cilqg_cases import paper_problem, tracking_instance
+
+    free = paper_problem()
+    b0, b_ref, u_ref = tracking_instance(free, np.zeros(5))
+    top = float(b0[2])
+    b0[2] += 1.5
+    obs = obstacle_array([], b0[:2])
+    eased = CILQG(free).solve(b0, b_ref, u_ref, obs)
+    kept = CILQG(replace(free, altitude_band_m=(top - 100.0, top))).solve(b0, b_ref, u_ref, obs)
+    limit = free.airframe.pitch_rate_limit_radps
+    assert kept.inputs[0, 1] < -0.9 * limit < eased.inputs[0, 1], (kept.inputs, eased.inputs)
+    assert kept.beliefs[-1, 2] < eased.beliefs[-1, 2] - 0.1
+    wide = replace(free, altitude_band_m=(top - 500.0, top + 500.0))
+    c_free = free.cost(eased.beliefs, eased.inputs, b_ref, u_ref, obs)
+    c_wide = wide.cost(eased.beliefs, eased.inputs, b_ref, u_ref, obs)
+    assert c_wide == pytest.approx(c_free, rel=1e-9)
