@@ -271,7 +271,8 @@ class TrackingPipeline:
         if self.ukf is None:
             self.initializer.add(t_s, observations, beliefs, speeds, belief_ages_s)
             if self.initializer.ready:
-                self.ukf = self.initializer.start_filter(self.scenario.radar)
+                self.ukf = self.initializer.start_filter(self.scenario.radar,
+                                                         self.speeds_at_ends)
                 self.filter_t_s = t_s
                 if self.search is not None:
                     # found by the sweep's 0.36 rad/s turns, which the UAV-motion states
@@ -375,19 +376,20 @@ class TrackingPipeline:
                                                            out)
             target_xy = np.asarray(self.frame, dtype=float)[:2]
         out.formation = form
-        # references never lead out of the altitude envelope (the guard is the last check)
+        # references never lead out of the altitude envelope (the guard is the last check),
+        # nor into an obstacle's margin (a formation that does not fit leaves slots there)
+        in_the_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
+                      for o in self.obstacles if o.height_m >= float(np.min(alt))]
+        margin_m = self.scenario.formation.obstacle_margin_m
         refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
+        refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way, margin_m)
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
         if region is None:
             self._assemble(t_s, ids, uav_beliefs, refs, dt_s, out)
             refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)  # the offsets' too
-        in_the_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
-                      for o in self.obstacles if o.height_m >= float(np.min(alt))]
-        # ...nor into an obstacle's margin (a formation that does not fit leaves slots there)
-        refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way,
-                                           self.scenario.formation.obstacle_margin_m)
+            refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way, margin_m)
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array(in_the_way, target_xy)
         problems = []
@@ -625,7 +627,9 @@ class TrackingPipeline:
         if self.ukf is None or self.ukf.tracker.uav_motion_coupling == uav_motion:
             return
         tracker = self.scenario.tracker.model_copy(update={"uav_motion_coupling": uav_motion})
+        reported = self.ukf.reported_speeds
         self.ukf = TargetUKF(tracker, self.scenario.radar, self.ukf.mean, self.ukf.cov)
+        self.ukf.reported_speeds = reported
 
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
                obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:

@@ -77,7 +77,8 @@ def clear_of_obstacles(xy: FloatArray, obstacles: list[tuple[float, float, float
                        clearance_m: float) -> FloatArray:
     """``xy [..., 2]`` with each point inside an obstacle's disk of radius ``r + clearance_m``
     moved radially out to its edge (``obstacles``: ``(x, y, r)``; twice over, so that a point
-    pushed from one disk into another's comes out of both where they do not overlap).
+    pushed from one disk into a second's usually comes out of both — not guaranteed where
+    margins overlap or chain; the barrier and the guard remain). Only ``x, y`` move.
 
     The references' clamp: a formation that does not fit (the stress gap) leaves a slot in an
     obstacle's margin, and CILQG's barrier at ``r + obstacle_clearance_m`` is soft — a

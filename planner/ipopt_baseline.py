@@ -4,8 +4,9 @@
 Single shooting over the inputs ``U [N, 3]``: the beliefs are the symbolic rollout of the same
 belief dynamics CILQG uses, the objective is the same cost (tracking plus barriers), input
 bounds are variable bounds, and pitch and obstacle clearance of every predicted belief are hard
-constraints ``c ≤ 0``. The NLP is built once; each solve passes ``b_0``, the references and the
-obstacles as parameters, starts from the warm start, and prints nothing.
+constraints ``c ≤ 0`` (the altitude band stays a barrier, as in CILQG: a start outside it
+would make the NLP infeasible). The NLP is built once; each solve passes ``b_0``, the
+references and the obstacles as parameters, starts from the warm start, and prints nothing.
 
 ``compiled=True`` gives IPOPT the NLP's functions (objective, constraints and their
 derivatives, the Lagrangian's Hessian) as generated C, built once per machine and set of the
@@ -22,7 +23,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.cilqg import ControlResult, align_reference_yaw
 from planner.compiled import generated_library
-from planner.tracking_problem import NB, NU, P_MAX, TrackingProblem
+from planner.tracking_problem import HARD_ROWS, NB, NU, P_MAX, TrackingProblem
 
 
 class IpoptTracker:
@@ -48,7 +49,7 @@ class IpoptTracker:
             cost += f["stage"](b, uj, b_ref_j, u_ref_j, obs_m)[0]
             b = f["dynamics"](b, uj)
             # pitch and obstacle rows of the constraints on the predicted belief
-            cons.append(f["constraints"](b, uj, obs_m)[6:])
+            cons.append(f["constraints"](b, uj, obs_m)[HARD_ROWS])
         cost += f["terminal"](b, bref[NB * n:], uref[NU * (n - 1):], obs_m)[0]
         g = ca.vertcat(*cons)
         self._n_g = int(g.shape[0])
@@ -98,9 +99,10 @@ class IpoptTracker:
 
     def constraint_values(self, beliefs: FloatArray, inputs: FloatArray,
                           obstacles: FloatArray) -> FloatArray:
-        """The hard-constraint rows ``[N, 2 + P_MAX]`` (≤ 0 is feasible) of a trajectory."""
+        """The hard-constraint rows ``[N, 2 + P_MAX]`` (pitch and obstacles, :data:`HARD_ROWS`;
+        ≤ 0 is feasible) of a trajectory."""
         f = self.problem.functions["constraints"]
-        return np.array([np.asarray(f(beliefs[j + 1], inputs[j], obstacles)).ravel()[6:]
+        return np.array([np.asarray(f(beliefs[j + 1], inputs[j], obstacles)).ravel()[HARD_ROWS]
                          for j in range(len(inputs))])
 
     def _fallback(self, b0: FloatArray, u_ref: FloatArray, message: str) -> ControlResult:

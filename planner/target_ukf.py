@@ -176,7 +176,9 @@ class TargetUKF:
         # per sensor, the believed state and commanded speed the next prediction starts from
         self._last_belief: dict[int, FloatArray] = {}
         self._last_speed: dict[int, float] = {}
-        self._reported_speed: dict[int, float] = {}  # at the last interval's end (real time)
+        # every UAV's speed at the last interval's end (real time), sensors or not yet: one
+        # appended by the next update starts its first interval from it
+        self.reported_speeds: dict[int, float] = {}
         self._weights: dict[int, SigmaWeights] = {}
         self._layouts: dict[tuple[int, tuple[int | None, ...]], _Layout] = {}
         self._constants: tuple[float, FloatArray, FloatArray] | None = None
@@ -330,16 +332,20 @@ class TargetUKF:
         blocks = self.state[5:].reshape(m, bs).copy()
         phi, f, q = self._block_constants(dt_s)
         if self._motion:
-            v = np.array([speeds.get(sid, self._last_speed[sid]) for sid in self.sensors])
             change = np.zeros(m)
             if speeds_at_ends:
-                start = np.array([self._reported_speed.get(sid, float(ve))
-                                  for sid, ve in zip(self.sensors, v, strict=True)])
-                change = v - start
-                v = 0.5 * (v + start)
-                for sid in self.sensors:
-                    if sid in speeds:
-                        self._reported_speed[sid] = float(speeds[sid])
+                # the last interval's end is this one's start; a sensor without a speed now
+                # holds the one it ended the last interval with
+                prev = self.reported_speeds
+                end = np.array([speeds.get(sid, prev.get(sid, self._last_speed[sid]))
+                                for sid in self.sensors])
+                start = np.array([prev.get(sid, float(e))
+                                  for sid, e in zip(self.sensors, end, strict=True)])
+                change = end - start
+                v = 0.5 * (end + start)
+                self.reported_speeds = {**prev, **{k: float(x) for k, x in speeds.items()}}
+            else:
+                v = np.array([speeds.get(sid, self._last_speed[sid]) for sid in self.sensors])
             for sid, speed in zip(self.sensors, v, strict=True):
                 self._last_speed[sid] = float(speed)
             believed = np.stack([_midway(self._last_belief[sid][3:5], ends.get(sid))
@@ -404,7 +410,6 @@ class TargetUKF:
         self._constants_key = None
         self._last_belief.pop(sensor_id, None)
         self._last_speed.pop(sensor_id, None)
-        self._reported_speed.pop(sensor_id, None)
 
     def update(self, observations: Sequence[RadarObservation],
                beliefs: Mapping[int, FloatArray] | None = None,
@@ -626,7 +631,7 @@ class TrackInitializer:
         cov = np.diag([cov_coef[0, 0], cov_coef[0, 0], var_heading, var_v, 0.05**2])
         return t_ref_s, mean, cov
 
-    def start_filter(self, radar: RadarConfig) -> TargetUKF:
+    def start_filter(self, radar: RadarConfig, speeds_at_ends: bool = False) -> TargetUKF:
         """The filter at the last fix's time, run over the window's measurements.
 
         It starts at the window's first step from the fit, its covariance widened by the
@@ -651,7 +656,7 @@ class TrackInitializer:
         t_prev = t0
         for st in self.steps:
             if st.t_s > t_prev:
-                ukf.predict(st.t_s - t_prev, st.speeds, st.beliefs)
+                ukf.predict(st.t_s - t_prev, st.speeds, st.beliefs, speeds_at_ends)
                 t_prev = st.t_s
             ukf.update(st.observations, st.beliefs, st.belief_ages_s)
         return ukf

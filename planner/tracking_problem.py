@@ -54,6 +54,10 @@ def _layout(sizes: dict[str, int]) -> dict[str, slice]:
 THETA = _layout({"w": NB, "w_u": NU, "w_n": NB, "u_min": NU, "u_max": NU, "pitch_limit": 1,
                  "clearance": 1, "margin": 1, "q1": 1, "q2": 1, "altitude": 2})
 N_THETA = THETA["altitude"].stop
+#: the rows of :meth:`TrackingProblem._symbolic_constraints` IPOPT keeps hard: pitch and
+#: obstacles (the inputs are its variable bounds). The altitude band stays a barrier in both
+#: solvers: a belief already outside it would make the NLP infeasible.
+HARD_ROWS = slice(6, 8 + P_MAX)
 
 
 def _barrier(c: ca.SX, q1: ca.SX | ca.DM, q2: ca.SX | ca.DM) -> ca.SX:

@@ -4,7 +4,8 @@ pymavlink's generated ``MAVLink.check_signature`` records a frame's timestamp fo
 *before* it verifies the signature, so a single forged frame carrying a far-future timestamp
 makes every later genuine frame of that stream look replayed and silences the link. This
 check verifies the HMAC first and only then applies the timestamp rules (monotonic per
-stream; a new stream at most one minute behind our clock) and records the timestamp.
+stream, or inside the replay window below; a new stream at most one minute behind our clock)
+and records the timestamp.
 
 Reordering. The spec rejects a frame whose timestamp is not above its stream's last one, so a
 datagram overtaken by a later one is lost as a "replay": under 50 ± 50 ms of link jitter that

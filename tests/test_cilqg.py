@@ -263,6 +263,15 @@ def test_the_altitude_envelope_is_one_of_the_problems_constraints() -> None:
     limit = free.airframe.pitch_rate_limit_radps
     assert kept.inputs[0, 1] < -0.9 * limit < eased.inputs[0, 1], (kept.inputs, eased.inputs)
     assert kept.beliefs[-1, 2] < eased.beliefs[-1, 2] - 0.1
+    # IPOPT, the same problem, keeps the band a barrier too: hard, a start above it would be
+    # an infeasible NLP (its hard rows are pitch and obstacles alone)
+    from planner.ipopt_baseline import IpoptTracker
+
+    banded_ipopt = IpoptTracker(replace(free, altitude_band_m=(top - 100.0, top)))
+    res = banded_ipopt.solve(b0, b_ref, u_ref, obs)
+    assert res.converged and not res.fallback, res.message
+    assert banded_ipopt.constraint_values(res.beliefs, res.inputs, obs).shape == (4, 2 + 4)
+    assert res.inputs[0, 1] < -0.9 * limit
     wide = replace(free, altitude_band_m=(top - 500.0, top + 500.0))
     c_free = free.cost(eased.beliefs, eased.inputs, b_ref, u_ref, obs)
     c_wide = wide.cost(eased.beliefs, eased.inputs, b_ref, u_ref, obs)
