@@ -514,19 +514,16 @@ def pose_spread_var(observations: Sequence[RadarObservation], tau_s: float) -> F
     per degree of freedom with it): what made that filter overconfident was the speed
     changing inside an interval (:meth:`TargetUKF.predict`, ``speeds_at_ends``).
     """
-    out = np.zeros((len(observations), 3))
-    for k, o in enumerate(observations):
-        b = o.pose_spread_s
-        if b <= 0.0:
-            continue
-        q = 2.0 * np.diag(np.asarray(o.uav_cov, float)) / tau_s
-        q_h, q_z = 0.5 * (q[0] + q[1]), q[2]
-        rho = max(float(o.z[0]), 1.0)
-        ce2, se2 = np.cos(o.z[2]) ** 2, np.sin(o.z[2]) ** 2
-        out[k] = b * np.array([
-            q_h * ce2 + q_z * se2,
-            q_h / max(rho**2 * ce2, OVERHEAD_HORIZONTAL_M**2) + q[4],
-            (q_h * se2 + q_z * ce2) / rho**2 + q[3]])
+    b = np.array([o.pose_spread_s for o in observations])[:, None]
+    q = 2.0 * np.stack([np.diag(np.asarray(o.uav_cov, float)) for o in observations]) / tau_s
+    z = np.stack([np.asarray(o.z, float) for o in observations])
+    q_h, q_z = 0.5 * (q[:, 0] + q[:, 1]), q[:, 2]
+    rho2 = np.maximum(z[:, 0], 1.0) ** 2
+    ce2, se2 = np.cos(z[:, 2]) ** 2, np.sin(z[:, 2]) ** 2
+    out: FloatArray = np.maximum(b, 0.0) * np.stack([
+        q_h * ce2 + q_z * se2,
+        q_h / np.maximum(rho2 * ce2, OVERHEAD_HORIZONTAL_M**2) + q[:, 4],
+        (q_h * se2 + q_z * ce2) / rho2 + q[:, 3]], axis=1)
     return out
 
 
