@@ -12,7 +12,7 @@ import secrets
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 TOKEN_FILE = "api_token"
@@ -35,6 +35,44 @@ class Settings(BaseSettings):
     # the API process's scheduling priority once the missions' fork server runs
     # (swarmtrack.priority): "idle" runs it on the CPU time the control loop leaves
     priority: Literal["idle", "nice", "normal"] = "idle"
+    # CPUs of this machine the missions' stations fly on, alone: the API's process then runs
+    # on the others ("0" or "0,2-3", as taskset takes them; unset: every CPU, shared)
+    station_cpus: str = ""
+
+    @field_validator("station_cpus")
+    @classmethod
+    def _cpus_here(cls, value: str) -> str:
+        cpus = parse_cpu_list(value)
+        if cpus is None:
+            return value
+        here = os.sched_getaffinity(0)
+        if not cpus <= here:
+            raise ValueError(f"station CPUs {sorted(cpus)} are not all among this "
+                             f"process's CPUs {sorted(here)}")
+        if cpus == here:
+            raise ValueError("station CPUs must leave at least one CPU to the API")
+        return value
+
+    @property
+    def station_cpu_set(self) -> frozenset[int] | None:
+        return parse_cpu_list(self.station_cpus)
+
+
+def parse_cpu_list(text: str) -> frozenset[int] | None:
+    """``"0,2-3"`` → ``{0, 2, 3}``; ``""`` or ``"none"`` → None."""
+    text = text.strip()
+    if text.lower() in ("", "none"):
+        return None
+    cpus: set[int] = set()
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        if not first.isdigit() or (dash and not last.isdigit()):
+            raise ValueError(f"not a CPU list (e.g. 0 or 0,2-3): {text!r}")
+        lo, hi = int(first), int(last if dash else first)
+        if hi < lo or hi > 4095:
+            raise ValueError(f"not a CPU range: {part.strip()!r}")
+        cpus.update(range(lo, hi + 1))
+    return frozenset(cpus)
 
 
 def resolve_token(settings: Settings, mission_dir: Path | None) -> tuple[str, bool]:

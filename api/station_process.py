@@ -8,10 +8,14 @@ process (``forkserver``: forked from a server that has imported the station once
 costs a fork, not the imports) running :func:`fly`:
 
 - the child builds the :class:`~gcs.station.GroundStation` and runs it on its main thread;
-- a sender thread wakes on each published view (``GroundStation.on_publish``) and sends a
-  :class:`gcs.view_feed.ViewPacket` (the latest view and what grew since the last one) over a
-  pipe; views published while it sends are merged into the next packet, so a slow reader
-  never delays the station, it only sees fewer views;
+- each published view (``GroundStation.on_publish``, right after a step) becomes a
+  :class:`gcs.view_feed.ViewPacket` (the latest view and what grew since the last one),
+  pickled on the station's thread, and a sender thread writes it to a pipe. Views published
+  while a packet is on its way are merged into the next one, which the station builds when
+  its loop is next free (``GroundStation.defer``): a slow reader never delays the station, it
+  only sees fewer views, and no packet is built on another thread in the middle of a step
+  (under load the reader drains the pipe at any moment; a sender that pickled then took the
+  interpreter from the step);
 - a receiver thread takes :mod:`gcs.operator` commands from the pipe and posts them to the
   station's loop (``GroundStation.post``); a closed pipe (the API died) stops the mission;
 - at the end the child writes the mission directory and sends ``("end", summary)``.
@@ -33,11 +37,14 @@ import functools
 import logging
 import multiprocessing
 import multiprocessing.forkserver
+import os
+import queue
 import signal
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import Any
 
@@ -65,34 +72,19 @@ class MissionFiles:
 
 
 def fly(scenario: Scenario, config: StationConfig, files: MissionFiles | None,
-        conn: Connection) -> None:
-    """The child's main: fly one mission, feeding views to ``conn`` (module docstring)."""
+        conn: Connection, cpus: frozenset[int] | None = None) -> None:
+    """The child's main: fly one mission, feeding views to ``conn`` (module docstring), on
+    ``cpus`` if given."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if cpus:
+        os.sched_setaffinity(0, cpus)  # before any thread starts: they inherit it
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     station = GroundStation(scenario, config)
     # posted from a thread: the handler runs between bytecodes of the main thread, which may
     # hold the lock post() takes
     signal.signal(signal.SIGTERM, lambda _sig, _frame: threading.Thread(
         target=station.post, args=(station.stop,), daemon=True).start())
-    send_lock = threading.Lock()
-    wake = threading.Event()
-    finished = threading.Event()
-    station.on_publish = wake.set
-    cursor = FeedCursor()
-
-    def sender() -> None:
-        while True:
-            wake.wait()
-            wake.clear()
-            last = finished.is_set()
-            packet = cursor.packet(station)
-            try:
-                with send_lock:
-                    conn.send(("view", packet))
-            except (OSError, EOFError):
-                return  # the observer is gone; the receiver stops the mission
-            if last:
-                return
+    views = ViewSender(station, conn)
 
     def receiver() -> None:
         while True:
@@ -103,8 +95,7 @@ def fly(scenario: Scenario, config: StationConfig, files: MissionFiles | None,
                 return
             station.post(functools.partial(apply, station, command))
 
-    sending = threading.Thread(target=sender, name="view-sender", daemon=True)
-    sending.start()
+    views.start()
     threading.Thread(target=receiver, name="command-receiver", daemon=True).start()
     summary: dict[str, Any]
     try:
@@ -115,12 +106,66 @@ def fly(scenario: Scenario, config: StationConfig, files: MissionFiles | None,
     except Exception as err:  # the mission fails; the API stays up and says why
         log.exception("the mission's station failed")
         summary = {"error": f"{type(err).__name__}: {err}"}
-    finished.set()
-    wake.set()
-    sending.join(JOIN_TIMEOUT_S)
-    with contextlib.suppress(OSError, EOFError), send_lock:
-        conn.send(("end", json_safe(summary)))
+    views.finish(("end", json_safe(summary)))
     conn.close()
+
+
+class ViewSender:
+    """A station's views to a pipe: packets built and pickled on the station's thread, written
+    by a thread of their own, merged while one is on its way (module docstring)."""
+
+    def __init__(self, station: GroundStation, conn: Connection) -> None:
+        self.station = station
+        self.conn = conn
+        self.send_lock = threading.Lock()
+        self.cursor = FeedCursor()
+        self.packets = 0
+        self._outbox: queue.SimpleQueue[memoryview | None] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._busy = False  # a packet is on its way
+        self._dirty = False  # a view was published meanwhile
+        self._thread = threading.Thread(target=self._send, name="view-sender", daemon=True)
+        station.on_publish = self.publish
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def publish(self) -> None:
+        """On the station's thread: right after the step that published, or when its loop is
+        next free."""
+        with self._lock:
+            if self._busy:
+                self._dirty = True
+                return
+            self._busy = True
+        self.packets += 1
+        self._outbox.put(ForkingPickler.dumps(("view", self.cursor.packet(self.station))))
+
+    def finish(self, last: tuple[str, Any]) -> None:
+        """Once the station has ended: the packet on its way, then the last view (every row
+        left), then ``last``."""
+        self._outbox.put(None)
+        if self._thread.is_alive():
+            self._thread.join(JOIN_TIMEOUT_S)
+        with contextlib.suppress(OSError, EOFError), self.send_lock:
+            self.conn.send(("view", self.cursor.packet(self.station)))
+            self.conn.send(last)
+
+    def _send(self) -> None:
+        while True:
+            data = self._outbox.get()
+            if data is None:
+                return
+            try:
+                with self.send_lock:
+                    self.conn.send_bytes(data)
+            except (OSError, EOFError):
+                return  # the observer is gone; the receiver stops the mission
+            with self._lock:
+                self._busy = False
+                again, self._dirty = self._dirty, False
+            if again:
+                self.station.defer(self.publish)
 
 
 class ProcessFeed:
@@ -181,8 +226,9 @@ class StationLauncher:
     docstring); the first mission writes ``mission_dir``, later ones
     ``mission_dir/mission-<id>``."""
 
-    def __init__(self, config: StationConfig) -> None:
+    def __init__(self, config: StationConfig, cpus: frozenset[int] | None = None) -> None:
         self.config = config
+        self.cpus = cpus  # the CPUs the missions fly on (api.settings: station_cpus)
         self.vehicle_count = len(config.urls)
         self.feeds: list[ProcessFeed] = []
         _CTX.set_forkserver_preload(PRELOAD)
@@ -212,7 +258,7 @@ class StationLauncher:
                 api_loop.call_soon_threadsafe(on_end, summary)
 
         here, there = _CTX.Pipe(duplex=True)
-        process = _CTX.Process(target=fly, args=(mission.scenario, cfg, files, there),
+        process = _CTX.Process(target=fly, args=(mission.scenario, cfg, files, there, self.cpus),
                                name=f"mission-{mission.id}", daemon=True)
         process.start()
         there.close()

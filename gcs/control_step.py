@@ -67,6 +67,7 @@ class ControlStep:
         self.last_t: float | None = None  # mission time of the last step
         self.timings: list[StepTiming] = []
         self.latencies_s: list[float] = []  # radar arrival → the step's last setpoint, wall
+        self.durations_s: list[float] = []  # the step's start → its last setpoint, wall
         self.radar_wall: list[tuple[float, float]] = []  # (mission t, wall) awaiting a step
         self.decode_s = 0.0  # wall seconds spent decoding since the last step
         self.streams_due: set[int] = set()
@@ -80,6 +81,7 @@ class ControlStep:
         """Decide and send the step's setpoints and commands; returns the step's recording
         (run it next: it touches nothing the vehicles see)."""
         st = self.st
+        t_start = time.perf_counter()
         dt = st.dt_s if self.last_t is None else max(t_k - self.last_t, 1e-6)
         st.report_rebinds()
         members = self._update_members(t_k)
@@ -115,6 +117,7 @@ class ControlStep:
             sent[i] = np.asarray(u, dtype=float)
         t_sent = time.perf_counter()
         self._note_latency(t_k, t_sent)
+        self.durations_s.append(t_sent - t_start)
         self.timings.append(StepTiming(t_k, self.decode_s, out.ukf_time_s,
                                        out.formation_time_s, sum(out.solve_time_s.values()),
                                        t_sent - t_enc, t_sent))

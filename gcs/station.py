@@ -262,6 +262,18 @@ class GroundStation:
                 return
         loop.call_soon_threadsafe(self._run_posted, action)
 
+    def defer(self, action: Callable[[], None]) -> None:
+        """Run ``action`` on the station's thread when its loop is next free (between two
+        steps, or while it awaits data), touching nothing else; callable from any thread. Not
+        run once the station has ended."""
+        with self._posted_lock:
+            loop = self._loop
+            if loop is None:
+                self._posted.append(action)  # run when the station starts
+                return
+        with contextlib.suppress(RuntimeError):  # the loop has closed
+            loop.call_soon_threadsafe(action)
+
     def note(self, kind: str, detail: dict[str, Any]) -> None:
         """An event of this mission (the store's events table, the summary's count) raised
         from outside the control step: an operator's change through the API."""
@@ -567,6 +579,9 @@ class GroundStation:
             # wall seconds from a radar message's arrival to the step's last setpoint leaving
             "latency_p50_s": _percentile(self.control.latencies_s, 50),
             "latency_p99_s": _percentile(self.control.latencies_s, 99),
+            # wall seconds from the step's start (its tick's data in) to its last setpoint
+            "step_p50_s": _percentile(self.control.durations_s, 50),
+            "step_p99_s": _percentile(self.control.durations_s, 99),
         })
         return out
 

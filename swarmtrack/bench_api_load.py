@@ -18,6 +18,11 @@ loaded run's ratios to the unloaded one. Aims: steps/s ratio ≥ 0.99, p99 ratio
 failsafe, RSS within 50 MB. Wall-clock figures; compare them only within one run of the
 bench.
 
+The station flies on CPUs of its own (``--station-cpus``, default ``auto``: CPU 0 where there
+are two or more; ``SWARMTRACK_API_STATION_CPUS``, :mod:`api.settings`), the API, the
+emulators and the load on the others: on a shared core the unloaded and loaded p99 ratios
+of four runs spread 0.91–1.27, the load's kernel and cache work landing on the step.
+
 The clients stand for browsers and tools on other machines, so the load generator runs on a
 thread at ``load_priority`` (``--load-priority``, default ``idle``, :mod:`swarmtrack.priority`):
 it takes the CPU the station leaves, as remote clients would take none of it;
@@ -34,13 +39,16 @@ import os
 import secrets
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 
+from api.settings import parse_cpu_list
 from swarmtrack.launch import free_base_port, launch_sim
 from swarmtrack.priority import lower_priority
 
@@ -147,12 +155,14 @@ async def _load(url: str, token: str, stop: asyncio.Event) -> dict[str, int]:
     return counts
 
 
-def _load_thread(url: str, token: str, priority: str, stop: threading.Event,
+def _load_thread(url: str, token: str, priority: str, cpus: set[int],
+                 stop: threading.Event,
                  counts: dict[str, int]) -> threading.Thread:
     """The load on a thread of its own at ``priority`` (:mod:`swarmtrack.priority`)."""
 
     def run() -> None:
         lower_priority(priority)
+        os.sched_setaffinity(0, cpus)
 
         async def main() -> None:
             done = asyncio.Event()
@@ -173,16 +183,42 @@ def _load_thread(url: str, token: str, priority: str, stop: threading.Event,
     return thread
 
 
-def _fly(duration_s: float, loaded: bool, load_priority: str) -> dict[str, Any]:
+def station_cpu_set(text: str) -> frozenset[int] | None:
+    """``--station-cpus``: ``auto`` is CPU 0 of this process's CPUs when it has two or more."""
+    here = os.sched_getaffinity(0)
+    if text == "auto":
+        return frozenset({min(here)}) if len(here) >= 2 else None
+    return parse_cpu_list(text)
+
+
+@contextlib.contextmanager
+def _on_cpus(cpus: set[int]) -> Iterator[None]:
+    """The calling thread (and what it starts meanwhile) on ``cpus``."""
+    here = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, cpus)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, here)
+
+
+def _fly(duration_s: float, loaded: bool, load_priority: str,
+         cpus: frozenset[int] | None) -> dict[str, Any]:
     base = free_base_port(3)
     token = secrets.token_urlsafe(24)
     sim_extra = ["--speed", "1", "--duration", str(duration_s + 30)]
     failsafes = 0
-    with launch_sim(SCENARIO, base, sim_extra) as sim:
+    others = os.sched_getaffinity(0) - (cpus or set())
+    error = None
+    with contextlib.ExitStack() as stack:
+        with _on_cpus(others):  # the emulators on the others (the API pins itself)
+            sim = stack.enter_context(launch_sim(SCENARIO, base, sim_extra))
+        err_file = stack.enter_context(tempfile.TemporaryFile("w+"))
         cmd = [sys.executable, "-m", "swarmtrack", "gcs", SCENARIO, "--base-port", str(base),
                "--duration", str(duration_s), "--api-port", "0", "--progress", "--json"]
-        env = {**os.environ, "SWARMTRACK_API_TOKEN": token}
-        gcs = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        env = {**os.environ, "SWARMTRACK_API_TOKEN": token,
+               "SWARMTRACK_API_STATION_CPUS": ",".join(map(str, sorted(cpus or ())))}
+        gcs = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_file,
                                text=True, env=env)
         assert gcs.stdout is not None
         url, summary, rss = None, None, []
@@ -203,7 +239,8 @@ def _fly(duration_s: float, loaded: bool, load_priority: str) -> dict[str, Any]:
                 if rec.get("event") == "api":
                     url = rec["url"]
                     if loaded:
-                        load = _load_thread(url, token, load_priority, stop, counts)
+                        load = _load_thread(url, token, load_priority, others, stop,
+                                            counts)
                 elif rec.get("event") == "progress":
                     value = _tree_rss_mb(gcs.pid)
                     if value is not None:
@@ -218,6 +255,9 @@ def _fly(duration_s: float, loaded: bool, load_priority: str) -> dict[str, Any]:
 
         asyncio.run(watch())
         gcs.wait(timeout=60)
+        if summary is None:
+            err_file.seek(0)
+            error = f"the station exited {gcs.returncode}: {err_file.read()[-500:].strip()}"
         while not sim.events.empty():
             ev = sim.events.get()
             if "Failsafe" in str(ev.get("text", "")):
@@ -229,20 +269,26 @@ def _fly(duration_s: float, loaded: bool, load_priority: str) -> dict[str, Any]:
             else round(1e3 * s["latency_p50_s"], 2),
             "latency_p99_ms": None if s.get("latency_p99_s") is None
             else round(1e3 * s["latency_p99_s"], 2),
+            "step_p50_ms": None if s.get("step_p50_s") is None
+            else round(1e3 * s["step_p50_s"], 2),
+            "step_p99_ms": None if s.get("step_p99_s") is None
+            else round(1e3 * s["step_p99_s"], 2),
             "skipped_ticks": s.get("skipped_ticks"), "failsafes": failsafes,
             "rss_max_mb": round(max(rss), 1) if rss else None,
-            "mission_state": s.get("mission_state"), "requests": counts}
+            "mission_state": s.get("mission_state"), "requests": counts,
+            **({} if error is None else {"error": error})}
 
 
 def bench_api_load(duration_s: float = 60.0, load_priority: str = LOAD_PRIORITY,
-                   repeat_unloaded: bool = False) -> dict[str, Any]:
+                   repeat_unloaded: bool = False, station_cpus: str = "auto") -> dict[str, Any]:
     """The two runs and the loaded one's ratios (see the module docstring); with
     ``repeat_unloaded`` a third, unloaded run after them, and its ratios to the first (what
     two runs without load differ by: the bench's resolution on this machine)."""
     t0 = time.perf_counter()
-    quiet = _fly(duration_s, loaded=False, load_priority=load_priority)
-    loaded = _fly(duration_s, loaded=True, load_priority=load_priority)
-    again = _fly(duration_s, loaded=False, load_priority=load_priority) \
+    cpus = station_cpu_set(station_cpus)
+    quiet = _fly(duration_s, loaded=False, load_priority=load_priority, cpus=cpus)
+    loaded = _fly(duration_s, loaded=True, load_priority=load_priority, cpus=cpus)
+    again = _fly(duration_s, loaded=False, load_priority=load_priority, cpus=cpus) \
         if repeat_unloaded else None
 
     def ratio(key: str) -> float | None:
@@ -252,6 +298,8 @@ def bench_api_load(duration_s: float = 60.0, load_priority: str = LOAD_PRIORITY,
     rss = (None if quiet["rss_max_mb"] is None or loaded["rss_max_mb"] is None
            else round(loaded["rss_max_mb"] - quiet["rss_max_mb"], 1))
     out: dict[str, Any] = {"duration_s": duration_s, "load_priority": load_priority,
+                           "station_cpus": None if cpus is None else sorted(cpus),
+                           "cpus": len(os.sched_getaffinity(0)),
                            "api_priority": os.environ.get("SWARMTRACK_API_PRIORITY", "idle")}
     out.update({f"unloaded_{k}": v for k, v in quiet.items() if k != "requests"})
     out.update({f"loaded_{k}": v for k, v in loaded.items()})
@@ -262,7 +310,8 @@ def bench_api_load(duration_s: float = 60.0, load_priority: str = LOAD_PRIORITY,
             out[f"unloaded_again_{name}_ratio"] = None if not a or b is None \
                 else round(b / a, 3)
     out.update({"steps_ratio": ratio("control_steps_per_s"),
-                "p99_ratio": ratio("latency_p99_ms"), "rss_delta_mb": rss,
+                "p99_ratio": ratio("latency_p99_ms"),
+                "step_p99_ratio": ratio("step_p99_ms"), "rss_delta_mb": rss,
                 "wall_s": round(time.perf_counter() - t0, 1)})
     out["aims_met"] = bool(out["steps_ratio"] is not None and out["steps_ratio"] >= 0.99
                            and out["p99_ratio"] is not None and out["p99_ratio"] <= 1.10

@@ -64,6 +64,10 @@ def add_bench_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--load-priority", choices=["idle", "nice", "normal"], default="idle",
                    help="api-load: the load generator's scheduling priority (normal: it "
                    "competes with the station for the CPU)")
+    p.add_argument("--station-cpus", default="auto",
+                   help="api-load: the CPUs the mission's station flies on alone "
+                   "(SWARMTRACK_API_STATION_CPUS; the API, emulators and load on the others); "
+                   "auto: CPU 0 of two or more, none: shared")
 
 
 def bench(args: argparse.Namespace) -> int:
@@ -87,7 +91,7 @@ def bench(args: argparse.Namespace) -> int:
         result = fn(repeats=args.repeats)
     elif args.what == "api-load":
         result = fn(load_priority=args.load_priority,
-                    repeat_unloaded=args.repeat_unloaded)
+                    repeat_unloaded=args.repeat_unloaded, station_cpus=args.station_cpus)
     else:
         result = fn()
     if args.json:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,8 @@ def gcs(args: argparse.Namespace) -> int:
     ok, key = signing_key_from("gcs", args.signing_key)
     if not ok:
         return 2
+    if args.api_port is not None and not _api_settings_valid():
+        return 2
     config = StationConfig.local(
         len(scenario.uavs), args.base_port, args.host, sim_channel=not args.no_sim_channel,
         duration_s=args.duration, mission_dir=args.mission_dir, signing_key=key,
@@ -94,6 +97,21 @@ def gcs(args: argparse.Namespace) -> int:
     else:
         output.table(summary)
     return exit_code_of(summary, scenario)
+
+
+def _api_settings_valid() -> bool:
+    from pydantic import ValidationError
+
+    from api.settings import Settings
+
+    try:
+        Settings()
+    except ValidationError as err:
+        for e in err.errors():
+            name = "SWARMTRACK_API_" + "_".join(str(x) for x in e["loc"]).upper()
+            output.error("gcs", f"{name}: {e['msg']}")
+        return False
+    return True
 
 
 def _station_only(args: argparse.Namespace, scenario: Scenario, path: Path,
@@ -140,9 +158,12 @@ def _with_api(args: argparse.Namespace, scenario: Scenario, path: Path,
     if generated:
         where = "" if args.mission_dir is None else f" (saved in {args.mission_dir}/api_token)"
         output.note("gcs", f"API token{where}: {token}")
-    service = MissionService(StationLauncher(config), settings.max_missions)
+    service = MissionService(StationLauncher(config, settings.station_cpu_set),
+                             settings.max_missions)
     # after the launcher started its fork server: the missions keep the normal priority
     lower_priority(settings.priority)
+    if settings.station_cpu_set:  # the missions pin themselves; the API leaves them theirs
+        os.sched_setaffinity(0, os.sched_getaffinity(0) - settings.station_cpu_set)
     # changed by --set: the mission directory keeps the scenario flown, written out in full
     mission = service.add(scenario, f"file:{path}", None if args.set else path,
                           duration_s=args.duration)

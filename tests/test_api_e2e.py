@@ -298,3 +298,12 @@ def test_dashboard_draws_the_api_vehicles_and_aborts(station: Station) -> None:
     assert summary["mission_state"] == "aborted" and summary["end_reason"] == "aborted"
     assert summary["outcome"] == "aborted"
     assert st.proc.returncode == EXIT_ABORTED  # an aborted mission did not complete (exit 5)
+
+
+def test_the_station_command_refuses_bad_api_settings_by_name() -> None:
+    env = {**os.environ, "SWARMTRACK_API_STATION_CPUS": "4096"}
+    r = subprocess.run([sys.executable, "-m", "swarmtrack", "gcs", "paper", "--api-port", "0",
+                        "--duration", "1"], env=env, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r
+    assert "SWARMTRACK_API_STATION_CPUS" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -6,6 +6,7 @@ what the station publishes, and its changes reach the station between steps."""
 from __future__ import annotations
 
 import asyncio
+import os
 import time
 
 import pytest
@@ -24,7 +25,11 @@ def test_a_blocked_api_loop_does_not_stop_the_control_steps() -> None:
     path = resolve_scenario_path("paper")
     with launch_sim("paper", base, ["--speed", "1", "--duration", "90"]):
         config = StationConfig.local(3, base, duration_s=60.0, discover_timeout_s=20.0)
-        service = MissionService(StationLauncher(config))
+        here = os.sched_getaffinity(0)
+        # the mission on a CPU of its own (SWARMTRACK_API_STATION_CPUS) where there are two
+        cpus = frozenset({max(here)}) if len(here) >= 2 else None
+        launcher = StationLauncher(config, cpus)
+        service = MissionService(launcher)
         mission = service.add(load_scenario(path), f"file:{path}", path, duration_s=60.0)
 
         async def main() -> tuple[int, int, bool, bool]:
@@ -33,6 +38,9 @@ def test_a_blocked_api_loop_does_not_stop_the_control_steps() -> None:
             assert flight is not None
             while flight.view.steps < 20:  # type: ignore[attr-defined]
                 await asyncio.sleep(0.05)
+            pid = launcher.feeds[-1].process.pid
+            assert pid is not None
+            assert os.sched_getaffinity(pid) == (cpus or here)
             before = flight.view.steps  # type: ignore[attr-defined]
             time.sleep(3.0)  # the API's loop does nothing at all for 3 s
             after = flight.view.steps  # type: ignore[attr-defined]
