@@ -372,9 +372,8 @@ class TrackingPipeline:
             self.formation.unsolved()
         else:
             self.search = None
-            form, refs, urefs = self._formation_references(t_s, dt_s, ids, uav_beliefs, alt,
-                                                           out)
-            target_xy = np.asarray(self.frame, dtype=float)[:2]
+            form, refs, urefs, target_xy = self._formation_references(t_s, dt_s, ids,
+                                                                      uav_beliefs, alt, out)
         out.formation = form
         # references never lead out of the altitude envelope (the guard is the last check),
         # nor into an obstacle's margin (a formation that does not fit leaves slots there)
@@ -539,10 +538,12 @@ class TrackingPipeline:
     def _formation_references(self, t_s: float, dt_s: float, ids: list[int],
                               uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                               alt: FloatArray, out: StepOutput,
-                              ) -> tuple[FormationResult, FloatArray, FloatArray]:
+                              ) -> tuple[FormationResult, FloatArray, FloatArray, FloatArray]:
         """The formation flown about the target estimate (``out.target_mean``, ``_cov``):
         the frame carried to the estimate, then the standoff orbit or the abeam formation
-        the optimiser picks; its references ``[N+1, I, 5]`` and inputs ``[N, I, 3]``."""
+        the optimiser picks; its references ``[N+1, I, 5]``, inputs ``[N, I, 3]`` and the
+        frame's position ``[2]`` this step (leaving the orbit clears ``self.frame`` for the
+        next step's fit, not this one's)."""
         assert out.target_mean is not None and out.target_cov is not None
         mean, cov = out.target_mean, out.target_cov
         joined = self._join_frame(ids, uav_beliefs, mean, cov) if self.frame is None else None
@@ -563,7 +564,7 @@ class TrackingPipeline:
             form, refs, urefs = orbit
             out.formation_solved = self.last_solve = form
             self.formation.unsolved()
-            return form, refs, urefs
+            return form, refs, urefs, target[:2].copy()
         form = self.formation.solve(target, alt)
         out.formation_solved = self.last_solve = form
         if not form.feasible and self.last_formation is not None and len(
@@ -577,7 +578,7 @@ class TrackingPipeline:
         urefs = np.stack([reference_inputs(x, form.alpha_rad, form.range_m,
                                            form.rotation_rad, len(ids))
                           for x in track[:n]])  # [N, I, 3]
-        return form, refs, urefs
+        return form, refs, urefs, target[:2].copy()
 
     def _orbit(self, t_s: float, dt_s: float, ids: list[int],
                uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], track: FloatArray,

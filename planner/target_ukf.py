@@ -631,20 +631,28 @@ class TrackInitializer:
     def start_filter(self, radar: RadarConfig, speeds_at_ends: bool = False) -> TargetUKF:
         """The filter at the last fix's time, run over the window's measurements.
 
-        It starts at the window's first step from the fit, its covariance widened by the
-        number of fixes up to ``INIT_WIDEN_MAX`` (the prior then holds about one fix's worth
-        of the same data, so the replay counts it nearly once), and fuses each step's measurements
-        in turn. The fixes
-        invert each measurement through its elevation, 0.017 rad of noise or about 6 m on the
-        ground at 300 m; the filter uses the 0.1 m range and models the navigation errors, so
-        the track starts metres closer than the fit alone would put it.
+        A start whose heading is not yet observable (at ``init_window_max_s``: a slow or
+        stopped target) is the fit at the last fix, without the replay. Otherwise it starts
+        at the window's first step from the fit, its covariance widened by the number of
+        fixes up to ``INIT_WIDEN_MAX`` (the prior then holds about one fix's worth of the
+        same data, so the replay counts it nearly once), and fuses each step's measurements
+        in turn. The fixes invert each measurement through its elevation, 0.017 rad of noise
+        or about 6 m on the ground at 300 m; the filter uses the 0.1 m range and models the
+        navigation errors, so the track starts metres closer than the fit alone would put it.
         """
+        sigmas = self._speed_sigmas()
+        if sigmas < HEADING_OBSERVABLE_SIGMAS:
+            # a slow target's heading is too uncertain for the replay: its widened prior's
+            # sigma points span negative speeds, and 3 m/s starts diverged within the window
+            # (-50 m/s, 106 m off after 5 s). The fit at the last fix, taken once instead
+            _, mean, cov = self.start()
+            if sigmas < AT_REST_SIGMAS:
+                # no heading in the data: a target at rest, its speed only bounded by the fit
+                cov[3, 3] += mean[3] ** 2
+                mean[2], mean[3], cov[2, 2] = 0.0, 0.0, np.pi**2
+            return TargetUKF(self.tracker, radar, mean, cov)
         t0 = self.steps[0].t_s
         _, mean, cov = self._fit(t0)
-        if self._speed_sigmas() < AT_REST_SIGMAS:
-            # no heading in the data: a target at rest, its speed only bounded by the fit
-            cov[3, 3] += mean[3] ** 2
-            mean[2], mean[3], cov[2, 2] = 0.0, 0.0, np.pi**2
         fixes = sum(len(st.observations) for st in self.steps)
         widen = np.array([min(fixes, INIT_WIDEN_MAX)] * 4 + [1.0])  # ω's is not from the fit
         cov = cov * np.sqrt(np.outer(widen, widen))

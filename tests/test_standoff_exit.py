@@ -1,0 +1,46 @@
+"""Leaving the standoff orbit when the target speeds up (issue 16). The step that leaves it
+cleared the formation frame for the next step's fit and then read it for its own obstacle
+frame: every orbit exit raised IndexError (found by seeded 3 m/s track starts whose first
+speed estimate put the swarm in orbit for a few steps). A target that drives at 6 m/s, then
+accelerates to 21 m/s: the swarm orbits, returns to the abeam formation, and tracks on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.pipeline import TrackingPipeline
+from planner.config import load_scenario
+from swarmtrack.offline import simulate
+
+pytestmark = pytest.mark.slow
+
+BASE = load_scenario("scenarios/paper.toml")
+
+
+def test_the_swarm_leaves_its_orbit_when_the_target_speeds_up() -> None:
+    route = [{"duration_s": 30.0, "accel_mps2": 0.0, "turn_rate_radps": 0.0},
+             {"duration_s": 10.0, "accel_mps2": 1.5, "turn_rate_radps": 0.0},
+             {"duration_s": 30.0, "accel_mps2": 0.0, "turn_rate_radps": 0.0}]
+    target = type(BASE.target).model_validate(
+        {**BASE.target.model_dump(), "initial_speed_mps": 6.0, "route": route})
+    sc = BASE.model_copy(update={
+        "scenario": BASE.scenario.model_copy(update={"duration_s": 70.0}), "target": target})
+    pipeline = TrackingPipeline(sc, "cilqg")
+    orbiting: list[bool] = []
+    plan = pipeline.plan
+
+    def watched(*args: object, **kwargs: object) -> object:
+        out = plan(*args, **kwargs)  # type: ignore[arg-type]
+        orbiting.append(pipeline.orbit is not None)
+        return out
+
+    pipeline.plan = watched  # type: ignore[method-assign]
+    metrics, rec = simulate(sc, seed=3, pipeline=pipeline)
+    seen = np.array(orbiting)
+    assert seen[:200].any(), "the slow target was not orbited"
+    assert not seen[-100:].any(), "the swarm still orbits a 21 m/s target"
+    a = rec.arrays()
+    late = a["t_s"] > 60.0
+    err = np.hypot(*(a["target_est"][late, :2] - a["target_true"][late, :2]).T)
+    assert np.all(np.isfinite(err)) and float(np.sqrt(np.mean(err**2))) < 5.0, err.max()
