@@ -16,7 +16,7 @@ from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
-from planner.envelope import altitude_band, clear_of_obstacles, guard_pitch_rate
+from planner.envelope import altitude_band, clear_of_obstacles, guard_pitch_rate, inside_fence
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
@@ -58,6 +58,9 @@ ASSEMBLY_SETTLE_S = 10.0
 # the separation guard's margin for navigation error is at most this share of the formation's
 # separation margin (planner.separation: slots at the planned spacing are no conflict)
 GUARD_MARGIN_SHARE = 0.8
+# how much further inside the geofence than the formation needs the target must come before
+# the swarm lets go of its hold at the fence (m)
+FENCE_HOLD_HYSTERESIS_M = 30.0
 # a UAV's heading error counts this much towards its distance from its slot (0.33 rad: 10 m)
 SLOT_HEADING_M_PER_RAD = 30.0
 # without a track, the swarm holds its course this long after the start or the last return
@@ -113,6 +116,11 @@ class TrackingPipeline:
         self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
         self.separation_interventions = 0
+        fence = scenario.envelope.geofence_xy_m
+        self.fence: FloatArray | None = np.array(fence, dtype=float) if fence else None
+        self.geofence_clamps = 0  # UAV-steps whose references the fence moved
+        self.fence_hold = False  # the formation held inside the fence (the target outside)
+        self.fence_hold_s = 0.0
         self.orbit: OrbitPlan | None = None
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
@@ -380,15 +388,13 @@ class TrackingPipeline:
         in_the_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                       for o in self.obstacles if o.height_m >= float(np.min(alt))]
         margin_m = self.scenario.formation.obstacle_margin_m
-        refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
-        refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way, margin_m)
+        self._keep_in(refs, in_the_way, margin_m, count=True)
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
         if region is None:
             self._assemble(t_s, ids, uav_beliefs, refs, dt_s, out)
-            refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)  # the offsets' too
-            refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way, margin_m)
+            self._keep_in(refs, in_the_way, margin_m, count=False)  # the offsets' too
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array(in_the_way, target_xy)
         problems = []
@@ -413,6 +419,19 @@ class TrackingPipeline:
             out.references[i] = refs[0, slot, :]
         self.last_commands.update(out.commands)
         return out
+
+    def _keep_in(self, refs: FloatArray, in_the_way: list[tuple[float, float, float]],
+                 margin_m: float, count: bool) -> None:
+        """``refs [N+1, I, 5]`` in place: into the altitude band, out of the obstacles' margins
+        and ``geofence_margin_m`` inside the geofence; ``count``: the UAVs whose references
+        the fence moved add to :attr:`geofence_clamps`."""
+        refs[..., 2] = np.clip(refs[..., 2], *self.altitude_band)
+        refs[..., :2] = clear_of_obstacles(refs[..., :2], in_the_way, margin_m)
+        if self.fence is not None:
+            refs[..., :2], moved = inside_fence(refs[..., :2], self.fence,
+                                                self.scenario.envelope.geofence_margin_m)
+            if count:
+                self.geofence_clamps += int(np.count_nonzero(moved.any(axis=0)))
 
     def set_cue(self, centre_xy_m: FloatArray, sigma_m: float) -> None:
         """Where to look for the target until a track is confirmed (the operator's cue); a
@@ -558,7 +577,7 @@ class TrackingPipeline:
                                       form_cfg.reference_heading_rate_max_radps)
         target = self.frame
         n = self.problem.horizon
-        track = predict_track(target, self.problem.dt_s, n)
+        track = self._held_in_fence(predict_track(target, self.problem.dt_s, n), dt_s)
         orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, track, alt)
         if orbit is not None:
             form, refs, urefs = orbit
@@ -579,6 +598,31 @@ class TrackingPipeline:
                                            form.rotation_rad, len(ids))
                           for x in track[:n]])  # [N, I, 3]
         return form, refs, urefs, target[:2].copy()
+
+    def _held_in_fence(self, track: FloatArray, dt_s: float) -> FloatArray:
+        """The predicted ``track [N+1, 5]``, or, while the target is nearer the geofence's
+        boundary than the formation fits (``geofence_margin_m`` plus the orbit's radius, or
+        the abeam formation's range), a parked target at the nearest point where it fits
+        (:func:`planner.envelope.inside_fence`): the swarm orbits there (speed 0 is a
+        standoff), phase-spaced, instead of piling its slots onto the fence. It lets go
+        ``FENCE_HOLD_HYSTERESIS_M`` further inside."""
+        if self.fence is None:
+            return track
+        if self.orbit is not None:
+            extent = max(self.orbit.radius_m, self.orbit_radius_m)
+        else:
+            extent = (self.last_formation.range_m if self.last_formation is not None
+                      else self.scenario.formation.range_min_m)
+        room = self.scenario.envelope.geofence_margin_m + extent
+        if self.fence_hold:
+            room += FENCE_HOLD_HYSTERESIS_M
+        centre, moved = inside_fence(track[0, :2], self.fence, room)
+        self.fence_hold = bool(moved[()])
+        if not self.fence_hold:
+            return track
+        self.fence_hold_s += dt_s
+        parked = np.array([centre[0], centre[1], track[0, 2], 0.0, 0.0])
+        return predict_track(parked, self.problem.dt_s, self.problem.horizon)
 
     def _orbit(self, t_s: float, dt_s: float, ids: list[int],
                uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], track: FloatArray,

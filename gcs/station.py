@@ -573,6 +573,8 @@ class GroundStation:
             "odometry_rejected": c.odometry_rejected, "odometry_late": c.odometry_late,
             "radar_received": c.radar_received,
             "envelope_interventions": self.pipeline.envelope_interventions,
+            "geofence_clamps": self.pipeline.geofence_clamps,
+            "geofence_hold_s": round(self.pipeline.fence_hold_s, 3),
             "separation_interventions": self.pipeline.separation_interventions,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),

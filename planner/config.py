@@ -269,6 +269,9 @@ class EnvelopeConfig(_Model):
     # an inclusion polygon (ENU x, y, m; empty: none) the emulators enforce as their geofence
     # (breach: GF_ACTION, AUTO.LOITER by default) and the metrics count breaches of
     geofence_xy_m: tuple[tuple[Coordinate_m, Coordinate_m], ...] = ()
+    # the station keeps every reference this far inside the geofence: a fixed wing that meets
+    # a reference held at the fence turns about it (62.5 m at 25 m/s and 0.4 rad/s)
+    geofence_margin_m: Margin_m = 80.0
 
     @model_validator(mode="after")
     def _ordered(self) -> EnvelopeConfig:

@@ -14,6 +14,10 @@ one that turns ``φ`` towards
 
 in ``τ_φ``, within the airframe's pitch-rate limit: inside the band it levels off
 (``z_b = z``), outside it flies back in. The speed and the yaw rate are never changed.
+
+The geofence (an inclusion polygon) keeps the references too: a reference outside it, or
+nearer its boundary than ``margin_m``, moves to ``q + margin_m · n``, ``q`` the nearest
+boundary point and ``n`` the unit vector from the boundary inwards (:func:`inside_fence`).
 """
 
 from __future__ import annotations
@@ -98,3 +102,77 @@ def clear_of_obstacles(xy: FloatArray, obstacles: list[tuple[float, float, float
                             np.array([1.0, 0.0]))
             out[inside] = np.array([ox, oy]) + unit[inside] * edge
     return out
+
+
+
+def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(a, ab, inward)``, each ``[E, 2]``: the edges' starts, vectors and inward unit
+    normals (the interior is on the left of a counter-clockwise polygon)."""
+    a = polygon
+    ab = np.roll(polygon, -1, axis=0) - a
+    length = np.maximum(np.hypot(ab[:, 0], ab[:, 1]), 1e-12)
+    left = np.stack([-ab[:, 1], ab[:, 0]], axis=1) / length[:, None]
+    area2 = float(np.sum(a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1]))
+    return a, ab, left if area2 > 0.0 else -left
+
+
+def boundary_distance(p: FloatArray, polygon: FloatArray) -> FloatArray:
+    """Each point's ``p [K, 2]`` distance to the boundary of ``polygon [E, 2]``: ``[K]``."""
+    a, ab, _ = _edges(polygon)
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
+    t = np.clip(np.einsum("ked,ed->ke", p[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
+    q = a[None] + t[..., None] * ab[None]
+    out: FloatArray = np.sqrt(np.min(np.sum((p[:, None, :] - q) ** 2, axis=2), axis=1))
+    return out
+
+
+def inside_fence(xy: FloatArray, polygon: FloatArray, margin_m: float) -> tuple[FloatArray,
+                                                                               np.ndarray]:
+    """``xy [..., 2]`` moved to the nearest point at least ``margin_m`` inside the inclusion
+    ``polygon [E, 2]`` where it is not already there, and which points moved ``[...]``.
+
+    The nearest such point lies on the boundary of the shrunk fence: an edge moved
+    ``margin_m`` inwards (the foot of the point on it), a corner where two moved edges meet,
+    or an arc of radius ``margin_m`` about a reflex vertex. Every such candidate is tried and
+    the nearest that is inside and ``margin_m`` from every edge kept; a fence with no room
+    (narrower than ``2 margin_m`` everywhere near) leaves the point where it is: the
+    emulators' fence stays the last line."""
+    pts = np.array(xy, dtype=float, copy=True)
+    shape = pts.shape
+    p = pts.reshape(-1, 2)
+    poly = np.asarray(polygon, dtype=float)
+    finite = np.all(np.isfinite(p), axis=1)
+    bad = np.zeros(len(p), dtype=bool)
+    bad[finite] = ~inside_polygon(p[finite], poly) | (boundary_distance(p[finite], poly)
+                                                      < margin_m - 1e-9)
+    if not bad.any():
+        return pts, bad.reshape(shape[:-1])
+    x = p[bad]
+    a, ab, inward = _edges(poly)
+    a_in = a + margin_m * inward  # the moved edges: a_in + t ab, t in [0, 1] (and beyond)
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
+    t = np.einsum("ked,ed->ke", x[:, None, :] - a_in[None], ab) / length2
+    feet = a_in[None] + t[..., None] * ab[None]  # [K, E, 2]
+    # where the moved edge e-1 meets the moved edge e: a_in[e] + s ab[e]
+    prev_a, prev_ab = np.roll(a_in, 1, axis=0), np.roll(ab, 1, axis=0)
+    cross = prev_ab[:, 0] * ab[:, 1] - prev_ab[:, 1] * ab[:, 0]
+    w = a_in - prev_a
+    s = np.where(np.abs(cross) > 1e-12,
+                 (w[:, 0] * prev_ab[:, 1] - w[:, 1] * prev_ab[:, 0])
+                 / np.where(np.abs(cross) > 1e-12, cross, 1.0), 0.0)
+    corners = np.broadcast_to(a_in + s[:, None] * ab, (len(x), len(a), 2))
+    away = x[:, None, :] - a[None]
+    norm = np.maximum(np.hypot(away[..., 0], away[..., 1]), 1e-12)[..., None]
+    arcs = a[None] + margin_m * away / norm
+    cand = np.concatenate([feet, corners, arcs], axis=1)  # [K, 3E, 2]
+    flat = cand.reshape(-1, 2)
+    ok = (inside_polygon(flat, poly)
+          & (boundary_distance(flat, poly) >= margin_m * (1.0 - 1e-9) - 1e-9))
+    ok = ok.reshape(cand.shape[:2])
+    dist2 = np.where(ok, np.sum((cand - x[:, None, :]) ** 2, axis=2), np.inf)
+    best = np.argmin(dist2, axis=1)
+    has = np.isfinite(dist2[np.arange(len(x)), best])
+    x[has] = cand[np.arange(len(x)), best][has]
+    p[np.flatnonzero(bad)] = x
+    bad[np.flatnonzero(bad)[~has]] = False
+    return p.reshape(shape), bad.reshape(shape[:-1])

@@ -93,6 +93,8 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     metrics["wall_time_s"] = round(time.perf_counter() - wall0, 3)
     metrics["controller"] = pipeline.controller_name
     metrics["envelope_interventions"] = pipeline.envelope_interventions
+    metrics["geofence_clamps"] = pipeline.geofence_clamps
+    metrics["geofence_hold_s"] = round(pipeline.fence_hold_s, 3)
     metrics["separation_interventions"] = pipeline.separation_interventions
     metrics["seed"] = seed
     return metrics, rec

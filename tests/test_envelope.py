@@ -97,6 +97,67 @@ def test_inside_polygon_against_closed_forms() -> None:
     np.testing.assert_array_equal(inside_polygon(grid, ell), expect)
 
 
+def _nearest_by_grid(points: np.ndarray, polygon: np.ndarray, margin_m: float,
+                     step_m: float) -> np.ndarray:
+    """Brute force: each point's distance to the nearest point of a grid that lies
+    ``margin_m`` inside ``polygon``."""
+    from planner.envelope import boundary_distance, inside_polygon
+
+    lo, hi = polygon.min(axis=0), polygon.max(axis=0)
+    axes = [np.arange(lo[k], hi[k] + step_m, step_m) for k in range(2)]
+    grid = np.stack(np.meshgrid(*axes), -1).reshape(-1, 2)
+    grid = grid[inside_polygon(grid, polygon) & (boundary_distance(grid, polygon) >= margin_m)]
+    return np.array([np.min(np.hypot(*(grid - p).T)) for p in points])
+
+
+@pytest.mark.parametrize("clockwise", [False, True])
+def test_references_kept_inside_the_fence_against_closed_forms(clockwise: bool) -> None:
+    """A rectangle's fence shrunk by the margin is a box: the nearest point is the clip."""
+    from planner.envelope import inside_fence
+
+    box = np.array([[0.0, 0.0], [1000.0, 0.0], [1000.0, 500.0], [0.0, 500.0]])
+    pts = np.random.default_rng(0).uniform(-300.0, 1300.0, (500, 2))
+    out, moved = inside_fence(pts, box[::-1] if clockwise else box, 50.0)
+    expect = np.clip(pts, [50.0, 50.0], [950.0, 450.0])
+    np.testing.assert_allclose(out, expect, atol=1e-9)
+    np.testing.assert_array_equal(moved, np.any(pts != expect, axis=1))
+
+
+@pytest.mark.parametrize("polygon", [
+    [[0, 0], [1000, 0], [1000, 300], [300, 300], [300, 1000], [0, 1000]],  # concave "L"
+    [[0, 0], [1000, 0], [500, 300]],  # corners of 31°
+], ids=["L", "sharp"])
+def test_references_kept_inside_the_fence_are_the_nearest_such_points(
+        polygon: list[list[float]]) -> None:
+    """Against a brute-force grid (3 m): every moved point lands inside, the margin from every
+    edge, and no grid point that does is nearer; points already there stay, NaN stays NaN."""
+    from planner.envelope import boundary_distance, inside_fence, inside_polygon
+
+    poly = np.array(polygon, dtype=float)
+    pts = np.random.default_rng(1).uniform(-300.0, 1300.0, (120, 2))
+    out, moved = inside_fence(pts, poly, 50.0)
+    assert moved.any() and not moved.all()
+    np.testing.assert_array_equal(out[~moved], pts[~moved])
+    assert inside_polygon(out, poly).all()
+    assert boundary_distance(out, poly).min() >= 50.0 - 1e-6
+    reach = np.hypot(*(out[moved] - pts[moved]).T)
+    assert np.all(reach <= _nearest_by_grid(pts[moved], poly, 50.0, 3.0) + 1e-6)
+    nan_out, nan_moved = inside_fence(np.array([[np.nan, 5.0]]), poly, 50.0)
+    assert np.isnan(nan_out[0, 0]) and not nan_moved[0]
+
+
+def test_a_fence_with_no_room_moves_nothing() -> None:
+    """Nowhere 50 m inside a 60 m-high triangle: the points stay (the emulators' fence is
+    the last line), and say they were not moved."""
+    from planner.envelope import inside_fence
+
+    thin = np.array([[0.0, 0.0], [1000.0, 0.0], [500.0, 60.0]])
+    pts = np.array([[500.0, 20.0], [500.0, -40.0]])
+    out, moved = inside_fence(pts, thin, 50.0)
+    np.testing.assert_array_equal(out, pts)
+    assert not moved.any()
+
+
 def test_geofence_breaches_count_each_exit() -> None:
     from gcs.metrics import geofence_breaches
 
