@@ -34,7 +34,7 @@ from planner.search import (
     search_orbit,
     sweep_centre,
 )
-from planner.separation import guard_separation
+from planner.separation import guard_separation, neighbour_slots
 from planner.standoff import (
     TURN_FRACTION,
     OrbitPlan,
@@ -678,19 +678,28 @@ class TrackingPipeline:
 
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
                obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:
-        """Every UAV's tracking problem; each solve time is the batch's share per UAV."""
-        if self.batch is None or not problems:
-            results, times = [], []
-            for b0, b_ref, u_ref, warm in problems:
-                ts = time.perf_counter()
-                results.append(self.solver.solve(b0, b_ref, u_ref, obstacles, warm))
-                times.append(time.perf_counter() - ts)
-            return results, times
+        """Every UAV's tracking problem, each with the others' paths under their warm starts
+        as its neighbours (:func:`planner.separation.neighbour_slots`); each solve time is the
+        batch's share per UAV."""
+        if not problems:
+            return [], []
         ts = time.perf_counter()
-        warm = np.stack([w if w is not None else u for _, _, u, w in problems])
+        lo, hi = self.problem.input_bounds
+        warm = np.clip(np.stack([w if w is not None else u for _, _, u, w in problems]), lo, hi)
+        neighbours = neighbour_slots(np.stack([p[0][:5] for p in problems]), warm,
+                                     self.problem.dt_s, self.scenario.formation.separation_min_m)
+        if self.batch is None:
+            results, times = [], []
+            for slot, (b0, b_ref, u_ref, _) in enumerate(problems):
+                results.append(self.solver.solve(b0, b_ref, u_ref, obstacles, warm[slot],
+                                                 neighbours[slot]))
+                times.append(time.perf_counter() - ts)
+                ts = time.perf_counter()
+            return results, times
         results = self.batch.solve_many(
             np.stack([p[0] for p in problems]), np.stack([p[1] for p in problems]),
-            np.stack([p[2] for p in problems]), np.tile(obstacles, (len(problems), 1, 1)), warm)
+            np.stack([p[2] for p in problems]), np.tile(obstacles, (len(problems), 1, 1)), warm,
+            neighbours)
         share = (time.perf_counter() - ts) / len(problems)
         return results, [share] * len(problems)
 

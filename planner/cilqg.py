@@ -49,7 +49,9 @@ per line-search trial the forward pass with its cost
 (:attr:`~planner.tracking_problem.TrackingProblem.forward_pass`, mapped over ``M``).
 
 Shapes: ``b0 [M, 20]``, ``b_ref [M, N+1, 20]``, ``u_ref [M, N, 3]``,
-``obstacles [M, P_MAX, 3]``, ``warm_start [M, N, 3]``.
+``obstacles [M, P_MAX, 3]``, ``warm_start [M, N, 3]``, ``neighbours [M, N+1, K, 4]`` (the other
+UAVs' predicted positions per stage and the distance to keep, :mod:`planner.tracking_problem`;
+default none).
 """
 
 from __future__ import annotations
@@ -61,7 +63,14 @@ import numpy as np
 from planner.angles import FloatArray, wrap_angle
 from planner.backward_pass import compiled_backward_pass, numpy_backward_pass
 from planner.fastcall import BufferedFunction
-from planner.tracking_problem import NB, NU, TrackingProblem
+from planner.tracking_problem import (
+    N_NEIGHBOURS,
+    NB,
+    NU,
+    TrackingProblem,
+    no_neighbours,
+    stage_columns,
+)
 
 
 @dataclass(frozen=True)
@@ -171,18 +180,20 @@ class CILQG:
         return self._mapped[m]
 
     def _costs(self, f: _Mapped, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
-               u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray,
+               u_ref: FloatArray, obs_k: FloatArray, obs_m: FloatArray, nbr: FloatArray,
                ) -> tuple[list[FloatArray], list[FloatArray]]:
         """Stage outputs over ``M·N`` stages and terminal outputs over ``M`` UAVs."""
         m, n = inputs.shape[:2]
         stage = f.stage(beliefs[:, :n].reshape(m * n, NB).T, inputs.reshape(m * n, NU).T,
-                        b_ref[:, :n].reshape(m * n, NB).T, u_ref.reshape(m * n, NU).T, obs_k)
-        term = f.term(beliefs[:, n].T, b_ref[:, n].T, u_ref[:, -1].T, obs_m)
+                        b_ref[:, :n].reshape(m * n, NB).T, u_ref.reshape(m * n, NU).T, obs_k,
+                        stage_columns(nbr[:, :n].reshape(m * n, *nbr.shape[2:])))
+        term = f.term(beliefs[:, n].T, b_ref[:, n].T, u_ref[:, -1].T, obs_m,
+                      stage_columns(nbr[:, n]))
         return stage, term
 
     def _rollout(self, f: _Mapped, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
                  k: FloatArray, gain: FloatArray, step: FloatArray, b_ref: FloatArray,
-                 u_ref: FloatArray, obs_m: FloatArray,
+                 u_ref: FloatArray, obs_m: FloatArray, nbr: FloatArray,
                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)`` for every UAV in
         one compiled call (:attr:`TrackingProblem.forward_pass`); returns beliefs
@@ -191,13 +202,13 @@ class CILQG:
         out = f.forward(b0.T, u_nom.reshape(m * n, NU).T, b_nom[:, :n].reshape(m * n, NB).T,
                         k.reshape(m * n, NU).T, gain.transpose(2, 0, 1, 3).reshape(NU, -1),
                         step, b_ref.reshape(m * (n + 1), NB).T, u_ref.reshape(m * n, NU).T,
-                        obs_m)
+                        obs_m, stage_columns(nbr.reshape(m * (n + 1), *nbr.shape[2:])))
         return (np.array(out[0].T).reshape(m, n + 1, NB), np.array(out[1].T).reshape(m, n, NU),
                 np.array(out[2]).ravel())
 
     def solve_many(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
                    obstacles: FloatArray, warm_start: FloatArray | None = None,
-                   ) -> list[ControlResult]:
+                   neighbours: FloatArray | None = None) -> list[ControlResult]:
         """One :class:`~planner.cilqg.ControlResult` per UAV; shapes in the module docstring."""
         p = self.problem
         n = p.horizon
@@ -210,11 +221,13 @@ class CILQG:
         u_ref = np.asarray(u_ref, float)
         obs = np.asarray(obstacles, float)
         obs_m, obs_k = _obstacle_columns(obs), _obstacle_stage_columns(obs, n)
+        nbr = (np.broadcast_to(no_neighbours(n + 1), (m, n + 1, N_NEIGHBOURS, 4))
+               if neighbours is None else np.asarray(neighbours, float))
         start = warm_start if warm_start is not None else u_ref
         u = np.clip(np.asarray(start, float), lo, hi)
         zero_k, zero_gain = np.zeros((m, n, NU)), np.zeros((m, n, NU, NB))
         beliefs, u, cost = self._rollout(f, b0, u, np.zeros((m, n + 1, NB)), zero_k, zero_gain,
-                                         np.zeros(m), b_ref, u_ref, obs_m)
+                                         np.zeros(m), b_ref, u_ref, obs_m, nbr)
         mu = np.full(m, 1e-6)
         active = np.isfinite(cost)
         converged = np.zeros(m, bool)
@@ -227,11 +240,11 @@ class CILQG:
             s = np.flatnonzero(active)
             iters[s] = iteration
             it = self._iterate(b0[s], beliefs[s], u[s], cost[s], mu[s], b_ref[s], u_ref[s],
-                               obs[s])
+                               obs[s], nbr[s])
             beliefs[s], u[s], cost[s], mu[s] = it.beliefs, it.inputs, it.cost, it.mu
             converged[s] = it.converged
             active[s] = it.active
-        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m, nbr)
         track = stage[3].reshape(m, n).sum(axis=1) + term[3].ravel()
         out = []
         for i in range(m):
@@ -246,17 +259,20 @@ class CILQG:
         return out
 
     def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
-              obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
+              obstacles: FloatArray, warm_start: FloatArray | None = None,
+              neighbours: FloatArray | None = None) -> ControlResult:
         """One UAV's problem as a batch of one: ``b0 [20]``, ``b_ref [N+1, 20]``,
-        ``u_ref [N, 3]``, ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]``."""
+        ``u_ref [N, 3]``, ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]``,
+        ``neighbours [N+1, K, 4]``."""
         warm = None if warm_start is None else np.asarray(warm_start, float)[None]
+        nbr = None if neighbours is None else np.asarray(neighbours, float)[None]
         return self.solve_many(np.asarray(b0, float)[None], np.asarray(b_ref, float)[None],
                                np.asarray(u_ref, float)[None],
-                               np.asarray(obstacles, float)[None], warm)[0]
+                               np.asarray(obstacles, float)[None], warm, nbr)[0]
 
     def _iterate(self, b0: FloatArray, beliefs: FloatArray, u: FloatArray, cost: FloatArray,
                  mu: FloatArray, b_ref: FloatArray, u_ref: FloatArray, obs: FloatArray,
-                 ) -> _Iteration:
+                 nbr: FloatArray) -> _Iteration:
         """One pass (linearise, backward pass, line search) for ``M`` UAVs that are all still
         iterating; the arrays are theirs (copies), updated and returned."""
         m, n = u.shape[:2]
@@ -269,7 +285,7 @@ class CILQG:
         lin = f.lin(beliefs[:, :n].reshape(m * n, NB).T, u.reshape(m * n, NU).T)
         a_all = lin[1].reshape(NB, m, n, NB).transpose(1, 2, 0, 3)  # [M, N, 20, 20]
         b_all = lin[2].reshape(NB, m, n, NU).transpose(1, 2, 0, 3)  # [M, N, 20, 3]
-        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m)
+        stage, term = self._costs(f, beliefs, u, b_ref, u_ref, obs_k, obs_m, nbr)
         grads = stage[1].T.reshape(m, n, _NZ)
         hess = stage[2].reshape(_NZ, m, n, _NZ).transpose(1, 2, 0, 3)
         vx = term[1].T.copy()  # [M, 20]
@@ -297,12 +313,12 @@ class CILQG:
             idx = np.flatnonzero(pending)
             if idx.size == m:
                 nb, nu, nc = self._rollout(f, b0, u, beliefs, k, gain, step, b_ref, u_ref,
-                                           obs_m)
+                                           obs_m, nbr)
             else:
                 sub_m = _obstacle_columns(obs[idx])
                 nb, nu, nc = self._rollout(self._functions(idx.size), b0[idx], u[idx],
                                            beliefs[idx], k[idx], gain[idx], step[idx],
-                                           b_ref[idx], u_ref[idx], sub_m)
+                                           b_ref[idx], u_ref[idx], sub_m, nbr[idx])
             exp_red = -(step[idx] * d1[idx] + step[idx] * step[idx] * d2[idx])
             ok_trial = np.isfinite(nc) & (cost[idx] - nc >= 0.1 * exp_red)
             take = idx[ok_trial]

@@ -35,6 +35,14 @@ choices, and in the stress gap its turns cost 8 m of tracking RMS); if none has,
 the largest clearance. Then the next conflict. Pitch is never changed (the altitude envelope
 owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a closing pair at the
 paper's speeds.
+
+Before that, CILQG keeps the minimum itself (:func:`neighbour_slots`): each UAV's problem
+carries, per stage ``j`` of its horizon, the ``K`` other UAVs nearest its path — their means
+``q_k(t_j)`` flown by Euler steps of the UAV model under their warm starts (the inputs each
+will be solved from, so every path is on the solver's own time grid) — and a barrier on
+``d_min − ‖p(t_j) − q_k(t_j)‖`` (:mod:`planner.tracking_problem`). The barrier is on the
+means at the minimum itself: the margin for navigation error stays the guard's, so slots
+planned ``d_min`` plus the formation's margin apart cost nothing.
 """
 
 from __future__ import annotations
@@ -43,7 +51,8 @@ import numpy as np
 
 from planner.angles import FloatArray
 from planner.config import AirframeConfig
-from planner.models import arc_step
+from planner.models import arc_step, uav_step
+from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS
 
 HORIZON_S = 3.0
 STEP_S = 0.25
@@ -62,6 +71,33 @@ def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: 
         s = arc_step(s, commands, step_s, pitch_limit_rad)
         out.append(s[..., :3].copy())
     return np.stack(out)
+
+
+def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
+                    keep_m: float) -> FloatArray:
+    """``[M, N+1, K, 4]``: for each of ``M`` UAVs (belief means ``means [M, 5]``, warm starts
+    ``inputs [M, N, 3]``), the ``K`` = ``N_NEIGHBOURS`` others whose paths come nearest its
+    own, each stage's position ``x, y, z`` and the distance ``keep_m`` to keep (see the module
+    docstring); slots beyond the ``M − 1`` others are unused (far away, distance 0)."""
+    s = np.asarray(means, dtype=float)
+    u = np.asarray(inputs, dtype=float)
+    m, n = u.shape[:2]
+    paths = [s[:, :3].copy()]
+    for j in range(n):
+        s = uav_step(s, u[:, j], dt_s)
+        paths.append(s[:, :3].copy())
+    path = np.stack(paths, axis=1)  # [M, N+1, 3]
+    out = np.zeros((m, n + 1, N_NEIGHBOURS, 4))
+    out[..., :3] = FAR_AWAY_M
+    if m < 2:
+        return out
+    gap = np.linalg.norm(path[:, None] - path[None], axis=3).min(axis=2)  # [M, M]
+    np.fill_diagonal(gap, np.inf)
+    count = min(N_NEIGHBOURS, m - 1)
+    nearest = np.argsort(gap, axis=1, kind="stable")[:, :count]  # [M, count]
+    out[:, :, :count, :3] = path[nearest].transpose(0, 2, 1, 3)
+    out[:, :, :count, 3] = keep_m
+    return out
 
 
 def _candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:

@@ -2,7 +2,9 @@
 (docs/design.md#cilqg).
 
 Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, horizon ``N``,
-``P_max`` obstacle slots (unused slots are far away and have zero radius).
+``P_max`` obstacle slots (unused slots are far away and have zero radius), ``K`` =
+``N_NEIGHBOURS`` neighbour slots per stage ``[K, 4]``: another UAV's predicted position at
+that stage and the distance to keep from it (unused slots are far away, distance 0).
 
 - Dynamics ``b_{j+1} = F(b_j, u_j)``: unscented prediction through the UAV model, then the
   expected navigation update — the same computation as :func:`planner.uav_belief.belief_step`,
@@ -11,8 +13,11 @@ Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, ho
 - Constraints ``c(b, u) ≤ 0``, each scaled to a natural unit: input bounds, pitch bounds,
   obstacle clearance of the belief,
   ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``,
-  and the altitude envelope ``z − z_hi ≤ 0``, ``z_lo − z ≤ 0`` (``altitude_band_m``, the
-  scenario's band inside its margin; :mod:`planner.envelope` keeps the last check).
+  the altitude envelope ``z − z_hi ≤ 0``, ``z_lo − z ≤ 0`` (``altitude_band_m``, the
+  scenario's band inside its margin; :mod:`planner.envelope` keeps the last check), and
+  separation from each neighbour ``k`` at the stage, ``d_k − ‖p − q_k‖ ≤ 0`` in metres (3-D;
+  the neighbours' paths come from :func:`planner.separation.neighbour_slots`, and
+  :mod:`planner.separation`'s guard keeps the last check with the navigation error).
 
 CILQG turns ``c`` into exponential barriers ``q_1 e^{q_2 c}`` (docs/design.md#cilqg); IPOPT keeps
 ``c ≤ 0``
@@ -35,6 +40,7 @@ from planner.uav_belief import BELIEF_DIM, TRIU
 
 NB, NU = BELIEF_DIM, 3
 P_MAX = 4
+N_NEIGHBOURS = 3
 FAR_AWAY_M = 1.0e7
 # constraint scales: 1 m/s of speed, 0.02 rad/s of rate, 0.01 rad of pitch, 1 m of clearance
 _INPUT_SCALE = np.array([1.0, 0.02, 0.02])
@@ -196,7 +202,7 @@ class TrackingProblem:
             self.airframe.pitch_limit_rad, c.obstacle_clearance_m, c.obstacle_sigma_margin,
             c.barrier_q1, c.barrier_q2], self.altitude_band_m])
 
-    def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX,
+    def _symbolic_constraints(self, b: ca.SX, u: ca.SX, obstacles: ca.SX, neighbours: ca.SX,
                               theta: ca.SX | None = None) -> ca.SX:
         t = ca.DM(self.cost_parameters) if theta is None else theta
         lo, hi = t[THETA["u_min"]], t[THETA["u_max"]]
@@ -211,11 +217,14 @@ class TrackingProblem:
             rows.append(r + clearance + margin * sigma - dist)
         band = t[THETA["altitude"]]
         rows.append(ca.vertcat(mean[2] - band[1], band[0] - mean[2]) / _ALTITUDE_SCALE)
+        for k in range(N_NEIGHBOURS):
+            q, keep = neighbours[k, :3].T, neighbours[k, 3]
+            rows.append(keep - ca.sqrt(ca.sumsqr(mean[:3] - q) + 1e-9))
         return ca.vertcat(*rows)
 
     @cached_property
     def n_constraints(self) -> int:
-        return 10 + P_MAX
+        return 10 + P_MAX + N_NEIGHBOURS
 
     def _cost_functions(self, theta: ca.SX | None) -> dict[str, ca.Function]:
         """``stage``, ``terminal`` and ``constraints`` with ``θ`` as their last input (``theta``
@@ -225,12 +234,13 @@ class TrackingProblem:
         bref = ca.SX.sym("bref", NB)
         uref = ca.SX.sym("uref", NU)
         obs = ca.SX.sym("obs", P_MAX, 3)
+        nbr = ca.SX.sym("nbr", N_NEIGHBOURS, 4)
         t = ca.DM(self.cost_parameters) if theta is None else theta
         w, wu, wn = t[THETA["w"]], t[THETA["w_u"]], t[THETA["w_n"]]
         q1, q2 = t[THETA["q1"]], t[THETA["q2"]]
         db, du = b - bref, u - uref
         track = ca.sum1(w * db**2) + ca.sum1(wu * du**2)
-        cons = self._symbolic_constraints(b, u, obs, theta)
+        cons = self._symbolic_constraints(b, u, obs, nbr, theta)
         expo = _barrier(cons, q1, q2)
         barrier = ca.sum1(expo)
         stage = track + barrier
@@ -242,18 +252,18 @@ class TrackingProblem:
         grad = ca.gradient(stage, z)
         term = ca.sum1(wn * db**2)
         # the terminal belief has no input; its barrier uses the reference input
-        cons_n = self._symbolic_constraints(b, uref, obs, theta)
+        cons_n = self._symbolic_constraints(b, uref, obs, nbr, theta)
         expo_n = _barrier(cons_n, q1, q2)
         term_full = term + ca.sum1(expo_n)
         jn = ca.jacobian(cons_n, b)
         hess_n = ca.diag(2 * wn) + jn.T @ ca.diag(q2**2 * expo_n) @ jn
         extra = [] if theta is None else [theta]
         return {
-            "stage": ca.Function("stage", [b, u, bref, uref, obs, *extra],
+            "stage": ca.Function("stage", [b, u, bref, uref, obs, nbr, *extra],
                                  [stage, grad, hess, track]),
-            "terminal": ca.Function("terminal", [b, bref, uref, obs, *extra],
+            "terminal": ca.Function("terminal", [b, bref, uref, obs, nbr, *extra],
                                     [term_full, ca.gradient(term_full, b), hess_n, term]),
-            "constraints": ca.Function("constraints", [b, u, obs, *extra], [cons]),
+            "constraints": ca.Function("constraints", [b, u, obs, nbr, *extra], [cons]),
         }
 
     @cached_property
@@ -307,8 +317,8 @@ class TrackingProblem:
         generic_costs = self._cost_functions(ca.SX.sym("theta", N_THETA))
         theta = ca.DM(self.cost_parameters)
         bound_costs = {}
-        for key, name in (("stage", "swarmtrack_stage_cost_v2"),
-                          ("terminal", "swarmtrack_terminal_cost_v2")):
+        for key, name in (("stage", "swarmtrack_stage_cost_v3"),
+                          ("terminal", "swarmtrack_terminal_cost_v3")):
             fn = generic_costs[key]
             cost = _compiled_generic(ca.Function(name, fn.sx_in(), fn.call(fn.sx_in())))
             args = [ca.SX.sym(f"a{i}", fn.size1_in(i), fn.size2_in(i))
@@ -322,8 +332,9 @@ class TrackingProblem:
         ``u_j = ū_j + λ k_j + K_j (b_j − b̄_j)``, ``b_{j+1} = F(b_j, u_j)``, and the cost.
 
         ``(b0 [20], ū [3, N], b̄ [20, N], k [3, N], K [3, 20N], λ, b_ref [20, N+1],
-        u_ref [3, N], obstacles [P_MAX, 3]) -> (beliefs [20, N+1], inputs [3, N], cost)``,
-        with ``K_j`` the columns ``20j … 20j+19`` of ``K``. Compiled once per machine and
+        u_ref [3, N], obstacles [P_MAX, 3], neighbours [K, 4(N+1)]) -> (beliefs [20, N+1],
+        inputs [3, N], cost)``, with ``K_j`` the columns ``20j … 20j+19`` of ``K`` and stage
+        ``j``'s neighbours the columns ``4j … 4j+3``. Compiled once per machine and
         horizon, its numbers as inputs like :attr:`stage_functions`."""
         n = self.horizon
         dt = ca.SX.sym("dt")
@@ -336,19 +347,21 @@ class TrackingProblem:
         k, gain, step = ca.SX.sym("k", NU, n), ca.SX.sym("K", NU, NB * n), ca.SX.sym("step")
         b_ref, u_ref = ca.SX.sym("b_ref", NB, n + 1), ca.SX.sym("u_ref", NU, n)
         obs = ca.SX.sym("obs", P_MAX, 3)
+        nbr = ca.SX.sym("nbr", N_NEIGHBOURS, 4 * (n + 1))
         b, beliefs, inputs, cost = b0, [b0], [], ca.SX(0)
         for j in range(n):
             u = (u_nom[:, j] + step * k[:, j]
                  + gain[:, NB * j:NB * (j + 1)] @ (b - b_nom[:, j]))
-            cost += costs["stage"](b, u, b_ref[:, j], u_ref[:, j], obs, theta)[0]
+            cost += costs["stage"](b, u, b_ref[:, j], u_ref[:, j], obs, nbr[:, 4 * j:4 * j + 4],
+                                   theta)[0]
             b = self._symbolic_dynamics(b, u, dt, qm, rn)
             beliefs.append(b)
             inputs.append(u)
-        cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, theta)[0]
-        args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs]
+        cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, nbr[:, 4 * n:], theta)[0]
+        args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs, nbr]
         outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
         generic = _compiled_generic(ca.Function(
-            f"swarmtrack_forward_pass_n{n}_v2_{self._sigma_tag}", [*args, dt, qm, rn, theta],
+            f"swarmtrack_forward_pass_n{n}_v3_{self._sigma_tag}", [*args, dt, qm, rn, theta],
             outs))
         bound = [ca.SX.sym(f"a{i}", a.shape[0], a.shape[1]) for i, a in enumerate(args)]
         fn: ca.Function = ca.Function(
@@ -357,17 +370,20 @@ class TrackingProblem:
         return fn
 
     def cost(self, beliefs: FloatArray, inputs: FloatArray, b_ref: FloatArray,
-             u_ref: FloatArray, obstacles: FloatArray) -> tuple[float, float]:
+             u_ref: FloatArray, obstacles: FloatArray,
+             neighbours: FloatArray | None = None) -> tuple[float, float]:
         """``(total cost with barriers, tracking cost alone)`` of a trajectory.
 
         ``beliefs [N+1, 20]``, ``inputs [N, 3]``, ``b_ref [N+1, 20]``, ``u_ref [N, 3]``,
-        ``obstacles [P_MAX, 3]``.
+        ``obstacles [P_MAX, 3]``, ``neighbours [N+1, K, 4]`` (default: none).
         """
         f = self.horizon_functions["stage"]
         n = self.horizon
+        nbr = no_neighbours(n + 1) if neighbours is None else np.asarray(neighbours, float)
         total, _, _, track = f(beliefs[:n].T, inputs.T, b_ref[:n].T, u_ref.T,
-                               ca.repmat(ca.DM(obstacles), 1, n))
-        tn, _, _, trk_n = self.functions["terminal"](beliefs[n], b_ref[n], u_ref[-1], obstacles)
+                               ca.repmat(ca.DM(obstacles), 1, n), stage_columns(nbr[:n]))
+        tn, _, _, trk_n = self.functions["terminal"](beliefs[n], b_ref[n], u_ref[-1], obstacles,
+                                                     nbr[n])
         return (float(np.sum(np.asarray(total))) + float(tn),
                 float(np.sum(np.asarray(track))) + float(trk_n))
 
@@ -392,6 +408,20 @@ def _compiled_generic(fn: ca.Function) -> ca.Function:
     if fn.name() not in _GENERIC:
         _GENERIC[fn.name()] = compiled(fn)
     return _GENERIC[fn.name()]
+
+
+def no_neighbours(stages: int) -> FloatArray:
+    """``[stages, K, 4]`` neighbour slots that are all unused (far away, distance 0)."""
+    out = np.zeros((stages, N_NEIGHBOURS, 4))
+    out[..., :3] = FAR_AWAY_M
+    return out
+
+
+def stage_columns(neighbours: FloatArray) -> FloatArray:
+    """Neighbour slots ``[S, K, 4]`` of ``S`` stages as the mapped functions take them:
+    ``[K, 4S]``, stage-major."""
+    s, k, w = neighbours.shape
+    return np.ascontiguousarray(neighbours.transpose(1, 0, 2).reshape(k, w * s))
 
 
 def obstacle_array(obstacles: list[tuple[float, float, float]], near_xy: FloatArray) -> FloatArray:

@@ -184,6 +184,58 @@ def test_obstacle_barrier_keeps_the_belief_clear(problem: TrackingProblem) -> No
     assert np.min(d) > np.min(d_free)
 
 
+def _alongside(problem: TrackingProblem, b_ref: np.ndarray, side_m: float) -> np.ndarray:
+    """Neighbour slots: one UAV flying the reference ``side_m`` to its left, 20 m kept."""
+    from planner.tracking_problem import no_neighbours
+
+    nbr = no_neighbours(problem.horizon + 1)
+    nbr[:, 0, :3] = b_ref[:, :3] + np.array([0.0, side_m, 0.0])
+    nbr[:, 0, 3] = 20.0
+    return nbr
+
+
+def test_the_separation_barrier_matches_finite_differences(problem: TrackingProblem) -> None:
+    """The stage cost's gradient and the constraint row with a neighbour 17 m off (inside)."""
+    b0, b_ref, u_ref = tracking_instance(problem, np.array([1.0, -0.5, 0.3, 0.01, 0.02]))
+    nbr = _alongside(problem, b_ref, 17.0)
+    stage = problem.functions["stage"]
+    obs = obstacle_array([], b0[:2])
+    u = u_ref[0]
+    z = np.concatenate([b0, u])
+
+    def cost(zz: np.ndarray) -> float:
+        return float(stage(zz[:20], zz[20:], b_ref[0], u, obs, nbr[0])[0])
+
+    grad = np.asarray(stage(b0, u, b_ref[0], u, obs, nbr[0])[1]).ravel()
+    for k in (0, 1, 2):  # the position: where the separation row acts
+        e = np.zeros_like(z)
+        e[k] = 1e-5
+        fd = (cost(z + e) - cost(z - e)) / 2e-5
+        assert grad[k] == pytest.approx(fd, rel=1e-5, abs=1e-6)
+    rows = np.asarray(problem.functions["constraints"](b0, u, obs, nbr[0])).ravel()
+    gap = float(np.linalg.norm(b0[:3] - nbr[0, 0, :3]))
+    assert rows[-3] == pytest.approx(20.0 - gap, abs=1e-6)  # d − ‖p − q‖, the first slot
+    assert rows[-2] < -1e6 and rows[-1] < -1e6  # unused slots: far away
+
+
+def test_the_separation_barrier_steers_away_from_a_neighbour(problem: TrackingProblem,
+                                                           ipopt) -> None:  # type: ignore[no-untyped-def]
+    """A UAV flying its reference with another 17 m to its left: both solvers of the one
+    problem turn it right, and the predicted gap grows; 40 m off, nothing changes."""
+    b0, b_ref, u_ref = tracking_instance(problem, np.zeros(5))
+    obs = obstacle_array([], b0[:2])
+    near = _alongside(problem, b_ref, 17.0)
+    free = CILQG(problem).solve(b0, b_ref, u_ref, obs)
+    for res in (CILQG(problem).solve(b0, b_ref, u_ref, obs, None, near),
+                ipopt.solve(b0, b_ref, u_ref, obs, None, near)):
+        assert res.inputs[0, 2] < free.inputs[0, 2] - 1e-3  # yaw rate: to the right
+        gap = np.linalg.norm(res.beliefs[:, :3] - near[:, 0, :3], axis=1)
+        gap_free = np.linalg.norm(free.beliefs[:, :3] - near[:, 0, :3], axis=1)
+        assert gap[-1] > gap_free[-1]
+    far = CILQG(problem).solve(b0, b_ref, u_ref, obs, None, _alongside(problem, b_ref, 40.0))
+    np.testing.assert_allclose(far.inputs, free.inputs, rtol=0.0, atol=1e-12)
+
+
 def test_failed_solve_falls_back_to_finite_inputs(problem: TrackingProblem) -> None:
     b0, b_ref, u_ref = tracking_instance(problem, np.zeros(5))
     b0[0] = np.nan

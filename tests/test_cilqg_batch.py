@@ -7,7 +7,7 @@ import pytest
 
 from planner.backward_pass import NB, NU, NZ, compiled_backward_pass, numpy_backward_pass
 from planner.cilqg import CILQG
-from planner.tracking_problem import TrackingProblem, obstacle_array
+from planner.tracking_problem import TrackingProblem, no_neighbours, obstacle_array
 from tests.oracles.cilqg_reference import ReferenceCILQG
 from tests.support.cilqg_cases import tracking_instance
 
@@ -24,17 +24,24 @@ def _instances(prob: TrackingProblem, count: int, seed: int):  # type: ignore[no
         if i % 3 == 1:  # an obstacle next to the path: the barriers are active
             obs = obstacle_array([(b0[0] + 6.0, b0[1] + 17.0 + rng.normal(), 10.0)], b0[:2])
         warm = u_ref + rng.normal(0.0, [1.0, 0.01, 0.02], u_ref.shape) if i % 2 else None
-        out.append((b0, b_ref, u_ref, obs, warm))
+        nbr = no_neighbours(prob.horizon + 1)
+        if i % 4 == 2:  # a UAV flying alongside 20–22 m off, the 20 m kept: active
+            side = np.array([0.0, 21.0 + 0.5 * rng.normal(), 0.5])
+            nbr[:, 0, :3] = b_ref[:, :3] + side
+            nbr[:, 0, 3] = 20.0
+        out.append((b0, b_ref, u_ref, obs, warm, nbr))
     return out
 
 
 def _check(prob: TrackingProblem, cases) -> None:  # type: ignore[no-untyped-def]
     single = ReferenceCILQG(prob)
-    expect = [single.solve(b0, br, ur, ob, w) for b0, br, ur, ob, w in cases]
-    warm = np.stack([w if w is not None else ur for _, _, ur, _, w in cases])
+    cases = [c if len(c) == 6 else (*c, no_neighbours(prob.horizon + 1)) for c in cases]
+    expect = [single.solve(b0, br, ur, ob, w, nb) for b0, br, ur, ob, w, nb in cases]
+    warm = np.stack([w if w is not None else ur for _, _, ur, _, w, _ in cases])
     got = CILQG(prob).solve_many(
         np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases]),
-        np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]), warm)
+        np.stack([c[2] for c in cases]), np.stack([c[3] for c in cases]), warm,
+        np.stack([c[5] for c in cases]))
     for e, g in zip(expect, got, strict=True):
         assert (g.iterations, g.converged, g.fallback) == (e.iterations, e.converged, e.fallback)
         np.testing.assert_allclose(g.inputs, e.inputs, rtol=1e-7, atol=1e-9)
@@ -152,11 +159,13 @@ def test_the_numpy_and_compiled_solvers_agree(problem: TrackingProblem) -> None:
     cases = _instances(problem, 6, 12)
     for i in range(4):
         b0, b_ref, u_ref = tracking_instance(problem, rng.normal(0.0, [8.0, 8.0, 2.0, 0.03, 0.2]))
-        cases.append((b0, b_ref, u_ref, obstacle_array([], b0[:2]), None if i % 2 else u_ref))
+        cases.append((b0, b_ref, u_ref, obstacle_array([], b0[:2]), None if i % 2 else u_ref,
+                      no_neighbours(problem.horizon + 1)))
     stacked = [np.stack([c[k] for c in cases]) for k in range(4)]
-    warm = np.stack([w if w is not None else ur for _, _, ur, _, w in cases])
-    got = CILQG(problem).solve_many(*stacked, warm)
-    ref = CILQG(problem, compiled=False).solve_many(*stacked, warm)
+    warm = np.stack([w if w is not None else ur for _, _, ur, _, w, _ in cases])
+    nbr = np.stack([c[5] for c in cases])
+    got = CILQG(problem).solve_many(*stacked, warm, nbr)
+    ref = CILQG(problem, compiled=False).solve_many(*stacked, warm, nbr)
     for g, e in zip(got, ref, strict=True):
         assert (g.iterations, g.converged) == (e.iterations, e.converged)
         np.testing.assert_allclose(g.inputs, e.inputs, rtol=1e-9, atol=1e-11)

@@ -17,7 +17,7 @@ from planner.cilqg import (
     fallback_result,
 )
 from planner.fastcall import BufferedFunction
-from planner.tracking_problem import NB, NU, TrackingProblem
+from planner.tracking_problem import NB, NU, TrackingProblem, no_neighbours, stage_columns
 
 
 class ReferenceCILQG:
@@ -32,8 +32,12 @@ class ReferenceCILQG:
         hf = problem.horizon_functions
         self._dyn = BufferedFunction(hf["dynamics"])
         self._lin = BufferedFunction(hf["linearise"])
-        self._stage = BufferedFunction(hf["stage"])
-        self._term = BufferedFunction(problem.functions["terminal"])
+        stage = BufferedFunction(hf["stage"])
+        term = BufferedFunction(problem.functions["terminal"])
+        self._neighbours = no_neighbours(problem.horizon + 1)  # the solve's, set by solve()
+        n = problem.horizon
+        self._stage = lambda *a: stage(*a, stage_columns(self._neighbours[:n]))
+        self._term = lambda *a: term(*a, self._neighbours[n])
 
     def _rollout_cost(self, b0: FloatArray, u_nom: FloatArray, b_nom: FloatArray,
                       k: FloatArray, gain: FloatArray, step: float, b_ref: FloatArray,
@@ -51,14 +55,18 @@ class ReferenceCILQG:
         return beliefs, inputs, total + terminal
 
     def solve(self, b0: FloatArray, b_ref: FloatArray, u_ref: FloatArray,
-              obstacles: FloatArray, warm_start: FloatArray | None = None) -> ControlResult:
+              obstacles: FloatArray, warm_start: FloatArray | None = None,
+              neighbours: FloatArray | None = None) -> ControlResult:
         """Minimise the horizon cost from belief ``b0 [20]``.
 
         ``b_ref [N+1, 20]`` reference beliefs, ``u_ref [N, 3]`` reference inputs,
-        ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]`` (e.g. the shifted previous solution).
+        ``obstacles [P_MAX, 3]``, ``warm_start [N, 3]`` (e.g. the shifted previous solution),
+        ``neighbours [N+1, K, 4]`` (default none).
         """
         p = self.problem
         n = p.horizon
+        self._neighbours = (no_neighbours(n + 1) if neighbours is None
+                            else np.asarray(neighbours, float))
         lo, hi = p.input_bounds
         b_ref = align_reference_yaw(b0, np.asarray(b_ref, float))
         u_ref = np.asarray(u_ref, float)
