@@ -158,6 +158,11 @@ def _with_api(args: argparse.Namespace, scenario: Scenario, path: Path,
     if generated:
         where = "" if args.mission_dir is None else f" (saved in {args.mission_dir}/api_token)"
         output.note("gcs", f"API token{where}: {token}")
+    # the C the missions load is built now, at this process's normal priority: built by the
+    # first mission's child it would take the CPUs for ~20 s from an API about to run idle
+    from gcs.pipeline import TrackingPipeline
+
+    TrackingPipeline(scenario, config.controller).prepare(len(config.urls))
     service = MissionService(StationLauncher(config, settings.station_cpu_set),
                              settings.max_missions)
     # after the launcher started its fork server: the missions keep the normal priority

@@ -88,13 +88,15 @@ def station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Station]:
 
 def test_api_over_a_real_station(station: Station) -> None:
     st = station
-    r = httpx.get(st.url + "api/v1/vehicles")
+    r = httpx.get(st.url + "api/v1/vehicles", timeout=30)
     assert r.status_code == 401
-    # open, and "degraded" until the target is tracked (issue 15: honest health)
-    assert httpx.get(st.url + "health").json()["status"] in ("ok", "degraded")
+    # open, and "degraded" until the target is tracked (issue 15: honest health); the API
+    # runs idle, so a mission child compiling on a cold cache may keep it waiting
+    assert httpx.get(st.url + "health", timeout=30).json()["status"] in ("ok", "degraded")
     st.wait(lambda: (st.get("/api/v1/missions/1")["mission_time_s"] or 0) > 5.0, 60,
             "5 s of mission")
-    assert httpx.get(st.url + "health").json() == {"status": "ok", "mission_state": "running"}
+    health = httpx.get(st.url + "health", timeout=30).json()
+    assert health == {"status": "ok", "mission_state": "running"}
     vehicles = st.wait(lambda: [v for v in st.get("/api/v1/vehicles")["items"]
                                 if v["in_formation"] and v["mode"] == "OFFBOARD"
                                 and v["armed"]], 30, "three tracking vehicles")
