@@ -38,6 +38,7 @@ from planner.separation import guard_separation, neighbour_slots
 from planner.standoff import (
     TURN_FRACTION,
     OrbitPlan,
+    fast_for,
     orbit_fim_logdet,
     orbit_references,
     plan_orbit,
@@ -124,6 +125,7 @@ class TrackingPipeline:
         self.orbit: OrbitPlan | None = None
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
+        self.orbit_fast_s = 0.0  # how long an orbited target has been fast enough to leave
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -637,7 +639,10 @@ class TrackingPipeline:
         target = track[0]
         self.target_speed_memory_mps = remembered_speed(self.target_speed_memory_mps,
                                                         float(target[3]), dt_s)
-        if not standoff_wanted(float(target[3]), self.orbit is not None, sc.airframe):
+        active = self.orbit is not None
+        self.orbit_fast_s = fast_for(self.orbit_fast_s, float(target[3]), active, dt_s,
+                                     sc.airframe)
+        if not standoff_wanted(float(target[3]), active, sc.airframe, self.orbit_fast_s):
             if self.orbit is not None:
                 self.orbit = None
                 self.frame = None  # back to abeam: the next step fits the frame afresh

@@ -92,7 +92,7 @@ class TargetConfig(_Model):
 class TrackerConfig(_Model):
     """The target UKF: random-walk strengths of V and ω and sigma-point parameters."""
 
-    accel_std_mps2: Variance = 0.3
+    accel_std_mps2: Variance = 0.5
     turn_accel_std_radps2: Variance = 0.01
     ukf_alpha: Positive = 1.0
     ukf_beta: NonNegative = 2.0

@@ -6,7 +6,10 @@ phase-keeping that followed: the UAVs share one orbit, spaced ``2π/I`` in phase
 A fixed wing cannot fly slower than ``V_min``, so an abeam slot cannot be held beside a target
 slower than that. Below ``V_min + enter_margin`` (estimated target speed ``V_t``) the swarm
 orbits the target estimate counter-clockwise, so the side-looking radar (mounted to the left)
-looks inward; above ``V_min + exit_margin`` it returns to the abeam formation (hysteresis).
+looks inward; once above ``V_min + exit_margin`` for ``EXIT_DWELL_S`` it returns to the
+abeam formation (hysteresis and dwell: the estimate of a 12 m/s target, inside the band,
+crossed the exit margin for a moment, and the swarm left its orbit for slots it then had to
+assemble to, the target out of every field of view for 5 s).
 UAV ``i`` (slot ``k_i``) at time ``t``:
 
 .. math::
@@ -43,6 +46,7 @@ from planner.config import AirframeConfig, FormationConfig, ObstacleConfig, Rada
 
 ENTER_MARGIN_MPS = 1.0
 EXIT_MARGIN_MPS = 3.0
+EXIT_DWELL_S = 3.0
 SPEED_MARGIN_MPS = 1.0
 TURN_FRACTION = 0.9
 RADIUS_GRID = 41
@@ -76,11 +80,23 @@ class OrbitPlan:
                          other.feasible, other.violations)
 
 
-def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeConfig) -> bool:
-    """Whether to orbit (see the module docstring's hysteresis)."""
+def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeConfig,
+                    fast_for_s: float = EXIT_DWELL_S) -> bool:
+    """Whether to orbit (see the module docstring's hysteresis and dwell): ``active`` whether
+    the swarm orbits now, ``fast_for_s`` how long the speed has stayed above the exit margin
+    (:func:`fast_for`)."""
     v = abs(float(target_speed_mps))
-    limit = airframe.speed_min_mps + (EXIT_MARGIN_MPS if active else ENTER_MARGIN_MPS)
-    return v < limit
+    if not active:
+        return v < airframe.speed_min_mps + ENTER_MARGIN_MPS
+    return v < airframe.speed_min_mps + EXIT_MARGIN_MPS or fast_for_s < EXIT_DWELL_S
+
+
+def fast_for(previous_s: float, target_speed_mps: float, active: bool, dt_s: float,
+             airframe: AirframeConfig) -> float:
+    """How long an orbiting swarm's target has been above the exit margin, this step
+    included: ``previous_s + dt_s`` while it is, else 0."""
+    fast = abs(float(target_speed_mps)) >= airframe.speed_min_mps + EXIT_MARGIN_MPS
+    return previous_s + dt_s if active and fast else 0.0
 
 
 def orbit_fim_logdet(radius_m: float, altitudes_m: FloatArray, radar: RadarConfig) -> float:

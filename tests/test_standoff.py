@@ -12,6 +12,7 @@ from planner.config import load_scenario
 from planner.models import radar_measurement
 from planner.standoff import (
     TURN_FRACTION,
+    fast_for,
     orbit_fim_logdets,
     orbit_references,
     plan_orbit,
@@ -53,6 +54,22 @@ def test_standoff_has_hysteresis_about_the_minimum_speed() -> None:
     assert standoff_wanted(10.5, False, a) and not standoff_wanted(11.5, False, a)
     assert standoff_wanted(12.5, True, a) and not standoff_wanted(13.5, True, a)
     assert standoff_wanted(-3.0, False, a)  # a speed estimate of either sign
+
+
+def test_an_orbit_is_left_only_after_the_dwell() -> None:
+    """The estimate of a 12 m/s target crossed 13 m/s for a moment and the swarm left its
+    orbit (tests/test_fence_hold.py, 5 s with the target in no field of view)."""
+    a = load_scenario("scenarios/stress/slow_12.toml").airframe
+    fast_s = 0.0
+    speeds = [12.0] * 5 + [13.5] * 23 + [12.5] + [13.5] * 24 + [14.0]
+    left = []
+    for v in speeds:
+        fast_s = fast_for(fast_s, v, True, 0.125, a)
+        left.append(not standoff_wanted(v, True, a, fast_s))
+    # 23 fast steps (2.875 s), a slow one resets, 24 fast: left at the 24th, 3 s
+    assert left.index(True) == 5 + 23 + 1 + 23 and sum(left) == 2
+    assert fast_for(5.0, 14.0, False, 0.1, a) == 0.0  # only an orbit counts
+    assert not standoff_wanted(11.5, False, a, 0.0)  # entering needs no dwell
 
 
 def test_a_plan_keeps_its_bounds_and_its_slots() -> None:

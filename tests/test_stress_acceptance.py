@@ -1,8 +1,7 @@
 """The stress suite (issue 16), offline, full length, one seeded run per scenario of
 ``scenarios/stress/``: the envelope holds whatever the target does (altitude, separation,
-obstacles, infeasibility reported), and the standoff orbits meet their aims. What is not met
-yet is asserted at what the runs give and said in docs/design.md#standoff: stop-and-go's
-estimation RMS (2.4 m against 2 m)."""
+obstacles, infeasibility reported), and the standoff orbits meet their aims (stop-and-go's
+2 m of estimation RMS since the tracker's speed walk is 0.5 m/s², docs/estimation.md)."""
 
 from __future__ import annotations
 
@@ -43,12 +42,13 @@ def test_the_envelope_holds(runs: dict[str, tuple[Any, dict[str, Any]]], name: s
 
 def test_standoff_aims(runs: dict[str, tuple[Any, dict[str, Any]]]) -> None:
     """Issue 16: the target lost at 13.5 s and 115.9 s, 1,988 m of estimation error, a climb
-    to 3,206 m. Orbits: parked meets every aim; stop-and-go all but the 2 m RMS."""
+    to 3,206 m. Orbits: parked and stop-and-go meet every aim (stop-and-go 2.40 m RMS with
+    the tracker's speed walk at 0.3 m/s², which lagged the stops)."""
     _, parked = runs["parked"]
     assert parked["estimation_error_rms_m"] <= 2.0 and parked["hfov_visible_fraction"] >= 0.9
     _, stop = runs["stop_and_go"]
     assert stop["hfov_visible_fraction"] >= 0.9 and stop["tracked_fraction"] == 1.0
-    assert stop["estimation_error_rms_m"] <= 2.5  # aim 2.0: not met yet
+    assert stop["estimation_error_rms_m"] <= 2.0
     # the orbit a moving target needs is wider than the link allows, and that is reported
     assert stop["formation_infeasible_s"] > 0.5 * stop["steps"] * scenario_dt(runs)
 
@@ -68,6 +68,14 @@ def test_turns_and_obstacles(runs: dict[str, tuple[Any, dict[str, Any]]]) -> Non
     # issue 16: never inside an obstacle's margin by more than half of it (4.4 m of the 10 m
     # margin before the references were clamped out of it; 6.5 m after)
     assert gap["min_obstacle_clearance_m"] >= 0.5 * scenario.formation.obstacle_margin_m
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_stop_and_go_meets_its_aims_on_other_seeds(seed: int) -> None:
+    """At 0.3 m/s² of speed walk seeds 2 and 3 gave 2.28 and 2.12 m; at 0.5, 1.94 and 1.83."""
+    _, m = _run("stop_and_go", seed)
+    assert m["estimation_error_rms_m"] <= 2.0 and m["hfov_visible_fraction"] >= 0.9, m
+    assert m["tracked_fraction"] == 1.0 and m["lost_events"] == 0, m
 
 
 @pytest.mark.parametrize("seed", [2, 3])
