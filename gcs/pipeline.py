@@ -38,9 +38,9 @@ from planner.separation import guard_separation, neighbour_slots
 from planner.standoff import (
     TURN_FRACTION,
     OrbitPlan,
-    fast_for,
     orbit_fim_logdet,
     orbit_references,
+    past_margin_for,
     plan_orbit,
     remembered_speed,
     standoff_wanted,
@@ -125,7 +125,7 @@ class TrackingPipeline:
         self.orbit: OrbitPlan | None = None
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
-        self.orbit_fast_s = 0.0  # how long an orbited target has been fast enough to leave
+        self.mode_change_s = 0.0  # how long the target's speed has asked for the other mode
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -640,9 +640,12 @@ class TrackingPipeline:
         self.target_speed_memory_mps = remembered_speed(self.target_speed_memory_mps,
                                                         float(target[3]), dt_s)
         active = self.orbit is not None
-        self.orbit_fast_s = fast_for(self.orbit_fast_s, float(target[3]), active, dt_s,
-                                     sc.airframe)
-        if not standoff_wanted(float(target[3]), active, sc.airframe, self.orbit_fast_s):
+        self.mode_change_s = past_margin_for(self.mode_change_s, float(target[3]), active,
+                                             dt_s, sc.airframe)
+        wanted = standoff_wanted(float(target[3]), active, sc.airframe, self.mode_change_s)
+        if wanted != active:
+            self.mode_change_s = 0.0
+        if not wanted:
             if self.orbit is not None:
                 self.orbit = None
                 self.frame = None  # back to abeam: the next step fits the frame afresh
@@ -651,7 +654,7 @@ class TrackingPipeline:
         if self.orbit is None:
             # the UAV-motion states model the abeam formation's gentle turns: at an orbit's
             # 0.4 rad/s they biased the track by tens of metres, so orbits run errors-alone
-            self._refilter(False)
+            self._refilter(False, orbiting=True)
         positions = np.array([uav_beliefs[i][0][:2] for i in ids])
         plan = plan_orbit(target, positions, alt, t_s, sc.airframe, sc.formation, sc.radar,
                           self.obstacles, self.target_speed_memory_mps)
@@ -671,12 +674,18 @@ class TrackingPipeline:
                                self.orbit.feasible, self.orbit.violations, 0, "standoff")
         return form, refs, urefs
 
-    def _refilter(self, uav_motion: bool) -> None:
+    def _refilter(self, uav_motion: bool, orbiting: bool = False) -> None:
         """The target filter restarted from its own estimate, with or without the UAV-motion
-        states (the navigation-error states come back with the next observations)."""
-        if self.ukf is None or self.ukf.tracker.uav_motion_coupling == uav_motion:
+        states (the navigation-error states come back with the next observations), with the
+        speed walk of the mode: ``tracker.standoff_accel_std_mps2`` while the swarm orbits a
+        slow target, else ``tracker.accel_std_mps2``."""
+        sc = self.scenario.tracker
+        accel = sc.standoff_accel_std_mps2 if orbiting else sc.accel_std_mps2
+        if self.ukf is None or (self.ukf.tracker.uav_motion_coupling == uav_motion
+                                and self.ukf.tracker.accel_std_mps2 == accel):
             return
-        tracker = self.scenario.tracker.model_copy(update={"uav_motion_coupling": uav_motion})
+        tracker = sc.model_copy(update={"uav_motion_coupling": uav_motion,
+                                        "accel_std_mps2": accel})
         reported = self.ukf.reported_speeds
         self.ukf = TargetUKF(tracker, self.scenario.radar, self.ukf.mean, self.ukf.cov)
         self.ukf.reported_speeds = reported

@@ -92,7 +92,10 @@ class TargetConfig(_Model):
 class TrackerConfig(_Model):
     """The target UKF: random-walk strengths of V and ω and sigma-point parameters."""
 
-    accel_std_mps2: Variance = 0.5
+    accel_std_mps2: Variance = 0.3
+    # the speed walk while the swarm orbits a target too slow for the abeam formation: such a
+    # target stops and starts (a car's 1 m/s² against the paper route's 0.18 m/s²)
+    standoff_accel_std_mps2: Variance = 0.5
     turn_accel_std_radps2: Variance = 0.01
     ukf_alpha: Positive = 1.0
     ukf_beta: NonNegative = 2.0

@@ -7,9 +7,11 @@ A fixed wing cannot fly slower than ``V_min``, so an abeam slot cannot be held b
 slower than that. Below ``V_min + enter_margin`` (estimated target speed ``V_t``) the swarm
 orbits the target estimate counter-clockwise, so the side-looking radar (mounted to the left)
 looks inward; once above ``V_min + exit_margin`` for ``EXIT_DWELL_S`` it returns to the
-abeam formation (hysteresis and dwell: the estimate of a 12 m/s target, inside the band,
-crossed the exit margin for a moment, and the swarm left its orbit for slots it then had to
-assemble to, the target out of every field of view for 5 s).
+abeam formation. Both ways the speed must stay past its margin for a dwell (``ENTER_DWELL_S``
+going in): the estimate of a 12 m/s target, inside the band, crossed the exit margin for a
+moment and the swarm left its orbit for slots it then had to assemble to, the target out of
+every field of view for 5 s; and it dipped under the entry margin for 0.3 s and the swarm
+orbited a moving target for 188 s, an orbit wider than the link (the abeam slots flyable).
 UAV ``i`` (slot ``k_i``) at time ``t``:
 
 .. math::
@@ -46,6 +48,7 @@ from planner.config import AirframeConfig, FormationConfig, ObstacleConfig, Rada
 
 ENTER_MARGIN_MPS = 1.0
 EXIT_MARGIN_MPS = 3.0
+ENTER_DWELL_S = 0.5
 EXIT_DWELL_S = 3.0
 SPEED_MARGIN_MPS = 1.0
 TURN_FRACTION = 0.9
@@ -81,22 +84,28 @@ class OrbitPlan:
 
 
 def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeConfig,
-                    fast_for_s: float = EXIT_DWELL_S) -> bool:
+                    past_margin_s: float | None = None) -> bool:
     """Whether to orbit (see the module docstring's hysteresis and dwell): ``active`` whether
-    the swarm orbits now, ``fast_for_s`` how long the speed has stayed above the exit margin
-    (:func:`fast_for`)."""
+    the swarm orbits now, ``past_margin_s`` how long the speed has stayed past the margin
+    that would change the mode (:func:`past_margin_for`; None: the dwell has passed)."""
     v = abs(float(target_speed_mps))
+    dwell = ENTER_DWELL_S if not active else EXIT_DWELL_S
+    waited = past_margin_s is None or past_margin_s >= dwell
     if not active:
-        return v < airframe.speed_min_mps + ENTER_MARGIN_MPS
-    return v < airframe.speed_min_mps + EXIT_MARGIN_MPS or fast_for_s < EXIT_DWELL_S
+        return v < airframe.speed_min_mps + ENTER_MARGIN_MPS and waited
+    return not (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS and waited)
 
 
-def fast_for(previous_s: float, target_speed_mps: float, active: bool, dt_s: float,
-             airframe: AirframeConfig) -> float:
-    """How long an orbiting swarm's target has been above the exit margin, this step
-    included: ``previous_s + dt_s`` while it is, else 0."""
-    fast = abs(float(target_speed_mps)) >= airframe.speed_min_mps + EXIT_MARGIN_MPS
-    return previous_s + dt_s if active and fast else 0.0
+def past_margin_for(previous_s: float, target_speed_mps: float, active: bool, dt_s: float,
+                    airframe: AirframeConfig) -> float:
+    """How long the target's speed has been past the margin that would change the mode, this
+    step included (below the entry margin in the abeam formation, above the exit margin in an
+    orbit): ``previous_s + dt_s`` while it is, else 0. The caller starts again from 0 when
+    the mode changes."""
+    v = abs(float(target_speed_mps))
+    past = (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS if active
+            else v < airframe.speed_min_mps + ENTER_MARGIN_MPS)
+    return previous_s + dt_s if past else 0.0
 
 
 def orbit_fim_logdet(radius_m: float, altitudes_m: FloatArray, radar: RadarConfig) -> float:

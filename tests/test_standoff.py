@@ -8,13 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from planner.config import load_scenario
+from planner.config import AirframeConfig, load_scenario
 from planner.models import radar_measurement
 from planner.standoff import (
+    ENTER_DWELL_S,
     TURN_FRACTION,
-    fast_for,
     orbit_fim_logdets,
     orbit_references,
+    past_margin_for,
     plan_orbit,
     standoff_wanted,
 )
@@ -56,20 +57,42 @@ def test_standoff_has_hysteresis_about_the_minimum_speed() -> None:
     assert standoff_wanted(-3.0, False, a)  # a speed estimate of either sign
 
 
+def _modes(speeds: list[float], active: bool, a: AirframeConfig, dt_s: float) -> list[bool]:
+    """The mode after each step, as gcs/pipeline.py drives it."""
+    past_s, modes = 0.0, []
+    for v in speeds:
+        past_s = past_margin_for(past_s, v, active, dt_s, a)
+        wanted = standoff_wanted(v, active, a, past_s)
+        if wanted != active:
+            active, past_s = wanted, 0.0
+        modes.append(active)
+    return modes
+
+
 def test_an_orbit_is_left_only_after_the_dwell() -> None:
     """The estimate of a 12 m/s target crossed 13 m/s for a moment and the swarm left its
     orbit (tests/test_fence_hold.py, 5 s with the target in no field of view)."""
     a = load_scenario("scenarios/stress/slow_12.toml").airframe
-    fast_s = 0.0
     speeds = [12.0] * 5 + [13.5] * 23 + [12.5] + [13.5] * 24 + [14.0]
-    left = []
-    for v in speeds:
-        fast_s = fast_for(fast_s, v, True, 0.125, a)
-        left.append(not standoff_wanted(v, True, a, fast_s))
+    orbiting = _modes(speeds, True, a, 0.125)
     # 23 fast steps (2.875 s), a slow one resets, 24 fast: left at the 24th, 3 s
-    assert left.index(True) == 5 + 23 + 1 + 23 and sum(left) == 2
-    assert fast_for(5.0, 14.0, False, 0.1, a) == 0.0  # only an orbit counts
-    assert not standoff_wanted(11.5, False, a, 0.0)  # entering needs no dwell
+    assert orbiting.index(False) == 5 + 23 + 1 + 23 and not any(orbiting[5 + 23 + 1 + 23:])
+    assert past_margin_for(5.0, 14.0, False, 0.1, a) == 0.0  # in abeam, fast is no change
+    assert not standoff_wanted(13.5, True, a)  # no dwell given: the margin alone
+
+
+def test_an_orbit_is_entered_only_after_the_dwell() -> None:
+    """slow_12 seed 2 (tracker speed walk 0.5 m/s² in the abeam formation): a 12 m/s target's
+    estimate under 11 m/s for 0.3 s put the swarm on an orbit it then flew for 188 s (a
+    moving target's orbit wider than the link); a target that slows for good is orbited
+    0.5 s after it passes the entry margin."""
+    a = load_scenario("scenarios/stress/slow_12.toml").airframe
+    dip = [12.0] * 5 + [10.9] * 3 + [12.0] * 5 + [10.8] * 3 + [12.0] * 5
+    assert not any(_modes(dip, False, a, 0.125))
+    slowing = _modes([12.0] * 5 + [9.0] * 20, False, a, 0.125)
+    assert slowing.index(True) == 5 + 3 and all(slowing[5 + 3:])
+    assert standoff_wanted(10.5, False, a, ENTER_DWELL_S)
+    assert not standoff_wanted(10.5, False, a, ENTER_DWELL_S - 0.01)
 
 
 def test_a_plan_keeps_its_bounds_and_its_slots() -> None:

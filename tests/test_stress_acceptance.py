@@ -1,7 +1,8 @@
 """The stress suite (issue 16), offline, full length, one seeded run per scenario of
 ``scenarios/stress/``: the envelope holds whatever the target does (altitude, separation,
 obstacles, infeasibility reported), and the standoff orbits meet their aims (stop-and-go's
-2 m of estimation RMS since the tracker's speed walk is 0.5 m/s², docs/estimation.md)."""
+2 m of estimation RMS since the tracker's speed walk in an orbit is 0.5 m/s²,
+docs/estimation.md)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ def test_the_envelope_holds(runs: dict[str, tuple[Any, dict[str, Any]]], name: s
 def test_standoff_aims(runs: dict[str, tuple[Any, dict[str, Any]]]) -> None:
     """Issue 16: the target lost at 13.5 s and 115.9 s, 1,988 m of estimation error, a climb
     to 3,206 m. Orbits: parked and stop-and-go meet every aim (stop-and-go 2.40 m RMS with
-    the tracker's speed walk at 0.3 m/s², which lagged the stops)."""
+    the tracker's speed walk at 0.3 m/s² in the orbit too, which lagged the stops)."""
     _, parked = runs["parked"]
     assert parked["estimation_error_rms_m"] <= 2.0 and parked["hfov_visible_fraction"] >= 0.9
     _, stop = runs["stop_and_go"]
@@ -72,7 +73,8 @@ def test_turns_and_obstacles(runs: dict[str, tuple[Any, dict[str, Any]]]) -> Non
 
 @pytest.mark.parametrize("seed", [2, 3])
 def test_stop_and_go_meets_its_aims_on_other_seeds(seed: int) -> None:
-    """At 0.3 m/s² of speed walk seeds 2 and 3 gave 2.28 and 2.12 m; at 0.5, 1.94 and 1.83."""
+    """At 0.3 m/s² of speed walk in the orbit seeds 2 and 3 gave 2.28 and 2.12 m; at 0.5,
+    1.98 and 1.75."""
     _, m = _run("stop_and_go", seed)
     assert m["estimation_error_rms_m"] <= 2.0 and m["hfov_visible_fraction"] >= 0.9, m
     assert m["tracked_fraction"] == 1.0 and m["lost_events"] == 0, m
@@ -89,3 +91,14 @@ def test_the_gap_is_flown_without_a_collision_on_other_seeds(seed: int) -> None:
     # 4.5 / 5.3 m of the 10 m margin before the references were clamped out of it; 7.3 / 7.6
     assert m["min_obstacle_clearance_m"] >= 0.5 * scenario.formation.obstacle_margin_m, m
     assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m
+
+
+def test_a_target_inside_the_hysteresis_band_is_flown_abeam() -> None:
+    """slow_12 seed 2 with the orbit's speed walk everywhere: the 12 m/s target's estimate
+    dipped under the 11 m/s entry margin for 0.3 s and the swarm orbited it for 188 s (an
+    orbit wider than the link); kept off it, a UAV ahead of its slot looped at the minimum
+    speed (tracking 21 m RMS over the run, 87 guard interventions). Now: abeam throughout."""
+    scenario, m = _run("slow_12", 2)
+    assert m["formation_infeasible_s"] == 0.0 and m["separation_interventions"] == 0, m
+    assert m["tracking_error_rms_run_m"] < 5.0 and m["hfov_visible_fraction"] >= 0.95, m
+    assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m + 10.0, m

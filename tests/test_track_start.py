@@ -9,7 +9,7 @@ under 3σ starts at rest.
 Aims asserted: 5 s into the run, course (the direction of the estimate's velocity) within
 0.2 rad and position within 5 m at 8, 20 and 38 m/s; at 3 m/s the track starts at about
 3 s, and 5 s after its start its course is within 0.3 rad (the issue's 0.2 rad is met by
-15 of 16 seeds: 0.24 rad the worst) and its position within 5 m; a stopped target's
+15 of 16 seeds: 0.28 rad the worst) and its position within 5 m; a stopped target's
 estimate stays within 5 m (its course has no meaning). No start diverges.
 """
 
