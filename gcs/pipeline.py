@@ -126,6 +126,7 @@ class TrackingPipeline:
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
         self.mode_change_s = 0.0  # how long the target's speed has asked for the other mode
+        self.orbit_by_fence = False  # the orbit flown is the fence's hold (or was, last step)
         a = scenario.airframe
         self.input_cov = np.diag([a.speed_noise_mps**2, a.pitch_rate_noise_radps**2,
                                   a.yaw_rate_noise_radps**2])
@@ -377,6 +378,7 @@ class TrackingPipeline:
             out.phase = self.phase = next_phase(self.phase, False, False, None)
             return out
         if region is not None:
+            self.mode_change_s = 0.0  # what the speed did before the loss is no dwell now
             form, refs, urefs, target_xy = self._search(t_s, ids, uav_beliefs, alt, region)
             out.formation_solved = form
             self.formation.unsolved()
@@ -641,10 +643,15 @@ class TrackingPipeline:
                                                         float(target[3]), dt_s)
         active = self.orbit is not None
         self.mode_change_s = past_margin_for(self.mode_change_s, float(target[3]), active,
-                                             dt_s, sc.airframe)
-        wanted = standoff_wanted(float(target[3]), active, sc.airframe, self.mode_change_s)
+                                             dt_s, sc.airframe, sc.control.dt_s)
+        # a hold by the fence (a parked track) is an orbit by place, not by a speed estimate
+        # near a margin: no dwell in, none out on the first step after it lets go
+        by_place = self.fence_hold or self.orbit_by_fence
+        wanted = standoff_wanted(float(target[3]), active, sc.airframe,
+                                 None if by_place else self.mode_change_s)
         if wanted != active:
             self.mode_change_s = 0.0
+        self.orbit_by_fence = wanted and self.fence_hold
         if not wanted:
             if self.orbit is not None:
                 self.orbit = None
@@ -677,8 +684,10 @@ class TrackingPipeline:
     def _refilter(self, uav_motion: bool, orbiting: bool = False) -> None:
         """The target filter restarted from its own estimate, with or without the UAV-motion
         states (the navigation-error states come back with the next observations), with the
-        speed walk of the mode: ``tracker.standoff_accel_std_mps2`` while the swarm orbits a
-        slow target, else ``tracker.accel_std_mps2``."""
+        speed walk of the mode: ``tracker.standoff_accel_std_mps2`` while the swarm orbits (a
+        slow target, or the fence's hold: tests/test_fence_hold.py's target turning about at
+        the fence, 2.09 m RMS against 2.80 with the abeam walk), else
+        ``tracker.accel_std_mps2``."""
         sc = self.scenario.tracker
         accel = sc.standoff_accel_std_mps2 if orbiting else sc.accel_std_mps2
         if self.ukf is None or (self.ukf.tracker.uav_motion_coupling == uav_motion

@@ -50,6 +50,7 @@ ENTER_MARGIN_MPS = 1.0
 EXIT_MARGIN_MPS = 3.0
 ENTER_DWELL_S = 0.5
 EXIT_DWELL_S = 3.0
+DWELL_TOLERANCE_S = 1e-6  # a sum of steps, e.g. 10 × 0.05 s, may fall short by round-off
 SPEED_MARGIN_MPS = 1.0
 TURN_FRACTION = 0.9
 RADIUS_GRID = 41
@@ -90,22 +91,23 @@ def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeCon
     that would change the mode (:func:`past_margin_for`; None: the dwell has passed)."""
     v = abs(float(target_speed_mps))
     dwell = ENTER_DWELL_S if not active else EXIT_DWELL_S
-    waited = past_margin_s is None or past_margin_s >= dwell
+    waited = past_margin_s is None or past_margin_s >= dwell - DWELL_TOLERANCE_S
     if not active:
         return v < airframe.speed_min_mps + ENTER_MARGIN_MPS and waited
     return not (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS and waited)
 
 
 def past_margin_for(previous_s: float, target_speed_mps: float, active: bool, dt_s: float,
-                    airframe: AirframeConfig) -> float:
+                    airframe: AirframeConfig, step_max_s: float) -> float:
     """How long the target's speed has been past the margin that would change the mode, this
     step included (below the entry margin in the abeam formation, above the exit margin in an
-    orbit): ``previous_s + dt_s`` while it is, else 0. The caller starts again from 0 when
-    the mode changes."""
+    orbit): ``previous_s + min(dt_s, step_max_s)`` while it is, else 0. A late step counts
+    as one nominal step (``step_max_s``), so that one estimate after a stall is not a dwell.
+    The caller starts again from 0 when the mode changes."""
     v = abs(float(target_speed_mps))
     past = (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS if active
             else v < airframe.speed_min_mps + ENTER_MARGIN_MPS)
-    return previous_s + dt_s if past else 0.0
+    return previous_s + min(dt_s, step_max_s) if past else 0.0
 
 
 def orbit_fim_logdet(radius_m: float, altitudes_m: FloatArray, radar: RadarConfig) -> float:

@@ -61,7 +61,7 @@ def _modes(speeds: list[float], active: bool, a: AirframeConfig, dt_s: float) ->
     """The mode after each step, as gcs/pipeline.py drives it."""
     past_s, modes = 0.0, []
     for v in speeds:
-        past_s = past_margin_for(past_s, v, active, dt_s, a)
+        past_s = past_margin_for(past_s, v, active, dt_s, a, dt_s)
         wanted = standoff_wanted(v, active, a, past_s)
         if wanted != active:
             active, past_s = wanted, 0.0
@@ -77,7 +77,7 @@ def test_an_orbit_is_left_only_after_the_dwell() -> None:
     orbiting = _modes(speeds, True, a, 0.125)
     # 23 fast steps (2.875 s), a slow one resets, 24 fast: left at the 24th, 3 s
     assert orbiting.index(False) == 5 + 23 + 1 + 23 and not any(orbiting[5 + 23 + 1 + 23:])
-    assert past_margin_for(5.0, 14.0, False, 0.1, a) == 0.0  # in abeam, fast is no change
+    assert past_margin_for(5.0, 14.0, False, 0.1, a, 0.1) == 0.0  # in abeam, fast is no change
     assert not standoff_wanted(13.5, True, a)  # no dwell given: the margin alone
 
 
@@ -93,6 +93,17 @@ def test_an_orbit_is_entered_only_after_the_dwell() -> None:
     assert slowing.index(True) == 5 + 3 and all(slowing[5 + 3:])
     assert standoff_wanted(10.5, False, a, ENTER_DWELL_S)
     assert not standoff_wanted(10.5, False, a, ENTER_DWELL_S - 0.01)
+    # ten steps of 0.05 s are the 0.5 s (their float sum falls short of it by round-off)
+    assert _modes([9.0] * 10, False, a, 0.05)[-1] and not _modes([9.0] * 9, False, a, 0.05)[-1]
+
+
+def test_a_late_step_is_one_nominal_step_of_the_dwell() -> None:
+    """Review: in real time a step's ``dt`` is the time since the last one, so a single
+    estimate after a 0.6 s stall would have been a whole dwell and started an orbit."""
+    a = load_scenario("scenarios/stress/slow_12.toml").airframe
+    assert past_margin_for(0.0, 10.5, False, 0.6, a, 0.1) == pytest.approx(0.1)
+    assert not standoff_wanted(10.5, False, a, past_margin_for(0.0, 10.5, False, 0.6, a, 0.1))
+    assert past_margin_for(0.2, 10.5, False, 0.05, a, 0.1) == pytest.approx(0.25)
 
 
 def test_a_plan_keeps_its_bounds_and_its_slots() -> None:

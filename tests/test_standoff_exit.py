@@ -28,11 +28,14 @@ def test_the_swarm_leaves_its_orbit_when_the_target_speeds_up() -> None:
         "scenario": BASE.scenario.model_copy(update={"duration_s": 70.0}), "target": target})
     pipeline = TrackingPipeline(sc, "cilqg")
     orbiting: list[bool] = []
+    walks: list[tuple[bool, float]] = []
     plan = pipeline.plan
 
     def watched(*args: object, **kwargs: object) -> object:
         out = plan(*args, **kwargs)  # type: ignore[arg-type]
         orbiting.append(pipeline.orbit is not None)
+        if pipeline.ukf is not None:
+            walks.append((orbiting[-1], pipeline.ukf.tracker.accel_std_mps2))
         return out
 
     pipeline.plan = watched  # type: ignore[method-assign]
@@ -40,6 +43,10 @@ def test_the_swarm_leaves_its_orbit_when_the_target_speeds_up() -> None:
     seen = np.array(orbiting)
     assert seen[:200].any(), "the slow target was not orbited"
     assert not seen[-100:].any(), "the swarm still orbits a 21 m/s target"
+    # the filter's speed walk is the mode's: the standoff one in the orbit, else the abeam one
+    tr = sc.tracker
+    assert {w for o, w in walks if o} == {tr.standoff_accel_std_mps2}
+    assert {w for o, w in walks if not o} == {tr.accel_std_mps2}
     a = rec.arrays()
     late = a["t_s"] > 60.0
     err = np.hypot(*(a["target_est"][late, :2] - a["target_true"][late, :2]).T)

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from gcs.pipeline import TrackingPipeline
 from planner.config import load_scenario
 from planner.envelope import altitude_band
 from swarmtrack.offline import simulate
@@ -98,7 +99,19 @@ def test_a_target_inside_the_hysteresis_band_is_flown_abeam() -> None:
     dipped under the 11 m/s entry margin for 0.3 s and the swarm orbited it for 188 s (an
     orbit wider than the link); kept off it, a UAV ahead of its slot looped at the minimum
     speed (tracking 21 m RMS over the run, 87 guard interventions). Now: abeam throughout."""
-    scenario, m = _run("slow_12", 2)
+    scenario = load_scenario("scenarios/stress/slow_12.toml")
+    pipeline = TrackingPipeline(scenario)
+    orbiting: list[bool] = []
+    plan = pipeline.plan
+
+    def watched(*args: object, **kwargs: object) -> object:
+        out = plan(*args, **kwargs)  # type: ignore[arg-type]
+        orbiting.append(pipeline.orbit is not None)
+        return out
+
+    pipeline.plan = watched  # type: ignore[method-assign]
+    m, _ = simulate(scenario, seed=2, pipeline=pipeline)
+    assert orbiting and not any(orbiting), sum(orbiting)
     assert m["formation_infeasible_s"] == 0.0 and m["separation_interventions"] == 0, m
     assert m["tracking_error_rms_run_m"] < 5.0 and m["hfov_visible_fraction"] >= 0.95, m
     assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m + 10.0, m
