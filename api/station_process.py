@@ -12,7 +12,7 @@ costs a fork, not the imports) running :func:`fly`:
   :class:`gcs.view_feed.ViewPacket` (the latest view and what grew since the last one),
   pickled on the station's thread, and a sender thread writes it to a pipe. Views published
   while a packet is on its way are merged into the next one, which the station builds when
-  its loop is next free (``GroundStation.defer``): a slow reader never delays the station, it
+  its loop is next free (``GroundStation.post``): a slow reader never delays the station, it
   only sees fewer views, and no packet is built on another thread in the middle of a step
   (under load the reader drains the pipe at any moment; a sender that pickled then took the
   interpreter from the step);
@@ -165,7 +165,7 @@ class ViewSender:
                 self._busy = False
                 again, self._dirty = self._dirty, False
             if again:
-                self.station.defer(self.publish)
+                self.station.post(self.publish, refresh_view=False)
 
 
 class ProcessFeed:

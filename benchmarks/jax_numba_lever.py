@@ -58,7 +58,7 @@ import numpy as np
 from numba import njit
 
 from gcs.pipeline import TrackingPipeline
-from planner.backward_pass import compiled_backward_pass
+from planner.backward_pass import compiled_backward_pass, pass_buffers
 from planner.config import load_scenario
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import NB, NU
@@ -605,21 +605,9 @@ class NumbaBackwardPass:
     """Drop-in for planner.backward_pass.CompiledBackwardPass (same checks and copies)."""
 
     def __call__(self, ab, grads, hess, vx, vxx, mu, u_nom, lo, hi, slack):
-        m, n = u_nom.shape[:2]
-        shapes = ((ab, (m, n, NB, NZ)), (grads, (m, n, NZ)), (hess, (m, n, NZ, NZ)),
-                  (vx, (m, NB)), (vxx, (m, NB, NB)), (mu, (m,)), (u_nom, (m, n, NU)),
-                  (lo, (NU,)), (hi, (NU,)), (slack, (NU,)))
-        for x, shape in shapes:
-            if np.shape(x) != shape:
-                raise ValueError(f"backward pass: an input of shape {np.shape(x)}, not {shape}")
-        inputs = [np.ascontiguousarray(x, dtype=float) for x in (ab, grads, hess)]
-        value = [np.array(vx, dtype=float, order="C"), np.array(vxx, dtype=float, order="C")]
-        rest = [np.ascontiguousarray(x, dtype=float) for x in (mu, u_nom, lo, hi, slack)]
-        k = np.empty((m, n, NU))
-        gain = np.empty((m, n, NU, NB))
-        d1, d2 = np.empty(m), np.empty(m)
-        ok = np.empty(m, np.intc)
-        nb_backward_pass(*inputs, *value, *rest, k, gain, d1, d2, ok)
+        arrays, gains = pass_buffers(ab, grads, hess, vx, vxx, mu, u_nom, lo, hi, slack)
+        nb_backward_pass(*arrays, *gains)
+        k, gain, d1, d2, ok = gains
         return k, gain, d1, d2, ok.astype(bool)
 
 

@@ -252,27 +252,22 @@ class GroundStation:
         """Mission clock of the last control step."""
         return self.control.last_t
 
-    def post(self, action: Callable[[], None]) -> None:
-        """Run ``action`` on the station's loop between two steps; callable from any thread
-        (the API's way to pause, resume, stop, change the formation or the obstacles)."""
-        with self._posted_lock:
-            loop = self._loop
-            if loop is None or loop.is_closed():
-                self._posted.append(action)  # run when the station starts
-                return
-        loop.call_soon_threadsafe(self._run_posted, action)
-
-    def defer(self, action: Callable[[], None]) -> None:
-        """Run ``action`` on the station's thread when its loop is next free (between two
-        steps, or while it awaits data), touching nothing else; callable from any thread. Not
-        run once the station has ended."""
+    def post(self, action: Callable[[], None], refresh_view: bool = True) -> None:
+        """Run ``action`` on the station's loop between two steps (or while it awaits data),
+        then, with ``refresh_view``, publish a fresh view; callable from any thread (the API's
+        way to pause, resume, stop, change the formation or the obstacles; the view sender's
+        to build its next packet, without a refresh: it is the view's reader). Posted before
+        the station starts, it runs when it starts; after the station has ended, never."""
         with self._posted_lock:
             loop = self._loop
             if loop is None:
                 self._posted.append(action)  # run when the station starts
                 return
         with contextlib.suppress(RuntimeError):  # the loop has closed
-            loop.call_soon_threadsafe(action)
+            if refresh_view:
+                loop.call_soon_threadsafe(self._run_posted, action)
+            else:
+                loop.call_soon_threadsafe(action)
 
     def note(self, kind: str, detail: dict[str, Any]) -> None:
         """An event of this mission (the store's events table, the summary's count) raised

@@ -156,23 +156,34 @@ class CompiledBackwardPass:
     def __call__(self, ab: FloatArray, grads: FloatArray, hess: FloatArray, vx: FloatArray,
                  vxx: FloatArray, mu: FloatArray, u_nom: FloatArray, lo: FloatArray,
                  hi: FloatArray, slack: FloatArray) -> Gains:
+        arrays, gains = pass_buffers(ab, grads, hess, vx, vxx, mu, u_nom, lo, hi, slack)
         m, n = u_nom.shape[:2]
-        shapes = ((ab, (m, n, NB, NZ)), (grads, (m, n, NZ)), (hess, (m, n, NZ, NZ)),
-                  (vx, (m, NB)), (vxx, (m, NB, NB)), (mu, (m,)), (u_nom, (m, n, NU)),
-                  (lo, (NU,)), (hi, (NU,)), (slack, (NU,)))
-        for x, shape in shapes:  # the C loops trust these sizes
-            if np.shape(x) != shape:
-                raise ValueError(f"backward pass: an input of shape {np.shape(x)}, not {shape}")
-        inputs = [np.ascontiguousarray(x, dtype=float) for x in (ab, grads, hess)]
-        # the C pass overwrites the value function in place: its own C-ordered copies
-        value = [np.array(vx, dtype=float, order="C"), np.array(vxx, dtype=float, order="C")]
-        rest = [np.ascontiguousarray(x, dtype=float) for x in (mu, u_nom, lo, hi, slack)]
-        k = np.empty((m, n, NU))
-        gain = np.empty((m, n, NU, NB))
-        d1, d2 = np.empty(m), np.empty(m)
-        ok = np.empty(m, np.intc)
-        self._fn(m, n, *(x.ctypes.data for x in (*inputs, *value, *rest, k, gain, d1, d2, ok)))
+        self._fn(m, n, *(x.ctypes.data for x in (*arrays, *gains)))
+        k, gain, d1, d2, ok = gains
         return Gains(k, gain, d1, d2, ok.astype(bool))
+
+
+def pass_buffers(ab: FloatArray, grads: FloatArray, hess: FloatArray, vx: FloatArray,
+                 vxx: FloatArray, mu: FloatArray, u_nom: FloatArray, lo: FloatArray,
+                 hi: FloatArray, slack: FloatArray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A compiled pass's arguments, checked and laid out as its loops read them: the inputs
+    ``[ab, grads, hess, vx, vxx, mu, u_nom, lo, hi, slack]`` C-contiguous (``vx``, ``vxx``
+    always copies: the pass overwrites the value function in place) and the outputs it fills,
+    ``[k, gain, d1, d2, ok]``, for ``M`` UAVs over ``N`` stages (the shapes of the module
+    docstring; any other raises ValueError)."""
+    m, n = u_nom.shape[:2]
+    shapes = ((ab, (m, n, NB, NZ)), (grads, (m, n, NZ)), (hess, (m, n, NZ, NZ)),
+              (vx, (m, NB)), (vxx, (m, NB, NB)), (mu, (m,)), (u_nom, (m, n, NU)),
+              (lo, (NU,)), (hi, (NU,)), (slack, (NU,)))
+    for x, shape in shapes:  # the C loops trust these sizes
+        if np.shape(x) != shape:
+            raise ValueError(f"backward pass: an input of shape {np.shape(x)}, not {shape}")
+    inputs = [np.ascontiguousarray(x, dtype=float) for x in (ab, grads, hess)]
+    value = [np.array(vx, dtype=float, order="C"), np.array(vxx, dtype=float, order="C")]
+    rest = [np.ascontiguousarray(x, dtype=float) for x in (mu, u_nom, lo, hi, slack)]
+    outputs: list[np.ndarray] = [np.empty((m, n, NU)), np.empty((m, n, NU, NB)), np.empty(m),
+                                 np.empty(m), np.empty(m, np.intc)]
+    return [*inputs, *value, *rest], outputs
 
 
 _LOADED: dict[str, CompiledBackwardPass | None] = {}

@@ -5,7 +5,7 @@ Under API load the reader (the API's process, at idle priority) drains the pipe 
 moment; a sender that then built and pickled the merged packet on its own thread took the
 interpreter from whatever step was running. Here the reader stalls while the station
 publishes, then reads: the merged packet is built when the station's loop next runs what it
-was handed (``defer``), every track point arrives once and in order, and the last view and
+was handed (``post``), every track point arrives once and in order, and the last view and
 the end follow.
 """
 
@@ -30,7 +30,7 @@ pytestmark = pytest.mark.unit
 
 
 class _Station:
-    """What the sender reads of a station, and a ``defer`` that only queues."""
+    """What the sender reads of a station, and a ``post`` that only queues."""
 
     def __init__(self) -> None:
         self.scenario = load_scenario(resolve_scenario_path("paper"))
@@ -41,7 +41,7 @@ class _Station:
         self.on_publish: Callable[[], None] | None = None
         self.deferred: list[Callable[[], None]] = []
 
-    def defer(self, action: Callable[[], None]) -> None:
+    def post(self, action: Callable[[], None], refresh_view: bool = True) -> None:
         self.deferred.append(action)
 
     def grow(self, n: int) -> None:
