@@ -16,8 +16,9 @@ The optimiser maximises ``log det`` of the position Fisher information over the 
 
 subject to: every ``|a_i| ≤ α⁺/2 − margin`` (target in every HFOV), ``R_min ≤ R ≤ R_max``, the
 outer pair within the communication radius (``2R \\sin α ≤ R⁺ − margin``), neighbours at least
-``d_sep`` plus a margin apart (``separation_min_m + separation_margin_m``: slots exactly at the
-minimum are broken by any flying error), and every reference clear of every obstacle.
+``d_sep`` plus a margin apart in 3-D, chord and height difference (``separation_min_m +
+separation_margin_m``: slots exactly at the minimum are broken by any flying error; a swarm
+stacked in height may stand closer along the arc), and every reference clear of every obstacle.
 Obstacles are checked over a preview of the predicted track longer than the horizon, with an
 allowance ``v τ`` that shrinks to zero at the present (``τ`` = time ahead, ``v`` = how fast
 the formation may move), so the formation starts to turn or shrink early instead of jumping.
@@ -267,11 +268,43 @@ class Constraint:
     names: tuple[str, ...]
 
 
+@lru_cache(maxsize=64)
+def separation_gaps(altitudes_m: tuple[float, ...], required_m: float,
+                    chords_grow: bool = True) -> tuple[tuple[int, float], ...]:
+    """The separation rows' pairs: ``(k, dz)`` for each gap ``k`` (UAVs ``k`` slots apart along
+    the arc, ``1 ≤ k ≤ I − 1``) with ``dz`` the least height difference of such a pair, where it
+    can bind: ``dz`` below ``required_m`` (a pair farther apart in height is always clear) and,
+    while chords grow with ``k`` (``chords_grow``: ``α ≤ π/2``), below every nearer gap's ``dz``
+    (that pair's chord is shorter, so its row is met first). One height for all: ``((1, 0),)``,
+    the neighbours' row; a swarm stacked in layers ``required_m`` apart: the gaps between UAVs
+    of one layer only."""
+    count = len(altitudes_m)
+    offs = slot_offsets(count)
+    arc = np.rint((offs + 1.0) * (count - 1) / 2).astype(int)  # each UAV's place along the arc
+    alt = np.asarray(altitudes_m, float)
+    least = np.full(count, np.inf)  # per gap k (index k), the least |Δz| of a pair k apart
+    for i in range(count):
+        for j in range(i + 1, count):
+            k = abs(int(arc[i] - arc[j]))
+            least[k] = min(least[k], abs(float(alt[i] - alt[j])))
+    out: list[tuple[int, float]] = []
+    bound = required_m
+    for k in range(1, count):
+        if least[k] < bound:
+            out.append((k, float(least[k])))
+            if chords_grow:
+                bound = float(least[k])
+    return tuple(out)
+
+
 def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
                           radar: RadarConfig, preview: FloatArray, preview_tau_s: FloatArray,
-                          obstacles: list[ObstacleConfig], slew_mps: float) -> Constraint:
+                          obstacles: list[ObstacleConfig], slew_mps: float,
+                          altitudes_m: FloatArray | None = None) -> Constraint:
     """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g
-    ≥ 0`` is feasible)."""
+    ≥ 0`` is feasible). Separation is in 3-D: UAVs at their own heights ``altitudes_m``
+    (``[I]``, default one height) are apart by the chord between their slots and their height
+    difference (:func:`separation_gaps`)."""
     alpha, rng, delta = (float(v) for v in params)
     names: list[str] = []
     half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
@@ -292,14 +325,21 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
     names += ["hfov"] * sum(len(r) for r in rows)
     if count >= 2:
         lim = cfg.comm_radius_m - cfg.comm_margin_m
-        half_gap = alpha / (count - 1)
-        rows.append(np.array([
-            lim - 2 * rng * np.sin(alpha),
-            2 * rng * np.sin(half_gap) - cfg.separation_min_m - cfg.separation_margin_m]))
-        row_jacs.append(np.array([
-            [-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0],
-            [2 * rng * np.cos(half_gap) / (count - 1), 2 * np.sin(half_gap), 0.0]]))
-        names += ["comm_radius", "separation"]
+        rows.append(np.array([lim - 2 * rng * np.sin(alpha)]))
+        row_jacs.append(np.array([[-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0]]))
+        names.append("comm_radius")
+        required = cfg.separation_min_m + cfg.separation_margin_m
+        heights = np.zeros(count) if altitudes_m is None else np.asarray(altitudes_m, float)
+        for gap, dz in separation_gaps(tuple(heights.tolist()), required, half <= 0.5 * np.pi):
+            # the pair ``gap`` slots apart along the arc and ``dz`` apart in height:
+            # √(c² + dz²) − d_req with the chord c = 2R sin(gap α / (I − 1))
+            ang = gap * alpha / (count - 1)
+            chord = 2 * rng * np.sin(ang)
+            apart = max(float(np.hypot(chord, dz)), 1e-9)
+            rows.append(np.array([apart - required]))
+            row_jacs.append(chord / apart * np.array(
+                [[2 * rng * np.cos(ang) * gap / (count - 1), 2 * np.sin(ang), 0.0]]))
+            names.append("separation")
     if obstacles:
         a = delta + offs * alpha  # [I]
         th = preview[:, 2][:, None]  # [P, 1]
@@ -440,7 +480,7 @@ class FormationOptimizer:
         preview, taus = self._preview(target_mean)
         cons = formation_constraints(params, len(altitudes_m), self.cfg, self.radar, preview, taus,
                                      self._relevant_obstacles(target_mean, altitudes_m),
-                                     self._slew_mps())
+                                     self._slew_mps(), altitudes_m)
         return val, cons
 
     def goal_result(self, target_mean: FloatArray, altitudes_m: FloatArray) -> FormationResult:
@@ -508,7 +548,7 @@ class FormationOptimizer:
             if key not in last:
                 last.clear()
                 last[key] = formation_constraints(p, count, cfg, self.radar, preview, taus,
-                                                  obstacles, slew)
+                                                  obstacles, slew, alt)
             return last[key]
 
         def objective(p: FloatArray) -> tuple[float, FloatArray]:
@@ -581,7 +621,7 @@ class FormationOptimizer:
 
             def near_constraints(p: FloatArray) -> Constraint:
                 return formation_constraints(p, count, cfg, self.radar, near, near_taus,
-                                             obstacles, slew)
+                                             obstacles, slew, alt)
 
             # no constraint worse than it is now (so a formation that starts outside a margin
             # converges at the configured rates) and, over the horizon, never into an

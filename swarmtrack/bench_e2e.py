@@ -3,7 +3,8 @@
 - Lockstep throughput (sim seconds per wall second) for swarms of 3, 6, 12, 24 and 48 UAVs
   (beyond 10 on the spread port layout, :meth:`vehicle_sim.ports.PortLayout.for_swarm`): the
   paper's scenario with its UAVs replaced by ``I`` UAVs spread evenly on the formation arc
-  (altitudes 300 + i m), emulators in a separate process, ``sim_s`` of sim time each. It is
+  and stacked in height layers where the arc is too short for the separation
+  (:func:`swarm_scenario_text`), emulators in a separate process, ``sim_s`` of sim time each. It is
   the rate of the control steps, from the first step's setpoints to the last's
   (``sim_s_per_wall_s``); ``run_sim_s_per_wall_s`` divides the sim time by the whole run's
   wall time instead (``wall_s``: sockets, discovery, the functions built for the swarm, the
@@ -45,44 +46,69 @@ from planner.formation import slot_offsets
 SWARM_SIZES = (3, 6, 12, 24, 48)
 #: the swarms also flown in real time (those of SWARM_SIZES present, and the largest)
 REALTIME_SIZES = (3, 24)
+#: a stacked swarm's lowest layer (m): 96 UAVs need 30 layers
+LOWEST_LAYER_M = 100.0
+#: layers and one layer's neighbours this many d_req apart: at exactly d_req, UAVs nearly above
+#: each other came to 15.05 m of the 15 m minimum (24 UAVs, 20 s offline, altitudes ±2.7 m)
+LAYER_SPACING = 1.25
 
 
 def swarm_scenario_text(count: int, base: str = "paper") -> str:
     """The scenario file ``base`` with ``count`` UAVs on the formation arc (TOML text).
 
-    The arc is as wide as the base scenario allows (the outer pair inside the HFOV margin
-    and the communication radius), so many UAVs stand closer than the base's separation:
-    ``separation_min_m`` becomes 70 % of the neighbour spacing at the widest arc (if lower)
-    and ``separation_margin_m`` 10 % of it, or every step would be an infeasible formation
-    search."""
+    The arc is as wide as the base scenario allows (the outer pair inside the HFOV margin and
+    the communication radius), so beyond a few UAVs neighbours along it stand closer than the
+    base's separation (3.5 m at 24 UAVs on the paper's 100 m arc). The swarm is then stacked:
+    ``L`` layers ``1.25 d_req`` apart in height (``d_req = separation_min_m +
+    separation_margin_m``), the UAV at arc place ``p`` in layer ``p mod L``, with ``L`` the
+    fewest that put one layer's neighbours ``1.25 d_req`` apart on the widest arc (the
+    formation's separation is 3-D, :func:`planner.formation.separation_gaps`), so the base's
+    separation holds at every size.
+    The layers are centred on 300 m, the lowest no lower than ``LOWEST_LAYER_M``. One layer:
+    altitudes ``300 + i`` m, as the paper's."""
     raw = tomllib.loads(resolve_scenario_path(base).read_text(encoding="utf-8"))
-    form, radar = raw["formation"], raw["radar"]
+    form = raw["formation"]
     spread = float(form["alpha_rad"])
     r = float(form["range_m"])
-    widest = min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
-                 math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
-                                           - float(form.get("comm_margin_m", 0.0)))
-                               / float(form["range_max_m"]))))
-    separation = float(form.get("separation_min_m", 0.0))
-    margin = float(form.get("separation_margin_m", 10.0))
-    if count > 1:
-        spacing = 2 * float(form["range_max_m"]) * math.sin(widest / (count - 1))
-        if separation + margin > 0.8 * spacing:
-            separation, margin = min(separation, 0.7 * spacing), 0.1 * spacing
+    layers = swarm_layers(count, raw)
+    required = _required_m(form)
     lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
-    lines = [f"separation_min_m = {separation:.3f}\nseparation_margin_m = {margin:.3f}"
-             if ln.startswith("separation_min_m") else ln for ln in lines]
     cut = next(i for i, ln in enumerate(lines) if ln.strip() == "[[uavs]]")
     head = [ln for ln in lines[:cut] if not ln.startswith("name = ")]
     head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,
                 f'name = "swarm{count}"')
     out = head
-    for i, offset in enumerate(slot_offsets(count)):  # UAV i in formation slot i
+    offsets = slot_offsets(count)
+    for i, offset in enumerate(offsets):  # UAV i in formation slot i
         a = float(offset) * spread
         x, y = r * math.sin(a), -r * math.cos(a)
-        out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {300.0 + i:.1f}]",
+        place = round((float(offset) + 1.0) * (count - 1) / 2) if count > 1 else 0
+        step = LAYER_SPACING * required
+        z = 300.0 + i if layers == 1 else \
+            max(300.0 - step * (layers // 2), LOWEST_LAYER_M) + step * (place % layers)
+        out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {z:.1f}]",
                 "initial_speed_mps = 20.0"]
     return "\n".join(out) + "\n"
+
+
+def _required_m(form: dict[str, Any]) -> float:
+    return float(form.get("separation_min_m", 20.0)) + float(form.get("separation_margin_m", 5.0))
+
+
+def swarm_layers(count: int, raw: dict[str, Any]) -> int:
+    """Height layers of a ``count``-UAV swarm on the scenario ``raw``'s widest arc
+    (:func:`swarm_scenario_text`)."""
+    form, radar = raw["formation"], raw["radar"]
+    widest = min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
+                 math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
+                                           - float(form.get("comm_margin_m", 0.0)))
+                               / float(form["range_max_m"]))))
+    required = _required_m(form)
+    for layers in range(1, count):
+        if 2 * float(form["range_max_m"]) * math.sin(layers * widest / (count - 1)) \
+                >= LAYER_SPACING * required:
+            return layers
+    return max(count, 1)
 
 
 @contextlib.contextmanager

@@ -18,20 +18,26 @@ pytestmark = pytest.mark.unit
 
 @pytest.mark.parametrize("count", SWARM_SIZES)
 def test_swarm_formation_is_feasible(count: int) -> None:
+    """Every swarm keeps the paper's separation: stacked in height where the arc is short, its
+    slots at least ``separation_min_m`` plus its margin apart in 3-D (24 UAVs stood 3.5 m apart
+    on one height before, their separation shrunk to 2.4 m to fit)."""
     sc = Scenario.model_validate(tomllib.loads(swarm_scenario_text(count)))
     assert len(sc.uavs) == count
+    assert sc.formation.separation_min_m == 15.0
     opt = FormationOptimizer(sc.formation, sc.radar, sc.control.horizon, sc.control.dt_s,
                              sc.obstacles)
     alt = np.array([u.initial_position_m[2] for u in sc.uavs])
+    assert alt.min() >= 100.0
     target = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
     for _ in range(30):  # the formation converges from the initial arc to the optimum
         res = opt.solve(target, alt)
         assert res.feasible, res.violations
         target = target + np.array([2.0, 0.0, 0.0, 0.0, 0.0])
-    gap = 2 * res.range_m * np.sin(res.alpha_rad / max(count - 1, 1))
-    assert count == 1 or gap >= sc.formation.separation_min_m - 1e-6
-    if count == 3:  # the paper's swarm keeps the paper's separation
-        assert sc.formation.separation_min_m == 15.0
+    a = res.angles_rad
+    slots = np.stack([res.range_m * np.sin(a), -res.range_m * np.cos(a), alt], axis=1)
+    gaps = np.linalg.norm(slots[:, None] - slots[None], axis=2)[np.triu_indices(count, 1)]
+    required = sc.formation.separation_min_m + sc.formation.separation_margin_m
+    assert count == 1 or gaps.min() >= required - 1e-3
 
 
 def test_throughput_counts_from_the_first_step() -> None:

@@ -12,10 +12,12 @@ from planner.config import load_scenario
 from planner.formation import (
     FormationOptimizer,
     fim_logdet,
+    formation_angles,
     formation_constraints,
     predict_track,
     reference_inputs,
     reference_states,
+    separation_gaps,
     slot_bearings,
     slot_offsets,
 )
@@ -86,6 +88,43 @@ def test_constraint_jacobian_matches_finite_differences() -> None:
 
     c = g(p)
     assert any(n.startswith("obstacle") for n in c.names)
+    for k, step in enumerate([1e-7, 1e-5, 1e-7]):
+        e = np.zeros(3)
+        e[k] = step
+        fd = (g(p + e).values - g(p - e).values) / (2 * step)
+        np.testing.assert_allclose(c.jacobian[:, k], fd, rtol=1e-4, atol=1e-6)
+
+
+def test_separation_is_kept_in_three_dimensions() -> None:
+    """Neighbours along the arc at one height: one row, the neighbours' chord. A swarm stacked
+    in layers 25 m apart (UAV at arc place p in layer p mod 4): rows only for the gaps between
+    UAVs of one layer (4 apart along the arc), since a pair 25 m apart in height is clear of a
+    20 m requirement. Each row's value is the slots' 3-D distance less the requirement, and its
+    Jacobian matches finite differences."""
+    assert separation_gaps((300.0, 301.0, 302.0), 20.0) == ((1, 1.0),)
+    count = 12
+    places = np.rint((slot_offsets(count) + 1) * (count - 1) / 2).astype(int)
+    alt = 300.0 + 25.0 * (places % 4)
+    assert separation_gaps(tuple(alt.tolist()), 20.0) == ((4, 0.0),)
+    tilted = alt + np.where(places == 5, 3.0, 0.0)  # one UAV 3 m up: its layer's pairs 3 m apart
+    assert separation_gaps(tuple(tilted.tolist()), 20.0) == ((4, 0.0),)
+    assert separation_gaps(tuple(tilted.tolist()), 20.0, chords_grow=False) == ((4, 0.0),
+                                                                              (8, 0.0))
+    s, cfg = _paper(separation_min_m=15.0, separation_margin_m=5.0)
+    x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1)
+    preview, taus = opt._preview(x)
+    p = np.array([0.3, 80.0, 0.02])
+
+    def g(q):  # type: ignore[no-untyped-def]
+        return formation_constraints(q, count, cfg, s.radar, preview, taus, [], 3.0, alt)
+
+    c = g(p)
+    sep = [k for k, n in enumerate(c.names) if n == "separation"]
+    a = formation_angles(p[0], p[2], count)
+    slots = np.stack([p[1] * np.sin(a), -p[1] * np.cos(a), alt], axis=1)
+    d = np.linalg.norm(slots[:, None] - slots[None], axis=2)[np.triu_indices(count, 1)]
+    assert len(sep) == 1 and c.values[sep[0]] == pytest.approx(d.min() - 20.0, abs=1e-9)
     for k, step in enumerate([1e-7, 1e-5, 1e-7]):
         e = np.zeros(3)
         e[k] = step
