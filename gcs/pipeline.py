@@ -16,7 +16,13 @@ from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
-from planner.envelope import altitude_band, clear_of_obstacles, guard_pitch_rate, inside_fence
+from planner.envelope import (
+    altitude_band,
+    clear_of_obstacles,
+    fence_slots,
+    guard_pitch_rate,
+    inside_fence,
+)
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
@@ -34,7 +40,7 @@ from planner.search import (
     search_orbit,
     sweep_centre,
 )
-from planner.separation import guard_separation, neighbour_slots
+from planner.separation import guard_separation, neighbour_slots, predicted_paths
 from planner.standoff import (
     TURN_FRACTION,
     OrbitPlan,
@@ -46,7 +52,7 @@ from planner.standoff import (
     standoff_wanted,
 )
 from planner.target_ukf import RadarObservation, TargetUKF, TrackInitializer
-from planner.tracking_problem import TrackingProblem, obstacle_array
+from planner.tracking_problem import FENCE_SLOT, TrackingProblem, obstacle_array
 from planner.uav_belief import pack_belief, steady_state_covariance
 from planner.unscented import SigmaWeights
 
@@ -702,15 +708,21 @@ class TrackingPipeline:
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
                obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:
         """Every UAV's tracking problem, each with the others' paths under their warm starts
-        as its neighbours (:func:`planner.separation.neighbour_slots`); each solve time is the
-        batch's share per UAV."""
+        as its neighbours (:func:`planner.separation.neighbour_slots`) and, with a geofence,
+        the fence's tangent along its own path (:func:`planner.envelope.fence_slots`); each
+        solve time is the batch's share per UAV."""
         if not problems:
             return [], []
         ts = time.perf_counter()
         lo, hi = self.problem.input_bounds
         warm = np.clip(np.stack([w if w is not None else u for _, _, u, w in problems]), lo, hi)
-        neighbours = neighbour_slots(np.stack([p[0][:5] for p in problems]), warm,
-                                     self.problem.dt_s, self.scenario.formation.separation_min_m)
+        means = np.stack([p[0][:5] for p in problems])
+        neighbours = neighbour_slots(means, warm, self.problem.dt_s,
+                                     self.scenario.formation.separation_min_m)
+        if self.fence is not None:
+            neighbours[:, :, FENCE_SLOT] = fence_slots(
+                predicted_paths(means, warm, self.problem.dt_s), self.fence,
+                self.scenario.envelope.geofence_clearance_m)
         if self.batch is None:
             results, times = [], []
             for slot, (b0, b_ref, u_ref, _) in enumerate(problems):

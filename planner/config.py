@@ -275,6 +275,10 @@ class EnvelopeConfig(_Model):
     # the station keeps every reference this far inside the geofence: a fixed wing that meets
     # a reference held at the fence turns about it (62.5 m at 25 m/s and 0.4 rad/s)
     geofence_margin_m: Margin_m = 80.0
+    # CILQG keeps every UAV's predicted path this far inside the geofence (a barrier row per
+    # stage on the fence's tangent; planner.envelope.fence_slots): the references' clamp
+    # keeps them far inside, this holds a UAV that strays from them
+    geofence_clearance_m: Margin_m = 20.0
 
     @model_validator(mode="after")
     def _ordered(self) -> EnvelopeConfig:

@@ -176,3 +176,43 @@ def inside_fence(xy: FloatArray, polygon: FloatArray, margin_m: float) -> tuple[
     p[np.flatnonzero(bad)] = x
     bad[np.flatnonzero(bad)[~has]] = False
     return p.reshape(shape), bad.reshape(shape[:-1])
+
+
+#: the geofence slot's point lies this far outside the fence (m): the row is the tangent
+#: half-plane to |Δ|² / 2D, 0.0125 m at 50 m along the boundary
+FENCE_FAR_M = 1.0e5
+
+
+def fence_slots(positions: FloatArray, polygon: FloatArray, clearance_m: float) -> FloatArray:
+    """CILQG's geofence slot for each position ``positions [..., 3]`` (the UAVs' predicted
+    paths on the solver's grid): ``[..., 4]``, a point and the distance to keep from it.
+
+    With ``q`` the position's nearest boundary point of ``polygon [E, 2]`` and ``n`` the unit
+    normal into the fence there (from ``q`` to an inside position, from an outside one to
+    ``q``; on the boundary, the edge's), the point ``q − D n`` at the position's height and
+    the distance ``D + clearance_m`` (``D`` = ``FENCE_FAR_M``). The tracking problem's row
+    ``D + c − ‖p − (q − D n)‖ ≤ 0`` (:mod:`planner.tracking_problem`) is then
+    ``c − nᵀ(p − q) ≤ 0`` to ``|Δ|² / 2D`` for ``p`` moved ``Δ`` along the tangent: the
+    half-plane ``c`` inside the fence's tangent at ``q``, taken afresh at every stage and step
+    (at a reflex vertex the tangent is the one square to the way from it)."""
+    pos = np.asarray(positions, dtype=float)
+    p = pos.reshape(-1, pos.shape[-1])
+    xy = p[:, :2]
+    a, ab, inward = _edges(np.asarray(polygon, dtype=float))
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
+    t = np.clip(np.einsum("ked,ed->ke", xy[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
+    q = a[None] + t[..., None] * ab[None]  # [K, E, 2]
+    d2 = np.sum((xy[:, None, :] - q) ** 2, axis=2)
+    e = np.argmin(d2, axis=1)
+    rows = np.arange(len(xy))
+    foot = q[rows, e]
+    away = xy - foot
+    dist = np.sqrt(d2[rows, e])
+    sign = np.where(inside_polygon(xy, polygon), 1.0, -1.0)
+    normal = np.where((dist > 1e-6)[:, None],
+                      sign[:, None] * away / np.maximum(dist, 1e-12)[:, None], inward[e])
+    out = np.empty((len(p), 4))
+    out[:, :2] = foot - FENCE_FAR_M * normal
+    out[:, 2] = p[:, 2]
+    out[:, 3] = FENCE_FAR_M + clearance_m
+    return out.reshape(*pos.shape[:-1], 4)

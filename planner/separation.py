@@ -52,7 +52,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import AirframeConfig
 from planner.models import arc_step, uav_step
-from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS
+from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS, N_SLOTS
 
 HORIZON_S = 3.0
 STEP_S = 0.25
@@ -73,21 +73,29 @@ def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: 
     return np.stack(out)
 
 
-def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
-                    keep_m: float) -> FloatArray:
-    """``[M, N+1, K, 4]``: for each of ``M`` UAVs (belief means ``means [M, 5]``, warm starts
-    ``inputs [M, N, 3]``), the ``K`` = ``N_NEIGHBOURS`` others whose paths come nearest its
-    own, each stage's position ``x, y, z`` and the distance ``keep_m`` to keep (see the module
-    docstring); slots beyond the ``M − 1`` others are unused (far away, distance 0)."""
+def predicted_paths(means: FloatArray, inputs: FloatArray, dt_s: float) -> FloatArray:
+    """``[M, N+1, 3]``: the positions of ``M`` UAVs (belief means ``means [M, 5]``) flown by
+    the UAV model's steps under ``inputs [M, N, 3]`` (their warm starts), on the solver's grid."""
     s = np.asarray(means, dtype=float)
     u = np.asarray(inputs, dtype=float)
-    m, n = u.shape[:2]
     paths = [s[:, :3].copy()]
-    for j in range(n):
+    for j in range(u.shape[1]):
         s = uav_step(s, u[:, j], dt_s)
         paths.append(s[:, :3].copy())
-    path = np.stack(paths, axis=1)  # [M, N+1, 3]
-    out = np.zeros((m, n + 1, N_NEIGHBOURS, 4))
+    return np.stack(paths, axis=1)
+
+
+def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
+                    keep_m: float) -> FloatArray:
+    """``[M, N+1, K, 4]`` (``K`` = ``N_SLOTS``): for each of ``M`` UAVs (belief means
+    ``means [M, 5]``, warm starts ``inputs [M, N, 3]``), the ``N_NEIGHBOURS`` others whose
+    paths (:func:`predicted_paths`) come nearest its own, each stage's position ``x, y, z`` and
+    the distance ``keep_m`` to keep (see the module docstring); slots beyond the ``M − 1``
+    others, and the geofence's (:func:`planner.envelope.fence_slots`), are unused (far away,
+    distance 0)."""
+    path = predicted_paths(means, inputs, dt_s)  # [M, N+1, 3]
+    m, n = path.shape[0], path.shape[1] - 1
+    out = np.zeros((m, n + 1, N_SLOTS, 4))
     out[..., :3] = FAR_AWAY_M
     if m < 2:
         return out

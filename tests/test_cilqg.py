@@ -13,7 +13,7 @@ from planner.models import navigation_covariance
 from planner.tracking_problem import TrackingProblem, obstacle_array
 from planner.uav_belief import belief_step, pack_belief
 from planner.unscented import SigmaWeights
-from tests.support.cilqg_cases import tracking_instance
+from tests.support.cilqg_cases import assert_position_gradient, tracking_instance
 
 pytestmark = pytest.mark.unit
 
@@ -198,24 +198,13 @@ def test_the_separation_barrier_matches_finite_differences(problem: TrackingProb
     """The stage cost's gradient and the constraint row with a neighbour 17 m off (inside)."""
     b0, b_ref, u_ref = tracking_instance(problem, np.array([1.0, -0.5, 0.3, 0.01, 0.02]))
     nbr = _alongside(problem, b_ref, 17.0)
-    stage = problem.functions["stage"]
     obs = obstacle_array([], b0[:2])
     u = u_ref[0]
-    z = np.concatenate([b0, u])
-
-    def cost(zz: np.ndarray) -> float:
-        return float(stage(zz[:20], zz[20:], b_ref[0], u, obs, nbr[0])[0])
-
-    grad = np.asarray(stage(b0, u, b_ref[0], u, obs, nbr[0])[1]).ravel()
-    for k in (0, 1, 2):  # the position: where the separation row acts
-        e = np.zeros_like(z)
-        e[k] = 1e-5
-        fd = (cost(z + e) - cost(z - e)) / 2e-5
-        assert grad[k] == pytest.approx(fd, rel=1e-5, abs=1e-6)
+    assert_position_gradient(problem, b0, b_ref, u, obs, nbr[0])
     rows = np.asarray(problem.functions["constraints"](b0, u, obs, nbr[0])).ravel()
     gap = float(np.linalg.norm(b0[:3] - nbr[0, 0, :3]))
-    assert rows[-3] == pytest.approx(20.0 - gap, abs=1e-6)  # d − ‖p − q‖, the first slot
-    assert rows[-2] < -1e6 and rows[-1] < -1e6  # unused slots: far away
+    assert rows[-4] == pytest.approx(20.0 - gap, abs=1e-6)  # d − ‖p − q‖, the first slot
+    assert max(rows[-3:]) < -1e6  # unused slots (the others, the fence's): far away
 
 
 def test_the_separation_barrier_steers_away_from_a_neighbour(problem: TrackingProblem,

@@ -69,3 +69,32 @@ def test_the_hold_is_reported_and_let_go_when_the_target_is_back(
     err = np.hypot(*(np.asarray(rec.target_est)[late, :2]
                      - np.asarray(rec.target_true)[late, :2]).T)
     assert float(np.sqrt(np.mean(err**2))) <= 2.5
+
+
+def test_cilqg_keeps_the_fence_where_the_references_come_near(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The references only 10 m inside the fence (a careless ``geofence_margin_m``): CILQG's
+    fence row (``geofence_clearance_m``, 20 m) keeps every UAV inside, 16.7 m from the fence
+    at the closest; without the row (its slots left unused) two UAVs breach it."""
+    import gcs.pipeline
+    from planner.tracking_problem import FAR_AWAY_M
+
+    base = _out_and_back()
+    sc = base.model_copy(update={"envelope": base.envelope.model_copy(
+        update={"geofence_margin_m": 10.0})})
+    fence = np.array(FENCE)
+
+    def closest_m(rec: Recording) -> float:
+        pos = np.asarray(rec.uav_true)[:, :, :2].reshape(-1, 2)
+        return float(boundary_distance(pos[np.all(np.isfinite(pos), axis=1)], fence).min())
+
+    m, rec = simulate(sc, seed=3)
+    assert m["geofence_breaches"] == 0 and closest_m(rec) >= 10.0, (m, closest_m(rec))
+
+    def unused(paths: np.ndarray, polygon: np.ndarray, clearance_m: float) -> np.ndarray:
+        out = np.zeros((*paths.shape[:-1], 4))
+        out[..., :3] = FAR_AWAY_M
+        return out
+
+    monkeypatch.setattr(gcs.pipeline, "fence_slots", unused)
+    m, rec = simulate(sc, seed=3)
+    assert m["geofence_breaches"] >= 1 and closest_m(rec) < 10.0, (m, closest_m(rec))

@@ -34,3 +34,23 @@ def tracking_instance(problem: TrackingProblem, offset: np.ndarray):  # type: ig
     b0[:5] += offset
     b0[5:] = pack_belief(np.zeros(5), problem.nav_cov)[5:]
     return b0, b_ref, u_ref
+
+
+def assert_position_gradient(problem: TrackingProblem, b0: np.ndarray, b_ref: np.ndarray,
+                             u: np.ndarray, obs: np.ndarray, slots: np.ndarray) -> None:
+    """The stage cost's gradient in the position (where the keep-away rows act) against
+    central differences, at ``b0`` with input ``u`` and the keep-away ``slots [K, 4]``."""
+    import pytest
+
+    stage = problem.functions["stage"]
+    z = np.concatenate([b0, u])
+
+    def cost(zz: np.ndarray) -> float:
+        return float(stage(zz[:20], zz[20:], b_ref[0], u, obs, slots)[0])
+
+    grad = np.asarray(stage(b0, u, b_ref[0], u, obs, slots)[1]).ravel()
+    for k in (0, 1, 2):
+        e = np.zeros_like(z)
+        e[k] = 1e-5
+        fd = (cost(z + e) - cost(z - e)) / 2e-5
+        assert grad[k] == pytest.approx(fd, rel=1e-5, abs=1e-6)
