@@ -64,7 +64,7 @@ from planner.angles import FloatArray, wrap_angle
 from planner.backward_pass import compiled_backward_pass, numpy_backward_pass
 from planner.fastcall import BufferedFunction
 from planner.tracking_problem import (
-    N_SLOTS,
+    N_NEIGHBOURS,
     NB,
     NU,
     TrackingProblem,
@@ -221,7 +221,7 @@ class CILQG:
         u_ref = np.asarray(u_ref, float)
         obs = np.asarray(obstacles, float)
         obs_m, obs_k = _obstacle_columns(obs), _obstacle_stage_columns(obs, n)
-        nbr = (np.broadcast_to(no_neighbours(n + 1), (m, n + 1, N_SLOTS, 4))
+        nbr = (np.broadcast_to(no_neighbours(n + 1), (m, n + 1, N_NEIGHBOURS, 4))
                if neighbours is None else np.asarray(neighbours, float))
         start = warm_start if warm_start is not None else u_ref
         u = np.clip(np.asarray(start, float), lo, hi)

@@ -26,7 +26,7 @@ from planner.cilqg import ControlResult, align_reference_yaw
 from planner.compiled import generated_library
 from planner.tracking_problem import (
     HARD_ROWS,
-    N_SLOTS,
+    N_NEIGHBOURS,
     NB,
     NU,
     P_MAX,
@@ -49,8 +49,8 @@ class IpoptTracker:
         uref = ca.SX.sym("uref", NU * n)
         obs = ca.SX.sym("obs", P_MAX * 3)
         obs_m = ca.reshape(obs, P_MAX, 3)
-        nbr = ca.SX.sym("nbr", N_SLOTS * 4 * (n + 1))  # stage-major, each [K, 4] by column
-        nbr_j = [ca.reshape(nbr[N_SLOTS * 4 * j:N_SLOTS * 4 * (j + 1)], N_SLOTS, 4)
+        nbr = ca.SX.sym("nbr", N_NEIGHBOURS * 4 * (n + 1))  # stage-major, each [K, 4] by column
+        nbr_j = [ca.reshape(nbr[N_NEIGHBOURS * 4 * j:N_NEIGHBOURS * 4 * (j + 1)], N_NEIGHBOURS, 4)
                  for j in range(n + 1)]
         b = b0
         cost = ca.SX(0)

@@ -52,7 +52,7 @@ import numpy as np
 from planner.angles import FloatArray
 from planner.config import AirframeConfig
 from planner.models import arc_step, uav_step
-from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS, N_SLOTS
+from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS
 
 HORIZON_S = 3.0
 STEP_S = 0.25
@@ -87,15 +87,15 @@ def predicted_paths(means: FloatArray, inputs: FloatArray, dt_s: float) -> Float
 
 def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
                     keep_m: float) -> FloatArray:
-    """``[M, N+1, K, 4]`` (``K`` = ``N_SLOTS``): for each of ``M`` UAVs (belief means
-    ``means [M, 5]``, warm starts ``inputs [M, N, 3]``), the ``N_NEIGHBOURS`` others whose
-    paths (:func:`predicted_paths`) come nearest its own, each stage's position ``x, y, z`` and
-    the distance ``keep_m`` to keep (see the module docstring); slots beyond the ``M − 1``
-    others, and the geofence's (:func:`planner.envelope.fence_slots`), are unused (far away,
-    distance 0)."""
+    """``[M, N+1, K, 4]`` (``K`` = ``N_NEIGHBOURS``): for each of ``M`` UAVs (belief means
+    ``means [M, 5]``, warm starts ``inputs [M, N, 3]``), the ``K`` others whose paths
+    (:func:`predicted_paths`) come nearest its own, each stage's position ``x, y, z`` and the
+    distance ``keep_m`` to keep (see the module docstring); slots beyond the ``M − 1`` others
+    are unused (far away, distance 0). With a geofence the station gives the last slot to the
+    fence (:func:`planner.envelope.fence_slots`)."""
     path = predicted_paths(means, inputs, dt_s)  # [M, N+1, 3]
     m, n = path.shape[0], path.shape[1] - 1
-    out = np.zeros((m, n + 1, N_SLOTS, 4))
+    out = np.zeros((m, n + 1, N_NEIGHBOURS, 4))
     out[..., :3] = FAR_AWAY_M
     if m < 2:
         return out

@@ -3,10 +3,11 @@
 
 Notation: belief ``b [20]`` (see :mod:`planner.uav_belief`), input ``u [3]``, horizon ``N``,
 ``P_max`` obstacle slots (unused slots are far away and have zero radius), ``K`` =
-``N_SLOTS`` keep-away slots per stage ``[K, 4]``: a point and the distance to keep from it
-(unused slots are far away, distance 0). The first ``N_NEIGHBOURS`` are other UAVs' predicted
-positions at that stage; the last (``FENCE_SLOT``) is the geofence's, a point ``D`` outside the
-fence's nearest boundary point ``q`` along its inward normal ``n`` with the distance ``D + c``:
+``N_NEIGHBOURS`` keep-away slots per stage ``[K, 4]``: a point and the distance to keep from
+it (unused slots are far away, distance 0), other UAVs' predicted positions at that stage; with
+a geofence the last (``FENCE_SLOT``) is the fence's instead (a 3-UAV swarm never fills it with
+a neighbour; a larger one keeps its two nearest others, the guard all of them): a point ``D``
+outside the fence's nearest boundary point ``q`` along its inward normal ``n``, kept ``D + c``:
 ``D + c − ‖p − (q − D n)‖ = c − nᵀ(p − q) + O(|Δ|²/2D)`` for ``p`` ``Δ`` along the boundary,
 the half-plane ``c`` inside the fence's tangent at ``q`` (:func:`planner.envelope.fence_slots`).
 
@@ -46,9 +47,8 @@ from planner.uav_belief import BELIEF_DIM, TRIU
 NB, NU = BELIEF_DIM, 3
 P_MAX = 4
 N_NEIGHBOURS = 3
-#: keep-away slots per stage: the neighbours, then the geofence's
-N_SLOTS = N_NEIGHBOURS + 1
-FENCE_SLOT = N_NEIGHBOURS
+#: with a geofence, the fence's slot (the last: a slot more cost CILQG 5-8 % per solve)
+FENCE_SLOT = N_NEIGHBOURS - 1
 FAR_AWAY_M = 1.0e7
 # constraint scales: 1 m/s of speed, 0.02 rad/s of rate, 0.01 rad of pitch, 1 m of clearance
 _INPUT_SCALE = np.array([1.0, 0.02, 0.02])
@@ -225,14 +225,14 @@ class TrackingProblem:
             rows.append(r + clearance + margin * sigma - dist)
         band = t[THETA["altitude"]]
         rows.append(ca.vertcat(mean[2] - band[1], band[0] - mean[2]) / _ALTITUDE_SCALE)
-        for k in range(N_SLOTS):
+        for k in range(N_NEIGHBOURS):
             q, keep = neighbours[k, :3].T, neighbours[k, 3]
             rows.append(keep - ca.sqrt(ca.sumsqr(mean[:3] - q) + 1e-9))
         return ca.vertcat(*rows)
 
     @cached_property
     def n_constraints(self) -> int:
-        return 10 + P_MAX + N_SLOTS
+        return 10 + P_MAX + N_NEIGHBOURS
 
     def _cost_functions(self, theta: ca.SX | None) -> dict[str, ca.Function]:
         """``stage``, ``terminal`` and ``constraints`` with ``θ`` as their last input (``theta``
@@ -242,7 +242,7 @@ class TrackingProblem:
         bref = ca.SX.sym("bref", NB)
         uref = ca.SX.sym("uref", NU)
         obs = ca.SX.sym("obs", P_MAX, 3)
-        nbr = ca.SX.sym("nbr", N_SLOTS, 4)
+        nbr = ca.SX.sym("nbr", N_NEIGHBOURS, 4)
         t = ca.DM(self.cost_parameters) if theta is None else theta
         w, wu, wn = t[THETA["w"]], t[THETA["w_u"]], t[THETA["w_n"]]
         q1, q2 = t[THETA["q1"]], t[THETA["q2"]]
@@ -355,7 +355,7 @@ class TrackingProblem:
         k, gain, step = ca.SX.sym("k", NU, n), ca.SX.sym("K", NU, NB * n), ca.SX.sym("step")
         b_ref, u_ref = ca.SX.sym("b_ref", NB, n + 1), ca.SX.sym("u_ref", NU, n)
         obs = ca.SX.sym("obs", P_MAX, 3)
-        nbr = ca.SX.sym("nbr", N_SLOTS, 4 * (n + 1))
+        nbr = ca.SX.sym("nbr", N_NEIGHBOURS, 4 * (n + 1))
         b, beliefs, inputs, cost = b0, [b0], [], ca.SX(0)
         for j in range(n):
             u = (u_nom[:, j] + step * k[:, j]
@@ -420,7 +420,7 @@ def _compiled_generic(fn: ca.Function) -> ca.Function:
 
 def no_neighbours(stages: int) -> FloatArray:
     """``[stages, K, 4]`` neighbour slots that are all unused (far away, distance 0)."""
-    out = np.zeros((stages, N_SLOTS, 4))
+    out = np.zeros((stages, N_NEIGHBOURS, 4))
     out[..., :3] = FAR_AWAY_M
     return out
 

@@ -203,8 +203,8 @@ def test_the_separation_barrier_matches_finite_differences(problem: TrackingProb
     assert_position_gradient(problem, b0, b_ref, u, obs, nbr[0])
     rows = np.asarray(problem.functions["constraints"](b0, u, obs, nbr[0])).ravel()
     gap = float(np.linalg.norm(b0[:3] - nbr[0, 0, :3]))
-    assert rows[-4] == pytest.approx(20.0 - gap, abs=1e-6)  # d − ‖p − q‖, the first slot
-    assert max(rows[-3:]) < -1e6  # unused slots (the others, the fence's): far away
+    assert rows[-3] == pytest.approx(20.0 - gap, abs=1e-6)  # d − ‖p − q‖, the first slot
+    assert rows[-2] < -1e6 and rows[-1] < -1e6  # unused slots: far away
 
 
 def test_the_separation_barrier_steers_away_from_a_neighbour(problem: TrackingProblem,

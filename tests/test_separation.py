@@ -134,23 +134,21 @@ def test_neighbour_slots_are_the_nearest_paths_on_the_solvers_grid() -> None:
     """Straight level flight: each path is ``p + V t`` (closed form); each UAV's slots are
     the others nearest its path, nearest first; with fewer others the rest are unused."""
     from planner.separation import neighbour_slots
-    from planner.tracking_problem import FAR_AWAY_M, FENCE_SLOT, N_NEIGHBOURS, N_SLOTS
+    from planner.tracking_problem import FAR_AWAY_M, N_NEIGHBOURS
 
     means = np.array([[0.0, 0.0, 300.0, 0.0, 0.0], [0.0, 30.0, 300.0, 0.0, 0.0],
                       [0.0, -50.0, 300.0, 0.0, 0.0], [0.0, 200.0, 300.0, 0.0, 0.0],
                       [0.0, 100.0, 300.0, 0.0, np.pi / 2]])
     inputs = np.tile([20.0, 0.0, 0.0], (5, 4, 1))
     slots = neighbour_slots(means, inputs, 0.1, 20.0)
-    assert slots.shape == (5, 5, N_SLOTS, 4)
+    assert slots.shape == (5, 5, N_NEIGHBOURS, 4)
     t = 0.1 * np.arange(5)
     # UAV 0: UAV 1 (30 m), UAV 2 (50 m), then UAV 4 (100 m, flying north, away)
     np.testing.assert_allclose(slots[0, :, 0, :2], np.stack([20.0 * t, np.full(5, 30.0)], 1))
     np.testing.assert_allclose(slots[0, :, 1, :2], np.stack([20.0 * t, np.full(5, -50.0)], 1))
     np.testing.assert_allclose(slots[0, :, 2, :2], np.stack([np.zeros(5), 100.0 + 20.0 * t],
                                                             1), atol=1e-12)
-    assert np.all(slots[..., :N_NEIGHBOURS, 3] == 20.0)
-    assert np.all(slots[..., FENCE_SLOT, :3] == FAR_AWAY_M)  # the fence's: the station's to fill
-    assert np.all(slots[..., FENCE_SLOT, 3] == 0.0)
+    assert np.all(slots[..., 3] == 20.0)
     two = neighbour_slots(means[:2], inputs[:2], 0.1, 20.0)
     np.testing.assert_allclose(two[1, :, 0, 1], np.zeros(5))  # UAV 1's one neighbour: UAV 0
     assert np.all(two[:, :, 1:, :3] == FAR_AWAY_M) and np.all(two[:, :, 1:, 3] == 0.0)
