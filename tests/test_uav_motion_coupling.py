@@ -176,15 +176,21 @@ def test_a_steady_wind_is_learnt_not_read_as_navigation_error() -> None:
 def test_a_large_swarm_starts_its_track(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """24 UAVs (bench e2e's swarm): 240 fixes in the init window. Widening the start's prior
     by all of them (heading σ 0.6 rad) made the track diverge (7.1 m RMS, 25 m max over 8 s);
-    capped at ``INIT_WIDEN_MAX`` it starts like the 3-UAV swarm (measured 1.06 / 1.73 m)."""
+    capped at ``INIT_WIDEN_MAX`` it starts like the 3-UAV swarm (measured 1.06 / 1.73 m).
+    Stacked in height, the swarm keeps the paper's 15 m with no guard intervention (on one
+    height, its separation shrunk to 2.4 m, pairs came within 0.7 m)."""
     from swarmtrack.bench_e2e import swarm_scenario_text
     from swarmtrack.offline import simulate
 
     path = tmp_path / "swarm24.toml"
     path.write_text(swarm_scenario_text(24), encoding="utf-8")
-    metrics, _ = simulate(load_scenario(path), duration_s=8.0)
+    scenario = load_scenario(path)
+    metrics, _ = simulate(scenario, duration_s=8.0)
     assert metrics["estimation_error_rms_m"] <= 2.0
     assert metrics["estimation_error_max_m"] <= 4.0
+    assert scenario.formation.separation_min_m == 15.0
+    assert metrics["min_pair_distance_m"] >= 15.0 and metrics["collisions"] == 0, metrics
+    assert metrics["separation_interventions"] == 0, metrics
 
 
 def test_an_extrapolated_belief_counts_for_less() -> None:
