@@ -181,6 +181,9 @@ def inside_fence(xy: FloatArray, polygon: FloatArray, margin_m: float) -> tuple[
 #: the geofence slot's point lies this far outside the fence (m): the row is the tangent
 #: half-plane to |Δ|² / 2D, 0.0125 m at 50 m along the boundary
 FENCE_FAR_M = 1.0e5
+#: an unused slot's point, planner.tracking_problem.FAR_AWAY_M (not imported: the emulators
+#: import this module, and the problem brings CasADi)
+UNUSED_SLOT_M = 1.0e7
 
 
 def fence_slots(positions: FloatArray, polygon: FloatArray, clearance_m: float) -> FloatArray:
@@ -194,10 +197,12 @@ def fence_slots(positions: FloatArray, polygon: FloatArray, clearance_m: float) 
     ``D + c − ‖p − (q − D n)‖ ≤ 0`` (:mod:`planner.tracking_problem`) is then
     ``c − nᵀ(p − q) ≤ 0`` to ``|Δ|² / 2D`` for ``p`` moved ``Δ`` along the tangent: the
     half-plane ``c`` inside the fence's tangent at ``q``, taken afresh at every stage and step
-    (at a reflex vertex the tangent is the one square to the way from it)."""
+    (at a reflex vertex the tangent is the one square to the way from it). A position that is
+    not finite gets an unused slot (far away, distance 0), as a missing neighbour does."""
     pos = np.asarray(positions, dtype=float)
     p = pos.reshape(-1, pos.shape[-1])
-    xy = p[:, :2]
+    finite = np.all(np.isfinite(p[:, :3]), axis=1)
+    xy = np.where(finite[:, None], p[:, :2], 0.0)
     a, ab, inward = _edges(np.asarray(polygon, dtype=float))
     length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
     t = np.clip(np.einsum("ked,ed->ke", xy[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
@@ -215,4 +220,5 @@ def fence_slots(positions: FloatArray, polygon: FloatArray, clearance_m: float) 
     out[:, :2] = foot - FENCE_FAR_M * normal
     out[:, 2] = p[:, 2]
     out[:, 3] = FENCE_FAR_M + clearance_m
+    out[~finite] = (UNUSED_SLOT_M, UNUSED_SLOT_M, UNUSED_SLOT_M, 0.0)
     return out.reshape(*pos.shape[:-1], 4)

@@ -16,9 +16,10 @@ The optimiser maximises ``log det`` of the position Fisher information over the 
 
 subject to: every ``|a_i| ≤ α⁺/2 − margin`` (target in every HFOV), ``R_min ≤ R ≤ R_max``, the
 outer pair within the communication radius (``2R \\sin α ≤ R⁺ − margin``), neighbours at least
-``d_sep`` plus a margin apart in 3-D, chord and height difference (``separation_min_m +
-separation_margin_m``: slots exactly at the minimum are broken by any flying error; a swarm
-stacked in height may stand closer along the arc), and every reference clear of every obstacle.
+``d_sep`` plus a margin apart (``separation_min_m + separation_margin_m``: slots exactly at the
+minimum are broken by any flying error), both in 3-D, chord and height difference (a swarm
+stacked in height may stand closer along the arc, and its link spans the heights too), and
+every reference clear of every obstacle.
 Obstacles are checked over a preview of the predicted track longer than the horizon, with an
 allowance ``v τ`` that shrinks to zero at the present (``τ`` = time ahead, ``v`` = how fast
 the formation may move), so the formation starts to turn or shrink early instead of jumping.
@@ -269,6 +270,22 @@ class Constraint:
 
 
 @lru_cache(maxsize=64)
+def _height_gaps(altitudes_m: tuple[float, ...]) -> tuple[FloatArray, FloatArray]:
+    """Per gap ``k`` (index ``k``, UAVs ``k`` places apart along the arc), the least and the
+    largest height difference of such a pair: ``([I], [I])``, index 0 unused."""
+    count = len(altitudes_m)
+    offs = slot_offsets(count)
+    arc = np.rint((offs + 1.0) * (count - 1) / 2).astype(int)  # each UAV's place along the arc
+    alt = np.asarray(altitudes_m, float)
+    least, most = np.full(count, np.inf), np.zeros(count)
+    for i in range(count):
+        for j in range(i + 1, count):
+            k = abs(int(arc[i] - arc[j]))
+            dz = abs(float(alt[i] - alt[j]))
+            least[k], most[k] = min(least[k], dz), max(most[k], dz)
+    return least, most
+
+
 def separation_gaps(altitudes_m: tuple[float, ...], required_m: float,
                     chords_grow: bool = True) -> tuple[tuple[int, float], ...]:
     """The separation rows' pairs: ``(k, dz)`` for each gap ``k`` (UAVs ``k`` slots apart along
@@ -278,18 +295,10 @@ def separation_gaps(altitudes_m: tuple[float, ...], required_m: float,
     (that pair's chord is shorter, so its row is met first). One height for all: ``((1, 0),)``,
     the neighbours' row; a swarm stacked in layers ``required_m`` apart: the gaps between UAVs
     of one layer only."""
-    count = len(altitudes_m)
-    offs = slot_offsets(count)
-    arc = np.rint((offs + 1.0) * (count - 1) / 2).astype(int)  # each UAV's place along the arc
-    alt = np.asarray(altitudes_m, float)
-    least = np.full(count, np.inf)  # per gap k (index k), the least |Δz| of a pair k apart
-    for i in range(count):
-        for j in range(i + 1, count):
-            k = abs(int(arc[i] - arc[j]))
-            least[k] = min(least[k], abs(float(alt[i] - alt[j])))
+    least, _ = _height_gaps(altitudes_m)
     out: list[tuple[int, float]] = []
     bound = required_m
-    for k in range(1, count):
+    for k in range(1, len(altitudes_m)):
         if least[k] < bound:
             out.append((k, float(least[k])))
             if chords_grow:
@@ -297,14 +306,26 @@ def separation_gaps(altitudes_m: tuple[float, ...], required_m: float,
     return tuple(out)
 
 
+def link_gaps(altitudes_m: tuple[float, ...], limit_m: float,
+              chord_max_m: FloatArray) -> tuple[tuple[int, float], ...]:
+    """The link rows' pairs: ``(k, dz)`` with ``dz`` the largest height difference of a pair
+    ``k`` apart along the arc: always the outer pair's gap ``I − 1`` (the paper's row), and
+    every other gap whose pair could be farther apart than ``limit_m`` within the bounds
+    (``chord_max_m [I]``: each gap's longest chord there)."""
+    _, most = _height_gaps(altitudes_m)
+    count = len(altitudes_m)
+    return tuple((k, float(most[k])) for k in range(1, count)
+                 if k == count - 1 or chord_max_m[k] ** 2 + most[k] ** 2 > limit_m**2)
+
+
 def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
                           radar: RadarConfig, preview: FloatArray, preview_tau_s: FloatArray,
                           obstacles: list[ObstacleConfig], slew_mps: float,
                           altitudes_m: FloatArray | None = None) -> Constraint:
     """All constraints of docs/design.md#configuration-optimisation at ``params = (α, R, δ)`` (``g
-    ≥ 0`` is feasible). Separation is in 3-D: UAVs at their own heights ``altitudes_m``
-    (``[I]``, default one height) are apart by the chord between their slots and their height
-    difference (:func:`separation_gaps`)."""
+    ≥ 0`` is feasible). Separation and the link are in 3-D: UAVs at their own heights
+    ``altitudes_m`` (``[I]``, default one height) are apart by the chord between their slots
+    and their height difference (:func:`separation_gaps`, :func:`link_gaps`)."""
     alpha, rng, delta = (float(v) for v in params)
     names: list[str] = []
     half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
@@ -324,21 +345,33 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
         row_jacs.append(jac)
     names += ["hfov"] * sum(len(r) for r in rows)
     if count >= 2:
+        heights = tuple((np.zeros(count) if altitudes_m is None
+                         else np.asarray(altitudes_m, float)).tolist())
         lim = cfg.comm_radius_m - cfg.comm_margin_m
-        rows.append(np.array([lim - 2 * rng * np.sin(alpha)]))
-        row_jacs.append(np.array([[-2 * rng * np.cos(alpha), -2 * np.sin(alpha), 0.0]]))
-        names.append("comm_radius")
         required = cfg.separation_min_m + cfg.separation_margin_m
-        heights = np.zeros(count) if altitudes_m is None else np.asarray(altitudes_m, float)
-        for gap, dz in separation_gaps(tuple(heights.tolist()), required, half <= 0.5 * np.pi):
-            # the pair ``gap`` slots apart along the arc and ``dz`` apart in height:
-            # √(c² + dz²) − d_req with the chord c = 2R sin(gap α / (I − 1))
+
+        def chord(gap: int) -> tuple[float, FloatArray]:
+            # c = 2R sin(gap α / (I − 1)) of the pair gap places apart, and ∂c/∂(α, R, δ)
             ang = gap * alpha / (count - 1)
-            chord = 2 * rng * np.sin(ang)
-            apart = max(float(np.hypot(chord, dz)), 1e-9)
-            rows.append(np.array([apart - required]))
-            row_jacs.append(chord / apart * np.array(
-                [[2 * rng * np.cos(ang) * gap / (count - 1), 2 * np.sin(ang), 0.0]]))
+            return 2 * rng * np.sin(ang), np.array(
+                [2 * rng * np.cos(ang) * gap / (count - 1), 2 * np.sin(ang), 0.0])
+
+        spread_max = max(0.5 * radar.hfov_rad - cfg.hfov_margin_rad, 0.0)
+        chord_max = 2 * cfg.range_max_m * np.sin(np.minimum(
+            np.arange(count) * spread_max / (count - 1), 0.5 * np.pi))
+        # in 3-D, with dz the pair's height difference: √(c² + dz²) ≤ lim as
+        # √(lim² − dz²) − c ≥ 0, and √(c² + dz²) ≥ d_req as c − √(d_req² − dz²) ≥ 0 (both
+        # the paper's rows at dz = 0, with a gradient at c = 0 too)
+        for gap, dz in link_gaps(heights, lim, chord_max):
+            span, dc = chord(gap)
+            room = float(np.sqrt(lim**2 - dz**2)) if dz < lim else lim - dz
+            rows.append(np.array([room - span]))
+            row_jacs.append(-dc[None])
+            names.append("comm_radius")
+        for gap, dz in separation_gaps(heights, required, spread_max <= 0.5 * np.pi):
+            span, dc = chord(gap)
+            rows.append(np.array([span - float(np.sqrt(required**2 - dz**2))]))
+            row_jacs.append(dc[None])
             names.append("separation")
     if obstacles:
         a = delta + offs * alpha  # [I]

@@ -37,7 +37,8 @@ owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a closing pa
 paper's speeds.
 
 Before that, CILQG keeps the minimum itself (:func:`neighbour_slots`): each UAV's problem
-carries, per stage ``j`` of its horizon, the ``K`` other UAVs nearest its path — their means
+carries, per stage ``j`` of its horizon, the ``K`` other UAVs nearest its path (``K − 1``
+with a geofence, whose slot is the last) — their means
 ``q_k(t_j)`` flown by Euler steps of the UAV model under their warm starts (the inputs each
 will be solved from, so every path is on the solver's own time grid) — and a barrier on
 ``d_min − ‖p(t_j) − q_k(t_j)‖`` (:mod:`planner.tracking_problem`). The barrier is on the

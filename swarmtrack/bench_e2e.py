@@ -51,6 +51,8 @@ LOWEST_LAYER_M = 100.0
 #: layers and one layer's neighbours this many d_req apart: at exactly d_req, UAVs nearly above
 #: each other came to 15.05 m of the 15 m minimum (24 UAVs, 20 s offline, altitudes ±2.7 m)
 LAYER_SPACING = 1.25
+#: a stacked swarm's link spans its widest pair, the margin and this for the flying error (m)
+LINK_SPARE_M = 5.0
 
 
 def swarm_scenario_text(count: int, base: str = "paper") -> str:
@@ -63,30 +65,42 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
     separation_margin_m``), the UAV at arc place ``p`` in layer ``p mod L``, with ``L`` the
     fewest that put one layer's neighbours ``1.25 d_req`` apart on the widest arc (the
     formation's separation is 3-D, :func:`planner.formation.separation_gaps`), so the base's
-    separation holds at every size.
-    The layers are centred on 300 m, the lowest no lower than ``LOWEST_LAYER_M``. One layer:
-    altitudes ``300 + i`` m, as the paper's."""
+    separation holds at every size. The layers are centred on 300 m, the lowest no lower than
+    ``LOWEST_LAYER_M``. A stack is taller than the base's link allows (24 UAVs: 175 m of
+    height), and the link is 3-D too (:func:`planner.formation.link_gaps`): ``comm_radius_m``
+    becomes the stack's widest pair (on the widest arc, or the start's if wider) plus
+    ``comm_margin_m`` and ``LINK_SPARE_M`` where that is more than the base's. One layer:
+    altitudes ``300 + i`` m, as the paper's, and the base's link."""
     raw = tomllib.loads(resolve_scenario_path(base).read_text(encoding="utf-8"))
     form = raw["formation"]
     spread = float(form["alpha_rad"])
     r = float(form["range_m"])
     layers = swarm_layers(count, raw)
-    required = _required_m(form)
+    step = LAYER_SPACING * _required_m(form)
+    offsets = slot_offsets(count)
+    places = np.rint((offsets + 1.0) * (count - 1) / 2) if count > 1 else np.zeros(1)
+    heights = (300.0 + np.arange(count) if layers == 1 else
+               max(300.0 - step * (layers // 2), LOWEST_LAYER_M) + step * (places % layers))
     lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
+    if layers > 1:
+        # the widest arc the formation may fly, or the scenario's start if that is wider
+        a = offsets * max(_widest_rad(raw), spread)
+        rng = max(float(form["range_max_m"]), r)
+        slots = np.stack([rng * np.sin(a), -rng * np.cos(a), heights], axis=1)
+        widest_pair = float(np.max(np.linalg.norm(slots[:, None] - slots[None], axis=2)))
+        link = widest_pair + float(form.get("comm_margin_m", 0.0)) + LINK_SPARE_M
+        if link > float(form["comm_radius_m"]):
+            lines = [f"comm_radius_m = {math.ceil(link):.1f}"
+                     if ln.startswith("comm_radius_m") else ln for ln in lines]
     cut = next(i for i, ln in enumerate(lines) if ln.strip() == "[[uavs]]")
     head = [ln for ln in lines[:cut] if not ln.startswith("name = ")]
     head.insert(next(i for i, ln in enumerate(head) if ln.strip() == "[scenario]") + 1,
                 f'name = "swarm{count}"')
     out = head
-    offsets = slot_offsets(count)
     for i, offset in enumerate(offsets):  # UAV i in formation slot i
-        a = float(offset) * spread
-        x, y = r * math.sin(a), -r * math.cos(a)
-        place = round((float(offset) + 1.0) * (count - 1) / 2) if count > 1 else 0
-        step = LAYER_SPACING * required
-        z = 300.0 + i if layers == 1 else \
-            max(300.0 - step * (layers // 2), LOWEST_LAYER_M) + step * (place % layers)
-        out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {z:.1f}]",
+        a_i = float(offset) * spread
+        x, y = r * math.sin(a_i), -r * math.cos(a_i)
+        out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {float(heights[i]):.1f}]",
                 "initial_speed_mps = 20.0"]
     return "\n".join(out) + "\n"
 
@@ -95,14 +109,20 @@ def _required_m(form: dict[str, Any]) -> float:
     return float(form.get("separation_min_m", 20.0)) + float(form.get("separation_margin_m", 5.0))
 
 
+def _widest_rad(raw: dict[str, Any]) -> float:
+    """The widest spread α the base scenario's formation may take (HFOV margin, link)."""
+    form, radar = raw["formation"], raw["radar"]
+    return min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
+               math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
+                                         - float(form.get("comm_margin_m", 0.0)))
+                             / float(form["range_max_m"]))))
+
+
 def swarm_layers(count: int, raw: dict[str, Any]) -> int:
     """Height layers of a ``count``-UAV swarm on the scenario ``raw``'s widest arc
     (:func:`swarm_scenario_text`)."""
-    form, radar = raw["formation"], raw["radar"]
-    widest = min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
-                 math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
-                                           - float(form.get("comm_margin_m", 0.0)))
-                               / float(form["range_max_m"]))))
+    form = raw["formation"]
+    widest = _widest_rad(raw)
     required = _required_m(form)
     for layers in range(1, count):
         if 2 * float(form["range_max_m"]) * math.sin(layers * widest / (count - 1)) \

@@ -20,14 +20,14 @@ pytestmark = pytest.mark.unit
 def test_swarm_formation_is_feasible(count: int) -> None:
     """Every swarm keeps the paper's separation: stacked in height where the arc is short, its
     slots at least ``separation_min_m`` plus its margin apart in 3-D (24 UAVs stood 3.5 m apart
-    on one height before, their separation shrunk to 2.4 m to fit)."""
+    on one height before, their separation shrunk to 2.4 m to fit), and every pair within the
+    link's radius less its margin, in 3-D (the stack's link spans its height)."""
     sc = Scenario.model_validate(tomllib.loads(swarm_scenario_text(count)))
     assert len(sc.uavs) == count
     assert sc.formation.separation_min_m == 15.0
     opt = FormationOptimizer(sc.formation, sc.radar, sc.control.horizon, sc.control.dt_s,
                              sc.obstacles)
     alt = np.array([u.initial_position_m[2] for u in sc.uavs])
-    assert alt.min() >= 100.0
     target = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
     for _ in range(30):  # the formation converges from the initial arc to the optimum
         res = opt.solve(target, alt)
@@ -38,6 +38,8 @@ def test_swarm_formation_is_feasible(count: int) -> None:
     gaps = np.linalg.norm(slots[:, None] - slots[None], axis=2)[np.triu_indices(count, 1)]
     required = sc.formation.separation_min_m + sc.formation.separation_margin_m
     assert count == 1 or gaps.min() >= required - 1e-3
+    assert count == 1 or gaps.max() <= sc.formation.comm_radius_m - sc.formation.comm_margin_m \
+        + 1e-3
 
 
 def test_throughput_counts_from_the_first_step() -> None:

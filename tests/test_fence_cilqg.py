@@ -9,7 +9,13 @@ import pytest
 
 from planner.cilqg import CILQG
 from planner.envelope import FENCE_FAR_M, fence_slots
-from planner.tracking_problem import FENCE_SLOT, TrackingProblem, no_neighbours, obstacle_array
+from planner.tracking_problem import (
+    FAR_AWAY_M,
+    FENCE_SLOT,
+    TrackingProblem,
+    no_neighbours,
+    obstacle_array,
+)
 from tests.support.cilqg_cases import assert_position_gradient, tracking_instance
 
 pytestmark = pytest.mark.unit
@@ -49,6 +55,9 @@ def test_the_fence_slot_is_the_tangent_half_plane(p: tuple[float, float, float],
     shaped = fence_slots(np.tile(p_m, (2, 3, 1)), BOX, 20.0)
     assert shaped.shape == (2, 3, 4)
     np.testing.assert_array_equal(shaped[1, 2], slot)
+    lost = fence_slots(np.array([[np.nan, 1.0, 300.0], list(p)]), BOX, 20.0)
+    assert lost[0, 3] == 0.0 and lost[0, 0] == FAR_AWAY_M  # unused, as no neighbour
+    np.testing.assert_array_equal(lost[1], slot)
 
 
 def _fence_left(b_ref: np.ndarray, side_m: float) -> np.ndarray:

@@ -14,6 +14,7 @@ from planner.formation import (
     fim_logdet,
     formation_angles,
     formation_constraints,
+    link_gaps,
     predict_track,
     reference_inputs,
     reference_states,
@@ -95,41 +96,99 @@ def test_constraint_jacobian_matches_finite_differences() -> None:
         np.testing.assert_allclose(c.jacobian[:, k], fd, rtol=1e-4, atol=1e-6)
 
 
-def test_separation_is_kept_in_three_dimensions() -> None:
-    """Neighbours along the arc at one height: one row, the neighbours' chord. A swarm stacked
-    in layers 25 m apart (UAV at arc place p in layer p mod 4): rows only for the gaps between
-    UAVs of one layer (4 apart along the arc), since a pair 25 m apart in height is clear of a
-    20 m requirement. Each row's value is the slots' 3-D distance less the requirement, and its
-    Jacobian matches finite differences."""
-    assert separation_gaps((300.0, 301.0, 302.0), 20.0) == ((1, 1.0),)
-    count = 12
-    places = np.rint((slot_offsets(count) + 1) * (count - 1) / 2).astype(int)
-    alt = 300.0 + 25.0 * (places % 4)
-    assert separation_gaps(tuple(alt.tolist()), 20.0) == ((4, 0.0),)
-    tilted = alt + np.where(places == 5, 3.0, 0.0)  # one UAV 3 m up: its layer's pairs 3 m apart
-    assert separation_gaps(tuple(tilted.tolist()), 20.0) == ((4, 0.0),)
-    assert separation_gaps(tuple(tilted.tolist()), 20.0, chords_grow=False) == ((4, 0.0),
-                                                                              (8, 0.0))
+def _rows(count: int, alt: np.ndarray, p: np.ndarray):  # type: ignore[no-untyped-def]
+    """The paper's constraints (separation 15 + 5 m, link 100 − 4 m) of ``count`` UAVs at
+    heights ``alt`` in the configuration ``p``, and the slots' 3-D pair distances."""
     s, cfg = _paper(separation_min_m=15.0, separation_margin_m=5.0)
-    x = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
     opt = FormationOptimizer(cfg, s.radar, 4, 0.1)
-    preview, taus = opt._preview(x)
-    p = np.array([0.3, 80.0, 0.02])
+    preview, taus = opt._preview(np.array([0.0, 0.0, 0.0, 20.0, 0.0]))
 
     def g(q):  # type: ignore[no-untyped-def]
         return formation_constraints(q, count, cfg, s.radar, preview, taus, [], 3.0, alt)
 
-    c = g(p)
-    sep = [k for k, n in enumerate(c.names) if n == "separation"]
     a = formation_angles(p[0], p[2], count)
     slots = np.stack([p[1] * np.sin(a), -p[1] * np.cos(a), alt], axis=1)
-    d = np.linalg.norm(slots[:, None] - slots[None], axis=2)[np.triu_indices(count, 1)]
-    assert len(sep) == 1 and c.values[sep[0]] == pytest.approx(d.min() - 20.0, abs=1e-9)
+    return g, np.linalg.norm(slots[:, None] - slots[None], axis=2)[np.triu_indices(count, 1)]
+
+
+def _assert_jacobian(g, p: np.ndarray) -> None:  # type: ignore[no-untyped-def]
+    c = g(p)
     for k, step in enumerate([1e-7, 1e-5, 1e-7]):
         e = np.zeros(3)
         e[k] = step
         fd = (g(p + e).values - g(p - e).values) / (2 * step)
         np.testing.assert_allclose(c.jacobian[:, k], fd, rtol=1e-4, atol=1e-6)
+
+
+def _by_place(count: int, heights: list[float]) -> np.ndarray:
+    """Each UAV's height given the heights by arc place (UAV i sits at slot i)."""
+    places = np.rint((slot_offsets(count) + 1) * (count - 1) / 2).astype(int)
+    return np.asarray(heights, float)[places]
+
+
+def test_separation_is_kept_in_three_dimensions() -> None:
+    """Neighbours along the arc at one height: one row, the neighbours' chord. A swarm stacked
+    in layers 25 m apart (UAV at arc place p in layer p mod 4): rows only for the gaps between
+    UAVs of one layer (4 apart along the arc), since a pair 25 m apart in height is clear of a
+    20 m requirement; its row is then the slots' least 3-D distance less the requirement. Four
+    UAVs at 300, 310, 300, 312 m along the arc: the neighbours' row is their least height
+    difference's (10 m, the chord must make up √(20² − 10²)), the pair two apart is at one
+    height, the outer pair 12 m apart is dominated while chords grow. Jacobians against finite
+    differences, at one height and 10 m apart."""
+    assert separation_gaps((300.0, 301.0, 302.0), 20.0) == ((1, 1.0),)
+    count = 12
+    places = np.rint((slot_offsets(count) + 1) * (count - 1) / 2).astype(int)
+    alt = 300.0 + 25.0 * (places % 4)
+    assert separation_gaps(tuple(alt.tolist()), 20.0) == ((4, 0.0),)
+    p = np.array([0.3, 80.0, 0.02])
+    g, d = _rows(count, alt, p)
+    c = g(p)
+    sep = [k for k, n in enumerate(c.names) if n == "separation"]
+    assert len(sep) == 1 and c.values[sep[0]] == pytest.approx(d.min() - 20.0, abs=1e-9)
+    _assert_jacobian(g, p)
+    four = _by_place(4, [300.0, 310.0, 300.0, 312.0])
+    assert separation_gaps(tuple(four.tolist()), 20.0) == ((1, 10.0), (2, 0.0))
+    assert separation_gaps(tuple(four.tolist()), 20.0, chords_grow=False) == (
+        (1, 10.0), (2, 0.0), (3, 12.0))
+    q = np.array([0.3, 60.0, 0.0])  # neighbours 12.0 m apart along the arc, 15.6 m in 3-D
+    g4, d4 = _rows(4, four, q)
+    rows = g4(q)
+    sep = np.array([v for v, n in zip(rows.values, rows.names, strict=True) if n == "separation"])
+    chord = 2 * 60.0 * np.sin(0.1)
+    np.testing.assert_allclose(sep, [chord - np.sqrt(300.0), 2 * 60.0 * np.sin(0.2) - 20.0])
+    assert (np.min(sep) < 0) == (d4.min() < 20.0)
+    _assert_jacobian(g4, q)
+
+
+def test_the_link_is_kept_in_three_dimensions() -> None:
+    """The outer pair's row is the paper's at one height (``R⁺ − margin − 2R sin α``); an
+    inner gap gets a row of its own only if its pair could pass the 96 m limit within the
+    bounds (the UAV second along the arc 95 m above the rest: its pairs one and two places
+    apart, √(26.8² + 95²) and √(53² + 95²) m at the widest arc; 75 m above: neither); on a
+    stack of four 25 m layers the rows are all met exactly when every pair's 3-D distance is
+    within the limit, on both sides of it."""
+    g, _ = _rows(3, np.full(3, 300.0), np.array([0.4, 100.0, 0.0]))
+    c = g(np.array([0.4, 100.0, 0.0]))
+    link = [v for v, n in zip(c.values, c.names, strict=True) if n == "comm_radius"]
+    assert link == [pytest.approx(96.0 - 200.0 * np.sin(0.4))]
+    widest = 2 * 100.0 * np.sin(np.arange(4) * 0.4036 / 3)
+    for up, expect in ((95.0, ((1, 95.0), (2, 95.0), (3, 0.0))), (75.0, ((3, 0.0),))):
+        alt4 = tuple(_by_place(4, [300.0, 300.0 + up, 300.0, 300.0]).tolist())
+        assert link_gaps(alt4, 96.0, widest) == expect
+    count = 12
+    places = np.rint((slot_offsets(count) + 1) * (count - 1) / 2).astype(int)
+    alt = 300.0 + 25.0 * (places % 4)  # 4 layers, 75 m of height
+    met = []
+    for p in ([0.40, 100.0, 0.0], [0.30, 80.0, 0.1], [0.35, 95.0, -0.1], [0.2, 60.0, 0.0]):
+        q = np.array(p)
+        g, d = _rows(count, alt, q)
+        c = g(q)
+        link = np.array([v for v, n in zip(c.values, c.names, strict=True)
+                         if n == "comm_radius"])
+        assert (link.min() >= 0) == (d.max() <= 96.0), (p, link.min(), d.max())
+        met.append(bool(link.min() >= 0))
+        _assert_jacobian(g, q)
+    assert any(met) and not all(met)
 
 
 def test_optimiser_returns_case1_for_the_paper() -> None:
