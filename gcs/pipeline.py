@@ -717,12 +717,12 @@ class TrackingPipeline:
         lo, hi = self.problem.input_bounds
         warm = np.clip(np.stack([w if w is not None else u for _, _, u, w in problems]), lo, hi)
         means = np.stack([p[0][:5] for p in problems])
+        paths = predicted_paths(means, warm, self.problem.dt_s)
         neighbours = neighbour_slots(means, warm, self.problem.dt_s,
-                                     self.scenario.formation.separation_min_m)
+                                     self.scenario.formation.separation_min_m, paths)
         if self.fence is not None:
-            neighbours[:, :, FENCE_SLOT] = fence_slots(
-                predicted_paths(means, warm, self.problem.dt_s), self.fence,
-                self.scenario.envelope.geofence_clearance_m)
+            neighbours[:, :, FENCE_SLOT] = fence_slots(paths, self.fence,
+                                                       self.scenario.envelope.geofence_clearance_m)
         if self.batch is None:
             results, times = [], []
             for slot, (b0, b_ref, u_ref, _) in enumerate(problems):

@@ -116,14 +116,23 @@ def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return a, ab, left if area2 > 0.0 else -left
 
 
-def boundary_distance(p: FloatArray, polygon: FloatArray) -> FloatArray:
-    """Each point's ``p [K, 2]`` distance to the boundary of ``polygon [E, 2]``: ``[K]``."""
+def _nearest_boundary(p: FloatArray, polygon: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                     np.ndarray]:
+    """Each point's ``p [K, 2]`` nearest boundary point of ``polygon [E, 2]`` ``[K, 2]``, its
+    distance ``[K]`` and the edge it lies on ``[K]``."""
     a, ab, _ = _edges(polygon)
     length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
     t = np.clip(np.einsum("ked,ed->ke", p[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
-    q = a[None] + t[..., None] * ab[None]
-    out: FloatArray = np.sqrt(np.min(np.sum((p[:, None, :] - q) ** 2, axis=2), axis=1))
-    return out
+    q = a[None] + t[..., None] * ab[None]  # [K, E, 2]
+    d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
+    e = np.argmin(d2, axis=1)
+    rows = np.arange(len(p))
+    return q[rows, e], np.sqrt(d2[rows, e]), e
+
+
+def boundary_distance(p: FloatArray, polygon: FloatArray) -> FloatArray:
+    """Each point's ``p [K, 2]`` distance to the boundary of ``polygon [E, 2]``: ``[K]``."""
+    return _nearest_boundary(p, polygon)[1]
 
 
 def inside_fence(xy: FloatArray, polygon: FloatArray, margin_m: float) -> tuple[FloatArray,
@@ -203,16 +212,10 @@ def fence_slots(positions: FloatArray, polygon: FloatArray, clearance_m: float) 
     p = pos.reshape(-1, pos.shape[-1])
     finite = np.all(np.isfinite(p[:, :3]), axis=1)
     xy = np.where(finite[:, None], p[:, :2], 0.0)
-    a, ab, inward = _edges(np.asarray(polygon, dtype=float))
-    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-24)
-    t = np.clip(np.einsum("ked,ed->ke", xy[:, None, :] - a[None], ab) / length2, 0.0, 1.0)
-    q = a[None] + t[..., None] * ab[None]  # [K, E, 2]
-    d2 = np.sum((xy[:, None, :] - q) ** 2, axis=2)
-    e = np.argmin(d2, axis=1)
-    rows = np.arange(len(xy))
-    foot = q[rows, e]
+    poly = np.asarray(polygon, dtype=float)
+    inward = _edges(poly)[2]
+    foot, dist, e = _nearest_boundary(xy, poly)
     away = xy - foot
-    dist = np.sqrt(d2[rows, e])
     sign = np.where(inside_polygon(xy, polygon), 1.0, -1.0)
     normal = np.where((dist > 1e-6)[:, None],
                       sign[:, None] * away / np.maximum(dist, 1e-12)[:, None], inward[e])

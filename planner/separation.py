@@ -87,14 +87,15 @@ def predicted_paths(means: FloatArray, inputs: FloatArray, dt_s: float) -> Float
 
 
 def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
-                    keep_m: float) -> FloatArray:
+                    keep_m: float, paths: FloatArray | None = None) -> FloatArray:
     """``[M, N+1, K, 4]`` (``K`` = ``N_NEIGHBOURS``): for each of ``M`` UAVs (belief means
     ``means [M, 5]``, warm starts ``inputs [M, N, 3]``), the ``K`` others whose paths
     (:func:`predicted_paths`) come nearest its own, each stage's position ``x, y, z`` and the
     distance ``keep_m`` to keep (see the module docstring); slots beyond the ``M − 1`` others
     are unused (far away, distance 0). With a geofence the station gives the last slot to the
-    fence (:func:`planner.envelope.fence_slots`)."""
-    path = predicted_paths(means, inputs, dt_s)  # [M, N+1, 3]
+    fence (:func:`planner.envelope.fence_slots`). ``paths``: :func:`predicted_paths` of the
+    same, if the caller has them."""
+    path = predicted_paths(means, inputs, dt_s) if paths is None else paths  # [M, N+1, 3]
     m, n = path.shape[0], path.shape[1] - 1
     out = np.zeros((m, n + 1, N_NEIGHBOURS, 4))
     out[..., :3] = FAR_AWAY_M
