@@ -11,9 +11,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
+from planner.assignment import best_assignment, reassigned
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
 from planner.envelope import (
@@ -123,6 +125,10 @@ class TrackingPipeline:
         self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
         self.separation_interventions = 0
+        # the UAVs in slot order (planner.assignment), and how often that order changed
+        self.slot_ids: list[int] = []
+        self.slot_reassignments = 0
+        self.slots_pending = True  # the next formation assigns every slot, not only if better
         fence = scenario.envelope.geofence_xy_m
         self.fence: FloatArray | None = np.array(fence, dtype=float) if fence else None
         self.geofence_clamps = 0  # UAV-steps whose references the fence moved
@@ -349,7 +355,10 @@ class TrackingPipeline:
         formation; each belief at ``t_s``), from the target estimate predicted from the last
         fusion instant to ``t_s``; ``dt_s`` is the time since the last step."""
         t1 = time.perf_counter()
-        ids = sorted(uav_beliefs)
+        members = sorted(uav_beliefs)
+        if sorted(self.slot_ids) != members:  # a new swarm: every slot assigned anew
+            self.slot_ids, self.slots_pending = members, True
+        ids = list(self.slot_ids)
         out = StepOutput({}, {}, None, None, None)
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         n = self.problem.horizon
@@ -399,6 +408,10 @@ class TrackingPipeline:
                       for o in self.obstacles if o.height_m >= float(np.min(alt))]
         margin_m = self.scenario.formation.obstacle_margin_m
         self._keep_in(refs, in_the_way, margin_m, count=True)
+        if region is None and self.orbit is None and (
+                self.slots_pending or self.phase not in (Phase.TRACK, Phase.HOLD)):
+            ids = self._assign_slots(ids, uav_beliefs, refs, alt, self.slots_pending)
+            self.slots_pending = False
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
@@ -429,6 +442,32 @@ class TrackingPipeline:
             out.references[i] = refs[0, slot, :]
         self.last_commands.update(out.commands)
         return out
+
+    def _assign_slots(self, ids: list[int],
+                      uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], refs: FloatArray,
+                      alt: FloatArray, fresh: bool) -> list[int]:
+        """The UAVs ``ids`` in slot order for the slots of ``refs [N+1, I, 5]``
+        (:mod:`planner.assignment`): the least-squares assignment within height layers,
+        taken for a new swarm, or while assembling when clearly better than the one flown.
+        A UAV given another slot starts its assembly afresh from where it is, and each
+        slot's references are put at its new UAV's height."""
+        positions = np.array([uav_beliefs[i][0][:3] for i in ids])
+        layer_m = 0.5 * self.scenario.formation.separation_min_m
+        if fresh:
+            order: NDArray[np.int64] | None = best_assignment(positions, refs[0, :, :3], alt,
+                                                              layer_m)[0]
+        else:
+            order = reassigned(positions, refs[0, :, :3], alt, layer_m)
+        if order is None or np.array_equal(order, np.arange(len(ids))):
+            return ids
+        new = [ids[int(j)] for j in order]
+        refs[..., 2] = np.clip(refs[..., 2] + (alt[order] - alt)[None, :], *self.altitude_band)
+        for old, i in zip(ids, new, strict=True):
+            if old != i:
+                self.assembly.pop(i, None)
+        self.slot_ids = new
+        self.slot_reassignments += 1
+        return new
 
     def _keep_in(self, refs: FloatArray, in_the_way: list[tuple[float, float, float]],
                  margin_m: float, count: bool) -> None:

@@ -19,10 +19,14 @@ def _phases(rec_phase: list[float], t: list[float]) -> list[tuple[float, str]]:
     return [(round(t0, 1), name) for name, t0, _ in phase_spans(t, rec_phase)]
 
 
-def test_a_target_600_m_off_cued_300_m_wrong_is_found_then_tracked() -> None:
+@pytest.mark.parametrize("seed", [None, 12])
+def test_a_target_600_m_off_cued_300_m_wrong_is_found_then_tracked(seed: int | None) -> None:
+    """Seed 12 came out of the sweep with UAV 3 behind UAV 1 in the lane to its slot: by UAV
+    number it had to pass, the separation guard held it back, and it never assembled
+    (tracking 32 m RMS) until the slots were assigned by position (planner.assignment)."""
     sc = with_overrides(PAPER, ["target.initial_xy_m=[0.0, -700.0]",
                                 "target.cue_xy_m=[212.0, -912.0]", "target.cue_sigma_m=300.0"])
-    metrics, rec = simulate(sc, duration_s=90.0)
+    metrics, rec = simulate(sc, duration_s=90.0, seed=seed)
     phases = _phases(rec.phase, rec.t_s)
     print("far target:", phases, {k: metrics[k] for k in (
         "acquisition_s", "assembly_s", "estimation_error_rms_m", "tracking_error_rms_m",

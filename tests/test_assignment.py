@@ -1,0 +1,62 @@
+"""Which UAV flies to which slot (planner.assignment): the least-squares assignment against
+every permutation, height layers kept, and the hysteresis that keeps a swarm near its slots."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from planner.assignment import KEEP_M2, assignment_costs, best_assignment, reassigned
+
+pytestmark = pytest.mark.unit
+
+
+def test_the_assignment_is_the_cheapest_permutation() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        p = rng.uniform(-200, 200, (5, 3))
+        s = rng.uniform(-200, 200, (5, 3))
+        alt = s[:, 2] + rng.uniform(-1, 1, 5)  # one layer
+        order, cost = best_assignment(p, s, alt, layer_m=500.0)
+        brute = min(sum(float(np.sum((p[perm[k]] - s[k]) ** 2)) for k in range(5))
+                    for perm in itertools.permutations(range(5)))
+        assert cost == pytest.approx(brute, rel=1e-12)
+        assert sorted(order.tolist()) == list(range(5))
+        assert cost == pytest.approx(sum(float(np.sum((p[order[k]] - s[k]) ** 2))
+                                         for k in range(5)))
+
+
+def test_a_uav_behind_another_in_its_lane_takes_the_rear_slot() -> None:
+    """The case that found it (a cued acquisition, seed 12): slots along the lane at −38, 0
+    and +40 m, UAV 0 at −35, UAV 2 at −55 behind it, flown by number UAV 2 had to pass UAV 0."""
+    slots = np.array([[-38.0, -93.0, 300.0], [40.0, -93.0, 301.0], [0.0, -100.0, 302.0]])
+    uavs = np.array([[-35.5, -92.7, 298.4], [39.5, -93.4, 301.9], [-56.2, -98.6, 301.1]])
+    alt = np.array([300.0, 301.0, 302.0])
+    order = reassigned(uavs, slots, alt, layer_m=7.5)
+    assert order is not None and order.tolist() == [2, 1, 0]  # UAV 2 to the rear, UAV 0 ahead
+
+
+def test_a_swarm_near_its_slots_keeps_them() -> None:
+    """Two UAVs 2 m from their slots and 3 m from each other's: no swap (the cost falls
+    by far less than KEEP_M2)."""
+    slots = np.array([[0.0, 0.0, 300.0], [3.0, 0.0, 300.0]])
+    uavs = np.array([[2.0, 0.5, 300.0], [1.0, -0.5, 300.0]])  # each nearer the other slot
+    alt = np.array([300.0, 300.0])
+    order, best = best_assignment(uavs, slots, alt, 7.5)
+    assert order.tolist() == [1, 0] and float(np.trace(
+        assignment_costs(uavs, slots, alt, 7.5))) - best < KEEP_M2
+    assert reassigned(uavs, slots, alt, 7.5) is None
+
+
+def test_height_layers_are_kept() -> None:
+    """A stack: UAV 0 at 300 m stands over the 325 m slot; it may not take it, the two
+    300 m UAVs trade instead."""
+    slots = np.array([[0.0, 0.0, 300.0], [100.0, 0.0, 300.0], [50.0, 0.0, 325.0]])
+    uavs = np.array([[50.0, 0.0, 300.0], [0.0, 0.0, 300.0], [100.0, 0.0, 325.0]])
+    alt = np.array([300.0, 300.0, 325.0])
+    order, _ = best_assignment(uavs, slots, alt, layer_m=7.5)
+    assert order[2] == 2  # the 325 m slot keeps the 325 m UAV
+    assert order.tolist() == [1, 0, 2]
+    assert best_assignment(uavs, slots, alt, layer_m=50.0)[0].tolist() != [1, 0, 2]
