@@ -173,7 +173,7 @@ class FormationPublic(BaseModel):
     violations: list[str] = Field(description="the constraints it could not meet")
     fallback: bool = Field(default=False, description="flying the last feasible formation, as "
                            "nothing feasible was found")
-    members: list[int] = Field(description="system ids in the formation")
+    members: list[int] = Field(description="system ids in the formation, in slot order")
     config: dict[str, Any] = Field(description="the optimiser's FormationConfig")
 
 

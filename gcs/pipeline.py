@@ -11,7 +11,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
@@ -44,9 +43,13 @@ from planner.search import (
 )
 from planner.separation import guard_separation, neighbour_slots, predicted_paths
 from planner.standoff import (
+    ARC_DWELL_S,
+    ARC_HYSTERESIS_M,
     TURN_FRACTION,
     OrbitPlan,
+    arc_keeps_view,
     orbit_fim_logdet,
+    orbit_needs_arc,
     orbit_references,
     past_margin_for,
     plan_orbit,
@@ -137,6 +140,7 @@ class TrackingPipeline:
         self.orbit: OrbitPlan | None = None
         self.orbit_radius_m = 0.0
         self.target_speed_memory_mps = 0.0
+        self.arc_need_s = 0.0  # how long the target's speed has asked for a compact arc
         self.mode_change_s = 0.0  # how long the target's speed has asked for the other mode
         self.orbit_by_fence = False  # the orbit flown is the fence's hold (or was, last step)
         a = scenario.airframe
@@ -355,10 +359,7 @@ class TrackingPipeline:
         formation; each belief at ``t_s``), from the target estimate predicted from the last
         fusion instant to ``t_s``; ``dt_s`` is the time since the last step."""
         t1 = time.perf_counter()
-        members = sorted(uav_beliefs)
-        if sorted(self.slot_ids) != members:  # a new swarm: every slot assigned anew
-            self.slot_ids, self.slots_pending = members, True
-        ids = list(self.slot_ids)
+        ids = self._in_slot_order(sorted(uav_beliefs))
         out = StepOutput({}, {}, None, None, None)
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         n = self.problem.horizon
@@ -410,7 +411,10 @@ class TrackingPipeline:
         self._keep_in(refs, in_the_way, margin_m, count=True)
         if region is None and self.orbit is None and (
                 self.slots_pending or self.phase not in (Phase.TRACK, Phase.HOLD)):
-            ids = self._assign_slots(ids, uav_beliefs, refs, alt, self.slots_pending)
+            # a swarm changed while tracking re-forms with the hysteresis too (its UAVs
+            # may already stand in the new slots)
+            fresh = self.slots_pending and self.phase is not Phase.TRACK
+            ids = self._assign_slots(ids, uav_beliefs, refs, alt, fresh)
             self.slots_pending = False
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
@@ -443,6 +447,16 @@ class TrackingPipeline:
         self.last_commands.update(out.commands)
         return out
 
+    def _in_slot_order(self, members: list[int]) -> list[int]:
+        """The ``members`` in the order of the slots they fly; a changed swarm keeps its
+        members' order, newcomers after them, and its slots are assigned at the next
+        formation (:meth:`_assign_slots`)."""
+        if sorted(self.slot_ids) != sorted(members):
+            kept = [i for i in self.slot_ids if i in members]
+            self.slot_ids = kept + [i for i in sorted(members) if i not in kept]
+            self.slots_pending = True
+        return list(self.slot_ids)
+
     def _assign_slots(self, ids: list[int],
                       uav_beliefs: dict[int, tuple[FloatArray, FloatArray]], refs: FloatArray,
                       alt: FloatArray, fresh: bool) -> list[int]:
@@ -453,18 +467,18 @@ class TrackingPipeline:
         slot's references are put at its new UAV's height."""
         positions = np.array([uav_beliefs[i][0][:3] for i in ids])
         layer_m = 0.5 * self.scenario.formation.separation_min_m
-        if fresh:
-            order: NDArray[np.int64] | None = best_assignment(positions, refs[0, :, :3], alt,
-                                                              layer_m)[0]
-        else:
-            order = reassigned(positions, refs[0, :, :3], alt, layer_m)
+        order = (best_assignment(positions, refs[0, :, :3], alt, layer_m)[0] if fresh
+                 else reassigned(positions, refs[0, :, :3], alt, layer_m))
         if order is None or np.array_equal(order, np.arange(len(ids))):
             return ids
         new = [ids[int(j)] for j in order]
         refs[..., 2] = np.clip(refs[..., 2] + (alt[order] - alt)[None, :], *self.altitude_band)
-        for old, i in zip(ids, new, strict=True):
+        for slot, (old, i) in enumerate(zip(ids, new, strict=True)):
             if old != i:
-                self.assembly.pop(i, None)
+                # from where it stands, in any phase (a new slot is no reference jump), and
+                # without its plan towards the old slot (its neighbours' prediction of it)
+                self.assembly[i] = positions[int(order[slot])] - refs[0, slot, :3]
+                self.warm.pop(i, None)
         self.slot_ids = new
         self.slot_reassignments += 1
         return new
@@ -523,9 +537,10 @@ class TrackingPipeline:
         refs, urefs = orbit_references(track, t_s, self.problem.dt_s, plan, plan.radius_m, alt,
                                        positions)
         phases = plan.phases(t_s, len(ids))
-        form = FormationResult(2 * np.pi / len(ids), plan.radius_m, float(phases[0]), phases,
-                               orbit_fim_logdet(plan.radius_m, alt, sc.radar), plan.feasible,
-                               plan.violations, 0, "search")
+        form = FormationResult(plan.spacing(len(ids)), plan.radius_m, float(phases[0]),
+                               phases, orbit_fim_logdet(plan.radius_m, alt, sc.radar,
+                                                        plan.spacing_rad),
+                               plan.feasible, plan.violations, 0, "search")
         return form, refs, urefs, centre
 
     def _join_speed(self, belief: FloatArray, centre_xy: FloatArray) -> float:
@@ -698,6 +713,7 @@ class TrackingPipeline:
             self.mode_change_s = 0.0
         self.orbit_by_fence = wanted and self.fence_hold
         if not wanted:
+            self.arc_need_s = 0.0
             if self.orbit is not None:
                 self.orbit = None
                 self.frame = None  # back to abeam: the next step fits the frame afresh
@@ -708,11 +724,15 @@ class TrackingPipeline:
             # 0.4 rad/s they biased the track by tens of metres, so orbits run errors-alone
             self._refilter(False, orbiting=True)
         positions = np.array([uav_beliefs[i][0][:2] for i in ids])
+        entering = self.orbit is None or len(self.orbit.slots) != len(ids)
+        arc, spare = self._arc_allowed(float(target[3]), len(ids), dt_s, entering)
         plan = plan_orbit(target, positions, alt, t_s, sc.airframe, sc.formation, sc.radar,
-                          self.obstacles, self.target_speed_memory_mps)
-        if self.orbit is None or len(self.orbit.slots) != len(ids):
+                          self.obstacles, self.target_speed_memory_mps, arc, spare)
+        if entering or self.orbit is None:
             self.orbit = plan
             self.orbit_radius_m = float(np.mean(np.hypot(*(positions - target[:2]).T)))
+        elif (plan.spacing_rad is None) != (self.orbit.spacing_rad is None):
+            self.orbit = plan  # to an arc or back: slots and phase fitted to where UAVs are
         else:  # the radius and rate follow the target's speed; the phases continue
             self.orbit = self.orbit.retimed(t_s, plan)
         step = sc.formation.range_rate_max_mps * dt_s
@@ -721,10 +741,33 @@ class TrackingPipeline:
         refs, urefs = orbit_references(track, t_s, self.problem.dt_s, self.orbit,
                                        self.orbit_radius_m, alt, positions)
         phases = self.orbit.phases(t_s, len(ids))
-        form = FormationResult(2 * np.pi / len(ids), self.orbit_radius_m, float(phases[0]),
-                               phases, orbit_fim_logdet(self.orbit_radius_m, alt, sc.radar),
+        form = FormationResult(self.orbit.spacing(len(ids)), self.orbit_radius_m,
+                               float(phases[0]), phases,
+                               orbit_fim_logdet(self.orbit_radius_m, alt, sc.radar,
+                                                self.orbit.spacing_rad),
                                self.orbit.feasible, self.orbit.violations, 0, "standoff")
         return form, refs, urefs
+
+    def _arc_allowed(self, speed_mps: float, count: int, dt_s: float,
+                     entering: bool) -> tuple[bool, float]:
+        """Whether the orbit may be a compact arc (:mod:`planner.standoff`), and the radius
+        to spare the even spread must have to be kept: on entering, where the target's
+        speed needs one; from the even spread, once it has needed one for ``ARC_DWELL_S``;
+        on an arc, until the even spread fits with ``ARC_HYSTERESIS_M`` to spare; never
+        while the fence holds the swarm, nor where the arc would crab the target out of
+        every field of view at once."""
+        sc = self.scenario
+        needs = orbit_needs_arc(speed_mps, count, sc.airframe, sc.formation)
+        self.arc_need_s = self.arc_need_s + min(dt_s, sc.control.dt_s) if needs else 0.0
+        if self.fence_hold or not arc_keeps_view(self.target_speed_memory_mps, sc.airframe,
+                                                 sc.radar):
+            return False, 0.0
+        if entering:
+            return needs, 0.0
+        assert self.orbit is not None
+        if self.orbit.spacing_rad is not None:
+            return True, ARC_HYSTERESIS_M
+        return self.arc_need_s >= ARC_DWELL_S - 1e-9, 0.0
 
     def _refilter(self, uav_motion: bool, orbiting: bool = False) -> None:
         """The target filter restarted from its own estimate, with or without the UAV-motion

@@ -180,7 +180,9 @@ def view_of(station: GroundStation) -> StationView:
             st.truth_target_latest[0], np.array(st.truth_target_latest[1], float)),
         phase=st.pipeline.phase.value)
     p = st.pipeline
-    member_list = list(st.members)
+    # in slot order (planner.assignment): angles_rad and the FIM are the slots'
+    member_list = (list(p.slot_ids) if sorted(p.slot_ids) == sorted(st.members)
+                   else list(st.members))
     formation = FormationView(
         cfg=p.formation.cfg, members=tuple(i + 1 for i in member_list),
         result=p.last_formation, solved=p.last_solve,

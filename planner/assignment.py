@@ -8,17 +8,20 @@ guard for 50 s, the swarm never assembled (a cued acquisition 600 m off, seed 12
 
 The assignment is CAPT's (Turpin, Michael and Kumar, 2014, *Concurrent assignment and planning
 of trajectories for multiple robots*): the permutation ``π`` (slot ``k`` flown by UAV
-``π(k)``) that minimises the sum of squared distances,
+``π(k)``) that minimises the sum of squared horizontal distances,
 
 .. math:: π^* = \\arg\\min_π \\sum_k ‖p_{π(k)} − s_k‖^2 ,
 
-whose straight paths to the slots, flown together, keep the start's and the slots' spacing
-(a UAV behind another in the same lane takes the rearmost of their slots). A UAV keeps its own
-height layer: slot ``k`` may only go to a UAV whose height is within ``layer_m`` of the height
-the slot is flown at (a stacked swarm's layers keep their order on the arc, which its
-separation rows were built for). The swarm changes to a new assignment only when it is clearly
-better (:data:`KEEP_RATIO`, :data:`KEEP_M2`), so that noise never swaps two UAVs that stand near
-their slots.
+For robots on straight paths that start and arrive together, CAPT proves the paths keep the
+start's and the goals' spacing; fixed wings on turning paths whose assembly offsets shrink at
+one rate (``gcs/pipeline.py``) get no such guarantee, only the order (a UAV behind another in
+the same lane takes the rearmost of their slots), and the separation guard stays the last
+check. A UAV keeps its own height (each flies at its own altitude whatever its slot, so the
+height is no part of the cost): slot ``k`` may only go to a UAV whose height is within
+``layer_m`` of the height the slot is flown at now, a window about it (a stacked swarm's
+layers keep their order on the arc, which its separation rows were built for). The swarm
+changes to a new assignment only when it is clearly better (:data:`KEEP_RATIO`,
+:data:`KEEP_M2`), so that noise never swaps two UAVs that stand near their slots.
 """
 
 from __future__ import annotations
@@ -39,13 +42,13 @@ ACROSS_LAYERS_M2 = 1e12
 
 def assignment_costs(positions_m: FloatArray, slots_m: FloatArray, altitudes_m: FloatArray,
                      layer_m: float) -> FloatArray:
-    """``C [I, I]``: ``C[k, j] = ‖p_j − s_k‖²`` for UAV ``j`` at ``positions_m [I, 3]`` to slot
-    ``k`` at ``slots_m [I, 3]``, and :data:`ACROSS_LAYERS_M2` where the UAV's own height
-    ``altitudes_m[j]`` is more than ``layer_m`` from the slot's ``slots_m[k, 2]``."""
+    """``C [I, I]``: ``C[k, j] = ‖p_j − s_k‖²`` horizontally for UAV ``j`` at ``positions_m
+    [I, 3]`` to slot ``k`` at ``slots_m [I, 3]``, and :data:`ACROSS_LAYERS_M2` where the UAV's
+    own height ``altitudes_m[j]`` is more than ``layer_m`` from the slot's ``slots_m[k, 2]``."""
     p = np.asarray(positions_m, dtype=float)
     s = np.asarray(slots_m, dtype=float)
     alt = np.asarray(altitudes_m, dtype=float)
-    cost = np.sum((s[:, None, :] - p[None, :, :]) ** 2, axis=2)
+    cost = np.sum((s[:, None, :2] - p[None, :, :2]) ** 2, axis=2)
     across = np.abs(s[:, 2][:, None] - alt[None, :]) > layer_m
     return np.where(across, ACROSS_LAYERS_M2, cost)
 

@@ -14,17 +14,18 @@ pytestmark = pytest.mark.unit
 
 
 def test_the_assignment_is_the_cheapest_permutation() -> None:
+    """Against every permutation; the cost is horizontal (each UAV keeps its own height)."""
     rng = np.random.default_rng(4)
     for _ in range(20):
         p = rng.uniform(-200, 200, (5, 3))
         s = rng.uniform(-200, 200, (5, 3))
         alt = s[:, 2] + rng.uniform(-1, 1, 5)  # one layer
         order, cost = best_assignment(p, s, alt, layer_m=500.0)
-        brute = min(sum(float(np.sum((p[perm[k]] - s[k]) ** 2)) for k in range(5))
+        brute = min(sum(float(np.sum((p[perm[k], :2] - s[k, :2]) ** 2)) for k in range(5))
                     for perm in itertools.permutations(range(5)))
         assert cost == pytest.approx(brute, rel=1e-12)
         assert sorted(order.tolist()) == list(range(5))
-        assert cost == pytest.approx(sum(float(np.sum((p[order[k]] - s[k]) ** 2))
+        assert cost == pytest.approx(sum(float(np.sum((p[order[k], :2] - s[k, :2]) ** 2))
                                          for k in range(5)))
 
 
@@ -60,3 +61,31 @@ def test_height_layers_are_kept() -> None:
     assert order[2] == 2  # the 325 m slot keeps the 325 m UAV
     assert order.tolist() == [1, 0, 2]
     assert best_assignment(uavs, slots, alt, layer_m=50.0)[0].tolist() != [1, 0, 2]
+
+
+def test_the_pipeline_gives_a_new_slot_from_where_the_uav_stands() -> None:
+    """``TrackingPipeline._assign_slots``: UAV 2 behind UAV 0 in their lane takes the rear
+    slot; its slot is flown at its own height, its assembly starts where it stands (no
+    reference jump, whatever the phase) and its warm start towards the old slot is gone. A
+    swarm that loses a UAV keeps its members' order, a newcomer joins after them."""
+    from gcs.pipeline import TrackingPipeline
+    from planner.config import load_scenario, resolve_scenario_path
+
+    pipeline = TrackingPipeline(load_scenario(resolve_scenario_path("paper")))
+    slots = np.array([[-38.0, -93.0, 300.0], [40.0, -93.0, 301.0], [0.0, -100.0, 302.0]])
+    refs = np.tile(np.concatenate([slots, np.zeros((3, 2))], axis=1), (5, 1, 1))  # [5, 3, 5]
+    here = {0: [-35.5, -92.7, 298.4], 1: [39.5, -93.4, 301.9], 2: [-56.2, -98.6, 301.1]}
+    beliefs = {i: (np.array([*p, 0.0, 0.0]), np.eye(5)) for i, p in here.items()}
+    pipeline.warm = {i: np.zeros((4, 3)) for i in here}
+    ids = pipeline._in_slot_order([0, 1, 2])
+    assert ids == [0, 1, 2] and pipeline.slots_pending
+    new = pipeline._assign_slots(ids, beliefs, refs, np.array([300.0, 301.0, 302.0]), True)
+    assert new == [2, 1, 0] and pipeline.slot_ids == [2, 1, 0]
+    np.testing.assert_allclose(refs[:, 0, 2], 302.0)  # the rear slot at UAV 2's height
+    np.testing.assert_allclose(refs[:, 2, 2], 300.0)
+    np.testing.assert_allclose(refs[0, 0, :3] + pipeline.assembly[2], here[2])
+    np.testing.assert_allclose(refs[0, 2, :3] + pipeline.assembly[0], here[0])
+    assert 1 not in pipeline.assembly and set(pipeline.warm) == {1}
+    pipeline.slots_pending = False
+    assert pipeline._in_slot_order([1, 2]) == [2, 1] and pipeline.slots_pending
+    assert pipeline._in_slot_order([1, 2, 3]) == [2, 1, 3]

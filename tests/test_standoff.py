@@ -13,7 +13,11 @@ from planner.models import radar_measurement
 from planner.standoff import (
     ENTER_DWELL_S,
     TURN_FRACTION,
+    arc_keeps_view,
+    arc_spacing,
+    orbit_fim_logdet,
     orbit_fim_logdets,
+    orbit_needs_arc,
     orbit_references,
     past_margin_for,
     plan_orbit,
@@ -148,3 +152,80 @@ def test_references_circle_the_target_at_the_orbit_speed() -> None:
     radial = np.arctan2(states[..., 1], states[..., 0])
     off = (states[..., 4] - radial - math.pi / 2 + math.pi) % (2 * math.pi) - math.pi
     np.testing.assert_allclose(off, 0.0, atol=1e-9)
+
+
+def test_a_moving_target_is_orbited_on_a_compact_arc_within_the_link() -> None:
+    """8 m/s needs a 91 m orbit, an even spread's chords 158 m against the 96 m link: with
+    ``arc`` the UAVs close up into an arc of it, the outer pair at the link, neighbours
+    apart, the turn bound kept; eight UAVs cannot both keep the link and stand apart on an
+    arc, and fly the even spread, the link reported."""
+    f, a = SC.formation, SC.airframe
+    link = f.comm_radius_m - f.comm_margin_m
+    target = np.array([0.0, 0.0, 0.0, 8.0, 0.0])
+    positions = 95.0 * np.array([[np.cos(t), np.sin(t)] for t in (-2.0, -1.5, -1.0)])
+    assert orbit_needs_arc(8.0, 3, a, f) and not orbit_needs_arc(2.0, 3, a, f)
+    even = plan_orbit(target, positions, ALT, 0.0, a, f, SC.radar, [])
+    assert not even.feasible and even.spacing_rad is None
+    plan = plan_orbit(target, positions, ALT, 0.0, a, f, SC.radar, [], arc=True)
+    assert plan.feasible and plan.violations == () and plan.spacing_rad is not None
+    r, spacing = plan.radius_m, plan.spacing(3)
+    assert spacing == pytest.approx(arc_spacing(r, 3, link))
+    phases = plan.phases(0.0, 3)
+    chords = [2 * r * abs(math.sin((phases[i] - phases[j]) / 2))
+              for i in range(3) for j in range(i)]
+    assert max(chords) == pytest.approx(link)
+    assert min(chords) >= f.separation_min_m + f.separation_margin_m
+    w = plan.rate_radps * r
+    assert plan.rate_radps * w / (w - 8.0) <= TURN_FRACTION * a.yaw_rate_limit_radps + 1e-6
+    # the most informative arc: against a fine grid of the same criterion
+    radii = np.linspace(91.0, f.range_max_m, 400)
+    fine = [orbit_fim_logdet(x, ALT, SC.radar, arc_spacing(x, 3, link)) for x in radii]
+    assert orbit_fim_logdet(r, ALT, SC.radar, spacing) >= max(fine) - 0.02
+    # the UAVs stand 0.5 rad apart: the arc starts at the first of them, each near its slot
+    assert plan.slots == (0, 1, 2)
+    gap = np.abs((phases - np.array([-2.0, -1.5, -1.0]) + math.pi) % (2 * math.pi) - math.pi)
+    assert np.all(gap < 0.1)
+    at8 = 90.0 * np.stack([np.cos(np.arange(8) * math.pi / 4),
+                           np.sin(np.arange(8) * math.pi / 4)], axis=1)
+    crowd = plan_orbit(target, at8, np.full(8, 300.0), 0.0, a, f, SC.radar, [], arc=True)
+    assert crowd.spacing_rad is None and "comm_radius" in crowd.violations
+
+
+def test_an_arc_is_only_flown_where_its_crab_keeps_the_target_in_view() -> None:
+    """On an arc every UAV crabs alike, ``asin(V_t / W)``: 0.43 rad at 8 m/s (W = 19 m/s)
+    keeps the target inside the 0.52 rad half-width; at 12 m/s (W = 24) the crab is the
+    half-width itself."""
+    a = SC.airframe
+    assert math.asin(8.0 / 19.0) < SC.radar.hfov_rad / 2
+    assert arc_keeps_view(8.0, a, SC.radar) and arc_keeps_view(10.0, a, SC.radar)
+    assert not arc_keeps_view(12.0, a, SC.radar)
+
+
+def test_the_station_takes_an_arc_on_entry_or_after_a_dwell_never_in_the_fences_hold() -> None:
+    """``TrackingPipeline._arc_allowed``: entering the orbit of an 8 m/s target, an arc; from
+    an even spread only after ARC_DWELL_S of speeds that ask for one (a parked target's
+    estimate spiked to 7 m/s for 3 s); kept with hysteresis; never in the fence's hold, nor
+    where the arc would crab out of view (12 m/s)."""
+    from dataclasses import replace
+
+    from gcs.pipeline import TrackingPipeline
+    from planner.standoff import ARC_DWELL_S, ARC_HYSTERESIS_M, OrbitPlan
+
+    pipeline = TrackingPipeline(load_scenario("scenarios/stress/stop_and_go.toml"))
+    dt = pipeline.scenario.control.dt_s
+    pipeline.target_speed_memory_mps = 8.0
+    assert pipeline._arc_allowed(8.0, 3, dt, entering=True) == (True, 0.0)
+    assert pipeline._arc_allowed(2.0, 3, dt, entering=True) == (False, 0.0)
+    even = OrbitPlan(55.0, 0.2, 0.0, 0.0, (0, 1, 2), True)
+    pipeline.orbit, pipeline.arc_need_s = even, 0.0
+    steps = round(ARC_DWELL_S / dt)
+    asked = [pipeline._arc_allowed(8.0, 3, dt, entering=False)[0] for _ in range(steps)]
+    assert not any(asked[:-1]) and asked[-1]
+    assert pipeline._arc_allowed(2.0, 3, dt, entering=False) == (False, 0.0)  # dwell reset
+    assert pipeline.arc_need_s == 0.0
+    pipeline.orbit = replace(even, spacing_rad=0.5)
+    assert pipeline._arc_allowed(2.0, 3, dt, entering=False) == (True, ARC_HYSTERESIS_M)
+    pipeline.fence_hold = True
+    assert pipeline._arc_allowed(8.0, 3, dt, entering=True) == (False, 0.0)
+    pipeline.fence_hold, pipeline.target_speed_memory_mps = False, 12.0
+    assert pipeline._arc_allowed(12.0, 3, dt, entering=True) == (False, 0.0)
