@@ -23,10 +23,12 @@ used as oracles in ``tests/oracles/``. No test module imports another test modul
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -35,6 +37,7 @@ from planner.tracking_problem import TrackingProblem
 from tests.support.cilqg_cases import paper_problem
 
 TIERS = ("unit", "integration", "slow")
+REPOSITORY = Path(__file__).resolve().parent.parent
 
 
 class TierViolation(AssertionError):
@@ -84,6 +87,24 @@ def _unit_tier_is_in_process(request: pytest.FixtureRequest,
         monkeypatch.setattr(subprocess.Popen, "__init__",
                             _popen_for_the_build_cache_only(subprocess.Popen.__init__))
     yield
+
+
+@pytest.fixture(autouse=True)
+def _in_the_repository(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Every test starts in the repository's root (the tests name scenario files relative to
+    it) and must leave the working directory as it found it: once in CI every module after
+    some test found ``scenarios/`` missing, so a test that moves it fails, by name, and the
+    next one starts at the root again."""
+    if Path.cwd() != REPOSITORY:
+        os.chdir(REPOSITORY)
+    yield
+    try:
+        left = Path.cwd()
+    except FileNotFoundError:  # the directory it moved to is gone
+        left = None
+    if left != REPOSITORY:
+        os.chdir(REPOSITORY)
+        pytest.fail(f"{request.node.nodeid} left the working directory at {left}")
 
 
 @pytest.fixture(scope="module")
