@@ -92,9 +92,8 @@ def _unit_tier_is_in_process(request: pytest.FixtureRequest,
 @pytest.fixture(autouse=True)
 def _in_the_repository(request: pytest.FixtureRequest) -> Iterator[None]:
     """Every test starts in the repository's root (the tests name scenario files relative to
-    it) and must leave the working directory as it found it: once in CI every module after
-    some test found ``scenarios/`` missing, so a test that moves it fails, by name, and the
-    next one starts at the root again."""
+    it, so ``pytest`` may be run from anywhere) and must leave the working directory as it
+    found it: a test that moves it fails by name, and the next one starts at the root again."""
     if Path.cwd() != REPOSITORY:
         os.chdir(REPOSITORY)
     yield
