@@ -208,7 +208,12 @@ def orbit_needs_arc(target_speed_mps: float, count: int, airframe: AirframeConfi
     """Whether no radius the turn bound allows keeps an even spread of ``count`` UAVs within
     the link, with ``spare_m`` of radius to spare."""
     _, lo, hi = _even_bounds(abs(float(target_speed_mps)), count, airframe, formation)
-    return count >= 2 and hi < lo + spare_m
+    return _breaks_link(lo, hi, count, spare_m)
+
+
+def _breaks_link(lo_m: float, hi_m: float, count: int, spare_m: float) -> bool:
+    """No even spread of ``count`` UAVs between ``lo_m`` and ``hi_m`` (with ``spare_m``)."""
+    return count >= 2 and hi_m < lo_m + spare_m
 
 
 def arc_keeps_view(target_speed_mps: float, airframe: AirframeConfig, radar: RadarConfig
@@ -250,7 +255,7 @@ def plan_orbit(target_mean: FloatArray, positions_xy: FloatArray, altitudes_m: F
     margin = formation.obstacle_margin_m
     radius, spacing = lo, None
     found = (_compact_arc(lo_turn, formation, count, altitudes_m, radar, centre, obstacles,
-                          lowest) if arc and count >= 2 and hi < lo + arc_spare_m else None)
+                          lowest) if arc and _breaks_link(lo, hi, count, arc_spare_m) else None)
     if found is not None:
         radius, spacing = found
     else:
