@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.command_smoothness import CommandSmoothness
 from gcs.outcome import tracking_figures
 from gcs.phases import PHASE_CODES, Phase
 from planner.config import Scenario
@@ -156,6 +157,7 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "geofence_breaches": geofence_breaches(pos, scenario),
         **figures,
         "assembly_s": assembly_s(a, figures["acquisition_s"]),
+        **(CommandSmoothness().fold(a["inputs"][phase]).figures(dt) if "inputs" in a else {}),
     }
 
 

@@ -150,11 +150,14 @@ class TrackingPipeline:
         self.problem = TrackingProblem(scenario.control, a, self.input_cov, self.nav_cov,
                                        scenario.tracker.ukf_alpha, scenario.tracker.ukf_beta,
                                        scenario.tracker.ukf_kappa, self.altitude_band)
+        # orbits and sweeps fly without move suppression: it slowed the orbit's radius
+        # corrections (docs/control.md#move-suppression)
+        self.free_problem = self.problem.without_move_suppression()
         name = controller or scenario.control.controller
         self.controller_name = name
-        self.solver = self._make_solver(name)
-        # CILQG solves every UAV's problem in one vectorised pass (same result per UAV)
-        self.batch = self.solver if isinstance(self.solver, CILQG) else None
+        self.solver = self._make_solver(name, self.problem)
+        self._free_solver = (self.solver if self.free_problem is self.problem
+                             else None)  # built when first needed
         self.obstacles = list(scenario.obstacles)
         c = scenario.control
         self.formation = FormationOptimizer(scenario.formation, scenario.radar, c.horizon, c.dt_s,
@@ -188,16 +191,17 @@ class TrackingPipeline:
         self.last_commands: dict[int, FloatArray] = {
             i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
         self.frame: FloatArray | None = None
-        # when a list, every control problem solved is appended (benchmarks replay them)
+        # when a list, every abeam control problem solved is appended (benchmarks replay
+        # them with self.problem)
         self.solve_log: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray]] | None = None
 
-    def _make_solver(self, name: str) -> CILQG:
+    def _make_solver(self, name: str, problem: TrackingProblem) -> CILQG:
         if name == "cilqg":
-            return CILQG(self.problem)
+            return CILQG(problem)
         if name == "ipopt":
             from planner.ipopt_baseline import IpoptTracker
 
-            return IpoptTracker(self.problem)  # type: ignore[return-value]
+            return IpoptTracker(problem)  # type: ignore[return-value]
         raise ValueError(f"unknown controller {name!r} (cilqg or ipopt)")
 
     def forget_uav(self, index: int) -> None:
@@ -260,8 +264,9 @@ class TrackingPipeline:
         tracked step would otherwise spend)."""
         for k in {count, count - 1}:
             self.formation.prepare(k)
-        if self.batch is not None:
-            self.batch.prepare(count)
+        for solver in (self.solver, self._free_solver):
+            if isinstance(solver, CILQG):
+                solver.prepare(count)
 
     def set_obstacles(self, obstacles: list) -> None:  # type: ignore[type-arg]
         self.obstacles = list(obstacles)
@@ -424,16 +429,18 @@ class TrackingPipeline:
             self._keep_in(refs, in_the_way, margin_m, count=False)  # the offsets' too
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
         obstacles = obstacle_array(in_the_way, target_xy)
+        held = region is None and self.orbit is None  # abeam: with move suppression
+        problem = self.problem if held else self.free_problem
         problems = []
         for slot, i in enumerate(ids):
             mean, cov = uav_beliefs[i]
             b0 = pack_belief(mean, cov)
             b_ref = np.concatenate([refs[:, slot, :], np.tile(ref_cov_packed, (n + 1, 1))], axis=1)
-            u_ref = urefs[:, slot, :]
-            if self.solve_log is not None:
+            u_ref = problem.input_reference(urefs[:, slot, :], self.last_commands.get(i))
+            if self.solve_log is not None and held:
                 self.solve_log.append((b0, b_ref, u_ref, obstacles))
             problems.append((b0, b_ref, u_ref, self.warm.get(i)))
-        results, times = self._solve(problems, obstacles)
+        results, times = self._solve(problems, obstacles, held)
         for slot, i in enumerate(ids):
             res = results[slot]
             out.solve_time_s[i] = times[slot]
@@ -788,13 +795,20 @@ class TrackingPipeline:
         self.ukf.reported_speeds = reported
 
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
-               obstacles: FloatArray) -> tuple[list[ControlResult], list[float]]:
-        """Every UAV's tracking problem, each with the others' paths under their warm starts
+               obstacles: FloatArray, held: bool = True,
+               ) -> tuple[list[ControlResult], list[float]]:
+        """Every UAV's tracking problem (``held``: :attr:`problem`'s, with move suppression,
+        else :attr:`free_problem`'s), each with the others' paths under their warm starts
         as its neighbours (:func:`planner.separation.neighbour_slots`) and, with a geofence,
         the fence's tangent along its own path (:func:`planner.envelope.fence_slots`); each
         solve time is the batch's share per UAV."""
         if not problems:
             return [], []
+        solver = self.solver
+        if not held:
+            if self._free_solver is None:
+                self._free_solver = self._make_solver(self.controller_name, self.free_problem)
+            solver = self._free_solver
         ts = time.perf_counter()
         lo, hi = self.problem.input_bounds
         warm = np.clip(np.stack([w if w is not None else u for _, _, u, w in problems]), lo, hi)
@@ -805,15 +819,16 @@ class TrackingPipeline:
         if self.fence is not None:
             neighbours[:, :, FENCE_SLOT] = fence_slots(paths, self.fence,
                                                        self.scenario.envelope.geofence_clearance_m)
-        if self.batch is None:
+        if not isinstance(solver, CILQG):
             results, times = [], []
             for slot, (b0, b_ref, u_ref, _) in enumerate(problems):
-                results.append(self.solver.solve(b0, b_ref, u_ref, obstacles, warm[slot],
-                                                 neighbours[slot]))
+                results.append(solver.solve(b0, b_ref, u_ref, obstacles, warm[slot],
+                                            neighbours[slot]))
                 times.append(time.perf_counter() - ts)
                 ts = time.perf_counter()
             return results, times
-        results = self.batch.solve_many(
+        # CILQG solves every UAV's problem in one vectorised pass (same result per UAV)
+        results = solver.solve_many(
             np.stack([p[0] for p in problems]), np.stack([p[1] for p in problems]),
             np.stack([p[2] for p in problems]), np.tile(obstacles, (len(problems), 1, 1)), warm,
             neighbours)

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs.command_smoothness import CommandSmoothness
 from gcs.metrics import AVOIDANCE_SETTLE_S, fence_exits, shared_fix_shift, track_phase
 from planner.config import Scenario
 
@@ -101,6 +102,7 @@ class RunningMetrics:
         self.was_tracking = False
         self.breaches = 0
         self.fence_inside: dict[int, bool] = {}  # each UAV's last side of the geofence
+        self.commands: CommandSmoothness | None = None  # once a fold carries inputs
 
     def fold(self, a: Mapping[str, np.ndarray]) -> None:
         """Add the steps of ``a`` (the next ones after those already folded)."""
@@ -164,6 +166,9 @@ class RunningMetrics:
         self.infeasible_steps += int(np.sum(np.asarray(a["formation"], float)[:, 3] == 0.0))
         self.breaches += fence_exits(pos, sc, self.fence_inside)
         self._tracking(t, target_est, np.asarray(a["visible"], float))
+        if "inputs" in a:
+            self.commands = self.commands or CommandSmoothness()
+            self.commands.fold(np.asarray(a["inputs"], float)[phase])
 
     def _avoidance(self, t: np.ndarray, form: np.ndarray) -> np.ndarray:
         """:func:`gcs.metrics.avoidance_window`, carried across folds."""
@@ -261,4 +266,5 @@ class RunningMetrics:
             **tracking,
             "assembly_s": None if self.first_track_t_s is None or self.acquired_t_s is None
             else round(max(self.first_track_t_s - self.acquired_t_s, 0.0), 3),
+            **(self.commands.figures(dt) if self.commands is not None else {}),
         }

@@ -14,7 +14,9 @@ the half-plane ``c`` inside the fence's tangent at ``q`` (:func:`planner.envelop
 - Dynamics ``b_{j+1} = F(b_j, u_j)``: unscented prediction through the UAV model, then the
   expected navigation update — the same computation as :func:`planner.uav_belief.belief_step`,
   written here in CasADi symbols so that both solvers get exact derivatives.
-- Stage cost ``ℓ = (b − b̄)ᵀ W (b − b̄) + (u − ū)ᵀ W_u (u − ū)``, terminal ``(b − b̄)ᵀ W_N (b − b̄)``.
+- Stage cost ``ℓ = (b − b̄)ᵀ W (b − b̄) + (u − ū)ᵀ W_u (u − ū)``, terminal ``(b − b̄)ᵀ W_N (b − b̄)``;
+  move suppression ``(u − u₋₁)ᵀ W_Δ (u − u₋₁)`` against the last command is folded into ``ū``
+  and ``W_u`` (:meth:`TrackingProblem.input_reference`).
 - Constraints ``c(b, u) ≤ 0``, each scaled to a natural unit: input bounds, pitch bounds,
   obstacle clearance of the belief,
   ``r_p + d_clear + κ σ_{xy} − ‖p − o_p‖ ≤ 0`` with ``σ_{xy} = \\sqrt{(P_{xx} + P_{yy})/2}``,
@@ -33,6 +35,7 @@ same objective and their costs can be compared directly.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass
 from functools import cached_property
@@ -143,12 +146,54 @@ class TrackingProblem:
 
     @cached_property
     def weights(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``(W [20], W_u [3], W_N [20])`` as diagonals."""
+        """``(W [20], W_u + W_Δ [3], W_N [20])`` as diagonals: the input weight holds the
+        change weight ``W_Δ`` (:attr:`change_weights`, see :meth:`input_reference`)."""
         c = self.control
         w = np.concatenate([[c.weight_position, c.weight_position, c.weight_altitude,
                              c.weight_pitch, c.weight_yaw], np.full(NB - 5, c.weight_covariance)])
-        wu = np.array([c.weight_speed, c.weight_pitch_rate, c.weight_yaw_rate])
-        return w, wu, w * c.weight_terminal
+        return w, self._reference_weights + self.change_weights, w * c.weight_terminal
+
+    @property
+    def _reference_weights(self) -> FloatArray:
+        c = self.control
+        return np.array([c.weight_speed, c.weight_pitch_rate, c.weight_yaw_rate])
+
+    @cached_property
+    def change_weights(self) -> FloatArray:
+        """``W_Δ [3]``: the weight of every stage's input against the command sent last."""
+        c = self.control
+        return np.array([c.weight_speed_change, c.weight_pitch_rate_change,
+                         c.weight_yaw_rate_change])
+
+    def without_move_suppression(self) -> TrackingProblem:
+        """This problem with ``W_Δ = 0`` (itself when it has none)."""
+        if not np.any(self.change_weights):
+            return self
+        return dataclasses.replace(self, control=self.control.model_copy(update={
+            "weight_speed_change": 0.0, "weight_pitch_rate_change": 0.0,
+            "weight_yaw_rate_change": 0.0}))
+
+    def input_reference(self, feedforward: FloatArray,
+                        last_command: FloatArray | None) -> FloatArray:
+        """The input reference ``ũ [N, 3]`` that folds move suppression into the stage cost.
+
+        With the feedforward ``ū`` and the command sent at the last step ``u₋₁``,
+        ``(u − ū)ᵀW_u(u − ū) + (u − u₋₁)ᵀW_Δ(u − u₋₁) = (u − ũ)ᵀ(W_u + W_Δ)(u − ũ) + const``,
+        ``ũ = (W_u ū + W_Δ u₋₁) / (W_u + W_Δ)`` per input: the same quadratic, so both solvers
+        keep their compiled functions and :attr:`weights` carries ``W_u + W_Δ``. Every stage is
+        held to ``u₋₁``, not each to the one before it (which would need the input in the
+        state): over the 0.4 s horizon the pull is nearly the same. Without a last command
+        (``None`` or NaN) or with ``W_Δ = 0``, ``ũ = ū``.
+        """
+        ff = np.asarray(feedforward, float)
+        if last_command is None:
+            return ff.copy()
+        last = np.asarray(last_command, float)
+        wu, wd = self._reference_weights, self.change_weights
+        total = wu + wd
+        ok = np.isfinite(last) & (wd > 0.0) & (total > 0.0)
+        blend = (wu * ff + wd * np.where(ok, last, 0.0)) / np.where(total > 0.0, total, 1.0)
+        return np.where(ok, blend, ff)
 
     @cached_property
     def input_bounds(self) -> tuple[FloatArray, FloatArray]:

@@ -163,7 +163,9 @@ def test_saturated_solve_converges_in_few_iterations(problem: TrackingProblem,
                                                      offset: list[float]) -> None:
     """The track-start cases of a 24-UAV swarm in real time (15 m and 0.17 rad off): kept in
     the box the solve converges in 4–10 iterations; without, it takes 10–20 (two of these
-    never converge)."""
+    never converge). Without move suppression, whose heavier input weight (yaw rate 50 + 300)
+    makes these solves gentler (one of them converges unboxed in 8)."""
+    problem = problem.without_move_suppression()
     b0, b_ref, u_ref = tracking_instance(problem, np.array(offset))
     obs = obstacle_array([], b0[:2])
     boxed = CILQG(problem).solve(b0, b_ref, u_ref, obs)
