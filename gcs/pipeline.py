@@ -156,8 +156,9 @@ class TrackingPipeline:
         name = controller or scenario.control.controller
         self.controller_name = name
         self.solver = self._make_solver(name, self.problem)
-        self._free_solver = (self.solver if self.free_problem is self.problem
-                             else None)  # built when first needed
+        # built by prepare (the station's start: its functions cost 0.7 s to build, which
+        # the first orbit or sweep step would spend) or when first needed
+        self._free_solver = self.solver if self.free_problem is self.problem else None
         self.obstacles = list(scenario.obstacles)
         c = scenario.control
         self.formation = FormationOptimizer(scenario.formation, scenario.radar, c.horizon, c.dt_s,
@@ -264,7 +265,7 @@ class TrackingPipeline:
         tracked step would otherwise spend)."""
         for k in {count, count - 1}:
             self.formation.prepare(k)
-        for solver in (self.solver, self._free_solver):
+        for solver in (self.solver, self._solver_for(False)):
             if isinstance(solver, CILQG):
                 solver.prepare(count)
 
@@ -794,6 +795,13 @@ class TrackingPipeline:
         self.ukf = TargetUKF(tracker, self.scenario.radar, self.ukf.mean, self.ukf.cov)
         self.ukf.reported_speeds = reported
 
+    def _solver_for(self, held: bool) -> CILQG:
+        if held:
+            return self.solver
+        if self._free_solver is None:
+            self._free_solver = self._make_solver(self.controller_name, self.free_problem)
+        return self._free_solver
+
     def _solve(self, problems: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]],
                obstacles: FloatArray, held: bool = True,
                ) -> tuple[list[ControlResult], list[float]]:
@@ -804,11 +812,7 @@ class TrackingPipeline:
         solve time is the batch's share per UAV."""
         if not problems:
             return [], []
-        solver = self.solver
-        if not held:
-            if self._free_solver is None:
-                self._free_solver = self._make_solver(self.controller_name, self.free_problem)
-            solver = self._free_solver
+        solver = self._solver_for(held)
         ts = time.perf_counter()
         lo, hi = self.problem.input_bounds
         warm = np.clip(np.stack([w if w is not None else u for _, _, u, w in problems]), lo, hi)

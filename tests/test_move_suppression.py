@@ -130,3 +130,19 @@ def test_abeam_flight_holds_the_commands_and_orbits_do_not(name: str, abeam: boo
         assert pipeline.orbit is not None and len(pipeline.solve_log) <= 3 * 10
         assert pipeline._free_solver is not None
         assert pipeline._free_solver.problem is pipeline.free_problem
+
+
+def test_the_station_start_builds_the_orbit_solver_too() -> None:
+    """:meth:`TrackingPipeline.prepare` (the station's start) builds and maps the solver
+    without move suppression, so the first orbit or sweep step does not spend the 0.7 s its
+    functions take to build."""
+    from gcs.pipeline import TrackingPipeline
+    from planner.config import load_scenario, resolve_scenario_path
+
+    pipeline = TrackingPipeline(load_scenario(resolve_scenario_path("paper")))
+    assert pipeline._free_solver is None
+    pipeline.prepare(3)
+    free = pipeline._free_solver
+    assert isinstance(free, CILQG) and free.problem is pipeline.free_problem
+    assert set(free._mapped) == {1, 2, 3}
+    assert "stage_functions" in vars(pipeline.free_problem)  # built, not pending
