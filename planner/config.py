@@ -254,12 +254,13 @@ class ControlConfig(_Model):
     weight_speed: Weight = 0.5
     weight_pitch_rate: Weight = 1000.0
     weight_yaw_rate: Weight = 50.0
-    # move suppression: every stage's input against the command sent at the last step, per
-    # (unit)² (planner.tracking_problem: TrackingProblem.input_reference); it keeps the 0.4 s
-    # horizon from chasing the beliefs' navigation noise with a new command every step
+    # move suppression, off unless set: every stage's input against the command sent at the
+    # last step, per (unit)² (planner.tracking_problem: TrackingProblem.input_reference); 300
+    # on the yaw rate cut its reversals by a third offline but failed the real-time loss test
+    # (docs/control.md#move-suppression)
     weight_speed_change: NonNegativeWeight = 0.0
     weight_pitch_rate_change: NonNegativeWeight = 0.0
-    weight_yaw_rate_change: NonNegativeWeight = 300.0
+    weight_yaw_rate_change: NonNegativeWeight = 0.0
     barrier_q1: Weight = 1.0
     barrier_q2: Weight = 5.0
     obstacle_sigma_margin: SigmaCount = 3.0

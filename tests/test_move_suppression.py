@@ -4,6 +4,7 @@ smoothness figures, against closed forms and the compiled cost."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -107,6 +108,19 @@ def test_command_figures_without_commands_are_none() -> None:
     assert set(got.values()) == {None}
 
 
+def _held(scenario: Any) -> Any:
+    """The scenario with the yaw rate's move suppression on (off by default)."""
+    control = scenario.control.model_copy(update={"weight_yaw_rate_change": 300.0})
+    return scenario.model_copy(update={"control": control})
+
+
+def test_move_suppression_is_off_by_default(problem: TrackingProblem) -> None:
+    """It failed the real-time loss test (docs/control.md#move-suppression): the shipped
+    problem is the one without it."""
+    assert not np.any(problem.change_weights)
+    assert problem.without_move_suppression() is problem
+
+
 @pytest.mark.parametrize(("name", "abeam"), [("paper", True), ("stress/parked", False)])
 def test_abeam_flight_holds_the_commands_and_orbits_do_not(name: str, abeam: bool) -> None:
     """The pipeline solves abeam steps with the scenario's ``W_Δ`` and orbits (a parked
@@ -116,7 +130,7 @@ def test_abeam_flight_holds_the_commands_and_orbits_do_not(name: str, abeam: boo
     from planner.config import load_scenario, resolve_scenario_path
     from swarmtrack.offline import simulate
 
-    s = load_scenario(resolve_scenario_path(name))
+    s = _held(load_scenario(resolve_scenario_path(name)))
     pipeline = TrackingPipeline(s)
     pipeline.solve_log = []
     simulate(s, duration_s=15.0, pipeline=pipeline)
@@ -139,7 +153,7 @@ def test_the_station_start_builds_the_orbit_solver_too() -> None:
     from gcs.pipeline import TrackingPipeline
     from planner.config import load_scenario, resolve_scenario_path
 
-    pipeline = TrackingPipeline(load_scenario(resolve_scenario_path("paper")))
+    pipeline = TrackingPipeline(_held(load_scenario(resolve_scenario_path("paper"))))
     assert pipeline._free_solver is None
     pipeline.prepare(3)
     free = pipeline._free_solver
