@@ -265,7 +265,7 @@ class TrackingPipeline:
         tracked step would otherwise spend)."""
         for k in {count, count - 1}:
             self.formation.prepare(k)
-        for solver in (self.solver, self._solver_for(False)):
+        for solver in {id(s): s for s in (self.solver, self._solver_for(False))}.values():
             if isinstance(solver, CILQG):
                 solver.prepare(count)
 

@@ -153,7 +153,7 @@ class TrackingProblem:
                              c.weight_pitch, c.weight_yaw], np.full(NB - 5, c.weight_covariance)])
         return w, self._reference_weights + self.change_weights, w * c.weight_terminal
 
-    @property
+    @cached_property
     def _reference_weights(self) -> FloatArray:
         c = self.control
         return np.array([c.weight_speed, c.weight_pitch_rate, c.weight_yaw_rate])
@@ -186,7 +186,7 @@ class TrackingProblem:
         (``None`` or NaN) or with ``W_Δ = 0``, ``ũ = ū``.
         """
         ff = np.asarray(feedforward, float)
-        if last_command is None:
+        if last_command is None or not np.any(self.change_weights):
             return ff.copy()
         last = np.asarray(last_command, float)
         wu, wd = self._reference_weights, self.change_weights
