@@ -4,18 +4,44 @@ target never in view. Each mission says in its phases, events and outcome what h
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from gcs.outcome import EXIT_TARGET_NOT_ACQUIRED, exit_code_of
+from gcs.records.reader import latest_mission_id, rows, truth_rows
 from planner.config import with_overrides
 from swarmtrack.launch import free_base_port, launch_sim
 from tests.support.station import events, run_station, scenario
 
 pytestmark = pytest.mark.integration
+
+
+CHI2_2DOF_999 = 13.82  # the χ² point of 2 degrees of freedom at 0.999
+
+
+def _target_errors(store: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per stored target estimate: its time, the position NEES ``dᵀ P⁻¹ d`` against the
+    emulator's truth at the same time, and the position error ``|d|`` in metres."""
+    mid = latest_mission_id(store)
+    assert mid is not None
+    truth = truth_rows(store, "truth_target", mid)
+    truth_t_s = np.array([r["t_s"] for r in truth])
+    truth_xy = np.array([json.loads(r["state_json"])[:2] for r in truth])
+    out = []
+    for r in rows(store, "estimates", mid):
+        if r["subject"] != "target":
+            continue
+        k = int(np.argmin(np.abs(truth_t_s - r["t_s"])))
+        d = np.array(json.loads(r["mean_json"]))[:2] - truth_xy[k]
+        p = np.array(json.loads(r["covariance_json"]))[:2, :2]
+        out.append((r["t_s"], float(d @ np.linalg.solve(p, d)), float(np.hypot(*d))))
+    t_s, nees, err_m = np.array(out).T
+    return t_s, nees, err_m
 
 
 def _phases(station: Any) -> list[str]:
@@ -77,7 +103,14 @@ def test_a_10_s_radar_blackout_is_lost_then_reacquired(tmp_path: Path) -> None:
     assert summary["outcome"] == "completed_with_losses" and summary["lost_events"] == 1
     lost = events(station, "phase_changed")[-3]
     assert 19.5 <= lost["t_s"] <= 21.5  # 5 s (lost_after_s) after the last return
-    assert summary["estimation_error_max_m"] <= 5.0
+    # How far the coast drifts depends on what the target does in those 10 s (4.8-5.1 m at
+    # the loss in real time); what must hold is that the filter knows: the coast stays inside
+    # its own 99.9 % ellipse, and the error is back within 2 s of the first return.
+    t_s, nees, err_m = _target_errors(tmp_path / "mission" / "mission.sqlite")
+    coast = (t_s > 15.0) & (t_s <= 25.0)
+    assert coast.sum() >= 80 and nees[coast].max() <= CHI2_2DOF_999
+    back = events(station, "target_reacquired")[-1]["t_s"]
+    assert back <= 26.0 and err_m[t_s >= back + 2.0].max() <= 3.0
 
 
 def test_a_target_never_in_view_is_not_acquired_and_says_so(tmp_path: Path) -> None:
