@@ -326,6 +326,18 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
     ≥ 0`` is feasible). Separation and the link are in 3-D: UAVs at their own heights
     ``altitudes_m`` (``[I]``, default one height) are apart by the chord between their slots
     and their height difference (:func:`separation_gaps`, :func:`link_gaps`)."""
+    return formation_constraints_near(params, count, cfg, radar, preview, preview_tau_s,
+                                      obstacles, slew_mps, altitudes_m, len(preview))[0]
+
+
+def formation_constraints_near(params: FloatArray, count: int, cfg: FormationConfig,
+                               radar: RadarConfig, preview: FloatArray,
+                               preview_tau_s: FloatArray, obstacles: list[ObstacleConfig],
+                               slew_mps: float, altitudes_m: FloatArray | None,
+                               near_points: int) -> tuple[Constraint, Constraint]:
+    """:func:`formation_constraints` over the whole ``preview [P, 5]`` and over its first
+    ``near_points`` only, from one evaluation: the rows differ only in the obstacles', each
+    the worst of its points, so the two equal two calls to the last bit."""
     alpha, rng, delta = (float(v) for v in params)
     names: list[str] = []
     half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
@@ -373,6 +385,7 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
             rows.append(np.array([span - float(np.sqrt(required**2 - dz**2))]))
             row_jacs.append(dc[None])
             names.append("separation")
+    near_rows, near_jacs = list(rows), list(row_jacs)
     if obstacles:
         a = delta + offs * alpha  # [I]
         th = preview[:, 2][:, None]  # [P, 1]
@@ -392,11 +405,17 @@ def formation_constraints(params: FloatArray, count: int, cfg: FormationConfig,
             d_da = nx * dux_da + ny * duy_da
             d_r = nx * dux_dr + ny * duy_dr
             # one row per UAV slot: its worst preview point (keeps the problem small)
-            j, i = np.argmin(g, axis=0), np.arange(count)
-            rows.append(g[j, i])
-            row_jacs.append(np.stack([d_da[j, i] * offs, d_r[j, i], d_da[j, i]], axis=1))
+            i = np.arange(count)
+            for points, out, out_jacs in ((len(g), rows, row_jacs),
+                                          (near_points, near_rows, near_jacs)):
+                j = np.argmin(g[:points], axis=0)
+                out.append(g[j, i])
+                out_jacs.append(np.stack([d_da[j, i] * offs, d_r[j, i], d_da[j, i]], axis=1))
             names += [f"obstacle_{k}"] * count
-    return Constraint(np.concatenate(rows), np.concatenate(row_jacs), tuple(names))
+    full = Constraint(np.concatenate(rows), np.concatenate(row_jacs), tuple(names))
+    if near_points >= len(preview) or not obstacles:
+        return full, full
+    return full, Constraint(np.concatenate(near_rows), np.concatenate(near_jacs), tuple(names))
 
 
 @dataclass(frozen=True)
@@ -484,15 +503,15 @@ class FormationOptimizer:
                 out.append(ob)
         return out
 
-    def _preview(self, target_mean: FloatArray, horizon_only: bool = False,
+    def _preview(self, target_mean: FloatArray, horizon: FloatArray | None = None,
                  ) -> tuple[FloatArray, FloatArray]:
-        """Track points ``[P, 5]`` and their times ahead ``[P]``: the horizon, then one point a
-        second to ``preview_s``, with the turn rate fading (time constant ``PREVIEW_TURN_S``)
-        because a constant turn extrapolated for 30 s would curl into obstacles."""
-        horizon = predict_track(target_mean, self.dt_s, self.horizon)
+        """Track points ``[P, 5]`` and their times ahead ``[P]``: the horizon (``horizon``, the
+        :func:`predict_track` of ``target_mean`` when given), then one point a second to
+        ``preview_s``, with the turn rate fading (time constant ``PREVIEW_TURN_S``) because a
+        constant turn extrapolated for 30 s would curl into obstacles."""
+        if horizon is None:
+            horizon = predict_track(target_mean, self.dt_s, self.horizon)
         taus = np.array([k * self.dt_s for k in range(self.horizon + 1)])
-        if horizon_only:
-            return horizon, taus
         steps = int(round(self.cfg.preview_s / self.preview_step_s))
         far = np.zeros((steps, 5))
         x = np.asarray(target_mean, float).copy()
@@ -510,7 +529,7 @@ class FormationOptimizer:
         """``(log det FIM, constraints)`` of a given configuration."""
         track = predict_track(target_mean, self.dt_s, self.horizon)
         val, _, _ = fim_logdet(params, track, altitudes_m, self.radar)
-        preview, taus = self._preview(target_mean)
+        preview, taus = self._preview(target_mean, horizon=track)
         cons = formation_constraints(params, len(altitudes_m), self.cfg, self.radar, preview, taus,
                                      self._relevant_obstacles(target_mean, altitudes_m),
                                      self._slew_mps(), altitudes_m)
@@ -563,7 +582,8 @@ class FormationOptimizer:
         count = len(altitudes_m)
         alt = np.asarray(altitudes_m, float)
         track = predict_track(target_mean, self.dt_s, self.horizon)
-        preview, taus = self._preview(target_mean)
+        preview, taus = self._preview(target_mean, horizon=track)
+        near_points = len(track)  # the horizon's, the first of the preview's
         obstacles = self._relevant_obstacles(target_mean, altitudes_m)
         slew = self._slew_mps()
         cfg = self.cfg
@@ -572,17 +592,24 @@ class FormationOptimizer:
         bounds = [(0.0, alpha_hi), (cfg.range_min_m, cfg.range_max_m), (-half, half)]
         lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
 
-        last: dict[bytes, Constraint] = {}
+        last: dict[bytes, tuple[Constraint, Constraint]] = {}
 
-        def constraints(p: FloatArray) -> Constraint:
+        def both(p: FloatArray) -> tuple[Constraint, Constraint]:
             # SLSQP asks for the values and the Jacobian at the same point one after the
-            # other: each evaluation gives both, so it is kept for the second call
+            # other, and the rate-limited step for the preview's and the horizon's at the
+            # same point: one evaluation gives all, so it is kept for the next call
             key = np.asarray(p, float).tobytes()
             if key not in last:
                 last.clear()
-                last[key] = formation_constraints(p, count, cfg, self.radar, preview, taus,
-                                                  obstacles, slew, alt)
+                last[key] = formation_constraints_near(p, count, cfg, self.radar, preview, taus,
+                                                       obstacles, slew, alt, near_points)
             return last[key]
+
+        def constraints(p: FloatArray) -> Constraint:
+            return both(p)[0]
+
+        def near_constraints(p: FloatArray) -> Constraint:
+            return both(p)[1]
 
         def objective(p: FloatArray) -> tuple[float, FloatArray]:
             val, grad, _ = fim_logdet(p, track, alt, self.radar)
@@ -622,7 +649,7 @@ class FormationOptimizer:
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
         if not feasible and len(taus) > self.horizon + 1:
             # the far preview is a forecast; if it cannot be met, keep the present clear
-            preview, taus = self._preview(target_mean, horizon_only=True)
+            preview, taus = track, taus[:near_points]
             last.clear()  # the constraints changed with the preview
             candidates += [run(c[0]) for c in list(candidates)] + [run(default)]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
@@ -649,12 +676,6 @@ class FormationOptimizer:
             with np.errstate(divide="ignore", invalid="ignore"):
                 limits = np.where(np.abs(delta) > 0, rate / np.abs(delta), np.inf)
             lo_s = float(min(1.0, np.min(limits)))
-
-            near, near_taus = self._preview(target_mean, horizon_only=True)
-
-            def near_constraints(p: FloatArray) -> Constraint:
-                return formation_constraints(p, count, cfg, self.radar, near, near_taus,
-                                             obstacles, slew, alt)
 
             # no constraint worse than it is now (so a formation that starts outside a margin
             # converges at the configured rates) and, over the horizon, never into an

@@ -14,6 +14,7 @@ from planner.formation import (
     fim_logdet,
     formation_angles,
     formation_constraints,
+    formation_constraints_near,
     link_gaps,
     predict_track,
     reference_inputs,
@@ -94,6 +95,34 @@ def test_constraint_jacobian_matches_finite_differences() -> None:
         e[k] = step
         fd = (g(p + e).values - g(p - e).values) / (2 * step)
         np.testing.assert_allclose(c.jacobian[:, k], fd, rtol=1e-4, atol=1e-6)
+
+
+def test_the_near_constraints_of_one_evaluation_equal_two_calls_to_the_last_bit() -> None:
+    """The optimiser's rate-limited step reads the constraints over the whole preview and over
+    the horizon at the same point: one evaluation gives both, equal to two calls exactly."""
+    s, cfg = _paper()
+    opt = FormationOptimizer(cfg, s.radar, 4, 0.1, obstacles=list(s.obstacles))
+    rng = np.random.default_rng(3)
+    differed = 0
+    for x in ([3300.0, 400.0, 0.8, 20.0, 0.0], [3200.0, 500.0, 0.6, 25.0, 0.03],
+              [0.0, 0.0, 0.0, 20.0, 0.0]):
+        track = predict_track(np.array(x), 0.1, 4)
+        preview, taus = opt._preview(np.array(x), horizon=track)
+        np.testing.assert_array_equal(opt._preview(np.array(x))[0], preview)
+        for _ in range(5):
+            p = np.array([rng.uniform(0, 0.5), rng.uniform(40, 120), rng.uniform(-0.3, 0.3)])
+            full, near = formation_constraints_near(p, 3, cfg, s.radar, preview, taus,
+                                                    list(s.obstacles), 3.0, ALT, len(track))
+            want_full = formation_constraints(p, 3, cfg, s.radar, preview, taus,
+                                              list(s.obstacles), 3.0, ALT)
+            want_near = formation_constraints(p, 3, cfg, s.radar, track, taus[:len(track)],
+                                              list(s.obstacles), 3.0, ALT)
+            for got, want in ((full, want_full), (near, want_near)):
+                assert got.names == want.names
+                np.testing.assert_array_equal(got.values, want.values)
+                np.testing.assert_array_equal(got.jacobian, want.jacobian)
+            differed += not np.array_equal(full.values, near.values)
+    assert differed >= 5  # the far preview's obstacle rows were what differed
 
 
 def _rows(count: int, alt: np.ndarray, p: np.ndarray):  # type: ignore[no-untyped-def]
