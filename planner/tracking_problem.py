@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -345,44 +344,38 @@ class TrackingProblem:
         Each is compiled once for every scenario: ``ΔT``, ``Σ_m``, ``R`` and ``θ`` are its
         inputs rather than constants (see :mod:`planner.compiled`).
         """
-        tag = self._sigma_tag
-
-        def belief(kind: str) -> Callable[[], ca.Function]:
-            def build() -> ca.Function:
-                b, u = ca.SX.sym("b", NB), ca.SX.sym("u", NU)
-                dt = ca.SX.sym("dt")
-                qm, rn = ca.SX.sym("input_cov", 3, 3), ca.SX.sym("nav_cov", 5, 5)
-                nxt = self._symbolic_dynamics(b, u, dt, qm, rn)
-                if kind == "dynamics":
-                    return ca.Function(f"swarmtrack_belief_dynamics_v1_{tag}",
-                                       [b, u, dt, qm, rn], [ca.cse(nxt)])
-                # reverse mode, one sweep per output: 39 k instructions against forward
-                # mode's 61 k (1.5× faster compiled); the result is [∂F/∂(b, u)]ᵀ [23, 20]
-                jac_t = ca.jtimes(nxt, ca.vertcat(b, u), ca.DM.eye(NB), True)
-                return ca.Function(f"swarmtrack_belief_linearise_v2_{tag}",
-                                   [b, u, dt, qm, rn], list(ca.cse([nxt, jac_t])))
-            return build
-
-        lin = _compiled_generic(f"swarmtrack_belief_linearise_v2_{tag}", belief("linearise"))
+        b = ca.SX.sym("b", NB)
+        u = ca.SX.sym("u", NU)
+        dt = ca.SX.sym("dt")
+        qm = ca.SX.sym("input_cov", 3, 3)
+        rn = ca.SX.sym("nav_cov", 5, 5)
+        nxt = self._symbolic_dynamics(b, u, dt, qm, rn)
+        # reverse mode, one sweep per output: 39 k instructions against forward mode's 61 k
+        # (1.5× faster compiled); the result is [∂F/∂(b, u)]ᵀ [23, 20]
+        jac_t = ca.jtimes(nxt, ca.vertcat(b, u), ca.DM.eye(NB), True)
+        generic = ca.Function(f"swarmtrack_belief_linearise_v2_{self._sigma_tag}",
+                              [b, u, dt, qm, rn], list(ca.cse([nxt, jac_t])))
+        lin = _compiled_generic(generic)
         bb = ca.SX.sym("b", NB)
         uu = ca.SX.sym("u", NU)
         nxt_b, jac_tb = lin(bb, uu, self.dt_s, ca.DM(self.input_cov), ca.DM(self.nav_cov))
         bound = ca.Function("linearise_bound", [bb, uu],
                             [nxt_b, jac_tb[:NB, :].T, jac_tb[NB:, :].T])
-        dyn = _compiled_generic(f"swarmtrack_belief_dynamics_v1_{tag}", belief("dynamics"))
+        dyn_generic = ca.Function(f"swarmtrack_belief_dynamics_v1_{self._sigma_tag}",
+                                  [b, u, dt, qm, rn], [ca.cse(nxt)])
+        dyn = _compiled_generic(dyn_generic)
         dyn_bound = ca.Function("dynamics_bound", [bb, uu],
                                 [dyn(bb, uu, self.dt_s, ca.DM(self.input_cov),
                                      ca.DM(self.nav_cov))])
+        generic_costs = self._cost_functions(ca.SX.sym("theta", N_THETA))
         theta = ca.DM(self.cost_parameters)
         bound_costs = {}
         for key, name in (("stage", "swarmtrack_stage_cost_v3"),
                           ("terminal", "swarmtrack_terminal_cost_v3")):
-            def build_cost(key: str = key, name: str = name) -> ca.Function:
-                fn = self._cost_functions(ca.SX.sym("theta", N_THETA))[key]
-                return ca.Function(name, fn.sx_in(), fn.call(fn.sx_in()))
-            cost = _compiled_generic(name, build_cost)
-            args = [ca.SX.sym(f"a{i}", cost.size1_in(i), cost.size2_in(i))
-                    for i in range(cost.n_in() - 1)]
+            fn = generic_costs[key]
+            cost = _compiled_generic(ca.Function(name, fn.sx_in(), fn.call(fn.sx_in())))
+            args = [ca.SX.sym(f"a{i}", fn.size1_in(i), fn.size2_in(i))
+                    for i in range(fn.n_in() - 1)]
             bound_costs[key] = ca.Function(f"{key}_bound", args, cost(*args, theta))
         return {"linearise": bound, "dynamics": dyn_bound, **bound_costs}
 
@@ -397,36 +390,32 @@ class TrackingProblem:
         ``j``'s neighbours the columns ``4j … 4j+3``. Compiled once per machine and
         horizon, its numbers as inputs like :attr:`stage_functions`."""
         n = self.horizon
+        dt = ca.SX.sym("dt")
+        qm = ca.SX.sym("input_cov", 3, 3)
+        rn = ca.SX.sym("nav_cov", 5, 5)
+        theta = ca.SX.sym("theta", N_THETA)
+        costs = self._cost_functions(theta)
         b0 = ca.SX.sym("b0", NB)
         u_nom, b_nom = ca.SX.sym("u_nom", NU, n), ca.SX.sym("b_nom", NB, n)
         k, gain, step = ca.SX.sym("k", NU, n), ca.SX.sym("K", NU, NB * n), ca.SX.sym("step")
         b_ref, u_ref = ca.SX.sym("b_ref", NB, n + 1), ca.SX.sym("u_ref", NU, n)
         obs = ca.SX.sym("obs", P_MAX, 3)
         nbr = ca.SX.sym("nbr", N_NEIGHBOURS, 4 * (n + 1))
+        b, beliefs, inputs, cost = b0, [b0], [], ca.SX(0)
+        for j in range(n):
+            u = (u_nom[:, j] + step * k[:, j]
+                 + gain[:, NB * j:NB * (j + 1)] @ (b - b_nom[:, j]))
+            cost += costs["stage"](b, u, b_ref[:, j], u_ref[:, j], obs, nbr[:, 4 * j:4 * j + 4],
+                                   theta)[0]
+            b = self._symbolic_dynamics(b, u, dt, qm, rn)
+            beliefs.append(b)
+            inputs.append(u)
+        cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, nbr[:, 4 * n:], theta)[0]
         args = [b0, u_nom, b_nom, k, gain, step, b_ref, u_ref, obs, nbr]
-        name = f"swarmtrack_forward_pass_n{n}_v3_{self._sigma_tag}"
-
-        def build() -> ca.Function:
-            dt = ca.SX.sym("dt")
-            qm = ca.SX.sym("input_cov", 3, 3)
-            rn = ca.SX.sym("nav_cov", 5, 5)
-            theta = ca.SX.sym("theta", N_THETA)
-            costs = self._cost_functions(theta)
-            b, beliefs, inputs, cost = b0, [b0], [], ca.SX(0)
-            for j in range(n):
-                u = (u_nom[:, j] + step * k[:, j]
-                     + gain[:, NB * j:NB * (j + 1)] @ (b - b_nom[:, j]))
-                cost += costs["stage"](b, u, b_ref[:, j], u_ref[:, j], obs,
-                                       nbr[:, 4 * j:4 * j + 4], theta)[0]
-                b = self._symbolic_dynamics(b, u, dt, qm, rn)
-                beliefs.append(b)
-                inputs.append(u)
-            cost += costs["terminal"](b, b_ref[:, n], u_ref[:, n - 1], obs, nbr[:, 4 * n:],
-                                      theta)[0]
-            outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
-            return ca.Function(name, [*args, dt, qm, rn, theta], outs)
-
-        generic = _compiled_generic(name, build)
+        outs = list(ca.cse([ca.horzcat(*beliefs), ca.horzcat(*inputs), cost]))
+        generic = _compiled_generic(ca.Function(
+            f"swarmtrack_forward_pass_n{n}_v3_{self._sigma_tag}", [*args, dt, qm, rn, theta],
+            outs))
         bound = [ca.SX.sym(f"a{i}", a.shape[0], a.shape[1]) for i, a in enumerate(args)]
         fn: ca.Function = ca.Function(
             "forward_pass", bound, generic(*bound, self.dt_s, ca.DM(self.input_cov),
@@ -464,18 +453,14 @@ class TrackingProblem:
 _GENERIC: dict[str, ca.Function] = {}
 
 
-def _compiled_generic(name: str, build: Callable[[], ca.Function]) -> ca.Function:
-    """One compiled copy per process of the function ``name``, whose name says everything
-    written into it (the scenario's numbers are its inputs): ``build`` makes its symbolic
-    form only the first time (CasADi's ``cse`` of the belief functions takes 0.1–0.3 s, once
-    per process rather than once per problem: the orbit's solver is another problem)."""
+def _compiled_generic(fn: ca.Function) -> ca.Function:
+    """One compiled copy per process of a function whose name says everything written into
+    it (the scenario's numbers are its inputs)."""
     from planner.compiled import compiled
 
-    if name not in _GENERIC:
-        fn = build()
-        assert fn.name() == name
-        _GENERIC[name] = compiled(fn)
-    return _GENERIC[name]
+    if fn.name() not in _GENERIC:
+        _GENERIC[fn.name()] = compiled(fn)
+    return _GENERIC[fn.name()]
 
 
 def no_neighbours(stages: int) -> FloatArray:

@@ -160,37 +160,3 @@ def test_the_station_start_builds_the_orbit_solver_too() -> None:
     assert isinstance(free, CILQG) and free.problem is pipeline.free_problem
     assert set(free._mapped) == {1, 2, 3}
     assert "stage_functions" in vars(pipeline.free_problem)  # built, not pending
-
-
-def test_another_problem_reuses_the_compiled_functions_without_building_them(
-        problem: TrackingProblem, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The orbit's problem differs from the abeam one only in θ: its stage functions and
-    forward pass bind the process's compiled ones, never tracing the belief dynamics again
-    (0.3–0.7 s of CasADi's ``cse`` a problem), and evaluate to the same numbers as the first
-    problem's with the same θ."""
-    problem.stage_functions, problem.forward_pass  # noqa: B018 (built once in the process)
-    traced = []
-    original = TrackingProblem._symbolic_dynamics
-
-    def counting(self: TrackingProblem, *args: Any, **kw: Any) -> Any:
-        traced.append(1)
-        return original(self, *args, **kw)
-
-    monkeypatch.setattr(TrackingProblem, "_symbolic_dynamics", counting)
-    held = _with_change_weights(problem, 0.0, 0.0, 300.0)
-    f, g = held.stage_functions, problem.stage_functions
-    held.forward_pass  # noqa: B018
-    assert not traced
-    rng = np.random.default_rng(5)
-    b, u = problem.rollout(np.r_[0.0, 0.0, 300.0, 0.0, 0.0, np.full(15, 0.1)],
-                           np.zeros((1, 3)))[0], np.array([20.0, 0.01, 0.02])
-    for a, c in zip(f["linearise"](b, u), g["linearise"](b, u), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
-    # the held problem's compiled stage cost is its own (θ bound), the interpreted one's
-    stage_in = [b, u, b + rng.normal(size=20), u + rng.normal(size=3), np.zeros((4, 3)),
-                np.ones((3, 4))]
-    got = f["stage"](*stage_in)
-    want = held.functions["stage"](*stage_in)
-    for a, c in zip(got, want, strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=1e-12, atol=1e-12)
-    assert float(got[0]) != float(g["stage"](*stage_in)[0])  # and not the first problem's
