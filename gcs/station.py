@@ -293,6 +293,12 @@ class GroundStation:
         for action in early:
             action()
         try:
+            # the CasADi functions and the swarm's maps are built before any link opens: on
+            # the loop they block it for 0.6 s or more, and a frame that waits for the loop
+            # that long is overtaken past the replay window by the ones sent after it
+            # (tests/test_faults_loss.py refused up to 65 frames at the start when it was
+            # built after the discovery)
+            self.pipeline.prepare(len(self.config.urls))
             await self.open()
             await self._discover()
             # samples are fused on a horizon behind the step (gcs.fusion), the estimate
@@ -304,7 +310,6 @@ class GroundStation:
             self.fusion.config = replace(self.fusion.config, horizon_s=horizon)
             # in real time a setpoint takes effect inside a report interval, not at its start
             self.pipeline.speeds_at_ends = self.mode != "lockstep"
-            self.pipeline.prepare(len(self.links))
             # what is built so far (modules, CasADi functions, the swarm's) lives as long as
             # the process: a full collection over it took 34–72 ms, most of a control tick
             gc.freeze()
