@@ -12,7 +12,9 @@ freedom. Two causes were found on the way there:
   never tracked the target (83 returns received, 16 used; commit 3baa16f). The station now
   takes reordered frames within a replay window (``SigningConfig.replay_window_s``,
   :mod:`swarmlink.signing`); a few frames per vehicle still arrive past it (the proxy shares
-  the station's event loop, and holds them while a step runs).
+  the station's event loop, and holds them while it is busy). Most of those came at the
+  start, while the station built its functions on the loop after the discovery: 11–49 refused
+  in four runs; it builds them before any link opens since (docs/station.md#start), 4 in two.
 - The filter took each report's speed as the speed flown over the interval before it. In
   real time a setpoint takes effect inside the interval, and the station's speed commands
   change by 3.6 m/s a step (RMS) under this impairment: the believed-position fixes were
