@@ -272,3 +272,26 @@ def test_signing_rejects_unsigned_commands(tmp_path: Path) -> None:
     assert summary["links"]["api1"]["rx_signature_rejects"] >= 2
     stamp = int((tmp_path / "key.timestamp").read_text())
     assert stamp > 0
+
+
+def test_signed_frames_carry_the_wall_clock_with_nobody_talking(tmp_path: Path) -> None:
+    """A signed vehicle's outgoing timestamp follows the wall clock (MAVLink's recommendation),
+    not one 10 µs unit a frame from its start: behind, it jumped ahead when a station's first
+    frame pulled it up, and the frames sent just before, overtaken by jitter, were older than
+    the station's replay window (docs/station.md#start)."""
+    key_file = tmp_path / "key"
+    key_file.write_text("b" * 64)
+    base = free_base_port(3)
+    args = ["--duration", "0", "--signing-key", str(key_file), "--out", str(tmp_path / "out")]
+    with launch_sim("paper", base, args) as sim, MavClient(sim.ports.api_port) as c:
+        lags_s = []
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            msg = c.recv_match("ODOMETRY", 1.0)
+            if msg is None or not msg.get_header().incompat_flags & 1:
+                continue
+            stamp = int.from_bytes(bytes(msg.get_msgbuf()[-12:-6]), "little")
+            lags_s.append((wall_timestamp() - stamp) * 1e-5)
+    late = lags_s[len(lags_s) // 2:]  # the last two seconds or so, 2 s after the start
+    assert len(late) >= 10
+    assert max(late) < 0.5, max(late)

@@ -246,13 +246,17 @@ class SimServer:
         signing = self.options.signing
         if signing is None:
             return
+        # every step: between advances the outgoing timestamp grows by one 10 µs unit a
+        # frame, falls behind the wall clock, and jumps when it is advanced or pulled up to
+        # the station's; frames sent just before a jump and overtaken by one after it are
+        # then older than the station's replay window (two to four a run at the start)
+        for ep in self.endpoints:
+            advance_to_wall_clock(ep.mav)
         now = time.monotonic()
         if now - self._last_persist_wall < SIGNING_PERSIST_S:
             return
         self._last_persist_wall = now
         self._persist_signing()
-        for ep in self.endpoints:
-            advance_to_wall_clock(ep.mav)
 
     def _persist_signing(self) -> None:
         if self.options.signing is not None:
