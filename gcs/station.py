@@ -296,8 +296,8 @@ class GroundStation:
             # the CasADi functions and the swarm's maps are built before any link opens: on
             # the loop they block it for 0.6 s or more, and a frame that waits for the loop
             # that long is overtaken past the replay window by the ones sent after it
-            # (tests/test_faults_loss.py refused up to 65 frames at the start when it was
-            # built after the discovery)
+            # (tests/test_faults_loss.py refused up to 49 frames at the start in five runs when it
+            # was built after the discovery)
             self.pipeline.prepare(len(self.config.urls))
             await self.open()
             await self._discover()

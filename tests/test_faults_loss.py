@@ -13,8 +13,9 @@ freedom. Two causes were found on the way there:
   takes reordered frames within a replay window (``SigningConfig.replay_window_s``,
   :mod:`swarmlink.signing`); a few frames per vehicle still arrive past it (the proxy shares
   the station's event loop, and holds them while it is busy). Most of those came at the
-  start, while the station built its functions on the loop after the discovery: 11–49 refused
-  in four runs; it builds them before any link opens since (docs/station.md#start), 4 in two.
+  start, while the station built its functions on the loop after the discovery: 0, 11, 14
+  refused in three runs, 39 and 49 in two with move suppression on; it builds them before
+  any link opens since (docs/station.md#start): 4 in two runs.
 - The filter took each report's speed as the speed flown over the interval before it. In
   real time a setpoint takes effect inside the interval, and the station's speed commands
   change by 3.6 m/s a step (RMS) under this impairment: the believed-position fixes were

@@ -121,6 +121,20 @@ def test_the_near_constraints_of_one_evaluation_equal_two_calls_to_the_last_bit(
                 assert got.names == want.names
                 np.testing.assert_array_equal(got.values, want.values)
                 np.testing.assert_array_equal(got.jacobian, want.jacobian)
+            # the whole preview's obstacle rows against an oracle apart from the function's
+            # worst-point choice: the least over previews of one point each
+            single = [formation_constraints(p, 3, cfg, s.radar, preview[j:j + 1],
+                                            taus[j:j + 1], list(s.obstacles), 3.0, ALT)
+                      for j in range(len(preview))]
+            rows = np.array([c.values for c in single])  # [P, rows]
+            worst = np.argmin(rows, axis=0)
+            obstacle = np.array([n.startswith("obstacle") for n in full.names])
+            assert obstacle.any()
+            np.testing.assert_array_equal(full.values[obstacle], rows.min(axis=0)[obstacle])
+            np.testing.assert_array_equal(
+                full.jacobian[obstacle],
+                np.array([single[j].jacobian[r] for r, j in enumerate(worst)])[obstacle])
+            np.testing.assert_array_equal(full.values[~obstacle], single[0].values[~obstacle])
             differed += not np.array_equal(full.values, near.values)
     assert differed >= 5  # the far preview's obstacle rows were what differed
 

@@ -104,8 +104,10 @@ def test_a_10_s_radar_blackout_is_lost_then_reacquired(tmp_path: Path) -> None:
     lost = events(station, "phase_changed")[-3]
     assert 19.5 <= lost["t_s"] <= 21.5  # 5 s (lost_after_s) after the last return
     # How far the coast drifts depends on what the target does in those 10 s (4.8-5.1 m at
-    # the loss in real time); what must hold is that the filter knows: the coast stays inside
-    # its own 99.9 % ellipse, and the error is back within 2 s of the first return.
+    # the loss in real time); what must hold is that the filter knows: every estimate of the
+    # coast inside its own 99.9 % ellipse (the point is each sample's; the samples are
+    # correlated, so a run's miss rate is somewhat above 0.1 %; 6.7 was the worst seen), and
+    # the error under 3 m from 2 s after the last return to the end.
     t_s, nees, err_m = _target_errors(tmp_path / "mission" / "mission.sqlite")
     coast = (t_s > 15.0) & (t_s <= 25.0)
     assert coast.sum() >= 80 and nees[coast].max() <= CHI2_2DOF_999

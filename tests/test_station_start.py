@@ -22,8 +22,8 @@ class _Stop(Exception):
 def test_the_functions_are_built_before_any_link_opens(monkeypatch: pytest.MonkeyPatch) -> None:
     """Built after the discovery, on the loop, the 0.6 s of CasADi construction held every
     frame that arrived meanwhile; through a jittering proxy on the same loop the ones sent
-    after overtook them past the 0.5 s replay window (tests/test_faults_loss.py: up to 65
-    frames refused as replays at the start)."""
+    after overtook them past the 0.5 s replay window (tests/test_faults_loss.py: up to 49
+    frames refused as replays at the start in five runs)."""
     seen: list[tuple[Any, ...]] = []
     monkeypatch.setattr(TrackingPipeline, "prepare",
                         lambda self, count: seen.append(("prepare", count)))

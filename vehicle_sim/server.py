@@ -242,16 +242,20 @@ class SimServer:
             node.send_sim_step(w.step, t, w.dt_s, True)
         self.sim_ep.send(sim_step(w.step, t, w.dt_s, True))
 
+    def _advance_signing(self) -> None:
+        # every step and every lockstep repeat: between advances the outgoing timestamp grows
+        # by one 10 µs unit a frame, falls behind the wall clock, and jumps when it is
+        # advanced or pulled up to the station's; frames sent just before a jump and
+        # overtaken by one after it are then older than the station's replay window
+        if self.options.signing is not None:
+            for ep in self.endpoints:
+                advance_to_wall_clock(ep.mav)
+
     def _maintain_signing(self) -> None:
         signing = self.options.signing
         if signing is None:
             return
-        # every step: between advances the outgoing timestamp grows by one 10 µs unit a
-        # frame, falls behind the wall clock, and jumps when it is advanced or pulled up to
-        # the station's; frames sent just before a jump and overtaken by one after it are
-        # then older than the station's replay window (two to four a run at the start)
-        for ep in self.endpoints:
-            advance_to_wall_clock(ep.mav)
+        self._advance_signing()
         now = time.monotonic()
         if now - self._last_persist_wall < SIGNING_PERSIST_S:
             return
@@ -278,6 +282,7 @@ class SimServer:
                 self.stats.lockstep_timeouts += 1
                 break
             if now >= next_repeat:
+                self._advance_signing()  # the wait for a station's first ack lasts seconds
                 self._resend_step()
                 next_repeat = now + period()
             wait = next_repeat - now
