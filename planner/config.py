@@ -256,8 +256,8 @@ class ControlConfig(_Model):
     weight_yaw_rate: Weight = 50.0
     # move suppression, off unless set: every stage's input against the command sent at the
     # last step, per (unit)² (planner.tracking_problem: TrackingProblem.input_reference); 300
-    # on the yaw rate cut its reversals by a third offline but failed the real-time loss test
-    # (docs/control.md#move-suppression)
+    # on the yaw rate cut its reversals by a third offline, but the shipped figures are not
+    # measured with it (docs/control.md#move-suppression)
     weight_speed_change: NonNegativeWeight = 0.0
     weight_pitch_rate_change: NonNegativeWeight = 0.0
     weight_yaw_rate_change: NonNegativeWeight = 0.0

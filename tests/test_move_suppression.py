@@ -115,8 +115,8 @@ def _held(scenario: Any) -> Any:
 
 
 def test_move_suppression_is_off_by_default(problem: TrackingProblem) -> None:
-    """It failed the real-time loss test (docs/control.md#move-suppression): the shipped
-    problem is the one without it."""
+    """The shipped figures are measured without it (docs/control.md#move-suppression): the
+    shipped problem is the one without it."""
     assert not np.any(problem.change_weights)
     assert problem.without_move_suppression() is problem
 

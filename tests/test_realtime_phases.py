@@ -4,7 +4,6 @@ target never in view. Each mission says in its phases, events and outcome what h
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,6 @@ import numpy as np
 import pytest
 
 from gcs.outcome import EXIT_TARGET_NOT_ACQUIRED, exit_code_of
-from gcs.records.reader import latest_mission_id, rows, truth_rows
 from planner.config import with_overrides
 from swarmtrack.launch import free_base_port, launch_sim
 from tests.support.station import events, run_station, scenario
@@ -24,24 +22,16 @@ pytestmark = pytest.mark.integration
 CHI2_2DOF_999 = 13.82  # the χ² point of 2 degrees of freedom at 0.999
 
 
-def _target_errors(store: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per stored target estimate: its time, the position NEES ``dᵀ P⁻¹ d`` against the
-    emulator's truth at the same time, and the position error ``|d|`` in metres."""
-    mid = latest_mission_id(store)
-    assert mid is not None
-    truth = truth_rows(store, "truth_target", mid)
-    truth_t_s = np.array([r["t_s"] for r in truth])
-    truth_xy = np.array([json.loads(r["state_json"])[:2] for r in truth])
-    out = []
-    for r in rows(store, "estimates", mid):
-        if r["subject"] != "target":
-            continue
-        k = int(np.argmin(np.abs(truth_t_s - r["t_s"])))
-        d = np.array(json.loads(r["mean_json"]))[:2] - truth_xy[k]
-        p = np.array(json.loads(r["covariance_json"]))[:2, :2]
-        out.append((r["t_s"], float(d @ np.linalg.solve(p, d)), float(np.hypot(*d))))
-    t_s, nees, err_m = np.array(out).T
-    return t_s, nees, err_m
+def _target_errors(station: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per recorded step with a track: its time, the position NEES ``dᵀ P⁻¹ d`` against the
+    emulator's truth, and the position error ``|d|`` in metres (the station's arrays, as
+    :func:`gcs.metrics.compute_metrics` reads them)."""
+    a = station.arrays()
+    tracked = np.isfinite(a["target_est"][:, 0])
+    d = (a["target_est"] - a["target_true"])[tracked, :2]
+    p = a["target_cov"][tracked, :2, :2]
+    nees = np.einsum("ti,ti->t", d, np.linalg.solve(p, d[..., None])[..., 0])
+    return a["t_s"][tracked], nees, np.hypot(d[:, 0], d[:, 1])
 
 
 def _phases(station: Any) -> list[str]:
@@ -108,7 +98,7 @@ def test_a_10_s_radar_blackout_is_lost_then_reacquired(tmp_path: Path) -> None:
     # coast inside its own 99.9 % ellipse (the point is each sample's; the samples are
     # correlated, so a run's miss rate is somewhat above 0.1 %; 6.7 was the worst seen), and
     # the error under 3 m from 2 s after the last return to the end.
-    t_s, nees, err_m = _target_errors(tmp_path / "mission" / "mission.sqlite")
+    t_s, nees, err_m = _target_errors(station)
     coast = (t_s > 15.0) & (t_s <= 25.0)
     assert coast.sum() >= 80 and nees[coast].max() <= CHI2_2DOF_999
     back = events(station, "target_reacquired")[-1]["t_s"]
