@@ -14,7 +14,7 @@ import numpy as np
 
 from gcs.phases import Phase, next_phase
 from planner.angles import FloatArray, wrap_angle
-from planner.assignment import best_assignment, reassigned
+from planner.assignment import assigned_fit, best_assignment, reassigned
 from planner.cilqg import CILQG, ControlResult
 from planner.config import Scenario
 from planner.envelope import (
@@ -27,7 +27,6 @@ from planner.envelope import (
 from planner.formation import (
     FormationOptimizer,
     FormationResult,
-    fit_frame,
     predict_track,
     reference_inputs,
     reference_states,
@@ -132,6 +131,7 @@ class TrackingPipeline:
         self.slot_ids: list[int] = []
         self.slot_reassignments = 0
         self.slots_pending = True  # the next formation assigns every slot, not only if better
+        self.assign_fresh = False  # ... in any phase (a joined frame found the swarm's order)
         fence = scenario.envelope.geofence_xy_m
         self.fence: FloatArray | None = np.array(fence, dtype=float) if fence else None
         self.geofence_clamps = 0  # UAV-steps whose references the fence moved
@@ -220,12 +220,14 @@ class TrackingPipeline:
                     mean: FloatArray, cov: FloatArray) -> FloatArray | None:
         """The formation frame the swarm already flies, when a track starts (or is restored).
 
-        The frame that puts the current formation's slots nearest the UAVs (:func:`fit_frame`),
-        if they are in formation (RMS distance ≤ ``JOIN_RESIDUAL_M``) and the frame agrees with
-        the new estimate within its uncertainty; the complementary filter then carries it to
-        the estimate over ``reference_smoothing_s``. Without it the references would jump by
-        the new track's heading error times the range (0.1 rad × 100 m = 10 m) and every UAV
-        would chase the jump. ``None`` (start from the estimate) otherwise.
+        The frame that puts the current formation's slots nearest the UAVs, in whichever order
+        they fly them (:func:`planner.assignment.assigned_fit`; the order found is this step's
+        slot assignment), if they are in formation (RMS distance ≤ ``JOIN_RESIDUAL_M``) and
+        the frame agrees with the new estimate within its uncertainty; the complementary
+        filter then carries it to the estimate over ``reference_smoothing_s``. Without it the
+        references would jump by the new track's heading error times the range (0.1 rad ×
+        100 m = 10 m) and every UAV would chase the jump. ``None`` (start from the estimate)
+        otherwise.
         """
         if not ids or self.scenario.formation.reference_smoothing_s <= 0.0:
             return None
@@ -236,15 +238,20 @@ class TrackingPipeline:
                                                   cfg.range_max_m), cfg.rotation_rad])
         alt = np.array([self.altitudes.get(i, 300.0 + i) for i in ids])
         offsets = reference_states(np.zeros(5), float(params[0]), float(params[1]),
-                                   float(params[2]), alt)[:, :2]
+                                   float(params[2]), alt)[:, :3]
         positions = np.array([uav_beliefs[i][0][:2] for i in ids])
-        # one UAV fixes no heading: the estimate's
-        fit, rms = fit_frame(positions, offsets, float(mean[2]) if len(ids) < 2 else None)
+        # in whatever order the swarm flies its slots (a restarted station knows none); one
+        # UAV fixes no heading: the estimate's
+        order, fit, rms = assigned_fit(positions, alt, offsets, mean[:3],
+                                       0.5 * cfg.separation_min_m,
+                                       float(mean[2]) if len(ids) < 2 else None)
         sigma_xy = float(np.sqrt(np.max(np.linalg.eigvalsh(cov[:2, :2]))))
         heading_off = abs(float(wrap_angle(fit[2] - mean[2])))
         if (rms > JOIN_RESIDUAL_M or np.hypot(*(fit[:2] - mean[:2])) > 3 * sigma_xy + 10.0
                 or heading_off > 3 * float(np.sqrt(cov[2, 2])) + 0.1):
             return None
+        if not np.array_equal(order, np.arange(len(ids))):
+            self.slots_pending = self.assign_fresh = True  # this step's assignment takes it
         return np.array([fit[0], fit[1], fit[2], mean[3], mean[4]])
 
     def target_at(self, t_s: float) -> tuple[FloatArray, FloatArray] | None:
@@ -419,9 +426,9 @@ class TrackingPipeline:
                 self.slots_pending or self.phase not in (Phase.TRACK, Phase.HOLD)):
             # a swarm changed while tracking re-forms with the hysteresis too (its UAVs
             # may already stand in the new slots)
-            fresh = self.slots_pending and self.phase is not Phase.TRACK
+            fresh = self.assign_fresh or (self.slots_pending and self.phase is not Phase.TRACK)
             ids = self._assign_slots(ids, uav_beliefs, refs, alt, fresh)
-            self.slots_pending = False
+            self.slots_pending = self.assign_fresh = False
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
@@ -652,6 +659,7 @@ class TrackingPipeline:
         track = self._held_in_fence(predict_track(target, self.problem.dt_s, n), dt_s)
         orbit = self._orbit(t_s, dt_s, ids, uav_beliefs, track, alt)
         if orbit is not None:
+            self.assign_fresh = False  # an orbit phases its UAVs by their positions itself
             form, refs, urefs = orbit
             out.formation_solved = self.last_solve = form
             self.formation.unsolved()

@@ -74,3 +74,42 @@ def reassigned(positions_m: FloatArray, slots_m: FloatArray, altitudes_m: FloatA
     if best < KEEP_RATIO * current and current - best >= KEEP_M2:
         return order
     return None
+
+
+def assigned_fit(positions_m: FloatArray, altitudes_m: FloatArray, offsets_m: FloatArray,
+                 guess_xyh: FloatArray, layer_m: float, heading_rad: float | None = None,
+                 rounds: int = 3) -> tuple[NDArray[np.int64], FloatArray, float]:
+    """The frame ``(x, y, θ)`` that puts the slot offsets ``offsets_m [I, 3]`` (target frame,
+    the slots' heights in column 2) nearest the UAVs at ``positions_m [I, 2+]`` (their own
+    heights ``altitudes_m [I]``, as :func:`assignment_costs`) when the UAVs may fly the slots
+    in any order: the permutation ``π [I]`` (slot ``k`` to UAV ``π[k]``), the frame and the
+    RMS distance left.
+
+    Both are least-squares problems in the summed squared distance; they are alternated
+    (:func:`best_assignment` to the current frame's slots, then
+    :func:`planner.formation.fit_frame` of the assigned UAVs, at most ``rounds`` times, until
+    the permutation repeats), which never raises the sum. Two starts: the identity's fit (so
+    the result is never worse than fitting UAV ``k`` to slot ``k``, and a swarm that flies
+    that order keeps its frame to the last bit) and the frame ``guess_xyh [3]`` (the
+    estimate's). ``heading_rad`` fixes ``θ`` (one UAV fixes no heading).
+    """
+    from planner.formation import fit_frame  # formation's module pulls CasADi; only here
+
+    p = np.asarray(positions_m, float)
+    o = np.asarray(offsets_m, float)
+    identity = np.arange(len(p), dtype=np.int64)
+    best = (identity, *fit_frame(p[:, :2], o[:, :2], heading_rad))
+    for start in (best[1], np.asarray(guess_xyh, float)[:3]):
+        order, frame, rms = identity, start, float("inf")
+        for _ in range(max(rounds, 1)):
+            c, s = np.cos(frame[2]), np.sin(frame[2])
+            slots = np.column_stack([frame[0] + c * o[:, 0] - s * o[:, 1],
+                                     frame[1] + s * o[:, 0] + c * o[:, 1], o[:, 2]])
+            new, _ = best_assignment(p, slots, altitudes_m, layer_m)
+            if np.isfinite(rms) and np.array_equal(new, order):
+                break
+            order = new
+            frame, rms = fit_frame(p[order, :2], o[:, :2], heading_rad)
+        if rms < best[2]:
+            best = (order, frame, rms)
+    return best

@@ -89,3 +89,75 @@ def test_the_pipeline_gives_a_new_slot_from_where_the_uav_stands() -> None:
     pipeline.slots_pending = False
     assert pipeline._in_slot_order([1, 2]) == [2, 1] and pipeline.slots_pending
     assert pipeline._in_slot_order([1, 2, 3]) == [2, 1, 3]
+
+
+def test_the_fit_finds_the_order_a_swarm_flies_its_slots_in() -> None:
+    """``assigned_fit``: UAVs flying the slots of a frame in a random order, with 1 m of
+    noise, from an estimate 8 m and 0.15 rad off: the fit finds the order and the frame, its
+    distance is the least over every permutation's fit, never above the identity's, and a
+    swarm in UAV-number order keeps :func:`fit_frame`'s result to the last bit."""
+    from planner.assignment import assigned_fit
+    from planner.formation import fit_frame, reference_states
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        count = 3 + trial % 3
+        alt = np.full(count, 300.0) + np.arange(count)
+        offsets = reference_states(np.zeros(5), 0.6, 100.0, float(rng.uniform(-0.5, 0.5)),
+                                   alt)[:, :3]
+        frame = np.array([rng.uniform(-500, 500), rng.uniform(-500, 500), rng.uniform(-3, 3)])
+        c, s = np.cos(frame[2]), np.sin(frame[2])
+        slots = frame[:2] + offsets[:, :2] @ np.array([[c, s], [-s, c]])
+        perm = rng.permutation(count)  # UAV perm[k] flies slot k
+        positions = np.empty((count, 2))
+        positions[perm] = slots + rng.normal(0.0, 1.0, (count, 2))
+        guess = frame + np.array([8.0, -8.0, 0.15])
+        order, fit, rms = assigned_fit(positions, alt, offsets, guess, layer_m=7.5)
+        assert order.tolist() == perm.tolist()
+        assert abs(fit[2] - frame[2]) < 0.05 and np.hypot(*(fit[:2] - frame[:2])) < 4.0
+        brute = min(fit_frame(positions[list(q)], offsets[:, :2])[1]
+                    for q in itertools.permutations(range(count)))
+        assert rms == pytest.approx(brute, rel=1e-9)
+        assert rms <= fit_frame(positions, offsets[:, :2])[1]
+        # in number order: fit_frame's frame, bit for bit
+        in_order = slots + rng.normal(0.0, 1.0, (count, 2))
+        order, fit, rms = assigned_fit(in_order, alt, offsets, guess, layer_m=7.5)
+        ref_fit, ref_rms = fit_frame(in_order, offsets[:, :2])
+        assert order.tolist() == list(range(count))
+        assert np.array_equal(fit, ref_fit) and rms == ref_rms
+
+
+def test_a_restarted_station_joins_a_swarm_flying_its_slots_out_of_number_order() -> None:
+    """The case that found it: a station restarted mid-mission knows no slot order (it
+    starts with UAV k in slot k), so a swarm that flew UAV 2 in slot 0 did not fit the
+    frame (RMS ≥ 10 m), the references started from the estimate and every UAV chased a
+    jump of the heading error times the range. Now the restored track's first step fits
+    the frame in the order flown: the references stay at the UAVs, and the slots go to the
+    UAVs flying them."""
+    from gcs.pipeline import TrackingPipeline
+    from planner.config import load_scenario, resolve_scenario_path
+    from planner.formation import reference_states
+
+    s = load_scenario(resolve_scenario_path("paper"))
+    truth = np.array([400.0, 20.0, 0.3, 20.0, 0.0])
+    alt = np.array([u.initial_position_m[2] for u in s.uavs])
+    slots = reference_states(truth, s.formation.alpha_rad, s.formation.range_m,
+                             s.formation.rotation_rad, alt)
+    flown = [2, 0, 1]  # UAV flown[k] in slot k
+    beliefs = {}
+    for k, i in enumerate(flown):
+        state = slots[k].copy()
+        state[2] = alt[i]
+        beliefs[i] = (state, np.eye(5))
+    est = truth + np.array([6.0, -4.0, 0.15, 0.5, 0.0])  # heading 0.15 rad off (σ 0.1)
+    cov = np.diag([9.0, 9.0, 0.01, 1.0, 1e-4])
+    pipe = TrackingPipeline(s)
+    pipe.restore_track(est, cov, 100.0)
+    out = pipe.plan(100.0, beliefs, 0.1)
+    assert pipe.slot_ids == flown
+    # the frame the swarm flies (the estimate is 7.2 m and 0.15 rad from it), not the estimate
+    assert pipe.frame is not None
+    assert np.hypot(*(pipe.frame[:2] - truth[:2])) < 0.5 and abs(pipe.frame[2] - truth[2]) < 0.01
+    for k, i in enumerate(flown):
+        ref = out.references[i]
+        assert np.hypot(*(ref[:2] - slots[k][:2])) < 1.0, (i, ref[:2], slots[k][:2])
