@@ -162,7 +162,7 @@ class MissionRecorder:
         if f is not None:
             solved = out.formation_solved or f
             st.insert_formation(mid, t_s, f.alpha_rad, f.range_m, f.rotation_rad,
-                                f.fim_logdet, solved.feasible)
+                                f.fim_logdet, solved.feasible, f.mode)
         for i, ref in sorted(out.references.items()):
             st.insert_reference(mid, t_s, i + 1, ref)
         for i, u in sorted(commands.items()):

@@ -210,11 +210,18 @@ class TrackingPipeline:
         next step's fusion)."""
         self.warm.pop(index, None)
 
-    def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float) -> None:
-        """Resume a track from a stored estimate (a restarted ground station)."""
+    def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float,
+                      formation: FloatArray | None = None) -> None:
+        """Resume a track from a stored estimate (a restarted ground station), and the
+        formation ``(α, R, δ)`` flown about it if stored: the join's fit and the rate-limited
+        formation start from it rather than from the scenario's configured one (the paper's
+        swarm flies α ≈ 0.40 rad against the configured 0.52, its outer slots 12 m apart)."""
         self.ukf = TargetUKF(self.scenario.tracker, self.scenario.radar, mean, cov)
         self.last_seen_s = self.filter_t_s = t_s
         self.frame = None
+        if formation is not None and np.all(np.isfinite(formation)):
+            flown = np.asarray(formation, float)[:3].copy()
+            self.formation.previous, self.formation.goal = flown, flown.copy()
 
     def _join_frame(self, ids: list[int], uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                     mean: FloatArray, cov: FloatArray) -> FloatArray | None:

@@ -450,10 +450,15 @@ class GroundStation:
             self.recorder.event(t_s, "track_not_restored", {"estimate_t_s": est.t_s,
                                                              "age_s": round(age, 3)})
             return
-        self.pipeline.restore_track(est.mean, est.covariance, est.t_s)
+        # the abeam formation flown last (an orbit's row holds its spacing and radius)
+        stored = resume.snapshot.formation
+        flown = (np.array([stored["alpha_rad"], stored["range_m"], stored["rotation_rad"]])
+                 if stored is not None and stored.get("mode") == "optimise" else None)
+        self.pipeline.restore_track(est.mean, est.covariance, est.t_s, flown)
         self.control.last_t = est.t_s
-        self.recorder.event(t_s, "track_restored", {"estimate_t_s": est.t_s,
-                                                     "age_s": round(age, 3)})
+        self.recorder.event(t_s, "track_restored", {
+            "estimate_t_s": est.t_s, "age_s": round(age, 3),
+            "formation": None if flown is None else [round(float(x), 4) for x in flown]})
 
     # -- loops ------------------------------------------------------------------------------
     def _end_t_s(self) -> float:

@@ -357,6 +357,42 @@ def test_a_new_track_starts_from_the_frame_the_swarm_flies() -> None:
                             cov) is None
 
 
+def test_a_restored_track_resumes_the_formation_flown_without_a_reference_jump() -> None:
+    """A restarted station: the swarm flies the formation the optimiser had reached (α 0.40
+    rad, the configured one 0.52). Started from the configured formation, its references
+    left the UAVs' slots by up to 8.7 m for 2 s (to the configured formation, then back at
+    the rate limit); resumed from the stored one (``restore_track(..., formation)``, the
+    station's ``_restore``) they stay within 0.5 m."""
+    from gcs.pipeline import TrackingPipeline
+    from planner.models import target_step
+
+    s = load_scenario("scenarios/paper.toml")
+    alt = np.array([u.initial_position_m[2] for u in s.uavs])
+    flown = np.array([0.40, 100.0, 0.0])
+    cov = np.diag([1.0, 1.0, 1e-4, 0.1, 1e-6])
+    worst = {}
+    for resumed in (False, True):
+        truth = np.array([400.0, 20.0, 0.3, 20.0, 0.0])
+        pipe = TrackingPipeline(s)
+        pipe.restore_track(truth.copy(), cov, 100.0, flown if resumed else None)
+        errors = []
+        for k in range(80):
+            slots = reference_states(truth, *flown, alt)
+            out = pipe.plan(100.0 + 0.1 * k, {i: (slots[i].copy(), np.eye(5)) for i in range(3)},
+                            0.1)
+            errors.append(max(float(np.hypot(*(out.references[i][:2] - slots[i][:2])))
+                              for i in range(3)))
+            # the estimate kept on the truth (no returns fused): what moves the references
+            # is the formation alone
+            truth = target_step(truth, 0.1)
+            assert pipe.ukf is not None
+            pipe.ukf.state[:] = truth
+            pipe.filter_t_s = 100.0 + 0.1 * (k + 1)
+        worst[resumed] = max(errors)
+    assert worst[True] < 0.5
+    assert worst[False] > 5.0  # the jump it fixes
+
+
 def test_smooth_frame_passes_a_steady_turn_and_bounds_the_heading_catch_up() -> None:
     from planner.formation import smooth_frame
     from planner.models import target_step

@@ -128,3 +128,29 @@ def test_a_store_from_before_the_radar_status_is_upgraded(tmp_path: Path) -> Non
         store.insert_radar(mid, 2.0, 1, [300.0, 0.1, -1.0], [0.01, 3e-4, 3e-4], "stale")
     (row,) = rows(path, "radar_returns", mid)
     assert row["status"] == "stale"
+
+
+def test_the_formation_keeps_its_mode_and_an_older_store_is_upgraded(tmp_path: Path) -> None:
+    """A restarted station resumes only an abeam formation (an orbit's row holds its spacing
+    and radius): each row says which it was; a store from before the column reads NULL."""
+    import sqlite3
+
+    path = tmp_path / "m.sqlite"
+    with MissionStore(path) as store:
+        mid = store.create_mission("paper", {"uavs": 3})
+        store.insert_formation(mid, 1.0, 0.4, 100.0, 0.0, 12.0, True, "optimise")
+        store.insert_formation(mid, 2.0, 2.09, 80.0, 1.3, 11.0, True, "standoff")
+    snap = latest_state(path)
+    assert snap.formation is not None and snap.formation["mode"] == "standoff"
+    assert [r["mode"] for r in rows(path, "formation", mid)] == ["optimise", "standoff"]
+
+    old = tmp_path / "old.sqlite"
+    with sqlite3.connect(old) as conn:  # the formation table before the mode column
+        conn.execute("CREATE TABLE formation (mission_id INTEGER NOT NULL, t_s REAL NOT NULL, "
+                     "alpha_rad REAL NOT NULL, range_m REAL NOT NULL, rotation_rad REAL NOT "
+                     "NULL, fim_logdet REAL, feasible INTEGER NOT NULL)")
+    with MissionStore(old) as store:
+        mid = store.create_mission("paper", {"uavs": 3})
+        store.insert_formation(mid, 1.0, 0.4, 100.0, 0.0, 12.0, True)
+    (row,) = rows(old, "formation", mid)
+    assert row["mode"] is None and row["alpha_rad"] == 0.4

@@ -310,3 +310,34 @@ def test_a_restarted_station_resumes_an_old_track_as_lost(age_s: float,
         assert station.pipeline.last_seen_s == 10.0  # lost until a fix
     else:
         assert kinds == ["track_not_restored"] and station.pipeline.ukf is None
+
+
+@pytest.mark.parametrize("mode", ["optimise", "standoff", None])
+def test_a_restarted_station_resumes_the_abeam_formation_flown(mode: str | None) -> None:
+    """The paper's swarm flies α ≈ 0.40 rad, not the configured 0.52 (its outer slots 12 m
+    from the configured ones): a restarted station started the formation from the
+    configured one, so its references jumped by that much and came back at the rate limit.
+    The stored abeam formation is resumed with the track; an orbit's row (its spacing and
+    radius) or a row without a mode (an older store) is not."""
+    from gcs.mission import MissionRecorder, Resumable
+    from gcs.records.reader import Estimate, MissionSnapshot
+    from gcs.station import GroundStation, StationConfig
+    from planner.config import load_scenario
+
+    sc = load_scenario("scenarios/paper.toml")
+    station = GroundStation(sc, StationConfig.local(3))
+    station.recorder = MissionRecorder(sc, None, None)
+    mean = np.array([100.0, 50.0, 0.3, 20.0, 0.0])
+    row = {"t_s": 10.0, "alpha_rad": 0.40, "range_m": 95.0, "rotation_rad": 0.01,
+           "fim_logdet": 12.0, "feasible": True, "mode": mode}
+    snap = MissionSnapshot(1, "paper", {}, "", "running", 10.0, 10.0,
+                           estimates={"target": Estimate(10.0, mean, np.eye(5))},
+                           formation=row)
+    station._restore(Resumable(1, 0.0, snap), 12.0)
+    (event,) = station.recorder.events
+    previous = station.pipeline.formation.previous
+    if mode == "optimise":
+        assert previous is not None and previous.tolist() == [0.40, 95.0, 0.01]
+        assert event["formation"] == [0.4, 95.0, 0.01]
+    else:
+        assert previous is None and event["formation"] is None

@@ -37,7 +37,8 @@ TABLES: dict[str, str] = {
         range_m REAL NOT NULL,
         rotation_rad REAL NOT NULL,
         fim_logdet REAL,
-        feasible INTEGER NOT NULL""",
+        feasible INTEGER NOT NULL,
+        mode TEXT""",
     "reference_states": """
         mission_id INTEGER NOT NULL REFERENCES missions(id),
         t_s REAL NOT NULL,

@@ -63,9 +63,11 @@ class MissionStore:
         self.path = Path(path)
         self._conn = connect(self.path)
         self._conn.executescript(schema_sql())
-        columns = {r[1] for r in self._conn.execute("PRAGMA table_info(radar_returns)")}
-        if "status" not in columns:  # a store written before the returns had a status
-            self._conn.execute("ALTER TABLE radar_returns ADD COLUMN status TEXT")
+        # columns added since: a store written before them gets them (NULL in its old rows)
+        for table, column in (("radar_returns", "status"), ("formation", "mode")):
+            columns = {r[1] for r in self._conn.execute(f"PRAGMA table_info({table})")}
+            if column not in columns:
+                self._conn.execute(f"ALTER TABLE {table} ADD COLUMN {column} TEXT")
         self.commit_every_rows = commit_every_rows
         self.commit_interval_s = commit_interval_s
         self._pending = 0
@@ -134,10 +136,13 @@ class MissionStore:
                       _array_json(covariance)))
 
     def insert_formation(self, mission_id: int, t_s: float, alpha_rad: float, range_m: float,
-                         rotation_rad: float, fim_logdet: float | None, feasible: bool) -> None:
-        self._insert("INSERT INTO formation VALUES (?, ?, ?, ?, ?, ?, ?)",
+                         rotation_rad: float, fim_logdet: float | None, feasible: bool,
+                         mode: str | None = None) -> None:
+        """The formation flown: ``(α, R, δ)`` of an abeam one (``mode`` ``optimise`` or
+        ``fixed``), or an orbit's spacing, radius and first phase (``standoff``, ``search``)."""
+        self._insert("INSERT INTO formation VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                      (mission_id, t_s, alpha_rad, range_m, rotation_rad, fim_logdet,
-                      int(feasible)))
+                      int(feasible), mode))
 
     def insert_reference(self, mission_id: int, t_s: float, vehicle_id: int,
                          state: ArrayLike) -> None:
