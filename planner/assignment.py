@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from planner.angles import FloatArray
+from planner.formation import fit_frame
 
 # a new assignment is taken when its cost is below this share of the current one's ...
 KEEP_RATIO = 0.7
@@ -93,8 +94,6 @@ def assigned_fit(positions_m: FloatArray, altitudes_m: FloatArray, offsets_m: Fl
     that order keeps its frame to the last bit) and the frame ``guess_xyh [3]`` (the
     estimate's). ``heading_rad`` fixes ``θ`` (one UAV fixes no heading).
     """
-    from planner.formation import fit_frame  # formation's module pulls CasADi; only here
-
     p = np.asarray(positions_m, float)
     o = np.asarray(offsets_m, float)
     identity = np.arange(len(p), dtype=np.int64)
