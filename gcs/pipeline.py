@@ -33,6 +33,7 @@ from planner.formation import (
     smooth_frame,
 )
 from planner.models import clip_input, navigation_covariance
+from planner.obstacle_guard import guard_obstacles, in_the_way
 from planner.search import (
     FOLLOW_SIGMA_M,
     SearchRegion,
@@ -104,6 +105,7 @@ class StepOutput:
     target_lost: bool = False
     guarded: list[int] = field(default_factory=list)  # UAVs whose pitch rate the envelope set
     separated: list[int] = field(default_factory=list)  # UAVs the separation guard turned
+    avoided: list[int] = field(default_factory=list)  # UAVs the obstacle guard turned
     # what the optimiser found this step (``formation`` is what is flown: the last feasible
     # one when this is not feasible)
     formation_solved: FormationResult | None = None
@@ -127,6 +129,7 @@ class TrackingPipeline:
         self.last_solve: FormationResult | None = None
         self.envelope_interventions = 0
         self.separation_interventions = 0
+        self.obstacle_interventions = 0
         # the UAVs in slot order (planner.assignment), and how often that order changed
         self.slot_ids: list[int] = []
         self.slot_reassignments = 0
@@ -339,10 +342,12 @@ class TrackingPipeline:
     def command(self, t_s: float, uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
                 dt_s: float) -> StepOutput:
         """:meth:`plan`, then every command through the altitude envelope
-        (:func:`planner.envelope.guard_pitch_rate`) and the separation guard
-        (:func:`planner.separation.guard_separation`): whatever the estimate and the solver
-        do, no UAV is commanded out of the band, nor two towards each other inside
-        ``formation.separation_min_m``."""
+        (:func:`planner.envelope.guard_pitch_rate`), the separation guard
+        (:func:`planner.separation.guard_separation`) and the obstacle guard
+        (:func:`planner.obstacle_guard.guard_obstacles`): whatever the estimate and the
+        solver do, no UAV is commanded out of the band, nor two towards each other inside
+        ``formation.separation_min_m``, nor one into an obstacle's keep-out (half its
+        margin) while a turn away remains."""
         out = self.plan(t_s, uav_beliefs, dt_s)
         for i, u in out.commands.items():
             if i not in uav_beliefs:
@@ -356,9 +361,10 @@ class TrackingPipeline:
                 out.commands[i] = u
                 out.guarded.append(i)
         means = {i: uav_beliefs[i][0] for i in out.commands if i in uav_beliefs}
+        margin_m = self.scenario.formation.obstacle_margin_m
         lowest = min((float(m[2]) for m in means.values()), default=0.0)
         walls = np.array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
-                          for o in self.obstacles if o.height_m >= lowest]).reshape(-1, 3)
+                          for o in in_the_way(self.obstacles, lowest, margin_m)]).reshape(-1, 3)
         turned = guard_separation(means, {i: out.commands[i] for i in means},
                                   self.scenario.formation.separation_min_m,
                                   self.scenario.airframe, obstacles=walls,
@@ -368,9 +374,18 @@ class TrackingPipeline:
         for i, u in turned.items():
             out.commands[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)
+        if self.obstacles:  # last: no turn of the separation guard's may end in a wall
+            away = guard_obstacles(means, {i: out.commands[i] for i in means}, self.obstacles,
+                                   self.scenario.airframe, 0.5 * margin_m, margin_m,
+                                   {i: uav_beliefs[i][1] for i in means},
+                                   self.scenario.formation.separation_min_m)
+            for i, u in away.items():
+                out.commands[i] = clip_input(u, self.scenario.airframe)
+                out.avoided.append(i)
         self.last_commands.update(out.commands)
         self.envelope_interventions += len(out.guarded)
         self.separation_interventions += len(out.separated)
+        self.obstacle_interventions += len(out.avoided)
         return out
 
     def plan(self, t_s: float, uav_beliefs: dict[int, tuple[FloatArray, FloatArray]],
@@ -425,10 +440,10 @@ class TrackingPipeline:
         out.formation = form
         # references never lead out of the altitude envelope (the guard is the last check),
         # nor into an obstacle's margin (a formation that does not fit leaves slots there)
-        in_the_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
-                      for o in self.obstacles if o.height_m >= float(np.min(alt))]
         margin_m = self.scenario.formation.obstacle_margin_m
-        self._keep_in(refs, in_the_way, margin_m, count=True)
+        in_way = [(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
+                  for o in in_the_way(self.obstacles, float(np.min(alt)), margin_m)]
+        self._keep_in(refs, in_way, margin_m, count=True)
         if region is None and self.orbit is None and (
                 self.slots_pending or self.phase not in (Phase.TRACK, Phase.HOLD)):
             # a swarm changed while tracking re-forms with the hysteresis too (its UAVs
@@ -441,9 +456,9 @@ class TrackingPipeline:
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
         if region is None:
             self._assemble(t_s, ids, uav_beliefs, refs, dt_s, out)
-            self._keep_in(refs, in_the_way, margin_m, count=False)  # the offsets' too
+            self._keep_in(refs, in_way, margin_m, count=False)  # the offsets' too
         ref_cov_packed = pack_belief(np.zeros(5), self.ref_cov)[5:]
-        obstacles = obstacle_array(in_the_way, target_xy)
+        obstacles = obstacle_array(in_way, target_xy)
         held = region is None and self.orbit is None  # abeam: with move suppression
         problem = self.problem if held else self.free_problem
         problems = []

@@ -581,6 +581,7 @@ class GroundStation:
             "geofence_clamps": self.pipeline.geofence_clamps,
             "geofence_hold_s": round(self.pipeline.fence_hold_s, 3),
             "separation_interventions": self.pipeline.separation_interventions,
+            "obstacle_interventions": self.pipeline.obstacle_interventions,
             "slot_reassignments": self.pipeline.slot_reassignments,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),

@@ -42,6 +42,7 @@ from planner.angles import FloatArray, wrap_angle
 from planner.config import FormationConfig, ObstacleConfig, RadarConfig
 from planner.fastcall import BufferedFunction
 from planner.models import target_step
+from planner.obstacle_guard import in_the_way
 
 FEASIBILITY_TOL = 1e-6
 PREVIEW_TURN_S = 5.0
@@ -493,11 +494,10 @@ class FormationOptimizer:
                             altitudes_m: FloatArray) -> list[ObstacleConfig]:
         reach = (abs(float(target_mean[3])) * self.cfg.preview_s + self.cfg.range_max_m
                  + self.cfg.obstacle_margin_m)
-        low = float(np.min(altitudes_m))
         out = []
-        for ob in self.obstacles:
-            if ob.height_m < low:
-                continue  # the UAVs fly over it
+        # the others the UAVs fly over, with the obstacle margin to spare
+        for ob in in_the_way(self.obstacles, float(np.min(altitudes_m)),
+                             self.cfg.obstacle_margin_m):
             d = np.hypot(ob.center_xy_m[0] - target_mean[0], ob.center_xy_m[1] - target_mean[1])
             if d - ob.radius_m <= reach:
                 out.append(ob)

@@ -110,7 +110,7 @@ def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
     return out
 
 
-def _candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
+def escape_candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
     """``[C, 3]``: the command itself first, then its yaw-rate and speed alternatives."""
     r = airframe.yaw_rate_limit_radps
     rates = (u[2], *(f * r for f in (0.0, -0.25, 0.25, -0.5, 0.5, -0.75, 0.75, -1.0, 1.0)))
@@ -193,9 +193,9 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
         if conflict is None:
             break
         i, j = conflict
-        ci, cj = _candidates(cmd[i], airframe), _candidates(cmd[j], airframe)
-        if np.max(score(i, j, _escapes(means[i], cmd[i], ci, lim, horizon_s),
-                        _escapes(means[j], cmd[j], cj, lim, horizon_s))) >= 0.0:
+        ci, cj = escape_candidates(cmd[i], airframe), escape_candidates(cmd[j], airframe)
+        if np.max(score(i, j, escape_paths(means[i], cmd[i], ci, lim, horizon_s),
+                        escape_paths(means[j], cmd[j], cj, lim, horizon_s))) >= 0.0:
             kept.add(conflict)  # after one more step of the commands, a way out remains
             continue
         pi = predict_positions(np.broadcast_to(means[i], (len(ci), 5)), ci, lim, horizon_s)
@@ -221,8 +221,8 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
     return changed
 
 
-def _escapes(mean: FloatArray, command: FloatArray, candidates: FloatArray, pitch_limit_rad: float,
-             horizon_s: float) -> FloatArray:
+def escape_paths(mean: FloatArray, command: FloatArray, candidates: FloatArray,
+                 pitch_limit_rad: float, horizon_s: float) -> FloatArray:
     """``[K+1, C, 3]``: the command flown for one prediction step (``STEP_S``, two or more
     control periods), then each candidate to the horizon, on the same time grid as
     :func:`predict_positions`."""

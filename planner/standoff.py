@@ -60,6 +60,7 @@ import numpy as np
 
 from planner.angles import FloatArray, wrap_angle
 from planner.config import AirframeConfig, FormationConfig, ObstacleConfig, RadarConfig
+from planner.obstacle_guard import in_the_way
 
 ENTER_MARGIN_MPS = 1.0
 EXIT_MARGIN_MPS = 3.0
@@ -168,9 +169,7 @@ def orbit_fim_logdets(radii_m: FloatArray, altitudes_m: FloatArray, radar: Radar
 
 def _clear(radius_m: float, centre_xy: FloatArray, obstacles: list[ObstacleConfig],
            margin_m: float, lowest_m: float) -> bool:
-    for ob in obstacles:
-        if ob.height_m < lowest_m:
-            continue
+    for ob in in_the_way(obstacles, lowest_m, margin_m):
         d = float(np.hypot(*(np.asarray(ob.center_xy_m) - centre_xy)))
         if abs(d - radius_m) < ob.radius_m + margin_m:
             return False

@@ -96,6 +96,7 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     metrics["geofence_clamps"] = pipeline.geofence_clamps
     metrics["geofence_hold_s"] = round(pipeline.fence_hold_s, 3)
     metrics["separation_interventions"] = pipeline.separation_interventions
+    metrics["obstacle_interventions"] = pipeline.obstacle_interventions
     metrics["slot_reassignments"] = pipeline.slot_reassignments
     metrics["seed"] = seed
     return metrics, rec
