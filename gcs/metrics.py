@@ -102,6 +102,7 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
     count = pos.shape[1]
     comm_violation_steps = 0
     min_pair = float("inf")
+    separation_breaches = 0  # pairs that ever came closer than the minimum separation
     if count >= 2:
         diff = pos[:, :, None, :] - pos[:, None, :, :]
         dist = np.linalg.norm(diff, axis=3)
@@ -109,6 +110,8 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         pair = dist[:, iu[0], iu[1]]
         comm_violation_steps = int(np.sum(np.any(pair > scenario.formation.comm_radius_m, axis=1)))
         min_pair = float(np.nanmin(pair)) if np.any(np.isfinite(pair)) else float("nan")
+        separation_breaches = int(np.sum(np.any(pair < scenario.formation.separation_min_m,
+                                                axis=0)))
     clearance = float("inf")
     collisions = 0
     for ob in scenario.obstacles:
@@ -144,6 +147,7 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
         "hfov_visible_fraction_run": round(float(np.mean(np.sum(vis_run, axis=1) >= enough)), 4),
         "comm_radius_violation_s": round(comm_violation_steps * dt, 2),
         "min_pair_distance_m": round(min_pair, 3) if np.isfinite(min_pair) else None,
+        "separation_breaches": separation_breaches,
         "min_obstacle_clearance_m": round(clearance, 3) if np.isfinite(clearance) else None,
         "collisions": collisions,
         "solve_time_median_ms": round(float(np.median(solve)), 4) if solve.size else None,

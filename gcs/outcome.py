@@ -14,8 +14,11 @@ Outcomes, first that applies:
 =========================  ===================================================  ====
 outcome                    when                                                 exit
 =========================  ===================================================  ====
-``failed``                 the station raised, or a UAV hit an obstacle or the  1
-                           ground (``collisions``, ``ground_collisions``)
+``failed``                 the station raised, a UAV hit an obstacle or the     1
+                           ground (``collisions``, ``ground_collisions``), or
+                           two came closer than ``separation_min_m``
+                           (``separation_breaches``: what the envelope never
+                           allows, collision or not)
 ``aborted``                stopped before its duration (operator, signal)       5
 ``target_not_acquired``    the duration passed without a confirmed track        3
 ``completed_with_losses``  lost at least once, or tracked below                 0 / 4
@@ -36,6 +39,8 @@ import numpy as np
 from planner.config import Scenario
 
 OUTCOMES = ("completed", "completed_with_losses", "target_not_acquired", "aborted", "failed")
+#: the metrics that fail a mission whatever else it did
+SAFETY_BREACHES = ("collisions", "ground_collisions", "separation_breaches")
 EXIT_FAILED = 1
 EXIT_TARGET_NOT_ACQUIRED = 3
 EXIT_BELOW_MIN_TRACKED = 4
@@ -70,7 +75,7 @@ def tracking_figures(a: Mapping[str, np.ndarray], scenario: Scenario) -> dict[st
 def mission_outcome(metrics: Mapping[str, Any], end_reason: str | None,
                     scenario: Scenario, error: str | None = None) -> str:
     """The outcome of a run whose metrics (with :func:`tracking_figures`) are ``metrics``."""
-    if error is not None or metrics.get("collisions", 0) or metrics.get("ground_collisions", 0):
+    if error is not None or any(metrics.get(k, 0) for k in SAFETY_BREACHES):
         return "failed"
     if end_reason != "duration":
         return "aborted"

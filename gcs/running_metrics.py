@@ -86,6 +86,7 @@ class RunningMetrics:
         self.visible_steps = 0
         self.comm_violation_steps = 0
         self.min_pair = math.inf
+        self.breached: set[tuple[int, int]] = set()  # pairs ever inside the minimum separation
         self.clearance = math.inf
         self.inside: set[tuple[int, int]] = set()  # (obstacle, UAV) ever inside
         self.grounded: set[int] = set()
@@ -148,6 +149,8 @@ class RunningMetrics:
                 pair > sc.formation.comm_radius_m, axis=1)))
             if np.any(np.isfinite(pair)):
                 self.min_pair = min(self.min_pair, float(np.nanmin(pair)))
+            close = np.flatnonzero(np.any(pair < sc.formation.separation_min_m, axis=0))
+            self.breached.update((int(iu[0][k]), int(iu[1][k])) for k in close)
         for k, ob in enumerate(sc.obstacles):
             d = np.hypot(pos[:, :, 0] - ob.center_xy_m[0],
                          pos[:, :, 1] - ob.center_xy_m[1]) - ob.radius_m
@@ -253,6 +256,7 @@ class RunningMetrics:
             "hfov_visible_fraction_run": _r(self.visible_run_steps / self.steps),
             "comm_radius_violation_s": round(self.comm_violation_steps * dt, 2),
             "min_pair_distance_m": _or_none(self.min_pair),
+            "separation_breaches": len(self.breached),
             "min_obstacle_clearance_m": _or_none(self.clearance),
             "collisions": len(self.inside),
             "solve_time_median_ms": self._solve_quantile(0.5),

@@ -58,6 +58,10 @@ def test_acquisition_losses_and_fraction_from_the_arrays() -> None:
     ({"acquisition_s": 1.0, "tracked_fraction": 1.0, "lost_events": 0}, None, None,
      "aborted", EXIT_ABORTED),
     ({}, "duration", "RuntimeError: boom", "failed", EXIT_FAILED),
+    # two UAVs inside the minimum separation, no collision: tracked throughout, yet failed
+    # (the hostile sweep: a pair 6.6 m apart was "completed", exit 0)
+    ({"acquisition_s": 1.0, "tracked_fraction": 1.0, "lost_events": 0,
+      "separation_breaches": 1}, "duration", None, "failed", EXIT_FAILED),
 ])
 def test_outcomes_and_exit_codes(metrics: dict[str, object], end: str | None,
                                  error: str | None, outcome: str, code: int) -> None:
@@ -131,3 +135,4 @@ def test_an_infeasible_formation_is_reported_not_hidden() -> None:
                                                 formation_solved=solved))
     kinds = [e[1] for e in station._pending_events]
     assert kinds == ["formation_infeasible", "formation_feasible"]
+

@@ -35,6 +35,10 @@ def recording() -> tuple[Any, dict[str, np.ndarray]]:
     a["visible"][220:290] = 0.0
     a["target_true"][300:305] = np.nan
     a["formation"][320:330, 1] -= 20.0  # an avoidance manoeuvre, and its settling after
+    # two pairs inside the minimum separation (one of them twice): two breaches
+    a["uav_true"][350:353, 2, :3] = a["uav_true"][350:353, 0, :3] + [8.0, 0.0, 0.0]
+    a["uav_true"][360:362, 2, :3] = a["uav_true"][360:362, 0, :3] + [0.0, 9.0, 0.0]
+    a["uav_true"][370, 1, :3] = a["uav_true"][370, 2, :3] + [0.0, 0.0, 14.0]
     # a geofence the swarm flies out of (issue 16's geofence_breaches)
     fenced = scenario.model_copy(update={"envelope": scenario.envelope.model_copy(update={
         "geofence_xy_m": ((-500.0, -500.0), (400.0, -500.0), (400.0, 500.0), (-500.0, 500.0))})})
@@ -66,6 +70,7 @@ def test_folding_in_any_cuts_gives_the_batch_figures(
     batch = compute_metrics(a, scenario)
     assert batch["lost_events"] >= 2 and batch["avoidance_s"] > 0  # the cases are exercised
     assert batch["geofence_breaches"] >= 3
+    assert batch["separation_breaches"] == 2 and batch["min_pair_distance_m"] == 8.0
     running = RunningMetrics(scenario)
     n = len(a["t_s"])
     for lo, hi in _chunks(n, np.random.default_rng(seed)):
