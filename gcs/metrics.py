@@ -11,7 +11,7 @@ import numpy as np
 from gcs.command_smoothness import CommandSmoothness
 from gcs.outcome import tracking_figures
 from gcs.phases import PHASE_CODES, Phase
-from planner.config import Scenario
+from planner.config import ObstacleConfig, Scenario
 from planner.envelope import inside_polygon
 from planner.models import radar_measurement, world_from_measurement
 
@@ -86,6 +86,19 @@ def assembly_s(a: Mapping[str, np.ndarray], acquisition_s: float | None) -> floa
     return round(max(float(t[int(np.argmax(tracking))] - t[0]) - acquisition_s, 0.0), 3)
 
 
+def obstacle_clearance(pos_m: np.ndarray, obstacle: ObstacleConfig) -> np.ndarray:
+    """``[...]``: the distance of positions ``pos_m [..., 3]`` from an obstacle's solid (a
+    vertical cylinder ``‖xy − c‖ ≤ r``, ``z ≤ h``), negative inside (by the depth to its
+    nearest face): ``max(d − r, z − h)``, or ``hypot(d − r, z − h)`` off both its side and
+    its roof. A UAV over a roof is that far above it, not inside its radius."""
+    side = np.hypot(pos_m[..., 0] - obstacle.center_xy_m[0],
+                    pos_m[..., 1] - obstacle.center_xy_m[1]) - obstacle.radius_m
+    over = pos_m[..., 2] - obstacle.height_m
+    out: np.ndarray = np.where((side > 0) & (over > 0), np.hypot(side, over),
+                               np.maximum(side, over))
+    return out
+
+
 def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, Any]:
     """Metrics of issue 3. Tracking error is the UAV's navigation belief against its reference
     (what the controller is asked to track); ``tracking_error_true_*`` uses the true position,
@@ -115,9 +128,8 @@ def compute_metrics(a: dict[str, np.ndarray], scenario: Scenario) -> dict[str, A
     clearance = float("inf")
     collisions = 0
     for ob in scenario.obstacles:
-        dx_m, dy_m = pos[:, :, 0] - ob.center_xy_m[0], pos[:, :, 1] - ob.center_xy_m[1]
-        d = np.hypot(dx_m, dy_m) - ob.radius_m
-        inside = (d < 0) & (pos[:, :, 2] < ob.height_m)
+        d = obstacle_clearance(pos, ob)
+        inside = d < 0
         collisions += int(np.sum(np.any(inside, axis=0)))
         if np.any(np.isfinite(d)):
             clearance = min(clearance, float(np.nanmin(d)))

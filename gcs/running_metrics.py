@@ -24,7 +24,13 @@ from typing import Any
 import numpy as np
 
 from gcs.command_smoothness import CommandSmoothness
-from gcs.metrics import AVOIDANCE_SETTLE_S, fence_exits, shared_fix_shift, track_phase
+from gcs.metrics import (
+    AVOIDANCE_SETTLE_S,
+    fence_exits,
+    obstacle_clearance,
+    shared_fix_shift,
+    track_phase,
+)
 from planner.config import Scenario
 
 SOLVE_BIN_RATIO = 1.01
@@ -152,9 +158,8 @@ class RunningMetrics:
             close = np.flatnonzero(np.any(pair < sc.formation.separation_min_m, axis=0))
             self.breached.update((int(iu[0][k]), int(iu[1][k])) for k in close)
         for k, ob in enumerate(sc.obstacles):
-            d = np.hypot(pos[:, :, 0] - ob.center_xy_m[0],
-                         pos[:, :, 1] - ob.center_xy_m[1]) - ob.radius_m
-            inside = np.any((d < 0) & (pos[:, :, 2] < ob.height_m), axis=0)
+            d = obstacle_clearance(pos, ob)
+            inside = np.any(d < 0, axis=0)
             self.inside.update((k, int(i)) for i in np.flatnonzero(inside))
             if np.any(np.isfinite(d)):
                 self.clearance = min(self.clearance, float(np.nanmin(d)))

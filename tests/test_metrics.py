@@ -52,3 +52,18 @@ def test_avoidance_window_covers_the_reshaped_formation_and_the_settling() -> No
     np.testing.assert_array_equal(win, expect)
     # no obstacles: no window, whatever the formation does
     assert not avoidance_window(a, load_scenario("scenarios/paper.toml")).any()
+
+
+def test_the_obstacle_clearance_is_the_distance_from_its_solid() -> None:
+    """Over a roof, a UAV is that far above it (it was counted 7 m inside the radius of a
+    298 m obstacle it overflew at 300 m, with no collision); beside it, the horizontal gap;
+    off both its side and roof, the distance to the edge; inside, the depth to the nearest
+    face, negative."""
+    from gcs.metrics import obstacle_clearance
+    from planner.config import ObstacleConfig
+
+    ob = ObstacleConfig(center_xy_m=(0.0, 0.0), height_m=298.0, radius_m=30.0)
+    pos = np.array([[10.0, 0.0, 300.0], [40.0, 0.0, 250.0], [33.0, 4.0, 302.0],
+                    [25.0, 0.0, 290.0], [5.0, 0.0, 297.0]])
+    np.testing.assert_allclose(obstacle_clearance(pos, ob),
+                               [2.0, 10.0, np.hypot(np.hypot(33, 4) - 30, 4.0), -5.0, -1.0])
