@@ -6,8 +6,8 @@ belief over its 0.4 s horizon; neither turns a fixed wing away from a wall it ca
 miss in 0.4 s. Where no formation fits (an orbit every radius of which crosses an obstacle, a
 wall wider than the formation's reach) the references were pushed onto an obstacle's margin
 and slid along it, and UAVs at ``V_min`` (turn radius ``V_min / β̇_max`` = 25 m) flew into
-the wall (the hostile sweep of 2026-12-24: four layouts, one to three collisions each;
-``tests/test_obstacle_guard.py``).
+the wall (the hostile sweep of 2026-12-24: eight layouts, one to three collisions each;
+``tests/test_obstacle_guard_missions.py``).
 
 Each UAV's belief mean ``s`` and command ``u`` predict its path ``p(t)``, ``t ∈ [0, T]``
 (:func:`planner.separation.predict_positions`: exact arcs under the held command; ``T`` =
@@ -93,8 +93,8 @@ def guard_obstacles(means: dict[int, FloatArray], commands: dict[int, FloatArray
     scale = np.array([airframe.speed_max_mps - airframe.speed_min_mps, 1.0,
                       airframe.yaw_rate_limit_radps])
     ids = [i for i in sorted(commands) if i in means]
-    held = {i: predict_positions(np.asarray(means[i], float), np.asarray(commands[i], float),
-                                 lim, SEPARATION_HORIZON_S) for i in ids} if separation_m else {}
+    # the others' 3 s paths, flown only once some UAV has to choose (most steps none does)
+    held: dict[int, FloatArray] | None = None
     for i in ids:
         if i not in means:
             continue
@@ -122,6 +122,13 @@ def guard_obstacles(means: dict[int, FloatArray], commands: dict[int, FloatArray
         cost = (((cands - u) / scale) ** 2).sum(axis=1)
         apart = np.ones(len(cands), bool)
         steps = int(round(SEPARATION_HORIZON_S / STEP_S)) + 1
+        if held is None:
+            held = {}
+            if separation_m:
+                stacked = predict_positions(np.stack([means[k] for k in ids]).astype(float),
+                                            np.stack([commands[k] for k in ids]).astype(float),
+                                            lim, SEPARATION_HORIZON_S)
+                held = {k: stacked[:, n] for n, k in enumerate(ids)}
         for k, other in held.items():
             if k != i:
                 gap = np.linalg.norm(paths[:steps] - other[:, None, :], axis=2).min(axis=0)
