@@ -194,6 +194,8 @@ class TrackingPipeline:
         # the inputs commanded at the last step, flown until this one
         self.last_commands: dict[int, FloatArray] = {
             i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
+        # the separation guard's last changed commands: the escapes it keeps to while they clear
+        self.separation_held: dict[int, FloatArray] = {}
         self.frame: FloatArray | None = None
         # when a list, every abeam control problem solved is appended (benchmarks replay
         # them with self.problem)
@@ -212,6 +214,7 @@ class TrackingPipeline:
         """A UAV left the formation: drop its warm start (its navigation states go with the
         next step's fusion)."""
         self.warm.pop(index, None)
+        self.separation_held.pop(index, None)
 
     def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float,
                       formation: FloatArray | None = None) -> None:
@@ -370,9 +373,11 @@ class TrackingPipeline:
                                   self.scenario.airframe, obstacles=walls,
                                   covariances={i: uav_beliefs[i][1] for i in means},
                                   margin_cap_m=GUARD_MARGIN_SHARE
-                                  * self.scenario.formation.separation_margin_m)
+                                  * self.scenario.formation.separation_margin_m,
+                                  held=self.separation_held)
+        self.separation_held = {}
         for i, u in turned.items():
-            out.commands[i] = clip_input(u, self.scenario.airframe)
+            out.commands[i] = self.separation_held[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)
         if self.obstacles:  # last: no turn of the separation guard's may end in a wall
             away = guard_obstacles(means, {i: out.commands[i] for i in means}, self.obstacles,

@@ -13,28 +13,36 @@ the pair's relative motion is taken as straight). A pair's clearance along two p
 position covariances; ``b`` = ``MODEL_BUFFER_M``; the margin ``b + c σ`` at most
 ``margin_cap_m``, which the station sets to 80 % of the formation's own separation margin:
 slots planned ``d_min`` plus that margin apart must not be conflicts in themselves): the means
-are navigation estimates, and a pair predicted to pass at exactly ``d_min`` passes closer
-half of the time (stress
-stop-and-go, seed 1: 16.0 m apart by their beliefs, 12.5 m in truth). A closing pair whose
-clearance under the commands is negative is a conflict, the worst first; a pair already
-inside and separating is left alone. A conflict keeps its commands while a way out remains
-after one more prediction step of them (``Δ``, two or more control periods): some pair of
-the candidates below, flown from there, of clearance ≥ 0 — a backup-set safety filter
-(Gurriet et al., 2018), which acts at the last safe moment instead of whenever held commands
-would meet (in the stress tight turns, held commands 3 s ahead put neighbours 25 m apart into
-conflict 172 times, and the guard's bang-bang answers cost 0.6 m of tracking RMS). Otherwise
-the pair gets, jointly, the two commands — each of the yaw rates ``{β̇_i, 0, ±β̇_max/4,
-±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}`` — nearest the
-commanded ones,
+are navigation estimates, and a pair predicted to pass at exactly ``d_min`` passes closer half
+of the time (stress stop-and-go, seed 1: 16.0 m apart by their beliefs, 12.5 m in truth). The
+distance required is at most the pair's distance now: a pair already inside clears it while it
+gets no closer. A pair of negative clearance under the commands is a conflict, its two UAVs
+conflicted.
 
-    |ΔV / (V_max − V_min)|² + |Δβ̇ / β̇_max|²  summed over the two,
+The conflicted UAVs keep their commands while a way out remains after one more prediction
+step of them (``Δ``, two or more control periods) — a backup-set safety filter (Gurriet et
+al., 2018), which acts at the last safe moment instead of whenever held commands would meet
+(in the stress tight turns, held commands 3 s ahead put neighbours 25 m apart into conflict
+172 times, and bang-bang answers cost 0.6 m of tracking RMS). Otherwise each conflicted UAV
+in turn takes its best answer to everybody else's current choice, until no choice changes
+(``SWEEPS`` rounds at most): among its candidates — the yaw rates ``{β̇_i, 0, ±β̇_max/4,
+±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}``, and the escape it
+held the last step — the one nearest that escape (else its command),
 
-among those of clearance ≥ 0 between the pair and from either to every other UAV (a safety
-filter's least intervention: the guard's first version took the most distant pair of
-choices, and in the stress gap its turns cost 8 m of tracking RMS); if none has, the two of
-the largest clearance. Then the next conflict. Pitch is never changed (the altitude envelope
-owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a closing pair at the
-paper's speeds.
+    |ΔV / (V_max − V_min)|² + |Δβ̇ / β̇_max|²,
+
+among those of clearance ≥ ``HYSTERESIS_M`` from every other UAV (≥ 0 for the escape held);
+if none clears, the one of the largest clearance (a safety filter's least intervention: the
+guard's first version took the most distant choices, and in the stress gap its turns cost
+8 m of tracking RMS). The answers start twice, from the commands (or the escapes held) and
+from every conflicted UAV turning right at ``V_min`` (the rules of the air's answer to a
+head-on meeting, a roundabout for more): the cheaper of those that clear wins, else the one
+of the larger clearance. Holding the escape keeps a choice made: resolved one pair at a time,
+afresh from the commands each step, four UAVs starting 60 m apart and flying at each other
+flapped between answers and passed 5.8–11.8 m apart (hostile sweep of 2026-12-24; now
+16.5–17.2 m on the same seven seeds, ``tests/test_separation_missions.py``). Pitch is never
+changed (the altitude envelope owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to
+open a closing pair at the paper's speeds.
 
 Before that, CILQG keeps the minimum itself (:func:`neighbour_slots`): each UAV's problem
 carries, per stage ``j`` of its horizon, the ``K`` other UAVs nearest its path (``K − 1``
@@ -61,6 +69,12 @@ CONFIDENCE = 3.0
 # the predictor flies exact arcs, the model's Euler steps of 0.1 s lag them in a turn (1.35 m
 # in 1.5 s at 45 m/s and 0.4 rad/s): the choices keep this much more
 MODEL_BUFFER_M = 2.0
+# a pair inside the minimum clears it while it gets no closer than this less than now
+SLACK_M = 1e-6
+SWEEPS = 4
+# a new escape must clear by this much, the one held by 0: an escape chosen at the edge of
+# its clearance is lost to the next step's navigation error, and the guard's choices flapped
+HYSTERESIS_M = 2.0
 
 
 def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: float,
@@ -120,11 +134,13 @@ def escape_candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
 
 def _clearance(pa: FloatArray, pb: FloatArray, cov_ab: FloatArray, d_min_m: float,
                confidence: float, first: int = 0, cap_m: float = np.inf) -> FloatArray:
-    """``[...]``: the smallest ``d − d_min − c σ`` over ``t ≥ t_first`` of paths ``pa``,
-    ``pb`` ``[K+1, ..., 3]`` (broadcast), ``cov_ab [..., 3, 3]`` the pairs' summed position
-    covariances. Between two samples the pair's relative motion is taken as straight, and
-    its closest point on that segment counts: a head-on pair closing at 50 m/s moves 12.5 m
-    between samples 0.25 s apart, and samples alone missed a pass 12.2 m apart."""
+    """``[...]``: the smallest ``d − min(d_min + c σ + b, d₀)`` over ``t ≥ t_first`` of paths
+    ``pa``, ``pb`` ``[K+1, ..., 3]`` (broadcast; ``d₀`` their distance at sample 0),
+    ``cov_ab [..., 3, 3]`` the pairs' summed position covariances: a pair inside the
+    minimum already clears it while it gets no closer. Between two samples the pair's
+    relative motion is taken as straight, and its closest point on that segment counts: a
+    head-on pair closing at 50 m/s moves 12.5 m between samples 0.25 s apart, and samples
+    alone missed a pass 12.2 m apart."""
     g0, g1 = pb[first:-1] - pa[first:-1], pb[first + 1:] - pa[first + 1:]
     dg = g1 - g0
     dot = "...a,...a->..."
@@ -135,7 +151,8 @@ def _clearance(pa: FloatArray, pb: FloatArray, cov_ab: FloatArray, d_min_m: floa
     q = sum(gap[..., x] * cov_ab[..., x, y] * gap[..., y] for x in range(3) for y in range(3))
     sigma = np.sqrt(np.clip(q, 0.0, None)) / np.maximum(d, 1e-9)
     margin = np.minimum(confidence * sigma + MODEL_BUFFER_M, cap_m)
-    return np.asarray((d - d_min_m - margin).min(axis=0))
+    d0 = np.linalg.norm(pb[0] - pa[0], axis=-1) - SLACK_M
+    return np.asarray((d - np.minimum(d_min_m + margin, d0)).min(axis=0))
 
 
 def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArray],
@@ -144,81 +161,112 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
                      obstacles: FloatArray | None = None,
                      covariances: dict[int, FloatArray] | None = None,
                      confidence: float = CONFIDENCE,
-                     margin_cap_m: float = np.inf) -> dict[int, FloatArray]:
+                     margin_cap_m: float = np.inf,
+                     held: dict[int, FloatArray] | None = None) -> dict[int, FloatArray]:
     """The commands that had to change to keep every pair at least ``d_min_m`` apart (see
     above; ``covariances``: each belief's ``[5 × 5]`` or ``[3 × 3]`` covariance, position
     first; none: the means are exact; ``margin_cap_m``: the most the margin beyond ``d_min_m``
-    may be); UAVs without a command keep flying as their belief
-    says (straight on). A choice whose path enters one of ``obstacles [K, 3]`` (``x, y,
-    radius``, those the UAVs cannot overfly) is never taken while another stays out: turning
-    away from a UAV must not fly into a wall."""
+    may be; ``held``: what this guard changed the last step, the escapes it keeps to while
+    they clear); UAVs without a command keep flying as their belief says (straight on). A
+    choice whose path enters one of ``obstacles [K, 3]`` (``x, y, radius``, those the UAVs
+    cannot overfly) is never taken while another stays out: turning away from a UAV must not
+    fly into a wall."""
     ids = sorted(means)
     if len(ids) < 2:
         return {}
     lim = airframe.pitch_limit_rad
+    held = {i: np.asarray(u, dtype=float) for i, u in (held or {}).items() if i in means}
     cmd = {i: np.asarray(commands.get(i, [0.0, 0.0, 0.0]), dtype=float).copy() for i in ids}
     stacked = predict_positions(np.stack([means[i] for i in ids]),
                                 np.stack([cmd[i] for i in ids]), lim, horizon_s)
-    paths = {i: stacked[:, n] for n, i in enumerate(ids)}
-    cov = {i: (np.zeros((3, 3)) if covariances is None or i not in covariances
-               else np.asarray(covariances[i], dtype=float)[:3, :3]) for i in ids}
+    cov = np.stack([np.zeros((3, 3)) if covariances is None or i not in covariances
+                    else np.asarray(covariances[i], dtype=float)[:3, :3] for i in ids])
+    cluster = _conflicted(stacked, cov, d_min_m, confidence, margin_cap_m)
+    if not cluster:
+        return {}
     scale = np.array([airframe.speed_max_mps - airframe.speed_min_mps, 1.0,
                       airframe.yaw_rate_limit_radps])
-    changed: dict[int, FloatArray] = {}
-    kept: set[tuple[int, int]] = set()
-    others = {i: [k for k in ids if k != i] for i in ids}
+    cand, cost = {}, {}
+    for n in cluster:
+        c = escape_candidates(cmd[ids[n]], airframe)
+        if ids[n] in held:  # the escape it flies, second: the command stays first
+            c = np.concatenate([c[:1], held[ids[n]][None], c[1:]])
+        cand[n] = c
+        cost[n] = (((c - held.get(ids[n], cmd[ids[n]])) / scale) ** 2).sum(axis=1)
+    walls = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, float)
 
-    def score(i: int, j: int, pi: FloatArray, pj: FloatArray, first: int = 0) -> FloatArray:
-        """``[Ci, Cj]``: the clearance of every pair of paths ``pi [K+1, Ci, 3]``, ``pj``,
-        between i and j and from either to the UAVs on their paths, from sample ``first``
-        on; into a wall: −1e6."""
-        out = _clearance(pi[:, :, None, :], pj[:, None, :, :], cov[i] + cov[j], d_min_m,
-                         confidence, first, margin_cap_m)
-        rest = [k for k in others[i] if k != j]
-        if rest:  # every other UAV at once: [K+1, 1, O, 3] against [K+1, C, 1, 3]
-            other = np.stack([paths[k] for k in rest], axis=1)[:, None]
-            cov_o = np.stack([cov[k] for k in rest])
-            near_i = _clearance(pi[:, :, None, :], other, cov[i] + cov_o, d_min_m, confidence,
-                                first, margin_cap_m).min(axis=1)
-            near_j = _clearance(pj[:, :, None, :], other, cov[j] + cov_o, d_min_m, confidence,
-                                first, margin_cap_m).min(axis=1)
-            out = np.minimum(out, np.minimum(near_i[:, None], near_j[None, :]))
-        if obstacles is not None and len(obstacles):
-            inside = (_enters(pi, obstacles)[:, None] | _enters(pj, obstacles)[None, :])
-            out = np.where(inside, out - 1e6, out)
-        return np.asarray(out)
+    right = {n: int(np.argmin(np.abs(cand[n] - [airframe.speed_min_mps, cmd[ids[n]][1],
+                                                -airframe.yaw_rate_limit_radps]).sum(axis=1)))
+             for n in cluster}
+    exempt = {n: 1 for n in cluster if ids[n] in held}
 
-    for _ in range(len(ids) * (len(ids) - 1) // 2):
-        conflict = _worst_conflict(ids, paths, cov, d_min_m, confidence, kept, margin_cap_m)
-        if conflict is None:
+    def respond(delayed: bool) -> tuple[dict[int, int], float]:
+        paths = {n: (escape_paths(means[ids[n]], cmd[ids[n]], cand[n], lim, horizon_s)
+                     if delayed else
+                     predict_positions(np.broadcast_to(means[ids[n]], (len(cand[n]), 5)),
+                                       cand[n], lim, horizon_s)) for n in cluster}
+        # from the commands (or the escapes held), and from everybody turning right at
+        # V_min (the rules of the air's answer to a head-on meeting, a roundabout for more)
+        tries = [_best_responses(stacked, cov, paths, cost, walls, d_min_m, confidence,
+                                 margin_cap_m, start, {} if delayed else exempt)
+                 for start in ({} if delayed else exempt, right)]
+        fine = [t for t in tries if t[1] >= 0.0]
+        if fine:
+            return min(fine, key=lambda t: sum(cost[n][k] for n, k in t[0].items()))
+        return max(tries, key=lambda t: t[1])
+
+    _, worst = respond(delayed=True)
+    if worst >= 0.0:
+        return {}  # after one more step of the commands, a way out remains
+    choice, _ = respond(delayed=False)
+    return {ids[n]: cand[n][k] for n, k in choice.items() if k}
+
+
+def _conflicted(paths: FloatArray, cov: FloatArray, d_min_m: float, confidence: float,
+                cap_m: float) -> list[int]:
+    """The UAVs (indices into ``paths [K+1, I, 3]``) of a pair whose clearance is negative."""
+    a, b = np.triu_indices(paths.shape[1], 1)
+    clear = _clearance(paths[:, a], paths[:, b], cov[a] + cov[b], d_min_m, confidence, 0, cap_m)
+    bad = clear < 0.0
+    return sorted(set(a[bad].tolist()) | set(b[bad].tolist()))
+
+
+def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatArray],
+                    cost: dict[int, FloatArray], walls: FloatArray | None, d_min_m: float,
+                    confidence: float, cap_m: float, start: dict[int, int],
+                    exempt: dict[int, int]) -> tuple[dict[int, int], float]:
+    """Each conflicted UAV ``n`` in turn takes, given everybody else's choice (the others'
+    commands ``fixed [K+1, I, 3]``), its candidate of paths ``paths[n] [K+1, C, 3]`` of least
+    ``cost[n]`` among those of clearance ≥ 0 from all, else of the largest clearance, until no
+    choice changes (``SWEEPS`` rounds at most); ``start``: the first choices (0: the command).
+    The choices and the worst clearance left."""
+    choice = {n: start.get(n, 0) for n in paths}
+    current = fixed.copy()
+    for n, k in choice.items():
+        current[:, n] = paths[n][:, k]
+    clear = {n: np.zeros(1) for n in paths}
+    for _ in range(SWEEPS):
+        moved = False
+        for n in paths:
+            rest = [m for m in range(fixed.shape[1]) if m != n]
+            c = _clearance(paths[n][:, :, None, :], current[:, None, rest], cov[n] + cov[rest],
+                           d_min_m, confidence, 0, cap_m).min(axis=1)  # [C]
+            if walls is not None:
+                c = np.where(_enters(paths[n], walls), c - 1e6, c)
+            clear[n] = c
+            need = np.full(len(c), HYSTERESIS_M)
+            if n in exempt:
+                need[exempt[n]] = 0.0
+            ok = c >= need
+            best = int(np.argmin(np.where(ok, cost[n], np.inf))) if ok.any() else int(np.argmax(c))
+            k = choice[n]
+            better = (not ok[k] and c[best] > c[k] + 1e-9) or (ok[k] and cost[n][best] < cost[n][k])
+            if better and best != k:
+                choice[n], moved = best, True
+                current[:, n] = paths[n][:, best]
+        if not moved:
             break
-        i, j = conflict
-        ci, cj = escape_candidates(cmd[i], airframe), escape_candidates(cmd[j], airframe)
-        if np.max(score(i, j, escape_paths(means[i], cmd[i], ci, lim, horizon_s),
-                        escape_paths(means[j], cmd[j], cj, lim, horizon_s))) >= 0.0:
-            kept.add(conflict)  # after one more step of the commands, a way out remains
-            continue
-        pi = predict_positions(np.broadcast_to(means[i], (len(ci), 5)), ci, lim, horizon_s)
-        pj = predict_positions(np.broadcast_to(means[j], (len(cj), 5)), cj, lim, horizon_s)
-        now = score(i, j, pi, pj)
-        cost = (((ci - cmd[i]) / scale) ** 2).sum(axis=1)[:, None] \
-            + (((cj - cmd[j]) / scale) ** 2).sum(axis=1)[None, :]
-        if np.any(now >= 0.0):
-            a, b = np.unravel_index(int(np.argmin(np.where(now >= 0.0, cost, np.inf))),
-                                    now.shape)
-        else:  # the largest clearance; on ties (the pair inside now), what opens it most
-            ahead = score(i, j, pi, pj, first=1)
-            ahead = np.where(now >= now.max() - 1e-6, ahead, -np.inf)
-            a, b = np.unravel_index(int(np.argmax(ahead)), now.shape)
-            if now[a, b] <= now[0, 0] + 1e-9:
-                kept.add(conflict)  # nothing does better than the commands: leave them
-                continue
-        for k, c, path, choice in ((i, ci, pi, a), (j, cj, pj, b)):
-            if choice:
-                cmd[k], paths[k] = c[choice], path[:, choice, :]
-                changed[k] = cmd[k]
-        kept.add(conflict)
-    return changed
+    return choice, min(float(clear[n][choice[n]]) for n in paths)
 
 
 def escape_paths(mean: FloatArray, command: FloatArray, candidates: FloatArray,
@@ -231,26 +279,6 @@ def escape_paths(mean: FloatArray, command: FloatArray, candidates: FloatArray,
                              pitch_limit_rad, horizon_s - STEP_S)
     here = np.broadcast_to(np.asarray(mean, dtype=float)[:3], (1, len(candidates), 3))
     return np.concatenate([here, rest])
-
-
-def _worst_conflict(ids: list[int], paths: dict[int, FloatArray], cov: dict[int, FloatArray],
-                    d_min_m: float, confidence: float, settled: set[tuple[int, int]],
-                    cap_m: float) -> tuple[int, int] | None:
-    """The closing pair of the most negative clearance (see above), all pairs at once, but
-    those already ``settled``."""
-    p = np.stack([paths[i] for i in ids], axis=1)  # [K+1, I, 3]
-    c = np.stack([cov[i] for i in ids])  # [I, 3, 3]
-    a, b = np.triu_indices(len(ids), 1)
-    d = np.linalg.norm(p[:, b] - p[:, a], axis=2)  # [K+1, P]
-    closing = d[1:].min(axis=0) < d[0]
-    if settled:
-        closing &= np.array([(ids[x], ids[y]) not in settled for x, y in zip(a, b, strict=True)])
-    if not np.any(closing):
-        return None
-    a, b = a[closing], b[closing]
-    clear = _clearance(p[:, a], p[:, b], c[a] + c[b], d_min_m, confidence, 0, cap_m)
-    worst = int(np.argmin(clear))
-    return (ids[a[worst]], ids[b[worst]]) if clear[worst] < 0.0 else None
 
 
 def _enters(paths: FloatArray, obstacles: FloatArray) -> np.ndarray:

@@ -100,6 +100,12 @@ NAV_DIM, POS_DIM, WIND_DIM = 5, 3, 2
 # wider, the prior of a large swarm (24 UAVs: 240 fixes, heading σ 0.6 rad) spreads the
 # update's sigma points over 115 states so far that the track diverged at its start
 INIT_WIDEN_MAX = 30
+# the heading's σ is held below this: a target at rest has no heading, its variance grows
+# without bound, and once the sigma points (√5 σ either side, α = 1) reach round the circle
+# the wrapped residuals are no Gaussian's: six UAVs orbiting a parked target saw its
+# heading σ pass 1.4 rad and the track diverge to 4 km within 1.5 s (issue 16's hostile
+# sweep, u6_parked seed 31). 1.2 rad: the points stay within ±2.7 rad of the mean
+HEADING_STD_MAX_RAD = 1.2
 
 
 @dataclass(frozen=True)
@@ -266,7 +272,7 @@ class TargetUKF:
                                                     TARGET_ANGLE_IDX)
         m = len(self.sensors)
         if m == 0:
-            self.state, self.state_cov = new_t, new_cov_t
+            self.state, self.state_cov = new_t, _bounded_heading(new_cov_t)
             return
         dx = residuals(chi, mean_t, TARGET_ANGLE_IDX)
         a_t = np.linalg.solve(cov_t.T, ((dev * w.wc[:, None]).T @ dx).T).T
@@ -284,7 +290,7 @@ class TargetUKF:
         cov[5:, :5] = cov[:5, 5:].T
         cov[5:, 5:] = 0.5 * (new_uu + new_uu.T)
         self.state = np.concatenate([new_t, blocks.ravel()])
-        self.state_cov = cov
+        self.state_cov = _bounded_heading(cov)
 
     def predicted(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """The target's mean ``[5]`` and covariance ``[5, 5]`` ``dt_s`` ahead, the filter
@@ -488,7 +494,7 @@ class TargetUKF:
         gain = sol[:, :-1].T
         self.state = self.state + gain @ innov
         self.state[2] = wrap_angle(self.state[2])
-        self.state_cov = repair_covariance(self.state_cov - gain @ c.T)
+        self.state_cov = _bounded_heading(repair_covariance(self.state_cov - gain @ c.T))
         report.nis = float(innov @ sol[:, -1])
         report.used = len(observations)
         report.dof = len(innov)
@@ -524,6 +530,20 @@ def pose_spread_var(observations: Sequence[RadarObservation], tau_s: float) -> F
         q_h * ce2 + q_z * se2,
         q_h / np.maximum(rho2 * ce2, OVERHEAD_HORIZONTAL_M**2) + q[:, 4],
         (q_h * se2 + q_z * ce2) / rho2 + q[:, 3]], axis=1)
+    return out
+
+
+def _bounded_heading(cov: FloatArray) -> FloatArray:
+    """``cov [n, n]`` with the heading's σ scaled down to ``HEADING_STD_MAX_RAD`` if above
+    (``D P D``, ``D`` the identity but the heading's factor: still positive definite, every
+    correlation kept)."""
+    var = float(cov[2, 2])
+    if var <= HEADING_STD_MAX_RAD**2:
+        return cov
+    f = HEADING_STD_MAX_RAD / np.sqrt(var)
+    out = cov.copy()
+    out[2, :] *= f
+    out[:, 2] *= f
     return out
 
 

@@ -154,3 +154,57 @@ def test_neighbour_slots_are_the_nearest_paths_on_the_solvers_grid() -> None:
     assert np.all(two[:, :, 1:, :3] == FAR_AWAY_M) and np.all(two[:, :, 1:, 3] == 0.0)
     alone = neighbour_slots(means[:1], inputs[:1], 0.1, 20.0)
     assert np.all(alone[..., 3] == 0.0)
+
+
+def _fly_noisy(states: list[list[float]], seconds: float = 12.0, dt: float = 0.1,
+               seed: int = 0) -> float:
+    """Every UAV commanded straight on at 20 m/s, guarded on beliefs off by a Gauss–Markov
+    navigation error (σ 1 m across, 1.5 m up, 10 s) with that covariance, the guard keeping
+    the escapes it holds (``held``), flown in 0.01 s steps: the smallest true pair distance."""
+    rng = np.random.default_rng(seed)
+    s = np.array(states, dtype=float)
+    n = len(s)
+    sd = np.array([1.0, 1.0, 1.5, 0.0, 0.0])
+    err = rng.normal(size=(n, 5)) * sd
+    decay = np.exp(-dt / 10.0)
+    cov = {i: np.diag(sd**2) for i in range(n)}
+    held: dict[int, np.ndarray] = {}
+    closest = np.inf
+    for _ in range(int(round(seconds / dt))):
+        err = err * decay + np.sqrt(1.0 - decay**2) * rng.normal(size=(n, 5)) * sd
+        c = {i: np.array([20.0, 0.0, 0.0]) for i in range(n)}
+        changed = guard_separation({i: s[i] + err[i] for i in range(n)}, c, D_MIN, AF,
+                                   covariances=cov, margin_cap_m=0.8 * D_MIN, held=held)
+        held = {i: clip_input(u, AF) for i, u in changed.items()}
+        c.update(held)
+        u = np.stack([c[i] for i in range(n)])
+        for _ in range(10):
+            s = uav_step(s, u, dt / 10)
+            d = np.linalg.norm(s[:, None, :3] - s[None, :, :3], axis=2) + np.eye(n) * 1e9
+            closest = min(closest, float(d.min()))
+    return closest
+
+
+def test_close_meetings_of_many_uavs_keep_the_minimum() -> None:
+    """Three to six UAVs 40–80 m from a common point, flying at it (the hostile sweep's
+    head-on starts: 5.8–11.8 m apart when the guard resolved one pair at a time, from the
+    commands afresh each step): guarded jointly (each conflicted UAV's best answer to the
+    others' until none changes, from the escapes held and from all turning right at V_min),
+    on navigation beliefs, no pair passes inside 15 m."""
+    rng = np.random.default_rng(1616)
+    starts = [
+        [[-30.0, 0.0, 300.0, 0.0, 0.0], [30.0, 0.0, 301.0, 0.0, np.pi],
+         [0.0, -50.0, 302.0, 0.0, np.pi / 2]],
+        [[-30.0, 0.0, 300.0, 0.0, 0.0], [30.0, 0.0, 300.0, 0.0, np.pi],
+         [0.0, -30.0, 300.0, 0.0, np.pi / 2], [0.0, 30.0, 300.0, 0.0, -np.pi / 2]],
+    ]
+    while len(starts) < 14:
+        n, r = int(rng.integers(3, 7)), rng.uniform(40.0, 80.0)
+        a = rng.uniform(0.0, 2 * np.pi, n)
+        p = np.c_[r * np.cos(a), r * np.sin(a)]
+        if (np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(n) * 1e9).min() < 25.0:
+            continue
+        starts.append([[*p[k], 300.0 + rng.uniform(-2, 2), 0.0,
+                        a[k] + np.pi + rng.normal(0.0, 0.2)] for k in range(n)])
+    worst = min(_fly_noisy(st, seed=k) for k, st in enumerate(starts))
+    assert worst >= D_MIN, worst

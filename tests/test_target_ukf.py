@@ -355,3 +355,22 @@ def test_a_pose_between_reports_adds_the_navigation_errors_bridge_variance() -> 
     assert float(np.var(r[:, 3])) == pytest.approx(pitch_part, rel=0.05)
     exact = RadarObservation(obs.z, obs.uav_mean, cov, 0)
     assert not np.any(pose_spread_var([exact], nav.correlation_time_s))
+
+
+def test_a_target_at_rest_keeps_its_heading_spread_inside_the_circle() -> None:
+    """A parked target has no heading: its variance grows every step, and once the sigma
+    points reach round the circle the wrapped residuals are no Gaussian's (six UAVs orbiting
+    a parked target saw the heading σ pass 1.4 rad and the track jump 4 km in 1.5 s).
+    Predicted for 10 minutes the heading σ stays at ``HEADING_STD_MAX_RAD``, the covariance
+    positive definite, the mean where the target stands."""
+    from planner.target_ukf import HEADING_STD_MAX_RAD
+
+    s = load_scenario("scenarios/stress/parked.toml")
+    p0 = np.diag([1.0, 1.0, 1.0, 0.01, 0.01])
+    ukf = TargetUKF(s.tracker, s.radar, np.zeros(5), p0)
+    for _ in range(6000):
+        ukf.predict(0.1)
+        assert ukf.cov[2, 2] <= HEADING_STD_MAX_RAD**2 + 1e-12
+    np.linalg.cholesky(ukf.cov)
+    assert math.sqrt(ukf.cov[2, 2]) == pytest.approx(HEADING_STD_MAX_RAD)
+    assert np.all(np.isfinite(ukf.mean)) and np.linalg.norm(ukf.mean[:2]) < 1e-6

@@ -1,0 +1,51 @@
+"""Offline missions, seeded, from the hostile sweep of 2026-12-24 (shipped stress scenarios
+with only their UAVs changed) that broke the separation minimum or lost the track:
+
+- four UAVs starting 60 m apart and flying at each other (the separation guard then
+  resolved one pair at a time, from the commands afresh each step: 5.8–11.8 m apart);
+- six UAVs orbiting a parked target, 30 m minimum, a 275–330 m band: the target's heading
+  σ grew past 1.4 rad at rest and the track diverged to 4 km (estimation RMS 89 m)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from planner.config import load_scenario, parse_scenario
+from swarmtrack.offline import simulate
+
+pytestmark = pytest.mark.slow
+
+
+def _with_uavs(name: str, uavs: list[tuple[float, float, float, float]],
+               **sections: dict[str, Any]) -> Any:
+    data = load_scenario(f"scenarios/stress/{name}.toml").model_dump()
+    data["uavs"] = [{"initial_position_m": [x, y, z], "initial_speed_mps": 20.0,
+                     "initial_yaw_rad": yaw} for x, y, z, yaw in uavs]
+    for section, values in sections.items():
+        data[section].update(values)
+    return parse_scenario(data, f"{name} with other UAVs")
+
+
+HEAD_ON = [(-30.0, -80.0, 300.0, 0.0), (30.0, -80.0, 300.0, 3.14159),
+           (0.0, -110.0, 300.0, 1.5708), (0.0, -50.0, 300.0, -1.5708)]
+
+
+@pytest.mark.parametrize("seed", [123, 2024])
+def test_four_uavs_starting_at_each_other_keep_the_minimum(seed: int) -> None:
+    scenario = _with_uavs("slow_12", HEAD_ON)
+    m, _ = simulate(scenario, seed=seed, duration_s=15.0)
+    assert m["separation_breaches"] == 0, m
+    assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m, m
+    assert m["separation_interventions"] > 0  # the guard, not luck
+
+
+def test_six_uavs_orbiting_a_parked_target_keep_the_track() -> None:
+    uavs = [(-50.0, -86.6, 300.0, 0.0), (50.0, -86.6, 301.0, 0.0), (0.0, -100.0, 302.0, 0.0),
+            (-100.0, -60.0, 303.0, 0.0), (100.0, -60.0, 304.0, 0.0), (0.0, -150.0, 305.0, 0.0)]
+    scenario = _with_uavs("parked", uavs, formation={"separation_min_m": 30.0},
+                          envelope={"altitude_min_m": 275.0, "altitude_max_m": 330.0})
+    m, _ = simulate(scenario, seed=31, duration_s=120.0)
+    assert m["lost_events"] == 0 and m["estimation_error_rms_m"] <= 2.0, m
+    assert m["estimation_error_max_m"] <= 10.0, m
