@@ -207,9 +207,13 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
                                        cand[n], lim, horizon_s)) for n in cluster}
         # from the commands (or the escapes held), and from everybody turning right at
         # V_min (the rules of the air's answer to a head-on meeting, a roundabout for more)
-        tries = [_best_responses(stacked, cov, paths, cost, walls, d_min_m, confidence,
-                                 margin_cap_m, start, {} if delayed else exempt)
-                 for start in ({} if delayed else exempt, right)]
+        tries = []
+        for start in ({} if delayed else exempt, right):
+            tries.append(_best_responses(stacked, cov, paths, cost, walls, d_min_m,
+                                         confidence, margin_cap_m, start,
+                                         {} if delayed else exempt))
+            if delayed and tries[-1][1] >= 0.0:
+                break  # a way out is all the check asks for
         fine = [t for t in tries if t[1] >= 0.0]
         if fine:
             return min(fine, key=lambda t: sum(cost[n][k] for n, k in t[0].items()))
@@ -237,22 +241,36 @@ def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatAr
                     exempt: dict[int, int]) -> tuple[dict[int, int], float]:
     """Each conflicted UAV ``n`` in turn takes, given everybody else's choice (the others'
     commands ``fixed [K+1, I, 3]``), its candidate of paths ``paths[n] [K+1, C, 3]`` of least
-    ``cost[n]`` among those of clearance ≥ 0 from all, else of the largest clearance, until no
-    choice changes (``SWEEPS`` rounds at most); ``start``: the first choices (0: the command).
-    The choices and the worst clearance left."""
-    choice = {n: start.get(n, 0) for n in paths}
+    ``cost[n]`` among those of clearance ≥ ``HYSTERESIS_M`` from all (≥ 0 for its candidate
+    ``exempt[n]``, the escape it holds), else of the largest clearance, until no choice
+    changes (``SWEEPS`` rounds at most); ``start``: the first choices (0: the command). The
+    choices and the worst clearance left."""
+    members = list(paths)
+    choice = {n: start.get(n, 0) for n in members}
     current = fixed.copy()
     for n, k in choice.items():
         current[:, n] = paths[n][:, k]
-    clear = {n: np.zeros(1) for n in paths}
+    # against the UAVs that keep their commands, once: only the members' choices change
+    still = [m for m in range(fixed.shape[1]) if m not in paths]
+    base = {}
+    for n in members:
+        c = np.full(paths[n].shape[1], np.inf)
+        if still:
+            c = _clearance(paths[n][:, :, None, :], fixed[:, None, still], cov[n] + cov[still],
+                           d_min_m, confidence, 0, cap_m).min(axis=1)
+        if walls is not None:
+            c = np.where(_enters(paths[n], walls), c - 1e6, c)
+        base[n] = c
+    clear = dict(base)
     for _ in range(SWEEPS):
         moved = False
-        for n in paths:
-            rest = [m for m in range(fixed.shape[1]) if m != n]
-            c = _clearance(paths[n][:, :, None, :], current[:, None, rest], cov[n] + cov[rest],
-                           d_min_m, confidence, 0, cap_m).min(axis=1)  # [C]
-            if walls is not None:
-                c = np.where(_enters(paths[n], walls), c - 1e6, c)
+        for n in members:
+            rest = [m for m in members if m != n]
+            c = base[n]
+            if rest:
+                c = np.minimum(c, _clearance(paths[n][:, :, None, :], current[:, None, rest],
+                                             cov[n] + cov[rest], d_min_m, confidence, 0,
+                                             cap_m).min(axis=1))  # [C]
             clear[n] = c
             need = np.full(len(c), HYSTERESIS_M)
             if n in exempt:
@@ -266,7 +284,7 @@ def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatAr
                 current[:, n] = paths[n][:, best]
         if not moved:
             break
-    return choice, min(float(clear[n][choice[n]]) for n in paths)
+    return choice, min(float(clear[n][choice[n]]) for n in members)
 
 
 def escape_paths(mean: FloatArray, command: FloatArray, candidates: FloatArray,
