@@ -33,10 +33,15 @@ CASES = {
     "parked_among_towers": ("stop_and_go", [(350.0, -50.0, 400.0, 15.0),
                                             (420.0, 40.0, 400.0, 15.0),
                                             (300.0, -120.0, 400.0, 15.0)], 123, 120.0),
-    # roofs 0.5 m below and above the lowest UAV's 300 m: was 1 collision
+    # roofs 0.5 m below and above the lowest UAV's 300 m: was 1 collision (then 8 guard
+    # interventions; since the separation guard holds its escapes the swarm flies past
+    # them clear, 3.7 m, without the obstacle guard: the roofs count as in the way for the
+    # formation and the references' clamp too)
     "low_roofs": ("gap", [(1000.0, -70.0, 299.5, 30.0), (2000.0, -70.0, 300.5, 30.0)], 77,
                   120.0),
 }
+# the layouts only the obstacle guard keeps the UAVs out of
+GUARD_NEEDED = {"wall", "parked_among_towers"}
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -47,4 +52,5 @@ def test_no_uav_flies_into_an_obstacle_it_cannot_avoid_by_the_formation(case: st
     assert m["collisions"] == 0 and m["outcome"] != "failed", m
     assert m["min_obstacle_clearance_m"] >= 2.0, m  # horizontal, whatever the height
     assert m["min_pair_distance_m"] >= scenario.formation.separation_min_m, m
-    assert m["obstacle_interventions"] > 0  # the guard, not luck
+    if case in GUARD_NEEDED:
+        assert m["obstacle_interventions"] > 0  # the guard, not luck
