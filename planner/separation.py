@@ -176,7 +176,7 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
         return {}
     lim = airframe.pitch_limit_rad
     held = {i: np.asarray(u, dtype=float) for i, u in (held or {}).items() if i in means}
-    cmd = {i: np.asarray(commands.get(i, [0.0, 0.0, 0.0]), dtype=float).copy() for i in ids}
+    cmd = {i: np.asarray(commands.get(i, [0.0, 0.0, 0.0]), dtype=float) for i in ids}
     stacked = predict_positions(np.stack([means[i] for i in ids]),
                                 np.stack([cmd[i] for i in ids]), lim, horizon_s)
     cov = np.stack([np.zeros((3, 3)) if covariances is None or i not in covariances
