@@ -616,19 +616,24 @@ class TrackingPipeline:
         v_t = 0.0 if out.target_mean is None else abs(float(out.target_mean[3]))
         rate = max(f.range_rate_max_mps, ASSEMBLY_SPARE_FRACTION * (a.speed_max_mps - v_t))
         steps = np.arange(refs.shape[0])[:, None] * self.problem.dt_s * rate  # [N+1, 1]
-        for slot, i in enumerate(ids):
-            if i in self.assembly:
-                self.assembly[i] = _shrunk(self.assembly[i], rate * dt_s)
-            elif out.phase is Phase.ASSEMBLE:
-                here = np.asarray(uav_beliefs[i][0][:3], dtype=float)
-                self.assembly[i] = here - refs[0, slot, :3]
-            else:
-                continue
-            off = self.assembly[i]
-            norm = float(np.linalg.norm(off))
-            if norm > 0.0:
-                left = np.clip(norm - steps, 0.0, None) / norm  # [N+1, 1]
-                refs[:, slot, :3] += left * off[None, :]
+        flying = [i for i in ids if i in self.assembly]
+        longest = max((float(np.linalg.norm(self.assembly[i])) for i in flying), default=0.0)
+        if longest > 0.0:
+            kept = max(longest - rate * dt_s, 0.0) / longest
+            for i in flying:
+                self.assembly[i] = self.assembly[i] * kept
+        if out.phase is Phase.ASSEMBLE:
+            for slot, i in enumerate(ids):
+                if i not in self.assembly:
+                    here = np.asarray(uav_beliefs[i][0][:3], dtype=float)
+                    self.assembly[i] = here - refs[0, slot, :3]
+        longest = max((float(np.linalg.norm(self.assembly[i])) for i in ids
+                       if i in self.assembly), default=0.0)
+        if longest > 0.0:
+            left = np.clip(longest - steps, 0.0, None) / longest  # [N+1, 1]
+            for slot, i in enumerate(ids):
+                if i in self.assembly:
+                    refs[:, slot, :3] += left * self.assembly[i][None, :]
         # every member's references in its slot for ASSEMBLY_SETTLE_S: the assembly is over,
         # what error is left is tracking error (the UAVs that can close it have by then)
         done = out.phase is Phase.ASSEMBLE and all(
@@ -782,7 +787,9 @@ class TrackingPipeline:
         self.orbit_radius_m += float(np.clip(self.orbit.radius_m - self.orbit_radius_m,
                                              -step, step))
         refs, urefs = orbit_references(track, t_s, self.problem.dt_s, self.orbit,
-                                       self.orbit_radius_m, alt, positions)
+                                       self.orbit_radius_m, alt, positions,
+                                       sc.formation.separation_min_m
+                                       + sc.formation.separation_margin_m)
         phases = self.orbit.phases(t_s, len(ids))
         form = FormationResult(self.orbit.spacing(len(ids)), self.orbit_radius_m,
                                float(phases[0]), phases,

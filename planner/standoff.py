@@ -326,14 +326,19 @@ def fit_slots(rel_xy: FloatArray, spacing_rad: float | None = None
 
 def orbit_references(track: FloatArray, t_s: float, dt_s: float, plan: OrbitPlan,
                      radius_m: float, altitudes_m: FloatArray,
-                     positions_xy: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                     positions_xy: FloatArray | None = None,
+                     apart_m: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """References over the predicted target ``track [N+1, 5]``: states ``[N+1, I, 5]`` and
     feed-forward inputs ``[N, I, 3]`` (speed, 0, turn rate) on an orbit of ``radius_m``.
 
     With the UAVs' ``positions_xy [I, 2]``, each reference leads the UAV's own angle about the
     target by its phase error clipped to ``±PHASE_LEAD_MAX_RAD``: a UAV far from its slot
     joins the circle where it is and closes the phase gap at the speed it has to spare,
-    instead of chasing a point across the orbit."""
+    instead of chasing a point across the orbit. Those references are then spread
+    (:func:`spread_phases`) to chords of at least ``apart_m`` (at most the slots' own
+    spacing): two UAVs at one angle about the target but at different distances from it were
+    led to one point of the circle (six UAVs, 30 m minimum: references 3.6 m apart, the pair
+    27.9 m in truth)."""
     alt = np.asarray(altitudes_m, dtype=float)
     count = len(alt)
     steps = track.shape[0]
@@ -343,8 +348,13 @@ def orbit_references(track: FloatArray, t_s: float, dt_s: float, plan: OrbitPlan
     if positions_xy is not None:
         rel = np.asarray(positions_xy, dtype=float) - track[0, :2]
         here = np.arctan2(rel[:, 1], rel[:, 0])
-        error = wrap_angle(plan.phases(t_s, count) - here)
+        slots = plan.phases(t_s, count)
+        error = wrap_angle(slots - here)
         lag = error - np.clip(error, -PHASE_LEAD_MAX_RAD, PHASE_LEAD_MAX_RAD)
+        if apart_m > 0.0 and count > 1 and radius_m > 0.0:
+            gap = 2.0 * math.asin(min(1.0, apart_m / (2.0 * radius_m)))
+            gap = min(gap, plan.spacing(count))
+            lag = slots - spread_phases(slots - lag, gap)
     for j in range(steps):
         psi = plan.phases(t_s + j * dt_s, count) - lag
         x = track[j]
@@ -362,3 +372,28 @@ def orbit_references(track: FloatArray, t_s: float, dt_s: float, plan: OrbitPlan
     inputs[:, :, 0] = speed[:-1]
     inputs[:, :, 2] = turn
     return states, inputs
+
+
+def spread_phases(psi_rad: FloatArray, gap_rad: float, sweeps: int = 64) -> FloatArray:
+    """Angles ``psi_rad [I]`` moved apart until neighbours about the circle are ``gap_rad``
+    apart (``I · gap ≤ 2π``), each short gap opened by moving its two ends half the shortfall
+    each, symmetric relaxation for at most ``sweeps`` rounds; angles already ``gap_rad`` apart
+    stay as they are (to 1 mrad where the gaps must fill the whole circle: a relaxation)."""
+    out = np.asarray(psi_rad, dtype=float).copy()
+    count = len(out)
+    if count < 2 or gap_rad <= 0.0:
+        return out
+    gap = min(gap_rad, 2.0 * math.pi / count) * (1.0 - 1e-9)
+    for _ in range(sweeps):
+        angles = np.mod(out, 2.0 * math.pi)
+        order = np.argsort(angles)
+        ordered = angles[order]
+        gaps = np.diff(np.append(ordered, ordered[0] + 2.0 * math.pi))  # after each, cyclic
+        short = np.clip(gap - gaps, 0.0, None)
+        if not np.any(short > 1e-9):
+            break
+        move = np.zeros(count)
+        np.add.at(move, order, -0.5 * short)
+        np.add.at(move, np.roll(order, -1), 0.5 * short)
+        out = out + move
+    return out

@@ -4,7 +4,11 @@ with only their UAVs changed) that broke the separation minimum or lost the trac
 - four UAVs starting 60 m apart and flying at each other (the separation guard then
   resolved one pair at a time, from the commands afresh each step: 5.8–11.8 m apart);
 - six UAVs orbiting a parked target, 30 m minimum, a 275–330 m band: the target's heading
-  σ grew past 1.4 rad at rest and the track diverged to 4 km (estimation RMS 89 m)."""
+  σ grew past 1.4 rad at rest and the track diverged to 4 km (estimation RMS 89 m); with
+  the track kept, pairs came 27.9 m (seed 31) and 29.97 m (seed 3) close while assembling:
+  the assembly's references crossed (each offset shrunk at the closing speed: the short ones
+  arrived first, tests/test_assembly.py) and two UAVs joining the circle at one angle were led
+  to one point of it (tests/test_standoff.py)."""
 
 from __future__ import annotations
 
@@ -41,11 +45,13 @@ def test_four_uavs_starting_at_each_other_keep_the_minimum(seed: int) -> None:
     assert m["separation_interventions"] > 0  # the guard, not luck
 
 
-def test_six_uavs_orbiting_a_parked_target_keep_the_track() -> None:
+@pytest.mark.parametrize("seed", [31, 3])
+def test_six_uavs_orbiting_a_parked_target_keep_the_track_and_the_minimum(seed: int) -> None:
     uavs = [(-50.0, -86.6, 300.0, 0.0), (50.0, -86.6, 301.0, 0.0), (0.0, -100.0, 302.0, 0.0),
             (-100.0, -60.0, 303.0, 0.0), (100.0, -60.0, 304.0, 0.0), (0.0, -150.0, 305.0, 0.0)]
     scenario = _with_uavs("parked", uavs, formation={"separation_min_m": 30.0},
                           envelope={"altitude_min_m": 275.0, "altitude_max_m": 330.0})
-    m, _ = simulate(scenario, seed=31, duration_s=120.0)
+    m, _ = simulate(scenario, seed=seed, duration_s=120.0)
     assert m["lost_events"] == 0 and m["estimation_error_rms_m"] <= 2.0, m
     assert m["estimation_error_max_m"] <= 10.0, m
+    assert m["separation_breaches"] == 0 and m["min_pair_distance_m"] >= 30.0, m

@@ -13,6 +13,7 @@ from planner.models import radar_measurement
 from planner.standoff import (
     ENTER_DWELL_S,
     TURN_FRACTION,
+    OrbitPlan,
     arc_keeps_view,
     arc_spacing,
     orbit_fim_logdet,
@@ -21,6 +22,7 @@ from planner.standoff import (
     orbit_references,
     past_margin_for,
     plan_orbit,
+    spread_phases,
     standoff_wanted,
 )
 
@@ -152,6 +154,46 @@ def test_references_circle_the_target_at_the_orbit_speed() -> None:
     radial = np.arctan2(states[..., 1], states[..., 0])
     off = (states[..., 4] - radial - math.pi / 2 + math.pi) % (2 * math.pi) - math.pi
     np.testing.assert_allclose(off, 0.0, atol=1e-9)
+
+
+def test_spread_phases_opens_every_short_gap_and_moves_nothing_else() -> None:
+    """A cluster of four within 0.1 rad and a fifth far off, 0.8 rad apart wanted: every
+    cyclic gap ends ≥ 0.8 rad, the cluster's order kept, its centre where it was, the fifth
+    not moved; angles already apart are returned as they came; six at one angle with the
+    even spread's 2π/6 come out evenly spread (to 1 mrad: a relaxation, 0.04 m at 35 m)."""
+    psi = np.array([0.0, 0.03, 0.07, 0.1, 3.5])
+    out = spread_phases(psi, 0.8)
+    ordered = np.sort(np.mod(out, 2 * math.pi))
+    gaps = np.diff(np.append(ordered, ordered[0] + 2 * math.pi))
+    assert np.all(gaps >= 0.8 - 1e-6)
+    assert np.all(np.diff(out[:4]) > 0) and np.mean(out[:4]) == pytest.approx(np.mean(psi[:4]))
+    assert out[4] == psi[4]
+    apart = np.array([0.0, 1.0, 2.0, 4.0])
+    np.testing.assert_array_equal(spread_phases(apart, 0.9), apart)
+    even = np.sort(np.mod(spread_phases(np.zeros(6) + 1e-3 * np.arange(6), math.pi / 3),
+                          2 * math.pi))
+    np.testing.assert_allclose(np.diff(even), math.pi / 3, atol=1e-3)  # relaxed, not exact
+
+
+def test_joining_references_keep_their_uavs_apart() -> None:
+    """Two UAVs 0.7 rad apart about a parked target, 150 and 60 m out, whose slots lie the
+    other way round (the far one's ahead: joining from outside, it fell behind): each is led
+    0.35 rad from its own angle towards its slot, so both were led to one point of the
+    circle (six parked UAVs, 30 m minimum: references 3.6 m apart). With ``apart_m`` their
+    references stand that far apart along the whole horizon, on the circle, and the third
+    UAV's stay where they were."""
+    plan = OrbitPlan(40.0, 0.3, 0.0, 0.0, (1, 0, 2), True)  # slots at 2π/3, 0, 4π/3
+    positions = np.array([[150.0, 0.0], [60.0 * math.cos(0.7), 60.0 * math.sin(0.7)],
+                          [-40.0, -30.0]])
+    track = np.tile(np.zeros(5), (5, 1))
+    apart = SC.formation.separation_min_m + SC.formation.separation_margin_m
+    near, _ = orbit_references(track, 0.0, 0.1, plan, 40.0, ALT, positions)
+    assert np.linalg.norm(near[0, 0, :2] - near[0, 1, :2]) < 5.0  # the old failure
+    states, _ = orbit_references(track, 0.0, 0.1, plan, 40.0, ALT, positions, apart)
+    d01 = np.linalg.norm(states[:, 0, :2] - states[:, 1, :2], axis=1)
+    assert np.all(d01 >= apart - 0.05)
+    np.testing.assert_allclose(states[:, 2], near[:, 2])
+    np.testing.assert_allclose(np.hypot(states[..., 0], states[..., 1]), 40.0)
 
 
 def test_a_moving_target_is_orbited_on_a_compact_arc_within_the_link() -> None:
