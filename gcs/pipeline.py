@@ -603,11 +603,17 @@ class TrackingPipeline:
         it is and reach its slot at a closing speed the airframe can fly: 0.8 of the speed
         it has to spare over the target's, at least ``formation.range_rate_max_mps`` (half
         of it lost a target found by the sweep while the swarm flew to its slots). Each
-        UAV's offset from its slot is taken when the phase begins (or the UAV joins) and
-        shrinks by that speed per second, along the horizon too, into the track phase until
-        it is gone (the phase changes at 10 m: clearing it then would jump the reference).
-        Without it the references jumped 30 m at a real-time start and CILQG flew the gap
-        at 45 and 10 m/s by turns for 15 s (tight turns, seed 11)."""
+        UAV's offset from its slot is taken when the phase begins (or the UAV joins); the
+        longest shrinks by that speed per second and every other by the same fraction, along
+        the horizon too, into the track phase until they are gone (the phase changes at
+        10 m: clearing them then would jump the references). Without an assembly the
+        references jumped 30 m at a real-time start and CILQG flew the gap at 45 and 10 m/s
+        by turns for 15 s (tight turns, seed 11). In step, the references move on straight
+        lines and arrive together, which over the least-squares assignment keeps them apart
+        (Turpin, Michael & Kumar's concurrent assignment and planning, 2014); each shrunk at
+        the speed, the short ones arrived first and references crossed (six UAVs joining a
+        parked target's orbit, 30 m minimum: 2.5 m apart, the pair 27.9 m in truth;
+        tests/test_assembly.py)."""
         if out.phase not in (Phase.ASSEMBLE, Phase.TRACK):
             self.assembly.clear()
             self.assembled, self.assembly_done_s = False, None
@@ -881,8 +887,3 @@ class TrackingPipeline:
         share = (time.perf_counter() - ts) / len(problems)
         return results, [share] * len(problems)
 
-
-def _shrunk(offset: FloatArray, by_m: float) -> FloatArray:
-    """``offset`` shortened by ``by_m`` towards zero (zero once shorter)."""
-    norm = float(np.linalg.norm(offset))
-    return offset * (max(norm - by_m, 0.0) / norm) if norm > 0.0 else offset
