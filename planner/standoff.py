@@ -338,7 +338,7 @@ def orbit_references(track: FloatArray, t_s: float, dt_s: float, plan: OrbitPlan
     (:func:`spread_phases`) to chords of at least ``apart_m`` (at most the slots' own
     spacing): two UAVs at one angle about the target but at different distances from it were
     led to one point of the circle (six UAVs, 30 m minimum: references 3.6 m apart, the pair
-    27.9 m in truth)."""
+    29.47 m in truth)."""
     alt = np.asarray(altitudes_m, dtype=float)
     count = len(alt)
     steps = track.shape[0]
