@@ -31,6 +31,7 @@ from planner.formation import (
     reference_inputs,
     reference_states,
     smooth_frame,
+    stacked_altitudes,
 )
 from planner.models import clip_input, navigation_covariance
 from planner.obstacle_guard import guard_obstacles, in_the_way
@@ -186,6 +187,7 @@ class TrackingPipeline:
         self.assembly: dict[int, FloatArray] = {}  # each UAV's offset from its slot
         self.assembled = False  # every assembly offset has reached the slot and settled
         self.assembly_done_s: float | None = None
+        self.stacked_swarms = 0  # times a fresh assignment put the swarm into height layers
         tc = scenario.target
         self.cue = SearchRegion.of(np.array(tc.cue_xy_m or tc.initial_xy_m, dtype=float),
                                    tc.cue_sigma_m)
@@ -456,6 +458,8 @@ class TrackingPipeline:
             fresh = self.assign_fresh or (self.slots_pending and self.phase is not Phase.TRACK)
             ids = self._assign_slots(ids, uav_beliefs, refs, alt, fresh)
             self.slots_pending = self.assign_fresh = False
+            if fresh:
+                self._stack(ids, alt, refs)
         t3 = time.perf_counter()
         out.formation_time_s = t3 - t2
         self._note_phase(ids, uav_beliefs, refs, region is not None, out)
@@ -524,6 +528,21 @@ class TrackingPipeline:
         self.slot_ids = new
         self.slot_reassignments += 1
         return new
+
+    def _stack(self, ids: list[int], alt: FloatArray, refs: FloatArray) -> None:
+        """A swarm too large for its slots to keep the separation at its heights flies in
+        height layers (:func:`planner.formation.stacked_altitudes`) from its fresh slot
+        assignment on: ``alt [I]`` and the references ``refs [N+1, I, 5]`` in place, the UAVs'
+        heights kept in :attr:`altitudes` (each UAV keeps its layer when slots are traded)."""
+        heights = stacked_altitudes(alt, self.scenario.formation, self.scenario.radar,
+                                    self.altitude_band)
+        if heights is None:
+            return
+        refs[..., 2] += (heights - alt)[None, :]
+        alt[:] = heights
+        for slot, i in enumerate(ids):
+            self.altitudes[i] = float(heights[slot])
+        self.stacked_swarms += 1
 
     def _keep_in(self, refs: FloatArray, in_the_way: list[tuple[float, float, float]],
                  margin_m: float, count: bool) -> None:

@@ -30,6 +30,7 @@ previous step with the change per step bounded by the configured rates.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -718,3 +719,49 @@ class FormationOptimizer:
         return FormationResult(applied[0], applied[1], applied[2],
                                formation_angles(applied[0], applied[2], count), val, True, (),
                                iters)
+
+
+#: a stacked swarm's layers stand this many ``d_req`` apart in height (at exactly ``d_req``,
+#: UAVs nearly above each other came to 15.05 m of the 15 m minimum: swarmtrack/bench_e2e.py)
+LAYER_SPACING = 1.25
+
+
+def stacked_altitudes(altitudes_m: FloatArray, cfg: FormationConfig, radar: RadarConfig,
+                      band_m: tuple[float, float]) -> FloatArray | None:
+    """Heights ``[I]`` (slot order) for a swarm at ``altitudes_m [I]`` whose slots cannot keep
+    ``d_req = separation_min_m + separation_margin_m`` on the widest arc the bounds allow
+    (``α`` at the HFOV margin or the link, ``R = range_max``; neighbours along it ``2R sin(k α
+    / (I − 1))`` apart ``k`` places apart); None where they can, or where the stack does not
+    fit ``band_m``. ``L`` layers ``1.25 d_req`` apart, the fewest that put one layer's
+    neighbours (``L`` places apart) ``1.25 d_req`` apart, the UAV at arc place ``p`` in layer
+    ``p mod L``, centred on the swarm's mean height and moved into the band. Six UAVs at one
+    height and the paper's bounds: slots 16.1 m apart (the optimiser's least violation,
+    reported infeasible for the whole mission) and pairs 12.4 m close; two layers 25 m apart
+    instead."""
+    alt = np.asarray(altitudes_m, dtype=float)
+    count = len(alt)
+    if count < 2:
+        return None
+    d_req = cfg.separation_min_m + cfg.separation_margin_m
+    half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
+    link = cfg.comm_radius_m - cfg.comm_margin_m
+    alpha = max(min(half, math.asin(min(1.0, 0.5 * link / cfg.range_max_m))), 0.0)
+
+    def chord(k: int) -> float:
+        return 2.0 * cfg.range_max_m * math.sin(min(k * alpha / (count - 1), 0.5 * math.pi))
+
+    offs = slot_offsets(count)
+    place = np.rint((offs + 1.0) * (count - 1) / 2).astype(int)
+    apart = [math.hypot(chord(abs(int(place[i] - place[j]))), float(alt[i] - alt[j]))
+             for i in range(count) for j in range(i + 1, count)]
+    if min(apart) >= d_req:
+        return None
+    step = LAYER_SPACING * d_req
+    layers = next((n for n in range(2, count + 1) if n >= count or chord(n) >= step), count)
+    heights = float(np.mean(alt)) - 0.5 * step * (layers - 1) + step * (place % layers)
+    lo, hi = band_m
+    if float(np.ptp(heights)) > hi - lo:
+        return None
+    heights += max(lo - float(np.min(heights)), 0.0) - max(float(np.max(heights)) - hi, 0.0)
+    out: FloatArray = heights
+    return out

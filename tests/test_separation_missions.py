@@ -8,12 +8,17 @@ with only their UAVs changed) that broke the separation minimum or lost the trac
   the track kept, pairs came 27.9 m (seed 31) and 29.97 m (seed 3) close while assembling:
   the assembly's references crossed (each offset shrunk at the closing speed: the short ones
   arrived first, tests/test_assembly.py) and two UAVs joining the circle at one angle were led
-  to one point of it (tests/test_standoff.py)."""
+  to one point of it (tests/test_standoff.py);
+- six UAVs at one height behind a 25 m/s target in the stress tight turns: the paper's
+  widest arc puts neighbours 16.1 m apart, the optimiser flew that least violation, reported
+  infeasible for the whole run, and pairs came 12.7–14.4 m close (seeds 1, 2; the guard acting
+  6200 times a run); stacked in two layers, none (tests/test_stacking.py)."""
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 
 from planner.config import load_scenario, parse_scenario
@@ -55,3 +60,16 @@ def test_six_uavs_orbiting_a_parked_target_keep_the_track_and_the_minimum(seed: 
     assert m["lost_events"] == 0 and m["estimation_error_rms_m"] <= 2.0, m
     assert m["estimation_error_max_m"] <= 10.0, m
     assert m["separation_breaches"] == 0 and m["min_pair_distance_m"] >= 30.0, m
+
+
+def test_six_uavs_at_one_height_fly_in_layers_and_keep_the_minimum() -> None:
+    data = load_scenario("scenarios/stress/tight_turns.toml").model_dump()
+    data["uavs"] = [{"initial_position_m": [x, -90.0, 300.0], "initial_speed_mps": 20.0,
+                     "initial_yaw_rad": 0.0} for x in (-75.0, -45.0, -15.0, 15.0, 45.0, 75.0)]
+    data["target"]["initial_speed_mps"] = 25.0
+    scenario = parse_scenario(data, "tight turns, six UAVs at one height")
+    m, rec = simulate(scenario, seed=1, duration_s=120.0)
+    assert m["separation_breaches"] == 0 and m["min_pair_distance_m"] >= 15.0, m
+    assert m["formation_infeasible_s"] <= 20.0, m  # while the layers climb apart
+    heights = rec.arrays()["uav_true"][-1, :, 2]
+    assert np.ptp(heights) > 20.0, heights
