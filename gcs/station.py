@@ -583,6 +583,7 @@ class GroundStation:
             "separation_interventions": self.pipeline.separation_interventions,
             "obstacle_interventions": self.pipeline.obstacle_interventions,
             "slot_reassignments": self.pipeline.slot_reassignments,
+            "stacked_swarms": self.pipeline.stacked_swarms,
             "command_refusals": sum(lc.refusals for lc in self.lifecycles.values()),
             "events": 0 if self.recorder is None else len(self.recorder.events),
             # wall seconds from a radar message's arrival to the step's last setpoint leaving

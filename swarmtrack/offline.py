@@ -98,5 +98,6 @@ def simulate(scenario: Scenario, controller: str | None = None, duration_s: floa
     metrics["separation_interventions"] = pipeline.separation_interventions
     metrics["obstacle_interventions"] = pipeline.obstacle_interventions
     metrics["slot_reassignments"] = pipeline.slot_reassignments
+    metrics["stacked_swarms"] = pipeline.stacked_swarms
     metrics["seed"] = seed
     return metrics, rec

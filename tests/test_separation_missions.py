@@ -71,5 +71,6 @@ def test_six_uavs_at_one_height_fly_in_layers_and_keep_the_minimum() -> None:
     m, rec = simulate(scenario, seed=1, duration_s=120.0)
     assert m["separation_breaches"] == 0 and m["min_pair_distance_m"] >= 15.0, m
     assert m["formation_infeasible_s"] <= 20.0, m  # while the layers climb apart
+    assert m["stacked_swarms"] == 1, m
     heights = rec.arrays()["uav_true"][-1, :, 2]
     assert np.ptp(heights) > 20.0, heights
