@@ -721,8 +721,9 @@ class FormationOptimizer:
                                iters)
 
 
-#: a stacked swarm's layers stand this many ``d_req`` apart in height (at exactly ``d_req``,
-#: UAVs nearly above each other came to 15.05 m of the 15 m minimum: swarmtrack/bench_e2e.py)
+#: a stacked swarm's layers, and one layer's neighbours, stand this many ``d_req`` apart (at
+#: exactly ``d_req``, UAVs nearly above each other came to 15.05 m of the 15 m minimum: 24
+#: UAVs of swarmtrack/bench_e2e.py, 20 s offline, altitudes ±2.7 m)
 LAYER_SPACING = 1.25
 
 

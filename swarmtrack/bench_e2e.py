@@ -40,7 +40,7 @@ import numpy as np
 
 from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
-from planner.formation import slot_offsets
+from planner.formation import LAYER_SPACING, slot_offsets
 
 #: beyond 10 the emulators fly on the spread layout (vehicle_sim.ports: PortLayout.for_swarm)
 SWARM_SIZES = (3, 6, 12, 24, 48)
@@ -48,9 +48,6 @@ SWARM_SIZES = (3, 6, 12, 24, 48)
 REALTIME_SIZES = (3, 24)
 #: a stacked swarm's lowest layer (m): 96 UAVs need 30 layers
 LOWEST_LAYER_M = 100.0
-#: layers and one layer's neighbours this many d_req apart: at exactly d_req, UAVs nearly above
-#: each other came to 15.05 m of the 15 m minimum (24 UAVs, 20 s offline, altitudes ±2.7 m)
-LAYER_SPACING = 1.25
 #: a stacked swarm's link spans its widest pair, the margin and this for the flying error (m)
 LINK_SPARE_M = 5.0
 
