@@ -727,16 +727,35 @@ class FormationOptimizer:
 LAYER_SPACING = 1.25
 
 
+def widest_spread_rad(cfg: FormationConfig, radar: RadarConfig) -> float:
+    """The widest spread ``α`` the bounds allow: the outer slots at the HFOV margin, or their
+    chord at the link (less its margin) on ``R = range_max``."""
+    half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
+    link = cfg.comm_radius_m - cfg.comm_margin_m
+    return max(min(half, math.asin(min(1.0, 0.5 * link / cfg.range_max_m))), 0.0)
+
+
+def layer_count(count: int, cfg: FormationConfig, radar: RadarConfig) -> int:
+    """Height layers for ``count`` UAVs: the fewest ``L`` that put one layer's neighbours
+    (``L`` places apart along the widest arc, ``2R sin(L α / (I − 1))``) ``LAYER_SPACING ·
+    d_req`` apart, ``d_req = separation_min_m + separation_margin_m``; ``count`` where none."""
+    alpha = widest_spread_rad(cfg, radar)
+    step = LAYER_SPACING * (cfg.separation_min_m + cfg.separation_margin_m)
+    for layers in range(1, count):
+        if 2.0 * cfg.range_max_m * math.sin(layers * alpha / (count - 1)) >= step:
+            return layers
+    return max(count, 1)
+
+
 def stacked_altitudes(altitudes_m: FloatArray, cfg: FormationConfig, radar: RadarConfig,
                       band_m: tuple[float, float]) -> FloatArray | None:
     """Heights ``[I]`` (slot order) for a swarm at ``altitudes_m [I]`` whose slots cannot keep
     ``d_req = separation_min_m + separation_margin_m`` on the widest arc the bounds allow
-    (``α`` at the HFOV margin or the link, ``R = range_max``; neighbours along it ``2R sin(k α
-    / (I − 1))`` apart ``k`` places apart); None where they can, or where the stack does not
-    fit ``band_m``. ``L`` layers ``1.25 d_req`` apart, the fewest that put one layer's
-    neighbours (``L`` places apart) ``1.25 d_req`` apart, the UAV at arc place ``p`` in layer
-    ``p mod L``, centred on the swarm's mean height and moved into the band. Six UAVs at one
-    height and the paper's bounds: slots 16.1 m apart (the optimiser's least violation,
+    (:func:`widest_spread_rad`, ``R = range_max``; slots ``k`` places apart along it ``2R
+    sin(k α / (I − 1))`` apart); None where they can, or where the stack does not fit
+    ``band_m``. :func:`layer_count` layers ``1.25 d_req`` apart, the UAV at arc place ``p`` in
+    layer ``p mod L``, centred on the swarm's mean height and moved into the band. Six UAVs at
+    one height and the paper's bounds: slots 16.1 m apart (the optimiser's least violation,
     reported infeasible for the whole mission) and pairs 12.4 m close; two layers 25 m apart
     instead."""
     alt = np.asarray(altitudes_m, dtype=float)
@@ -744,9 +763,7 @@ def stacked_altitudes(altitudes_m: FloatArray, cfg: FormationConfig, radar: Rada
     if count < 2:
         return None
     d_req = cfg.separation_min_m + cfg.separation_margin_m
-    half = 0.5 * radar.hfov_rad - cfg.hfov_margin_rad
-    link = cfg.comm_radius_m - cfg.comm_margin_m
-    alpha = max(min(half, math.asin(min(1.0, 0.5 * link / cfg.range_max_m))), 0.0)
+    alpha = widest_spread_rad(cfg, radar)
 
     def chord(k: int) -> float:
         return 2.0 * cfg.range_max_m * math.sin(min(k * alpha / (count - 1), 0.5 * math.pi))
@@ -757,8 +774,9 @@ def stacked_altitudes(altitudes_m: FloatArray, cfg: FormationConfig, radar: Rada
              for i in range(count) for j in range(i + 1, count)]
     if min(apart) >= d_req:
         return None
+    # ≥ 2: one layer would have neighbours 1.25 d_req apart, and they are not d_req apart
+    layers = max(layer_count(count, cfg, radar), 2)
     step = LAYER_SPACING * d_req
-    layers = next((n for n in range(2, count + 1) if n >= count or chord(n) >= step), count)
     heights = float(np.mean(alt)) - 0.5 * step * (layers - 1) + step * (place % layers)
     lo, hi = band_m
     if float(np.ptp(heights)) > hi - lo:

@@ -40,7 +40,7 @@ import numpy as np
 
 from gcs.station import GroundStation, StationConfig
 from planner.config import Scenario, load_scenario, resolve_scenario_path
-from planner.formation import LAYER_SPACING, slot_offsets
+from planner.formation import LAYER_SPACING, layer_count, slot_offsets, widest_spread_rad
 
 #: beyond 10 the emulators fly on the spread layout (vehicle_sim.ports: PortLayout.for_swarm)
 SWARM_SIZES = (3, 6, 12, 24, 48)
@@ -72,8 +72,10 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
     form = raw["formation"]
     spread = float(form["alpha_rad"])
     r = float(form["range_m"])
-    layers = swarm_layers(count, raw)
-    step = LAYER_SPACING * _required_m(form)
+    base_sc = load_scenario(resolve_scenario_path(base))
+    layers = layer_count(count, base_sc.formation, base_sc.radar)
+    step = LAYER_SPACING * (base_sc.formation.separation_min_m
+                            + base_sc.formation.separation_margin_m)
     offsets = slot_offsets(count)
     places = np.rint((offsets + 1.0) * (count - 1) / 2) if count > 1 else np.zeros(1)
     heights = (300.0 + np.arange(count) if layers == 1 else
@@ -81,7 +83,7 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
     lines = [ln for ln in resolve_scenario_path(base).read_text(encoding="utf-8").splitlines()]
     if layers > 1:
         # the widest arc the formation may fly, or the scenario's start if that is wider
-        a = offsets * max(_widest_rad(raw), spread)
+        a = offsets * max(widest_spread_rad(base_sc.formation, base_sc.radar), spread)
         rng = max(float(form["range_max_m"]), r)
         slots = np.stack([rng * np.sin(a), -rng * np.cos(a), heights], axis=1)
         widest_pair = float(np.max(np.linalg.norm(slots[:, None] - slots[None], axis=2)))
@@ -100,32 +102,6 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
         out += ["[[uavs]]", f"initial_position_m = [{x:.3f}, {y:.3f}, {float(heights[i]):.1f}]",
                 "initial_speed_mps = 20.0"]
     return "\n".join(out) + "\n"
-
-
-def _required_m(form: dict[str, Any]) -> float:
-    return float(form.get("separation_min_m", 20.0)) + float(form.get("separation_margin_m", 5.0))
-
-
-def _widest_rad(raw: dict[str, Any]) -> float:
-    """The widest spread α the base scenario's formation may take (HFOV margin, link)."""
-    form, radar = raw["formation"], raw["radar"]
-    return min(0.5 * float(radar["hfov_rad"]) - float(form.get("hfov_margin_rad", 0.0)),
-               math.asin(min(1.0, 0.5 * (float(form["comm_radius_m"])
-                                         - float(form.get("comm_margin_m", 0.0)))
-                             / float(form["range_max_m"]))))
-
-
-def swarm_layers(count: int, raw: dict[str, Any]) -> int:
-    """Height layers of a ``count``-UAV swarm on the scenario ``raw``'s widest arc
-    (:func:`swarm_scenario_text`)."""
-    form = raw["formation"]
-    widest = _widest_rad(raw)
-    required = _required_m(form)
-    for layers in range(1, count):
-        if 2 * float(form["range_max_m"]) * math.sin(layers * widest / (count - 1)) \
-                >= LAYER_SPACING * required:
-            return layers
-    return max(count, 1)
 
 
 @contextlib.contextmanager
