@@ -198,6 +198,8 @@ class TrackingPipeline:
             i: np.array([u.initial_speed_mps, 0.0, 0.0]) for i, u in enumerate(scenario.uavs)}
         # the separation guard's last changed commands: the escapes it keeps to while they clear
         self.separation_held: dict[int, FloatArray] = {}
+        # and the way out its last check counted on, offered again (planner.separation)
+        self.separation_planned: dict[int, FloatArray] = {}
         self.frame: FloatArray | None = None
         # when a list, every abeam control problem solved is appended (benchmarks replay
         # them with self.problem)
@@ -217,6 +219,7 @@ class TrackingPipeline:
         next step's fusion)."""
         self.warm.pop(index, None)
         self.separation_held.pop(index, None)
+        self.separation_planned.pop(index, None)
 
     def restore_track(self, mean: FloatArray, cov: FloatArray, t_s: float,
                       formation: FloatArray | None = None) -> None:
@@ -370,14 +373,17 @@ class TrackingPipeline:
         lowest = min((float(m[2]) for m in means.values()), default=0.0)
         walls = np.array([(o.center_xy_m[0], o.center_xy_m[1], o.radius_m)
                           for o in in_the_way(self.obstacles, lowest, margin_m)]).reshape(-1, 3)
+        plan: dict[int, FloatArray] = {}
         turned = guard_separation(means, {i: out.commands[i] for i in means},
                                   self.scenario.formation.separation_min_m,
                                   self.scenario.airframe, obstacles=walls,
                                   covariances={i: uav_beliefs[i][1] for i in means},
                                   margin_cap_m=GUARD_MARGIN_SHARE
                                   * self.scenario.formation.separation_margin_m,
-                                  held=self.separation_held)
-        self.separation_held = {}
+                                  held=self.separation_held,
+                                  altitude_band_m=self.altitude_band,
+                                  planned=self.separation_planned, plan_out=plan)
+        self.separation_held, self.separation_planned = {}, plan
         for i, u in turned.items():
             out.commands[i] = self.separation_held[i] = clip_input(u, self.scenario.airframe)
             out.separated.append(i)

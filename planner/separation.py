@@ -26,23 +26,32 @@ al., 2018), which acts at the last safe moment instead of whenever held commands
 172 times, and bang-bang answers cost 0.6 m of tracking RMS). Otherwise each conflicted UAV
 in turn takes its best answer to everybody else's current choice, until no choice changes
 (``SWEEPS`` rounds at most): among its candidates — the yaw rates ``{β̇_i, 0, ±β̇_max/4,
-±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}``, and the escape it
-held the last step — the one nearest that escape (else its command),
+±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}``, given the
+altitude band each of those again climbing and descending at the pitch-rate limit (a
+TCAS-style vertical escape: head-on 40 m apart at 25 m/s, turns alone pass 14.0 m apart, with
+the climb and the descent 15.4 m; a climb or descent whose path leaves the band is none),
+the escape it held the last step and the way out the last step's check counted on — the
+one nearest that escape (else its command),
 
-    |ΔV / (V_max − V_min)|² + |Δβ̇ / β̇_max|²,
+    |ΔV / (V_max − V_min)|² + |Δφ̇ / φ̇_max|² + |Δβ̇ / β̇_max|²,
 
 among those of clearance ≥ ``HYSTERESIS_M`` from every other UAV (≥ 0 for the escape held);
 if none clears, the one of the largest clearance (a safety filter's least intervention: the
 guard's first version took the most distant choices, and in the stress gap its turns cost
-8 m of tracking RMS). The answers start twice, from the commands (or the escapes held) and
-from every conflicted UAV turning right at ``V_min`` (the rules of the air's answer to a
-head-on meeting, a roundabout for more): the cheaper of those that clear wins, else the one
-of the larger clearance. Holding the escape keeps a choice made: resolved one pair at a time,
-afresh from the commands each step, four UAVs starting 60 m apart and flying at each other
-flapped between answers and passed 5.8–11.8 m apart (hostile sweep of 2026-12-24; now
-16.5–17.2 m on the same seven seeds, ``tests/test_separation_missions.py``). Pitch is never
-changed (the altitude envelope owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to
-open a closing pair at the paper's speeds.
+8 m of tracking RMS). The answers start from the commands (or the escapes held), from every
+conflicted UAV turning right at ``V_min`` (the rules of the air's answer to a head-on
+meeting, a roundabout for more) and from the way out the last check counted on: the cheapest
+of those that clear wins, else the one of the largest clearance. That way out is what makes
+the filter recursively feasible, so it is offered again (``planned``, from the last call's
+``plan_out``): under commands that jump every step (a chattering solver) the next step's
+search from the commands and the roundabout missed the joint escape, and a pair passed
+14.97 m apart (``tests/test_separation.py``). Holding the escape
+keeps a choice made: resolved one pair at a time, afresh from the commands each step, four
+UAVs starting 60 m apart and flying at each other flapped between answers and passed
+5.8–11.8 m apart (hostile sweep of 2026-12-24; now 16.5–17.2 m on the same seven seeds,
+``tests/test_separation_missions.py``). Without the band the pitch rate is never changed
+(the altitude envelope owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a
+closing pair at the paper's speeds.
 
 Before that, CILQG keeps the minimum itself (:func:`neighbour_slots`): each UAV's problem
 carries, per stage ``j`` of its horizon, the ``K`` other UAVs nearest its path (``K − 1``
@@ -124,11 +133,16 @@ def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
     return out
 
 
-def escape_candidates(u: FloatArray, airframe: AirframeConfig) -> FloatArray:
-    """``[C, 3]``: the command itself first, then its yaw-rate and speed alternatives."""
+def escape_candidates(u: FloatArray, airframe: AirframeConfig,
+                      vertical: bool = False) -> FloatArray:
+    """``[C, 3]``: the command itself first, then its yaw-rate and speed alternatives; with
+    ``vertical``, each of those again climbing and descending at the pitch-rate limit."""
     r = airframe.yaw_rate_limit_radps
     rates = (u[2], *(f * r for f in (0.0, -0.25, 0.25, -0.5, 0.5, -0.75, 0.75, -1.0, 1.0)))
-    return np.array([[v, u[1], w] for v in (u[0], airframe.speed_min_mps, airframe.speed_max_mps)
+    q = airframe.pitch_rate_limit_radps
+    pitches = (u[1], q, -q) if vertical else (u[1],)
+    return np.array([[v, p, w] for p in pitches
+                     for v in (u[0], airframe.speed_min_mps, airframe.speed_max_mps)
                      for w in rates])
 
 
@@ -162,12 +176,18 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
                      covariances: dict[int, FloatArray] | None = None,
                      confidence: float = CONFIDENCE,
                      margin_cap_m: float = np.inf,
-                     held: dict[int, FloatArray] | None = None) -> dict[int, FloatArray]:
+                     held: dict[int, FloatArray] | None = None,
+                     altitude_band_m: tuple[float, float] | None = None,
+                     planned: dict[int, FloatArray] | None = None,
+                     plan_out: dict[int, FloatArray] | None = None) -> dict[int, FloatArray]:
     """The commands that had to change to keep every pair at least ``d_min_m`` apart (see
     above; ``covariances``: each belief's ``[5 × 5]`` or ``[3 × 3]`` covariance, position
     first; none: the means are exact; ``margin_cap_m``: the most the margin beyond ``d_min_m``
     may be; ``held``: what this guard changed the last step, the escapes it keeps to while
-    they clear); UAVs without a command keep flying as their belief says (straight on). A
+    they clear; ``altitude_band_m``: ``(low, high)``, given which climbs and descents are
+    escapes too; ``planned``: the last call's ``plan_out``, which this call fills with the
+    way out its check counted on, UAV id → escape); UAVs without a command keep flying as
+    their belief says (straight on). A
     choice whose path enters one of ``obstacles [K, 3]`` (``x, y, radius``, those the UAVs
     cannot overfly) is never taken while another stays out: turning away from a UAV must not
     fly into a wall."""
@@ -184,13 +204,16 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
     cluster = _conflicted(stacked, cov, d_min_m, confidence, margin_cap_m)
     if not cluster:
         return {}
-    scale = np.array([airframe.speed_max_mps - airframe.speed_min_mps, 1.0,
-                      airframe.yaw_rate_limit_radps])
-    cand, cost = {}, {}
+    scale = np.array([airframe.speed_max_mps - airframe.speed_min_mps,
+                      airframe.pitch_rate_limit_radps, airframe.yaw_rate_limit_radps])
+    cand, cost, plan_start = {}, {}, {}
     for n in cluster:
-        c = escape_candidates(cmd[ids[n]], airframe)
+        c = escape_candidates(cmd[ids[n]], airframe, vertical=altitude_band_m is not None)
         if ids[n] in held:  # the escape it flies, second: the command stays first
             c = np.concatenate([c[:1], held[ids[n]][None], c[1:]])
+        if planned and ids[n] in planned:  # the way out the last step's check counted on
+            c = np.concatenate([c, np.asarray(planned[ids[n]], dtype=float)[None]])
+            plan_start[n] = len(c) - 1
         cand[n] = c
         cost[n] = (((c - held.get(ids[n], cmd[ids[n]])) / scale) ** 2).sum(axis=1)
     walls = None if obstacles is None or not len(obstacles) else np.asarray(obstacles, float)
@@ -205,13 +228,20 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
                      if delayed else
                      predict_positions(np.broadcast_to(means[ids[n]], (len(cand[n]), 5)),
                                        cand[n], lim, horizon_s)) for n in cluster}
+        barred = {}
+        if altitude_band_m is not None:
+            lo, hi = altitude_band_m
+            for n in cluster:  # a climb or a descent the band has no room for is no escape
+                z = paths[n][..., 2]
+                barred[n] = ((cand[n][:, 1] != cmd[ids[n]][1])
+                             & ((z < lo) | (z > hi)).any(axis=0))
         # from the commands (or the escapes held), and from everybody turning right at
         # V_min (the rules of the air's answer to a head-on meeting, a roundabout for more)
         tries = []
-        for start in ({} if delayed else exempt, right):
+        for start in ({} if delayed else exempt, right, *([plan_start] if plan_start else [])):
             tries.append(_best_responses(stacked, cov, paths, cost, walls, d_min_m,
                                          confidence, margin_cap_m, start,
-                                         {} if delayed else exempt))
+                                         {} if delayed else exempt, barred))
             if delayed and tries[-1][1] >= 0.0:
                 break  # a way out is all the check asks for
         fine = [t for t in tries if t[1] >= 0.0]
@@ -219,9 +249,11 @@ def guard_separation(means: dict[int, FloatArray], commands: dict[int, FloatArra
             return min(fine, key=lambda t: sum(cost[n][k] for n, k in t[0].items()))
         return max(tries, key=lambda t: t[1])
 
-    _, worst = respond(delayed=True)
-    if worst >= 0.0:
-        return {}  # after one more step of the commands, a way out remains
+    way, worst = respond(delayed=True)
+    if worst >= 0.0:  # after one more step of the commands, a way out remains
+        if plan_out is not None:
+            plan_out.update({ids[n]: cand[n][k] for n, k in way.items() if k})
+        return {}
     choice, _ = respond(delayed=False)
     return {ids[n]: cand[n][k] for n, k in choice.items() if k}
 
@@ -238,7 +270,8 @@ def _conflicted(paths: FloatArray, cov: FloatArray, d_min_m: float, confidence: 
 def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatArray],
                     cost: dict[int, FloatArray], walls: FloatArray | None, d_min_m: float,
                     confidence: float, cap_m: float, start: dict[int, int],
-                    exempt: dict[int, int]) -> tuple[dict[int, int], float]:
+                    exempt: dict[int, int],
+                    barred: dict[int, np.ndarray] | None = None) -> tuple[dict[int, int], float]:
     """Each conflicted UAV ``n`` in turn takes, given everybody else's choice (the others'
     commands ``fixed [K+1, I, 3]``), its candidate of paths ``paths[n] [K+1, C, 3]`` of least
     ``cost[n]`` among those of clearance ≥ ``HYSTERESIS_M`` from all (≥ 0 for its candidate
@@ -252,16 +285,22 @@ def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatAr
         current[:, n] = paths[n][:, k]
     # against the UAVs that keep their commands, once: only the members' choices change
     still = [m for m in range(fixed.shape[1]) if m not in paths]
-    base = {}
+    base, penalty = {}, {}
     for n in members:
         c = np.full(paths[n].shape[1], np.inf)
         if still:
             c = _clearance(paths[n][:, :, None, :], fixed[:, None, still], cov[n] + cov[still],
                            d_min_m, confidence, 0, cap_m).min(axis=1)
-        if walls is not None:
-            c = np.where(_enters(paths[n], walls), c - 1e6, c)
         base[n] = c
-    clear = dict(base)
+        # subtracted after the minimum over the others: from an infinite clearance (nobody
+        # outside the members) a penalty taken first was lost, and a member turned into a wall
+        bad = np.zeros(len(c), dtype=bool)
+        if walls is not None:
+            bad |= _enters(paths[n], walls)
+        if barred and n in barred:
+            bad |= barred[n]
+        penalty[n] = np.where(bad, 1e6, 0.0)
+    clear = {n: base[n] - penalty[n] for n in members}
     for _ in range(SWEEPS):
         moved = False
         for n in members:
@@ -271,6 +310,7 @@ def _best_responses(fixed: FloatArray, cov: FloatArray, paths: dict[int, FloatAr
                 c = np.minimum(c, _clearance(paths[n][:, :, None, :], current[:, None, rest],
                                              cov[n] + cov[rest], d_min_m, confidence, 0,
                                              cap_m).min(axis=1))  # [C]
+            c = c - penalty[n]
             clear[n] = c
             need = np.full(len(c), HYSTERESIS_M)
             if n in exempt:

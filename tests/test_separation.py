@@ -3,6 +3,8 @@ minimum 15 m). Closed loops of the UAV model under fixed commands, with and with
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
@@ -208,3 +210,126 @@ def test_close_meetings_of_many_uavs_keep_the_minimum() -> None:
                         a[k] + np.pi + rng.normal(0.0, 0.2)] for k in range(n)])
     worst = min(_fly_noisy(st, seed=k) for k, st in enumerate(starts))
     assert worst >= D_MIN, worst
+
+
+BAND = (240.0, 360.0)
+
+
+def _fly_in_band(states: list[list[float]], command: Callable[[int, int], list[float]],
+                 band: tuple[float, float] | None, plan: bool = True,
+                 seconds: float = 10.0, dt: float = 0.1) -> tuple[float, float, float]:
+    """As :func:`_fly`, the guard keeping the escapes it holds, given the altitude band (none:
+    no vertical escapes) and, with ``plan``, the way out its last check counted on; each
+    UAV's nominal pitch rate holds 300 m, as CILQG and the envelope do. The smallest pair
+    distance and the lowest and highest altitudes flown."""
+    s = {i: np.array(x, dtype=float) for i, x in enumerate(states)}
+    held: dict[int, np.ndarray] = {}
+    planned: dict[int, np.ndarray] = {}
+    closest, low, high = np.inf, np.inf, -np.inf
+    for k in range(int(round(seconds / dt))):
+        c = {i: np.array(command(i, k), dtype=float) for i in s}
+        for i in s:
+            c[i][1] = np.clip(-(s[i][3] + 0.02 * (s[i][2] - 300.0)) / 0.5, -0.2, 0.2)
+        plan_out: dict[int, np.ndarray] | None = {} if plan else None
+        changed = guard_separation(s, c, D_MIN, AF, held=held, altitude_band_m=band,
+                                   planned=planned, plan_out=plan_out)
+        held = {i: clip_input(u, AF) for i, u in changed.items()}
+        planned = plan_out or {}
+        c.update(held)
+        for i in s:
+            s[i] = uav_step(s[i], clip_input(c[i], AF), dt)
+        p = np.stack([s[i][:3] for i in sorted(s)])
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(s)) * 1e9
+        closest = min(closest, float(d.min()))
+        low, high = min(low, float(p[:, 2].min())), max(high, float(p[:, 2].max()))
+    return closest, low, high
+
+
+@pytest.mark.parametrize("speed_mps, dy_m", [(25.5, 0.79), (19.88, -0.95)])
+def test_a_pair_too_close_to_turn_apart_opens_in_height_inside_the_band(
+        speed_mps: float, dy_m: float) -> None:
+    """Head-on 40 m apart: turning alone, the pair passes 14.0 / 14.2 m apart; with the band
+    the guard may climb one and descend the other at the pitch-rate limit (a TCAS-style
+    vertical escape), and they pass outside 15 m, inside the band."""
+    states = [[0.0, 0.0, 300.0, 0.0, 0.0], [40.1, dy_m, 300.9, 0.0, np.pi]]
+
+    def straight(i: int, k: int) -> list[float]:
+        return [speed_mps, 0.0, 0.0]
+
+    turned, _, _ = _fly_in_band(states, straight, None)
+    assert turned < D_MIN
+    closest, low, high = _fly_in_band(states, straight, BAND)
+    assert closest >= D_MIN and BAND[0] <= low and high <= BAND[1]
+
+
+def test_no_escape_climbs_out_of_the_band() -> None:
+    """The same meeting 2 m under the band's top: the guard never climbs a UAV above it."""
+    states = [[0.0, 0.0, 358.0, 0.0, 0.0], [40.1, 0.79, 358.9, 0.0, np.pi]]
+    band = (240.0, 360.0)
+
+    def level(i: int, k: int) -> list[float]:
+        return [25.5, 0.0, 0.0]
+
+    s = {i: np.array(x, dtype=float) for i, x in enumerate(states)}
+    held: dict[int, np.ndarray] = {}
+    for _ in range(60):
+        c = {i: np.array(level(i, 0)) for i in s}
+        held = {i: clip_input(u, AF) for i, u in
+                guard_separation(s, c, D_MIN, AF, held=held, altitude_band_m=band).items()}
+        c.update(held)
+        for i in s:
+            s[i] = uav_step(s[i], clip_input(c[i], AF), 0.1)
+            assert s[i][2] <= band[1] + 1e-9
+
+
+def test_no_escape_turns_into_a_wall_when_every_uav_is_in_conflict() -> None:
+    """A head-on pair, a wall where the first UAV's right turn goes. With both UAVs in the
+    conflict no clearance is left to the UAVs outside it, and a wall's penalty taken on that
+    empty minimum was lost: the guard turned the first UAV right at V_min, into the wall."""
+    from planner.separation import _enters, predict_positions
+
+    means = {0: np.array([0.0, 0.0, 300.0, 0.0, 0.0]),
+             1: np.array([50.0, 0.0, 300.0, 0.0, np.pi])}
+    commands = {0: np.array([25.0, 0.0, 0.0]), 1: np.array([25.0, 0.0, 0.0])}
+    wall = np.array([[20.0, -25.0, 15.0]])
+    changed = guard_separation(means, commands, D_MIN, AF, obstacles=wall)
+    assert changed
+    for i, u in changed.items():
+        path = predict_positions(means[i][None], u[None], AF.pitch_limit_rad)
+        assert not _enters(path, wall)[0], (i, u)
+
+
+def _ring(rng: np.random.Generator) -> list[list[float]] | None:
+    n, r = int(rng.integers(3, 6)), rng.uniform(40, 80)
+    a = np.sort(rng.uniform(0, 2 * np.pi, n))
+    p = np.c_[r * np.cos(a), r * np.sin(a)]
+    if (np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(n) * 1e9).min() < 25:
+        return None
+    return [[*p[j], 300 + rng.uniform(-2, 2), 0.0, a[j] + np.pi + rng.normal(0, 0.2)]
+            for j in range(n)]
+
+
+def test_the_way_out_counted_on_is_kept_when_the_commands_jump() -> None:
+    """Three to five UAVs 40–80 m from a point, flying at it under commands that jump every
+    step (speeds 10–45 m/s, turns ±0.4 rad/s: a chattering solver). The guard lets a command
+    through while a way out remains after one more step of it; that way out is offered again
+    the next step (a backup-set filter's recursive feasibility). Without it, the next step's
+    search from the commands and from the roundabout missed a joint escape (14.97 m); with
+    it, no pair passes inside 15 m."""
+    rng = np.random.default_rng(1)
+    worst_plan, worst_none = np.inf, np.inf
+    cases = 0
+    while cases < 12:
+        states = _ring(rng)
+        if states is None:
+            continue
+        table = rng.uniform([10, -0.05, -0.4], [45, 0.05, 0.4], (200, len(states), 3))
+
+        def jumping(i: int, k: int, t: np.ndarray = table) -> list[float]:
+            return list(t[k, i])
+
+        cases += 1
+        worst_plan = min(worst_plan, _fly_in_band(states, jumping, BAND)[0])
+        worst_none = min(worst_none, _fly_in_band(states, jumping, BAND, plan=False)[0])
+    assert worst_plan >= D_MIN, worst_plan
+    assert worst_none < D_MIN, worst_none  # the cases do test the plan
