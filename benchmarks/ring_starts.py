@@ -11,7 +11,7 @@ The guard sees the meeting coming within its first steps and some of these start
 unopenable for fixed wings at these speeds; what the family measures is how often, and by
 how much, pairs pass inside the minimum (``separation_breaches``, ``min_pair_distance_m``).
 
-Run from the repo root (two worker processes; about 5 min for seeds 1–4 on 2 cores)::
+Run (two worker processes; about 5 min for seeds 1–4 on 2 cores)::
 
     python benchmarks/ring_starts.py --seeds 1 2 3 4
 
@@ -28,11 +28,12 @@ import json
 import math
 import statistics
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 from planner.config import load_scenario, parse_scenario
 
-BASE = "scenarios/stress/slow_12.toml"
+BASE = Path(__file__).resolve().parents[1] / "scenarios" / "stress" / "slow_12.toml"
 CENTRE_XY_M = (0.0, -90.0)
 
 

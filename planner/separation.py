@@ -27,9 +27,11 @@ al., 2018), which acts at the last safe moment instead of whenever held commands
 in turn takes its best answer to everybody else's current choice, until no choice changes
 (``SWEEPS`` rounds at most): among its candidates — the yaw rates ``{β̇_i, 0, ±β̇_max/4,
 ±β̇_max/2, ±3β̇_max/4, ±β̇_max}`` times the speeds ``{V_i, V_min, V_max}``, given the
-altitude band each of those again climbing and descending at the pitch-rate limit (a
-TCAS-style vertical escape: head-on 40 m apart at 25 m/s, turns alone pass 14.0 m apart, with
-the climb and the descent 15.4 m; a climb or descent whose path leaves the band is none),
+altitude band also climbing and descending at the pitch-rate limit at those speeds with the
+yaw rates ``{β̇_i, 0, ±β̇_max/2, ±β̇_max}`` (a TCAS-style vertical escape: head-on 40 m apart
+at 25 m/s, turns alone pass 14.0 m apart, with the climb and the descent 15.4 m; a climb or
+descent whose path leaves the band is none; 66 candidates against 30, the guard 1.6× its
+time where it acts),
 the escape it held the last step and the way out the last step's check counted on — the
 one nearest that escape (else its command),
 
@@ -136,14 +138,17 @@ def neighbour_slots(means: FloatArray, inputs: FloatArray, dt_s: float,
 def escape_candidates(u: FloatArray, airframe: AirframeConfig,
                       vertical: bool = False) -> FloatArray:
     """``[C, 3]``: the command itself first, then its yaw-rate and speed alternatives; with
-    ``vertical``, each of those again climbing and descending at the pitch-rate limit."""
+    ``vertical``, then climbing and descending at the pitch-rate limit, at each speed, with
+    the yaw rates ``{β̇_i, 0, ±β̇_max/2, ±β̇_max}``."""
     r = airframe.yaw_rate_limit_radps
     rates = (u[2], *(f * r for f in (0.0, -0.25, 0.25, -0.5, 0.5, -0.75, 0.75, -1.0, 1.0)))
+    speeds = (u[0], airframe.speed_min_mps, airframe.speed_max_mps)
+    level = [[v, u[1], w] for v in speeds for w in rates]
+    if not vertical:
+        return np.array(level)
     q = airframe.pitch_rate_limit_radps
-    pitches = (u[1], q, -q) if vertical else (u[1],)
-    return np.array([[v, p, w] for p in pitches
-                     for v in (u[0], airframe.speed_min_mps, airframe.speed_max_mps)
-                     for w in rates])
+    coarse = (u[2], *(f * r for f in (0.0, -0.5, 0.5, -1.0, 1.0)))
+    return np.array(level + [[v, p, w] for p in (q, -q) for v in speeds for w in coarse])
 
 
 def _clearance(pa: FloatArray, pb: FloatArray, cov_ab: FloatArray, d_min_m: float,
