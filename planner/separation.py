@@ -31,9 +31,8 @@ altitude band also climbing and descending at the pitch-rate limit at those spee
 yaw rates ``{β̇_i, 0, ±β̇_max/2, ±β̇_max}`` (a TCAS-style vertical escape: head-on 40 m apart
 at 25 m/s, turns alone pass 14.0 m apart, with the climb and the descent 15.4 m; a climb or
 descent whose path leaves the band is none; 66 candidates against 30, the guard 1.6× its
-time where it acts),
-the escape it held the last step and the way out the last step's check counted on — the
-one nearest that escape (else its command),
+time where it acts), the escape it held the last step and the way out the last step's check
+counted on — the one nearest that escape (else its command),
 
     |ΔV / (V_max − V_min)|² + |Δφ̇ / φ̇_max|² + |Δβ̇ / β̇_max|²,
 
@@ -47,10 +46,10 @@ of those that clear wins, else the one of the largest clearance. That way out is
 the filter recursively feasible, so it is offered again (``planned``, from the last call's
 ``plan_out``): under commands that jump every step (a chattering solver) the next step's
 search from the commands and the roundabout missed the joint escape, and a pair passed
-14.97 m apart (``tests/test_separation.py``). Holding the escape
-keeps a choice made: resolved one pair at a time, afresh from the commands each step, four
-UAVs starting 60 m apart and flying at each other flapped between answers and passed
-5.8–11.8 m apart (hostile sweep of 2026-12-24; now 16.5–17.2 m on the same seven seeds,
+14.97 m apart (17.41 m with it, ``tests/test_separation.py``). Holding the escape keeps a
+choice made: resolved one pair at a time, afresh from the commands each step, four UAVs
+starting 60 m apart and flying at each other flapped between answers and passed 5.8–11.8 m
+apart (hostile sweep of 2026-12-24; now 16.5–17.2 m on the same seven seeds,
 ``tests/test_separation_missions.py``). Without the band the pitch rate is never changed
 (the altitude envelope owns it). ``K Δ = 3 s`` covers the turn a fixed wing needs to open a
 closing pair at the paper's speeds.
