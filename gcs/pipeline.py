@@ -819,8 +819,7 @@ class TrackingPipeline:
                                              -step, step))
         refs, urefs = orbit_references(track, t_s, self.problem.dt_s, self.orbit,
                                        self.orbit_radius_m, alt, positions,
-                                       sc.formation.separation_min_m
-                                       + sc.formation.separation_margin_m)
+                                       sc.formation.planned_separation_m)
         phases = self.orbit.phases(t_s, len(ids))
         form = FormationResult(self.orbit.spacing(len(ids)), self.orbit_radius_m,
                                float(phases[0]), phases,

@@ -224,6 +224,11 @@ class FormationConfig(_Model):
     # estimate's own turn rate (0: unbounded)
     reference_heading_rate_max_radps: RateMargin_radps = 0.03
 
+    @property
+    def planned_separation_m(self) -> float:
+        """``d_req``: how far apart slots are planned, the minimum plus its margin."""
+        return self.separation_min_m + self.separation_margin_m
+
     @model_validator(mode="after")
     def _range_bounds(self) -> FormationConfig:
         if self.range_min_m > self.range_max_m:

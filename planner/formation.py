@@ -362,7 +362,7 @@ def formation_constraints_near(params: FloatArray, count: int, cfg: FormationCon
         heights = tuple((np.zeros(count) if altitudes_m is None
                          else np.asarray(altitudes_m, float)).tolist())
         lim = cfg.comm_radius_m - cfg.comm_margin_m
-        required = cfg.separation_min_m + cfg.separation_margin_m
+        required = cfg.planned_separation_m
 
         def chord(gap: int) -> tuple[float, FloatArray]:
             # c = 2R sin(gap α / (I − 1)) of the pair gap places apart, and ∂c/∂(α, R, δ)
@@ -735,14 +735,20 @@ def widest_spread_rad(cfg: FormationConfig, radar: RadarConfig) -> float:
     return max(min(half, math.asin(min(1.0, 0.5 * link / cfg.range_max_m))), 0.0)
 
 
+def _widest_chord_m(places: int, count: int, cfg: FormationConfig, alpha_rad: float) -> float:
+    """``2R sin(k α / (I − 1))``: slots ``k`` places apart on the arc of spread ``α``,
+    ``R = range_max``."""
+    return 2.0 * cfg.range_max_m * math.sin(min(places * alpha_rad / (count - 1), 0.5 * math.pi))
+
+
 def layer_count(count: int, cfg: FormationConfig, radar: RadarConfig) -> int:
     """Height layers for ``count`` UAVs: the fewest ``L`` that put one layer's neighbours
     (``L`` places apart along the widest arc, ``2R sin(L α / (I − 1))``) ``LAYER_SPACING ·
     d_req`` apart, ``d_req = separation_min_m + separation_margin_m``; ``count`` where none."""
     alpha = widest_spread_rad(cfg, radar)
-    step = LAYER_SPACING * (cfg.separation_min_m + cfg.separation_margin_m)
+    step = LAYER_SPACING * cfg.planned_separation_m
     for layers in range(1, count):
-        if 2.0 * cfg.range_max_m * math.sin(layers * alpha / (count - 1)) >= step:
+        if _widest_chord_m(layers, count, cfg, alpha) >= step:
             return layers
     return max(count, 1)
 
@@ -762,15 +768,12 @@ def stacked_altitudes(altitudes_m: FloatArray, cfg: FormationConfig, radar: Rada
     count = len(alt)
     if count < 2:
         return None
-    d_req = cfg.separation_min_m + cfg.separation_margin_m
+    d_req = cfg.planned_separation_m
     alpha = widest_spread_rad(cfg, radar)
-
-    def chord(k: int) -> float:
-        return 2.0 * cfg.range_max_m * math.sin(min(k * alpha / (count - 1), 0.5 * math.pi))
-
     offs = slot_offsets(count)
     place = np.rint((offs + 1.0) * (count - 1) / 2).astype(int)
-    apart = [math.hypot(chord(abs(int(place[i] - place[j]))), float(alt[i] - alt[j]))
+    apart = [math.hypot(_widest_chord_m(abs(int(place[i] - place[j])), count, cfg, alpha),
+                        float(alt[i] - alt[j]))
              for i in range(count) for j in range(i + 1, count)]
     if min(apart) >= d_req:
         return None

@@ -198,7 +198,7 @@ def _even_bounds(v_t: float, count: int, airframe: AirframeConfig,
         widest = 2 * math.sin(math.pi * (count // 2) / count)
         nearest = 2 * math.sin(math.pi / count)
         hi = min(hi, (formation.comm_radius_m - formation.comm_margin_m) / widest)
-        lo = max(lo, (formation.separation_min_m + formation.separation_margin_m) / nearest)
+        lo = max(lo, formation.planned_separation_m / nearest)
     return lo_turn, lo, hi
 
 
@@ -285,7 +285,7 @@ def _compact_arc(lo_m: float, formation: FormationConfig, count: int,
     from ``lo_m`` to ``range_max`` whose neighbours stay ``d_sep + margin`` apart and whose
     circle is clear of the obstacles; None where none is."""
     link_m = formation.comm_radius_m - formation.comm_margin_m
-    apart_m = formation.separation_min_m + formation.separation_margin_m
+    apart_m = formation.planned_separation_m
     grid = np.linspace(lo_m, max(formation.range_max_m, lo_m), RADIUS_GRID)
     spacing = np.array([arc_spacing(float(r), count, link_m) for r in grid])
     ok = (2 * grid * np.sin(spacing / 2) >= apart_m) & np.array(

@@ -74,8 +74,7 @@ def swarm_scenario_text(count: int, base: str = "paper") -> str:
     r = float(form["range_m"])
     base_sc = load_scenario(resolve_scenario_path(base))
     layers = layer_count(count, base_sc.formation, base_sc.radar)
-    step = LAYER_SPACING * (base_sc.formation.separation_min_m
-                            + base_sc.formation.separation_margin_m)
+    step = LAYER_SPACING * base_sc.formation.planned_separation_m
     offsets = slot_offsets(count)
     places = np.rint((offsets + 1.0) * (count - 1) / 2) if count > 1 else np.zeros(1)
     heights = (300.0 + np.arange(count) if layers == 1 else
