@@ -89,13 +89,35 @@ HYSTERESIS_M = 2.0
 
 def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: float,
                       horizon_s: float = HORIZON_S, step_s: float = STEP_S) -> FloatArray:
-    """``[K + 1, ..., 3]`` positions of states ``means [..., 5]`` under ``commands [..., 3]``."""
-    s = np.asarray(means, dtype=float).copy()
-    out = [s[..., :3].copy()]
-    for _ in range(int(round(horizon_s / step_s))):
-        s = arc_step(s, commands, step_s, pitch_limit_rad)
-        out.append(s[..., :3].copy())
-    return np.stack(out)
+    """``[K + 1, ..., 3]`` positions of states ``means [..., 5]`` under ``commands [..., 3]``:
+    :func:`planner.models.arc_step` ``K`` times, in closed form over ``k``. Under a held
+    command the heading is ``β + k β̇ Δ`` and, after the first step's clip has brought a
+    pitch outside ``±φ_max`` back, the pitch is monotone, so each one is the clip of the
+    linear ``φ₁ + (k − 1) φ̇ Δ``; the positions are the steps' cumulative sum (equal to the
+    stepwise arcs to round-off, 4× faster at the guard's 66 candidates)."""
+    s = np.asarray(means, dtype=float)
+    u = np.asarray(commands, dtype=float)
+    n = int(round(horizon_s / step_s))
+    if n == 0:
+        shape = np.broadcast_shapes(s.shape[:-1], u.shape[:-1]) + (3,)
+        return np.broadcast_to(s[..., :3], shape)[None].copy()
+    v, rate_phi, rate_beta = u[..., 0], u[..., 1], u[..., 2]
+    k = np.arange(n, dtype=float).reshape((n,) + (1,) * v.ndim)
+    lim = pitch_limit_rad
+    phi1 = np.clip(s[..., 3] + rate_phi * step_s, -lim, lim)
+    phi_end = np.clip(phi1 + k * (rate_phi * step_s), -lim, lim)  # [K, ...]
+    phi_start = np.concatenate([np.broadcast_to(s[..., 3], phi1.shape)[None], phi_end[:-1]])
+    phi_mid = 0.5 * (phi_start + phi_end)
+    half = 0.5 * rate_beta * step_s
+    chord = v * step_s * np.sinc(half / np.pi) * np.cos(phi_mid)
+    mid = s[..., 4] + (2.0 * k + 1.0) * half
+    steps = np.stack([chord * np.cos(mid), chord * np.sin(mid), v * step_s * np.sin(phi_mid)],
+                     axis=-1)
+    out = np.empty((n + 1,) + np.broadcast_shapes(s[..., :3].shape, steps.shape[1:]))
+    out[0] = s[..., :3]
+    np.cumsum(steps, axis=0, out=out[1:])
+    out[1:] += s[..., :3]
+    return out
 
 
 def predicted_paths(means: FloatArray, inputs: FloatArray, dt_s: float) -> FloatArray:
@@ -159,14 +181,19 @@ def _clearance(pa: FloatArray, pb: FloatArray, cov_ab: FloatArray, d_min_m: floa
     relative motion is taken as straight, and its closest point on that segment counts: a
     head-on pair closing at 50 m/s moves 12.5 m between samples 0.25 s apart, and samples
     alone missed a pass 12.2 m apart."""
-    g0, g1 = pb[first:-1] - pa[first:-1], pb[first + 1:] - pa[first + 1:]
-    dg = g1 - g0
-    dot = "...a,...a->..."
-    t = np.clip(-np.einsum(dot, g0, dg) / np.maximum(np.einsum(dot, dg, dg), 1e-12), 0.0, 1.0)
-    gap = g0 + t[..., None] * dg
-    d = np.sqrt(np.einsum(dot, gap, gap))
-    # gapᵀ C gap written out: 3× faster than einsum's three operands at 24 UAVs' shapes
-    q = sum(gap[..., x] * cov_ab[..., x, y] * gap[..., y] for x in range(3) for y in range(3))
+    # by components, each [K, ...]: sums of three products, 2× faster than einsum and a
+    # 3 × 3 quadratic form over a trailing axis of 3 at the guard's shapes
+    g = [pb[first:, ..., x] - pa[first:, ..., x] for x in range(3)]
+    g0 = [gx[:-1] for gx in g]
+    dg = [gx[1:] - gx[:-1] for gx in g]
+    along = g0[0] * dg[0] + g0[1] * dg[1] + g0[2] * dg[2]
+    step2 = dg[0] * dg[0] + dg[1] * dg[1] + dg[2] * dg[2]
+    t = np.clip(-along / np.maximum(step2, 1e-12), 0.0, 1.0)
+    x, y, z = (a0 + t * da for a0, da in zip(g0, dg, strict=True))
+    d = np.sqrt(x * x + y * y + z * z)
+    c = cov_ab
+    q = (c[..., 0, 0] * x * x + c[..., 1, 1] * y * y + c[..., 2, 2] * z * z
+         + 2.0 * (c[..., 0, 1] * x * y + c[..., 0, 2] * x * z + c[..., 1, 2] * y * z))
     sigma = np.sqrt(np.clip(q, 0.0, None)) / np.maximum(d, 1e-9)
     margin = np.minimum(confidence * sigma + MODEL_BUFFER_M, cap_m)
     d0 = np.linalg.norm(pb[0] - pa[0], axis=-1) - SLACK_M

@@ -333,3 +333,59 @@ def test_the_way_out_counted_on_is_kept_when_the_commands_jump() -> None:
         worst_none = min(worst_none, _fly_in_band(states, jumping, BAND, plan=False)[0])
     assert worst_plan >= D_MIN, worst_plan
     assert worst_none < D_MIN, worst_none  # the cases do test the plan
+
+
+def test_predicted_positions_are_the_stepwise_arcs() -> None:
+    """The closed form over the steps (``predict_positions``) against ``arc_step`` flown step
+    by step: pitches inside and outside the limit, pitch rates toward and away from it."""
+    from planner.models import arc_step
+    from planner.separation import predict_positions
+
+    rng = np.random.default_rng(5)
+    lim = AF.pitch_limit_rad
+    s = rng.normal(size=(40, 5)) * [40.0, 40.0, 10.0, lim, 2.0]
+    s[:4, 3] = [1.5 * lim, -1.5 * lim, lim, -lim]  # outside (a belief may be) and at the limit
+    u = rng.normal(size=(40, 3)) * [8.0, AF.pitch_rate_limit_radps, AF.yaw_rate_limit_radps]
+    u[:4, 1] = [-AF.pitch_rate_limit_radps, AF.pitch_rate_limit_radps, 0.01, -0.01]
+    for horizon_s, step_s in ((3.0, 0.25), (2.75, 0.25), (8.0, 0.5)):
+        ref, x = [s[:, :3]], s
+        for _ in range(int(round(horizon_s / step_s))):
+            x = arc_step(x, u, step_s, lim)
+            ref.append(x[:, :3])
+        np.testing.assert_allclose(predict_positions(s, u, lim, horizon_s, step_s),
+                                   np.stack(ref), rtol=0.0, atol=1e-9)
+    one = predict_positions(np.broadcast_to(s[0], (7, 5)), u[:7], lim)
+    assert one.shape == (13, 7, 3) and np.all(one[0] == s[0, :3])
+    assert predict_positions(s, u, lim, 0.0).shape == (1, 40, 3)
+
+
+def test_clearance_is_the_closest_point_of_each_segment_less_the_margin() -> None:
+    """``_clearance`` against the definition evaluated pair by pair and segment by segment:
+    the closest point of the straight relative motion, ``σ² = eᵀ C e`` there, the margin
+    capped and the requirement at most the distance now."""
+    from planner.separation import MODEL_BUFFER_M, SLACK_M, _clearance
+
+    rng = np.random.default_rng(8)
+    k1, ca, cb = 9, 4, 3
+    pa = rng.normal(size=(k1, ca, 1, 3)) * 25.0
+    pb = rng.normal(size=(k1, 1, cb, 3)) * 25.0
+    pb[:, 0, 0] = pa[:, 0, 0] + [3.0, 0.0, 0.0]  # a pair inside the minimum now
+    root = rng.normal(size=(cb, 3, 3))
+    cov = root @ root.transpose(0, 2, 1)
+    d_min, conf, cap = 15.0, 3.0, 9.0
+    got = _clearance(pa, pb, cov, d_min, conf, 0, cap)
+    assert got.shape == (ca, cb)
+    for i in range(ca):
+        for j in range(cb):
+            g = pb[:, 0, j] - pa[:, i, 0]
+            d0 = float(np.linalg.norm(g[0])) - SLACK_M
+            worst = np.inf
+            for n in range(k1 - 1):
+                dg = g[n + 1] - g[n]
+                t = min(max(-float(g[n] @ dg) / max(float(dg @ dg), 1e-12), 0.0), 1.0)
+                e = g[n] + t * dg
+                d = float(np.linalg.norm(e))
+                sigma = np.sqrt(max(float(e @ cov[j] @ e), 0.0)) / max(d, 1e-9)
+                need = min(d_min + min(conf * sigma + MODEL_BUFFER_M, cap), d0)
+                worst = min(worst, d - need)
+            assert got[i, j] == pytest.approx(worst, abs=1e-9)
