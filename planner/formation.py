@@ -472,12 +472,15 @@ class FormationOptimizer:
     # the last solve's swarm size and configuration (None after a step without a solve): a
     # change brings the second start back at once
     _setup: tuple[Any, ...] | None = None
+    #: solves in a row that found nothing feasible (the wide search's pace, :meth:`solve`)
+    infeasible_streak: int = 0
 
     def reset(self) -> None:
         self.previous = None
         self.goal = None
         self.solves = 0
         self._setup = None
+        self.infeasible_streak = 0
 
     def unsolved(self) -> None:
         """A step planned without a solve (an orbit, a search): the next solve takes the
@@ -577,6 +580,16 @@ class FormationOptimizer:
         every step on the shipped scenarios, the two starts met to 2e-11 in every solve but 38
         of the gap's 820 (whose metrics, seeds 1 and 2, are the same either way), and the
         second start was 40 % of the formation's time.
+
+        When neither start is feasible, four more starts spread over the bounds and then the
+        horizon's constraints without the far preview's are tried — at the first solve of an
+        infeasible streak and with the second start's pace after it (every
+        ``default_start_every`` solves, or after a change), not at every solve: the station
+        keeps flying its last valid formation meanwhile, and in ring starts the eleven more
+        SLSQP runs made an infeasible solve 36 ms median, 213 ms at most, and the station's
+        real-time step p99 150 ms. Over the stress scenarios, the ring starts and
+        paper_obstacles (60–500 s, seed 1) feasibility came back through the two starts in
+        every streak, never through the wider search.
         """
         if self.cfg.mode == "fixed":
             return self.fixed(target_mean, altitudes_m)
@@ -642,18 +655,21 @@ class FormationOptimizer:
             candidates.append(run(default))
             iters += candidates[-1][3]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
-        if not feasible:
+        # the wider search where the infeasibility is new, else at the second start's pace
+        search = wide or self.infeasible_streak == 0
+        if not feasible and search:
             for r in (cfg.range_min_m, 0.5 * (cfg.range_min_m + cfg.range_max_m)):
                 for d in (0.5 * half, -0.5 * half):
                     candidates.append(run(np.array([0.5 * alpha_hi, r, d])))
                     iters += candidates[-1][3]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
-        if not feasible and len(taus) > self.horizon + 1:
+        if not feasible and search and len(taus) > self.horizon + 1:
             # the far preview is a forecast; if it cannot be met, keep the present clear
             preview, taus = track, taus[:near_points]
             last.clear()  # the constraints changed with the preview
             candidates += [run(c[0]) for c in list(candidates)] + [run(default)]
             feasible = [c for c in candidates if c[1] >= -FEASIBILITY_TOL]
+        self.infeasible_streak = 0 if feasible else self.infeasible_streak + 1
         if not feasible:
             x = max(candidates, key=lambda c: c[1])[0]
             cons = constraints(x)

@@ -502,7 +502,7 @@ def test_a_turn_towards_the_formation_narrows_it_to_keep_the_target_in_view() ->
 def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: str) -> None:
     """The default configuration as a second start every 10th solve (and whenever the warm
     start ends infeasible) picks the same configuration, step by step, as running it at every
-    solve: over 40 s of a target turning both ways past the scenario's obstacles (the gap's
+    solve, and finds no feasible one the other misses: over 40 s of a target turning both ways past the scenario's obstacles (the gap's
     from 600 m before it on its straight route, where no formation fits beside it)."""
     s = load_scenario(f"scenarios/{scenario}.toml")
     every, sparse = (FormationOptimizer(s.formation, s.radar, 4, 0.1,
@@ -520,8 +520,9 @@ def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: st
         two_starts += a.iterations > b.iterations
         assert a.feasible == b.feasible
         infeasible += not a.feasible
-        np.testing.assert_allclose([b.alpha_rad, b.range_m, b.rotation_rad],
-                                   [a.alpha_rad, a.range_m, a.rotation_rad], atol=1e-8)
+        if a.feasible:  # an infeasible solve's configuration is a report, not flown
+            np.testing.assert_allclose([b.alpha_rad, b.range_m, b.rotation_rad],
+                                       [a.alpha_rad, a.range_m, a.rotation_rad], atol=1e-8)
     assert two_starts > 100  # the second start was skipped (where it differs from the first)
     assert (infeasible > 0) == (scenario == "stress/gap")
 
@@ -560,3 +561,43 @@ def test_the_second_start_returns_when_the_swarm_or_its_setting_changes(
     assert starts() == 2
     assert starts() == 1
     assert starts(ALT[:2]) == 2  # a UAV left
+
+
+def test_an_infeasible_streak_searches_wide_at_its_start_and_at_the_second_starts_pace(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where no formation fits (the gap's obstacles beside a straight route) the four spread
+    starts and the horizon-only retry run at the first infeasible solve and then every
+    ``default_start_every`` solves, the warm and default starts at every one; the first
+    feasible solve after the streak ends it."""
+    import planner.formation as formation
+
+    runs: list[int] = []
+    real = formation.minimize
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        runs[-1] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(formation, "minimize", counted)
+    s = load_scenario("scenarios/stress/gap.toml")
+    opt = FormationOptimizer(s.formation, s.radar, 4, 0.1, obstacles=list(s.obstacles),
+                             default_start_every=10)
+    x = np.array([1400.0, 0.0, 0.0, 20.0, 0.0])
+    seen: list[tuple[bool, int, int]] = []  # feasible, SLSQP runs, streak after
+    for _ in range(400):
+        x = target_step(x, 0.1)
+        runs.append(0)
+        r = opt.solve(x, ALT)
+        seen.append((r.feasible, runs[-1], opt.infeasible_streak))
+    streaks = [k for k, (ok, _, _) in enumerate(seen) if not ok]
+    assert len(streaks) > 20
+    first = streaks[0]
+    assert seen[first][1] >= 6 and seen[first][2] == 1  # the wide search where it is new
+    later = [k for k in streaks if k > first and not seen[k - 1][0]]
+    narrow = [seen[k][1] for k in later if k % 10]
+    assert narrow and max(narrow) <= 2  # the goal and the default start only
+    wide = [seen[k][1] for k in later if k % 10 == 0]  # the solve count's pace
+    assert wide and min(wide) >= 6
+    after = [k for k in range(first, len(seen)) if seen[k][0]]
+    if after:
+        assert seen[after[0]][2] == 0
