@@ -502,8 +502,9 @@ def test_a_turn_towards_the_formation_narrows_it_to_keep_the_target_in_view() ->
 def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: str) -> None:
     """The default configuration as a second start every 10th solve (and whenever the warm
     start ends infeasible) picks the same configuration, step by step, as running it at every
-    solve, and finds no feasible one the other misses: over 40 s of a target turning both ways past the scenario's obstacles (the gap's
-    from 600 m before it on its straight route, where no formation fits beside it)."""
+    solve, and finds no feasible one the other misses: over 40 s of a target turning both
+    ways past the scenario's obstacles (the gap's from 600 m before it on its straight route,
+    where no formation fits beside it)."""
     s = load_scenario(f"scenarios/{scenario}.toml")
     every, sparse = (FormationOptimizer(s.formation, s.radar, 4, 0.1,
                                         obstacles=list(s.obstacles), default_start_every=k)
