@@ -586,10 +586,10 @@ class FormationOptimizer:
         infeasible streak and with the second start's pace after it (every
         ``default_start_every`` solves, or after a change), not at every solve: the station
         keeps flying its last valid formation meanwhile, and in ring starts the eleven more
-        SLSQP runs made an infeasible solve 36 ms median, 213 ms at most, and the station's
-        real-time step p99 150 ms. Over the stress scenarios, the ring starts and
-        paper_obstacles (60–500 s, seed 1) feasibility came back through the two starts in
-        every streak, never through the wider search.
+        SLSQP runs made an infeasible solve 36–47 ms median, 213 ms at most, and the
+        station's real-time step p99 146–159 ms (now 7.4 ms and 123–125 ms). Over the stress
+        scenarios, the ring starts and paper_obstacles (60–500 s, seed 1) feasibility came
+        back through the two starts in every streak, never through the wider search.
         """
         if self.cfg.mode == "fixed":
             return self.fixed(target_mean, altitudes_m)

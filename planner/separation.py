@@ -94,7 +94,7 @@ def predict_positions(means: FloatArray, commands: FloatArray, pitch_limit_rad: 
     command the heading is ``β + k β̇ Δ`` and, after the first step's clip has brought a
     pitch outside ``±φ_max`` back, the pitch is monotone, so each one is the clip of the
     linear ``φ₁ + (k − 1) φ̇ Δ``; the positions are the steps' cumulative sum (equal to the
-    stepwise arcs to round-off, 4× faster at the guard's 66 candidates)."""
+    stepwise arcs to round-off, 3× faster at the guard's 66 candidates)."""
     s = np.asarray(means, dtype=float)
     u = np.asarray(commands, dtype=float)
     n = int(round(horizon_s / step_s))
