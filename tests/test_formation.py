@@ -528,10 +528,8 @@ def test_the_second_start_at_a_lower_rate_gives_the_same_formations(scenario: st
     assert (infeasible > 0) == (scenario == "stress/gap")
 
 
-def test_the_second_start_returns_when_the_swarm_or_its_setting_changes(
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    """Between its every-10th solves the default start still runs after a new configuration
-    (an operator's PATCH), a new swarm size, or a step planned without a solve (an orbit)."""
+def _count_slsqp_runs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A list whose last entry counts the formation's SLSQP runs (append 0 before a solve)."""
     import planner.formation as formation
 
     runs: list[int] = []
@@ -542,6 +540,14 @@ def test_the_second_start_returns_when_the_swarm_or_its_setting_changes(
         return real(*args, **kwargs)
 
     monkeypatch.setattr(formation, "minimize", counted)
+    return runs
+
+
+def test_the_second_start_returns_when_the_swarm_or_its_setting_changes(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Between its every-10th solves the default start still runs after a new configuration
+    (an operator's PATCH), a new swarm size, or a step planned without a solve (an orbit)."""
+    runs = _count_slsqp_runs(monkeypatch)
     s, cfg = _paper()
     opt = FormationOptimizer(cfg, s.radar, 4, 0.1, default_start_every=1000)
     # turning towards the formation's side: the optimum narrows off the default (α_max, R_max, 0)
@@ -570,16 +576,7 @@ def test_an_infeasible_streak_searches_wide_at_its_start_and_at_the_second_start
     starts and the horizon-only retry run at the first infeasible solve and then every
     ``default_start_every`` solves, the warm and default starts at every one; the first
     feasible solve after the streak ends it."""
-    import planner.formation as formation
-
-    runs: list[int] = []
-    real = formation.minimize
-
-    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
-        runs[-1] += 1
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(formation, "minimize", counted)
+    runs = _count_slsqp_runs(monkeypatch)
     s = load_scenario("scenarios/stress/gap.toml")
     opt = FormationOptimizer(s.formation, s.radar, 4, 0.1, obstacles=list(s.obstacles),
                              default_start_every=10)
