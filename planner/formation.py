@@ -587,9 +587,11 @@ class FormationOptimizer:
         ``default_start_every`` solves, or after a change), not at every solve: the station
         keeps flying its last valid formation meanwhile, and in ring starts the eleven more
         SLSQP runs made an infeasible solve 36–47 ms median, 213 ms at most, and the
-        station's real-time step p99 146–159 ms (now 7.4 ms and 123–125 ms). Over the stress
-        scenarios, the ring starts and paper_obstacles (60–500 s, seed 1) feasibility came
-        back through the two starts in every streak, never through the wider search.
+        station's real-time step p99 146–159 ms (now 7.4 ms and 123–125 ms). The spreads do
+        find what the two starts miss: on stress obstacles_near, seed 3, about 130 s in,
+        the warm start (at the default) ended infeasible and they found a goal beside the
+        last one; taken one a solve, the first of them (``R_min``) jumped the formation
+        43 m and the closest pair came 24.1 m against 35.5.
         """
         if self.cfg.mode == "fixed":
             return self.fixed(target_mean, altitudes_m)
