@@ -781,13 +781,14 @@ class TrackingPipeline:
         self.target_speed_memory_mps = remembered_speed(self.target_speed_memory_mps,
                                                         float(target[3]), dt_s)
         active = self.orbit is not None
+        flyable = self.orbit is None or self.orbit.feasible
         self.mode_change_s = past_margin_for(self.mode_change_s, float(target[3]), active,
-                                             dt_s, sc.airframe, sc.control.dt_s)
+                                             dt_s, sc.airframe, sc.control.dt_s, flyable)
         # a hold by the fence (a parked track) is an orbit by place, not by a speed estimate
         # near a margin: no dwell in, none out on the first step after it lets go
         by_place = self.fence_hold or self.orbit_by_fence
         wanted = standoff_wanted(float(target[3]), active, sc.airframe,
-                                 None if by_place else self.mode_change_s)
+                                 None if by_place else self.mode_change_s, flyable)
         if wanted != active:
             self.mode_change_s = 0.0
         self.orbit_by_fence = wanted and self.fence_hold

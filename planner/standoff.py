@@ -12,6 +12,9 @@ going in): the estimate of a 12 m/s target, inside the band, crossed the exit ma
 moment and the swarm left its orbit for slots it then had to assemble to, the target out of
 every field of view for 5 s; and it dipped under the entry margin for 0.3 s and the swarm
 orbited a moving target for 188 s, an orbit wider than the link (the abeam slots flyable).
+An orbit that breaks a constraint is left nearer the entry margin, from ``V_min +
+INFEASIBLE_EXIT_MARGIN_MPS`` (:func:`exit_margin_mps`): a dip of 0.5 s after a track's start
+still put a swarm on such an orbit about a 12 m/s target, for 196 of 200 s.
 UAV ``i`` (slot ``k_i``) at time ``t``:
 
 .. math::
@@ -64,6 +67,12 @@ from planner.obstacle_guard import in_the_way
 
 ENTER_MARGIN_MPS = 1.0
 EXIT_MARGIN_MPS = 3.0
+#: an orbit that breaks a constraint (an even spread wider than the link where no arc keeps
+#: the view) is left from ``V_min`` plus this, 0.5 m/s above the entry margin, where the
+#: abeam slots are flyable (stress slow_12, seed 7: an estimate under the entry margin for
+#: 0.5 s just after the track's start, then 196 s about a 12 m/s target on an orbit beyond
+#: the link)
+INFEASIBLE_EXIT_MARGIN_MPS = 1.5
 ENTER_DWELL_S = 0.5
 EXIT_DWELL_S = 3.0
 DWELL_TOLERANCE_S = 1e-6  # a sum of steps, e.g. 10 × 0.05 s, may fall short by round-off
@@ -112,28 +121,36 @@ class OrbitPlan:
                          other.feasible, other.violations, other.spacing_rad)
 
 
+def exit_margin_mps(orbit_feasible: bool) -> float:
+    """The speed over ``V_min`` from which an orbit is left: ``EXIT_MARGIN_MPS``, or
+    ``INFEASIBLE_EXIT_MARGIN_MPS`` for an orbit that breaks a constraint."""
+    return EXIT_MARGIN_MPS if orbit_feasible else INFEASIBLE_EXIT_MARGIN_MPS
+
+
 def standoff_wanted(target_speed_mps: float, active: bool, airframe: AirframeConfig,
-                    past_margin_s: float | None = None) -> bool:
+                    past_margin_s: float | None = None, orbit_feasible: bool = True) -> bool:
     """Whether to orbit (see the module docstring's hysteresis and dwell): ``active`` whether
     the swarm orbits now, ``past_margin_s`` how long the speed has stayed past the margin
-    that would change the mode (:func:`past_margin_for`; None: the dwell has passed)."""
+    that would change the mode (:func:`past_margin_for`; None: the dwell has passed),
+    ``orbit_feasible`` whether the orbit flown keeps its constraints (:func:`exit_margin_mps`)."""
     v = abs(float(target_speed_mps))
     dwell = ENTER_DWELL_S if not active else EXIT_DWELL_S
     waited = past_margin_s is None or past_margin_s >= dwell - DWELL_TOLERANCE_S
     if not active:
         return v < airframe.speed_min_mps + ENTER_MARGIN_MPS and waited
-    return not (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS and waited)
+    return not (v >= airframe.speed_min_mps + exit_margin_mps(orbit_feasible) and waited)
 
 
 def past_margin_for(previous_s: float, target_speed_mps: float, active: bool, dt_s: float,
-                    airframe: AirframeConfig, step_max_s: float) -> float:
+                    airframe: AirframeConfig, step_max_s: float,
+                    orbit_feasible: bool = True) -> float:
     """How long the target's speed has been past the margin that would change the mode, this
     step included (below the entry margin in the abeam formation, above the exit margin in an
-    orbit): ``previous_s + min(dt_s, step_max_s)`` while it is, else 0. A late step counts
-    as one nominal step (``step_max_s``), so that one estimate after a stall is not a dwell.
-    The caller starts again from 0 when the mode changes."""
+    orbit, :func:`exit_margin_mps`): ``previous_s + min(dt_s, step_max_s)`` while it is, else
+    0. A late step counts as one nominal step (``step_max_s``), so that one estimate after a
+    stall is not a dwell. The caller starts again from 0 when the mode changes."""
     v = abs(float(target_speed_mps))
-    past = (v >= airframe.speed_min_mps + EXIT_MARGIN_MPS if active
+    past = (v >= airframe.speed_min_mps + exit_margin_mps(orbit_feasible) if active
             else v < airframe.speed_min_mps + ENTER_MARGIN_MPS)
     return previous_s + min(dt_s, step_max_s) if past else 0.0
 

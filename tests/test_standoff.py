@@ -12,10 +12,14 @@ from planner.config import AirframeConfig, load_scenario
 from planner.models import radar_measurement
 from planner.standoff import (
     ENTER_DWELL_S,
+    ENTER_MARGIN_MPS,
+    EXIT_DWELL_S,
+    EXIT_MARGIN_MPS,
     TURN_FRACTION,
     OrbitPlan,
     arc_keeps_view,
     arc_spacing,
+    exit_margin_mps,
     orbit_fim_logdet,
     orbit_fim_logdets,
     orbit_needs_arc,
@@ -85,6 +89,23 @@ def test_an_orbit_is_left_only_after_the_dwell() -> None:
     assert orbiting.index(False) == 5 + 23 + 1 + 23 and not any(orbiting[5 + 23 + 1 + 23:])
     assert past_margin_for(5.0, 14.0, False, 0.1, a, 0.1) == 0.0  # in abeam, fast is no change
     assert not standoff_wanted(13.5, True, a)  # no dwell given: the margin alone
+
+
+def test_an_orbit_that_breaks_a_constraint_is_left_nearer_the_entry_margin() -> None:
+    """An orbit about a 12 m/s target is wider than the link (no arc keeps the view there):
+    it is left once the speed has stayed 0.5 m/s above the entry margin for the exit's
+    dwell, 11.5 m/s with V_min 10, where a flyable orbit is kept to 13 m/s."""
+    a = load_scenario("scenarios/stress/slow_12.toml").airframe
+    assert exit_margin_mps(True) == EXIT_MARGIN_MPS
+    assert ENTER_MARGIN_MPS < exit_margin_mps(False) < EXIT_MARGIN_MPS
+    assert standoff_wanted(12.0, True, a, EXIT_DWELL_S, orbit_feasible=True)
+    assert not standoff_wanted(12.0, True, a, EXIT_DWELL_S, orbit_feasible=False)
+    assert standoff_wanted(12.0, True, a, EXIT_DWELL_S - 0.01, orbit_feasible=False)
+    assert standoff_wanted(11.4, True, a, None, orbit_feasible=False)
+    assert past_margin_for(1.0, 12.0, True, 0.1, a, 0.1, orbit_feasible=False) == (
+        pytest.approx(1.1))
+    assert past_margin_for(1.0, 12.0, True, 0.1, a, 0.1, orbit_feasible=True) == 0.0
+    assert past_margin_for(1.0, 11.4, True, 0.1, a, 0.1, orbit_feasible=False) == 0.0
 
 
 def test_an_orbit_is_entered_only_after_the_dwell() -> None:

@@ -12,6 +12,7 @@ import pytest
 from gcs.pipeline import TrackingPipeline
 from planner.config import load_scenario
 from swarmtrack.offline import simulate
+from tests.support.orbiting import watch_orbiting
 
 pytestmark = pytest.mark.slow
 
@@ -27,18 +28,13 @@ def test_the_swarm_leaves_its_orbit_when_the_target_speeds_up() -> None:
     sc = BASE.model_copy(update={
         "scenario": BASE.scenario.model_copy(update={"duration_s": 70.0}), "target": target})
     pipeline = TrackingPipeline(sc, "cilqg")
-    orbiting: list[bool] = []
     walks: list[tuple[bool, float]] = []
-    plan = pipeline.plan
 
-    def watched(*args: object, **kwargs: object) -> object:
-        out = plan(*args, **kwargs)  # type: ignore[arg-type]
-        orbiting.append(pipeline.orbit is not None)
+    def walk(orbits: bool) -> None:
         if pipeline.ukf is not None:
-            walks.append((orbiting[-1], pipeline.ukf.tracker.accel_std_mps2))
-        return out
+            walks.append((orbits, pipeline.ukf.tracker.accel_std_mps2))
 
-    pipeline.plan = watched  # type: ignore[method-assign]
+    orbiting = watch_orbiting(pipeline, walk)
     metrics, rec = simulate(sc, seed=3, pipeline=pipeline)
     seen = np.array(orbiting)
     assert seen[:200].any(), "the slow target was not orbited"
@@ -51,3 +47,21 @@ def test_the_swarm_leaves_its_orbit_when_the_target_speeds_up() -> None:
     late = a["t_s"] > 60.0
     err = np.hypot(*(a["target_est"][late, :2] - a["target_true"][late, :2]).T)
     assert np.all(np.isfinite(err)) and float(np.sqrt(np.mean(err**2))) < 5.0, err.max()
+
+
+def test_an_orbit_beyond_the_link_about_a_12_mps_target_is_left() -> None:
+    """stress slow_12, seed 7: the 12 m/s target's estimate stayed under the entry margin
+    (11 m/s) for 0.5 s just after the track's start, and the swarm then orbited it for the
+    whole run, 196 of 200 s on an orbit wider than the link (reported infeasible; the
+    estimate 11–13 m/s, inside the hysteresis band). An orbit that breaks a constraint is
+    left from 11.5 m/s (planner/standoff.py: INFEASIBLE_EXIT_MARGIN_MPS)."""
+    sc = load_scenario("scenarios/stress/slow_12.toml")
+    pipeline = TrackingPipeline(sc, "cilqg")
+    orbiting = watch_orbiting(pipeline)
+    metrics, _ = simulate(sc, seed=7, duration_s=60.0, pipeline=pipeline)
+    seen = np.array(orbiting)
+    assert seen[:100].any(), "the start no longer orbits: this test lost its case"
+    assert not seen[-300:].any(), "the swarm still orbits a 12 m/s target beyond the link"
+    assert metrics["formation_infeasible_s"] <= 10.0, metrics
+    assert metrics["separation_breaches"] == 0 and metrics["lost_events"] == 0, metrics
+    assert metrics["estimation_error_rms_m"] <= 2.0, metrics

@@ -14,6 +14,7 @@ from gcs.pipeline import TrackingPipeline
 from planner.config import load_scenario
 from planner.envelope import altitude_band
 from swarmtrack.offline import simulate
+from tests.support.orbiting import watch_orbiting
 
 pytestmark = pytest.mark.slow
 
@@ -108,15 +109,7 @@ def test_a_target_inside_the_hysteresis_band_is_flown_abeam() -> None:
     speed (tracking 21 m RMS over the run, 87 guard interventions). Now: abeam throughout."""
     scenario = load_scenario("scenarios/stress/slow_12.toml")
     pipeline = TrackingPipeline(scenario)
-    orbiting: list[bool] = []
-    plan = pipeline.plan
-
-    def watched(*args: object, **kwargs: object) -> object:
-        out = plan(*args, **kwargs)  # type: ignore[arg-type]
-        orbiting.append(pipeline.orbit is not None)
-        return out
-
-    pipeline.plan = watched  # type: ignore[method-assign]
+    orbiting = watch_orbiting(pipeline)
     m, _ = simulate(scenario, seed=2, pipeline=pipeline)
     assert orbiting and not any(orbiting), sum(orbiting)
     assert m["formation_infeasible_s"] == 0.0 and m["separation_interventions"] == 0, m
